@@ -1,0 +1,134 @@
+"""Configuration of the motion stage. Defaults are the paper's values where it gives one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from dmpano.errors import check_param
+
+
+def _f(default, help_text: str):
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Parameters of inter-frame registration (§2.2 and §3.1).
+
+    Paper values: 16x16 blocks, kappa = 8 (eq. 8), epsilon = 1e-3 and MaxK = 20 (step 4),
+    a coarsest level about twice the block size with a search window about half of it.
+    The paper gives no sigma for eq. 12; 0.08 of the width was best for its method in
+    ``bench/motion.py``.
+
+    The pipeline switches default to dmpano's measured improvements: sub-pixel peaks, hard
+    rejection of non-dominant blocks, and a direct refinement on the centre band that
+    replaces the paper's two warp-and-rematch cycles and its finest matching octave
+    (same accuracy, about twice as fast). :meth:`paper` gives the faithful baseline.
+    """
+
+    block_size: int = _f(16, "side of the non-overlapping matching blocks at every level (px)")
+    kappa: float = _f(8.0, "kappa of the match confidence, eq. 8")
+    epsilon: float = _f(1e-3, "epsilon of the robust fit's stopping test, step (4) of §2.2")
+    max_iter: int = _f(20, "MaxK, most re-weighting iterations of the robust fit")
+    coarse_size_factor: float = _f(
+        2.0, "coarsest level: smallest side at least this many block sizes (§2.2 step 1)"
+    )
+    coarse_search_frac: float = _f(
+        0.5, "search window at the coarsest level as a fraction of that level's size"
+    )
+    fine_radius: int = _f(2, "search radius (px) at the finer levels")
+    refine_cycles: int = _f(
+        0, "warp-and-rematch cycles of §3.1, eq. 14-18 (the paper: about 2; dmpano: 0, see above)"
+    )
+    refine_start_level: int = _f(1, "pyramid level where a re-match starts (§3.1)")
+    centre_sigma_frac: float = _f(
+        0.08, "sigma of the centre-column Gaussian h(u) of eq. 12/15, as a fraction of the width"
+    )
+    correction: bool = _f(True, "match correction from the average of previous motions (Fig. 5)")
+    correction_window: int = _f(5, "how many previous motions make the average")
+    correction_jump: float = _f(
+        0.08, "a jump from that average larger than this fraction of the width is suspect"
+    )
+    correction_sad_ratio: float = _f(
+        1.5, "... and suspect only if its residual SAD exceeds the recent median by this factor"
+    )
+    # --- improvements over the paper (each measured on and off in bench/motion.py) ---
+    subpixel: bool = _f(True, "sub-pixel parabola fit of the SAD minimum of every block")
+    hard_reject: bool = _f(True, "drop blocks whose residual exceeds 3 rho (non-dominant motion)")
+    match_finest_level: int = _f(
+        1, "finest pyramid level block matching runs on (the paper: 0, the full image)"
+    )
+    direct_refine: bool = _f(
+        True, "final direct intensity refinement of the similarity over the centre band"
+    )
+    direct_iters: int = _f(6, "most Gauss-Newton iterations of the direct refinement")
+    direct_band_frac: float = _f(
+        0.0625, "width of the band used by the direct refinement, as a fraction of the width"
+    )
+    direct_sigma_frac: float = _f(
+        0.04, "sigma of the direct refinement's centre-column weight, as a fraction of the width"
+    )
+    direct_level: int = _f(0, "finest pyramid level the direct refinement runs on")
+    direct_levels: int = _f(1, "how many levels the direct refinement runs on, coarse to fine")
+    # --- when a pair cannot be registered ---
+    min_gradient: float = _f(
+        2.0, "frames whose strongest block has a smaller mean gradient are low-texture"
+    )
+    min_blocks: int = _f(6, "fewest textured blocks needed to register a pair")
+    min_inlier_frac: float = _f(0.15, "fewest inlier blocks, as a fraction, to accept a motion")
+    min_overlap_frac: float = _f(0.15, "least overlap of the registered pair, as a fraction")
+
+    def __post_init__(self) -> None:
+        check_param(self.block_size >= 4, "block_size", "an integer >= 4", self.block_size)
+        check_param(self.kappa > 0, "kappa", "a positive number", self.kappa)
+        check_param(self.epsilon > 0, "epsilon", "a positive number", self.epsilon)
+        check_param(self.max_iter >= 1, "max_iter", "an integer >= 1", self.max_iter)
+        check_param(self.fine_radius >= 1, "fine_radius", "an integer >= 1", self.fine_radius)
+        check_param(self.refine_cycles >= 0, "refine_cycles", "an integer >= 0", self.refine_cycles)
+        check_param(
+            0 < self.coarse_search_frac <= 1.0,
+            "coarse_search_frac",
+            "a fraction in (0, 1]",
+            self.coarse_search_frac,
+        )
+        check_param(
+            self.centre_sigma_frac > 0,
+            "centre_sigma_frac",
+            "a positive number",
+            self.centre_sigma_frac,
+        )
+        check_param(
+            0 < self.direct_band_frac <= 1.0,
+            "direct_band_frac",
+            "a fraction in (0, 1]",
+            self.direct_band_frac,
+        )
+        check_param(
+            self.match_finest_level >= 0,
+            "match_finest_level",
+            "an integer >= 0",
+            self.match_finest_level,
+        )
+        check_param(self.direct_levels >= 1, "direct_levels", "an integer >= 1", self.direct_levels)
+        check_param(
+            self.correction_window >= 1,
+            "correction_window",
+            "an integer >= 1",
+            self.correction_window,
+        )
+
+    @classmethod
+    def paper(cls, **overrides) -> MotionConfig:
+        """The paper's method without dmpano's improvements (the baseline)."""
+        base = dict(
+            subpixel=False,
+            hard_reject=False,
+            direct_refine=False,
+            refine_cycles=2,
+            match_finest_level=0,
+        )
+        base.update(overrides)
+        return cls(**base)
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}

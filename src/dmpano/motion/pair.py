@@ -1,0 +1,322 @@
+"""Registration of one frame pair: §2.2 matching and fitting inside the §3.1 outer loop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from dmpano.errors import check_param
+from dmpano.geometry import Similarity, affine_inverse, centring
+from dmpano.motion.blockmatch import Grid, build_pyramid, coarsest_level, match_hierarchy
+from dmpano.motion.config import MotionConfig
+from dmpano.motion.refine import BandModel, band_model, refine_direct
+from dmpano.motion.result import PairResult, PairStatus
+from dmpano.motion.robust import block_gradient, confidence, robust_similarity
+
+
+@dataclass
+class Prepared:
+    """A frame ready for matching, as reference or as current; built once per frame.
+
+    Attributes
+    ----------
+    grey : ndarray, shape (H, W), uint8
+    pyr : list of ndarray, uint8
+        Gaussian pyramid, level 0 = ``grey``.
+    """
+
+    grey: np.ndarray
+    pyr: list[np.ndarray]
+    _grad: tuple | None = None
+    _bands: dict = field(default_factory=dict)
+    _floats: dict = field(default_factory=dict)
+
+    @property
+    def width(self) -> int:
+        return self.grey.shape[1]
+
+    @property
+    def height(self) -> int:
+        return self.grey.shape[0]
+
+    def block_grad(self, grid: Grid, level: int) -> np.ndarray:
+        """Mean gradient of every block of ``grid`` on pyramid ``level`` (cached)."""
+        key = (level, grid)
+        if self._grad is None or self._grad[0] != key:
+            self._grad = (key, block_gradient(self.pyr[level], grid.block, grid.ny, grid.nx))
+        return self._grad[1]
+
+    def band(self, level: int, config: MotionConfig) -> BandModel:
+        if level not in self._bands:
+            self._bands[level] = band_model(
+                self.pyr[level], level, config.direct_band_frac, config.direct_sigma_frac
+            )
+        return self._bands[level]
+
+    def as_float(self, level: int) -> np.ndarray:
+        if level not in self._floats:
+            self._floats[level] = self.pyr[level].astype(np.float32)
+        return self._floats[level]
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """Grey uint8 (H, W) of a BGR (H, W, 3) or grey (H, W) uint8 image."""
+    if image.ndim == 3:
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return image
+
+
+def prepare(image: np.ndarray, config: MotionConfig = MotionConfig()) -> Prepared:
+    """Grey conversion and pyramid of one frame.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3) BGR or (H, W), uint8
+    """
+    check_param(
+        isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim in (2, 3),
+        "image",
+        "a uint8 array of shape (H, W) or (H, W, 3)",
+        getattr(image, "shape", type(image)),
+    )
+    grey = np.ascontiguousarray(to_grey(image))
+    h, w = grey.shape
+    levels = 1 + max(
+        coarsest_level(w, h, config.block_size, config.coarse_size_factor),
+        config.refine_start_level,
+        config.direct_level,
+    )
+    return Prepared(grey=grey, pyr=build_pyramid(grey, levels))
+
+
+def _level_matrix(m_pix: np.ndarray, level: int) -> np.ndarray:
+    """A level-0 pixel motion expressed in pixels of ``level`` (x_l = x_0 / 2**l)."""
+    s = 2.0**-level
+    sc = np.diag([s, s, 1.0])
+    return sc @ m_pix @ affine_inverse(sc)
+
+
+def _warp(
+    img: np.ndarray, m_pix: np.ndarray, level: int = 0, border=cv2.BORDER_REFLECT_101, value=0
+):
+    """``dst(x) = img(M^-1 x)``: the current frame brought onto the reference."""
+    h, w = img.shape[:2]
+    return cv2.warpAffine(
+        img,
+        _level_matrix(m_pix, level)[:2],
+        (w, h),
+        flags=cv2.INTER_LINEAR,
+        borderMode=border,
+        borderValue=value,
+    )
+
+
+def residual(
+    ref: Prepared, cur: Prepared, m_pix: np.ndarray, level: int = 1
+) -> tuple[float, float]:
+    """Mean absolute grey difference over the overlap, and the overlap fraction.
+
+    Computed at ``level`` (half resolution by default) after warping the current frame.
+    """
+    level = min(level, len(ref.pyr) - 1)
+    warped = _warp(cur.as_float(level), m_pix, level, cv2.BORDER_CONSTANT, -1e4)
+    valid = warped > -1.0
+    n = int(valid.sum())
+    if n == 0:
+        return float("inf"), 0.0
+    diff = np.abs(warped[valid] - ref.pyr[level][valid].astype(np.float32))
+    return float(diff.mean()), n / valid.size
+
+
+def _identity_result(status: PairStatus, reason: str, **kw) -> PairResult:
+    return PairResult(theta=Similarity(), to_prev=np.eye(3), status=status, reason=reason, **kw)
+
+
+def register_pair(
+    ref: Prepared | np.ndarray,
+    cur: Prepared | np.ndarray,
+    config: MotionConfig = MotionConfig(),
+    init: Similarity | None = None,
+    exclude: np.ndarray | None = None,
+) -> PairResult:
+    """Register the current frame to the reference frame.
+
+    Steps: hierarchical block matching from the coarsest level (§2.2 steps 1-2; skipped
+    when ``init`` is given, as in match correction), confidence (eq. 8) and robust fit
+    (eq. 9-11); then ``refine_cycles`` times: warp the current frame (eq. 14), re-match
+    from ``refine_start_level``, weight with the centre-column Gaussian (eq. 15), fit and
+    accumulate (eq. 16-18); finally, if enabled, the direct refinement on the centre band.
+
+    Parameters
+    ----------
+    ref, cur : Prepared or ndarray (H, W[, 3]) uint8
+        The reference (previous) and current frame, of equal size.
+    config : MotionConfig
+    init : Similarity, optional
+        Initial motion current -> reference (centred coordinates).
+    exclude : ndarray, shape (H, W), bool, optional
+        Reference pixels to ignore (moving objects): blocks touching them get no weight.
+
+    Returns
+    -------
+    PairResult
+        Never raises for an unregistrable pair: the status says why.
+    """
+    ref = ref if isinstance(ref, Prepared) else prepare(ref, config)
+    cur = cur if isinstance(cur, Prepared) else prepare(cur, config)
+    check_param(
+        ref.grey.shape == cur.grey.shape,
+        "cur",
+        f"a frame of the reference's size {ref.width}x{ref.height}",
+        f"{cur.width}x{cur.height}",
+    )
+    w, h = ref.width, ref.height
+    b = config.block_size
+    lm = min(config.match_finest_level, len(ref.pyr) - 1)
+    unit = 2.0**lm  # level-0 pixels per pixel of the finest matched level
+    grid = Grid.for_image(ref.pyr[lm].shape, b)
+    grad = ref.block_grad(grid, lm)
+    textured = grad >= config.min_gradient
+    if grad.max() < config.min_gradient or textured.sum() < min(config.min_blocks, grid.count):
+        return _identity_result(
+            PairStatus.LOW_TEXTURE,
+            f"only {int(textured.sum())} of {grid.count} blocks have texture "
+            f"(mean gradient >= {config.min_gradient:g})",
+        )
+    keep = np.ones(grid.count, bool)
+    if exclude is not None:
+        side = int(b * unit)
+        ex = exclude[: grid.ny * side, : grid.nx * side].reshape(grid.ny, side, grid.nx, side)
+        keep = ~ex.any(axis=(1, 3)).ravel()
+    cent = centring(w, h)
+    cinv = affine_inverse(cent)
+    cref = grid.centres() * unit + cent[:2, 2]  # block centres, level-0 centred coordinates
+    sigma = config.centre_sigma_frac * w
+    texture_w = keep & textured
+    diag: dict = {"block": b * unit, "centres": cref, "cycles": []}
+
+    def fit_blocks(match, m_prev):
+        """Eq. 8 / 15 weights and the robust fit of one matching pass."""
+        disp = match.disp * unit
+        minv = affine_inverse(m_prev)
+        src = (cref + disp) @ minv[:2, :2].T + minv[:2, 2]  # u_i in the current frame
+        half = b * unit / 2.0
+        inside = (np.abs(src[:, 0]) <= (w - 1) / 2.0 - half) & (
+            np.abs(src[:, 1]) <= (h - 1) / 2.0 - half
+        )
+        w0 = confidence(match.sad, grad, b, config.kappa) * (match.valid & inside & texture_w)
+        if m_prev is not eye:
+            w0 = w0 * np.exp(-0.5 * (src[:, 0] / sigma) ** 2)  # eq. 15, h at u_i
+        f = robust_similarity(
+            cref, cref + disp, w0, config.epsilon, config.max_iter, config.hard_reject
+        )
+        return f, disp
+
+    eye = np.eye(3)
+    fit = None
+    if init is None:
+        lvl = coarsest_level(w, h, b, config.coarse_size_factor)
+        shape = ref.pyr[lvl].shape
+        rad = (
+            max(1, round(config.coarse_search_frac * shape[1] / 2)),
+            max(1, round(config.coarse_search_frac * shape[0] / 2)),
+        )
+        _, match = match_hierarchy(
+            ref.pyr, cur.pyr, b, lvl, rad, config.fine_radius, config.subpixel, finest_level=lm
+        )
+        fit, disp = fit_blocks(match, eye)
+        if fit is None:
+            return _identity_result(PairStatus.NO_OVERLAP, "no block match agrees with any motion")
+        m = fit.theta.matrix()
+        diag["initial"] = {"disp": disp, "weights": fit.weights, "theta": fit.theta}
+        cycles = config.refine_cycles
+    else:
+        m = init.matrix()
+        cycles = max(1, config.refine_cycles)
+    start = max(config.refine_start_level, lm)
+    for _ in range(cycles):
+        warped = _warp(cur.grey, cinv @ m @ cent)
+        wpyr = build_pyramid(warped, start + 1)
+        _, match = match_hierarchy(
+            ref.pyr,
+            wpyr,
+            b,
+            start,
+            (config.fine_radius, config.fine_radius),
+            config.fine_radius,
+            config.subpixel,
+            finest_level=lm,
+        )
+        step, disp = fit_blocks(match, m)
+        if step is None:
+            break
+        fit = step
+        m = step.theta.matrix() @ m  # eq. 16-18
+        diag["cycles"].append({"disp": disp, "weights": step.weights, "theta": step.theta})
+    if fit is None:
+        return _identity_result(PairStatus.NO_OVERLAP, "no block match agrees with any motion")
+    live = fit.weights > 0
+    inliers = live & (fit.residuals < max(2.0, 2.0 * fit.rho))
+    m_pix = cinv @ m @ cent
+    if config.direct_refine:
+        m_pix = _direct(ref, cur, m_pix, inliers | (~textured & keep), grid, unit, config)
+    mad, overlap = residual(ref, cur, m_pix)
+    if overlap < config.min_overlap_frac:
+        return _identity_result(
+            PairStatus.NO_OVERLAP,
+            f"the frames overlap by {100 * overlap:.0f}% (< {100 * config.min_overlap_frac:.0f}%)",
+            residual_sad=mad,
+        )
+    if inliers.sum() < max(
+        min(config.min_blocks, grid.count), config.min_inlier_frac * texture_w.sum()
+    ):
+        return _identity_result(
+            PairStatus.NO_OVERLAP,
+            f"only {int(inliers.sum())} of {int(texture_w.sum())} textured blocks "
+            "follow one motion",
+            residual_sad=mad,
+        )
+    diag["inliers"] = inliers
+    return PairResult(
+        theta=Similarity.from_pixel_matrix(m_pix, w, h),
+        to_prev=m_pix,
+        status=PairStatus.OK,
+        confidence=float(fit.weights.sum() / max(1, grid.count)),
+        residual_sad=mad,
+        diagnostics=diag,
+    )
+
+
+def _direct(
+    ref: Prepared,
+    cur: Prepared,
+    m_pix: np.ndarray,
+    good: np.ndarray,
+    grid: Grid,
+    unit: float,
+    config: MotionConfig,
+) -> np.ndarray:
+    """Direct refinement on ``direct_levels`` levels, coarse to fine, ending at ``direct_level``.
+
+    ``good`` flags the reference blocks that may pull on the motion (inliers of the robust
+    fit, and untextured ones that carry no signal anyway).
+    """
+    top = min(config.direct_level + config.direct_levels - 1, len(ref.pyr) - 1)
+    levels = range(top, config.direct_level - 1, -1)
+    side = int(grid.block * unit)
+    blockmask = good.reshape(grid.ny, grid.nx).astype(np.float32)
+    full = np.ones(ref.grey.shape, np.float32)
+    full[: grid.ny * side, : grid.nx * side] = cv2.resize(
+        blockmask, (grid.nx * side, grid.ny * side), interpolation=cv2.INTER_NEAREST
+    )
+    for lv in levels:
+        hl, wl = ref.pyr[lv].shape
+        mask = full if lv == 0 else cv2.resize(full, (wl, hl), interpolation=cv2.INTER_NEAREST)
+        m_new, _ = refine_direct(
+            cur.band(lv, config), ref.as_float(lv), m_pix, mask, config.direct_iters
+        )
+        if np.all(np.isfinite(m_new)):
+            m_pix = m_new
+    return m_pix

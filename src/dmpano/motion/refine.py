@@ -1,0 +1,163 @@
+"""Direct intensity refinement of the similarity over the centre band (dmpano's improvement).
+
+Inverse-compositional Gauss-Newton (Baker & Matthews' formulation of Lucas-Kanade) on
+the four similarity parameters plus an intensity offset. The template is the central
+column band of the *current* frame, the strip the mosaic pastes (Fig. 2), weighted by
+the centre-column Gaussian of eq. 12; the reference frame is warped onto it. The block
+matcher brings the motion within a fraction of a pixel; this step removes what is left
+of the quantisation and of the model error where the strips are taken.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dmpano.geometry import affine_inverse
+
+
+@dataclass
+class BandModel:
+    """What the refinement precomputes once per frame (as the current frame) and level.
+
+    Attributes
+    ----------
+    x0, x1 : int
+        Column range ``[x0, x1)`` of the band in the level's pixels.
+    tmpl : ndarray, shape (N,), float32
+        Template intensities of the band, row-major.
+    jac : ndarray, shape (N, 5), float32
+        Steepest-descent images ``grad T * dW/dp`` and 1 for the intensity offset.
+    weight : ndarray, shape (H_l, x1 - x0), float32
+        Centre-column Gaussian ``h(u)`` (eq. 12) per band pixel.
+    scale : float
+        Level pixels per level-0 pixel (``2**-level``).
+    cx, cy : float
+        The level-0 image centre in this level's pixels.
+    """
+
+    x0: int
+    x1: int
+    tmpl: np.ndarray
+    jac: np.ndarray
+    weight: np.ndarray
+    scale: float
+    cx: float
+    cy: float
+
+
+def band_model(grey: np.ndarray, level: int, band_frac: float, sigma_frac: float) -> BandModel:
+    """Precompute the central band of a frame at one pyramid level.
+
+    Parameters
+    ----------
+    grey : ndarray, shape (H_l, W_l), uint8
+        The frame at ``level``.
+    """
+    h, w = grey.shape
+    scale = 2.0**-level
+    # centred coordinates of level 0 expressed at this level (x_l = x_0 / 2**l)
+    cx = (w * 2**level - 1) / 2.0 * scale
+    cy = (h * 2**level - 1) / 2.0 * scale
+    half = max(4, round(band_frac * w / 2.0))
+    x0, x1 = max(0, int(cx - half)), min(w, int(cx + half) + 1)
+    lo, hi = max(0, x0 - 1), min(w, x1 + 1)  # gradients need a one-pixel margin
+    g = grey[:, lo:hi].astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / 8.0)[:, x0 - lo : x1 - lo]
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / 8.0)[:, x0 - lo : x1 - lo]
+    g = g[:, x0 - lo : x1 - lo]
+    uu = (np.arange(x0, x1, dtype=np.float32) - np.float32(cx))[None, :].repeat(h, 0)
+    vv = (np.arange(h, dtype=np.float32) - np.float32(cy))[:, None].repeat(x1 - x0, 1)
+    # d/dp of the increment D(u, v) = ((1+p0) u - p1 v + p2, p1 u + (1+p0) v + p3) at p = 0
+    jac = np.stack([gx * uu + gy * vv, gy * uu - gx * vv, gx, gy, np.ones_like(gx)], axis=-1)
+    weight = np.exp(-0.5 * (uu / (sigma_frac * w)) ** 2).astype(np.float32)
+    return BandModel(
+        x0=x0,
+        x1=x1,
+        tmpl=np.ascontiguousarray(g).reshape(-1),
+        jac=jac.reshape(-1, 5),
+        weight=weight,
+        scale=scale,
+        cx=cx,
+        cy=cy,
+    )
+
+
+def refine_direct(
+    model: BandModel,
+    ref: np.ndarray,
+    m_pix: np.ndarray,
+    mask: np.ndarray | None,
+    iters: int,
+) -> tuple[np.ndarray, float]:
+    """Refine a level-0 pixel motion (current -> reference) on one level.
+
+    Parameters
+    ----------
+    model : BandModel
+        The current frame's band at this level.
+    ref : ndarray, shape (H_l, W_l), float32
+        The reference frame at the model's level.
+    m_pix : ndarray, shape (3, 3)
+        Motion current -> reference in level-0 pixel coordinates.
+    mask : ndarray, shape (H_l, W_l), float32, or None
+        Per-pixel weight on the *reference* (0 where blocks did not follow the motion).
+    iters : int
+        Most Gauss-Newton steps.
+
+    Returns
+    -------
+    (ndarray (3, 3), float)
+        The refined level-0 motion and the final mean absolute residual (grey levels).
+    """
+    s = model.scale
+    sc = np.diag([s, s, 1.0])
+    m = sc @ m_pix @ affine_inverse(sc)  # level pixels
+    h, bw = model.weight.shape
+    # band pixel (i, j) is current pixel (x0 + j, i)
+    unshift = np.array([[1.0, 0.0, model.x0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    cent = np.array([[1.0, 0.0, -model.cx], [0.0, 1.0, -model.cy], [0.0, 0.0, 1.0]])
+    cent_inv = affine_inverse(cent)
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP  # dst(x) = src(A x)
+    base = model.weight
+    if mask is not None:
+        base = base * cv2.warpAffine(
+            mask, (m @ unshift)[:2], (bw, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+        )
+    base = base.reshape(-1)
+    # the Hessian is kept fixed (every band pixel); only the gradient sees the validity mask,
+    # so the fixed point is still the optimum over the valid pixels
+    jb = model.jac * base[:, None]
+    try:
+        hinv = np.linalg.inv((jb.T @ model.jac).astype(np.float64))
+    except np.linalg.LinAlgError:
+        return m_pix, float("nan")
+    mad = float("nan")
+    bias = 0.0  # intensity offset between the frames, estimated with the motion
+    for _ in range(iters):
+        warped = cv2.warpAffine(
+            ref,
+            (m @ unshift)[:2],
+            (bw, h),
+            flags=flags,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=-1e4,
+        )
+        wv = warped.reshape(-1)
+        err = wv - model.tmpl - np.float32(bias)
+        outside = wv < -1.0
+        err[outside] = 0.0
+        nvalid = wv.size - np.count_nonzero(outside)
+        if nvalid == 0:
+            break
+        mad = float(np.abs(err).sum() / nvalid)
+        dp = hinv @ (jb.T @ err).astype(np.float64)
+        bias += dp[4]
+        # T(D(x)) ~ I(M x): the increment acts on the current (template) side, M <- M D^-1
+        d = np.array([[1 + dp[0], -dp[1], dp[2]], [dp[1], 1 + dp[0], dp[3]], [0.0, 0.0, 1.0]])
+        m = m @ cent_inv @ affine_inverse(d) @ cent
+        if abs(dp[2]) < 2e-3 and abs(dp[3]) < 2e-3 and abs(dp[0]) < 1e-5 and abs(dp[1]) < 1e-5:
+            break
+    return affine_inverse(sc) @ m @ sc, mad

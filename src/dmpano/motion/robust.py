@@ -1,0 +1,164 @@
+"""Match evaluation and robust estimation of the similarity (§2.2 steps 3-4, eq. 8-11)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dmpano.geometry import Similarity
+
+
+def block_gradient(grey: np.ndarray, block: int, ny: int, nx: int) -> np.ndarray:
+    """Mean gradient magnitude of every block of a grey image (the texture of eq. 8).
+
+    Parameters
+    ----------
+    grey : ndarray, shape (H, W), uint8
+    block, ny, nx : int
+        Grid of non-overlapping blocks starting at the top-left pixel.
+
+    Returns
+    -------
+    ndarray, shape (ny * nx,), float64, grey levels per pixel (central differences).
+    """
+    g = grey.astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    mag = cv2.magnitude(gx, gy)[: ny * block, : nx * block]
+    means = cv2.resize(mag, (nx, ny), interpolation=cv2.INTER_AREA)
+    return means.astype(np.float64).ravel()
+
+
+def confidence(sad: np.ndarray, grad: np.ndarray, block: int, kappa: float) -> np.ndarray:
+    """Initial weight of every match, eq. 8.
+
+    ``d_i = 1 - SAD_i / (255 N_w)``, ``g_i = grad_i / max(grad)`` and
+    ``w_i = (1 - exp(-kappa d_i g_i)) / (1 - exp(-kappa))``.
+
+    Parameters
+    ----------
+    sad : ndarray, shape (B,)
+        SAD of each block's best match (0-255 grey levels summed over the block).
+    grad : ndarray, shape (B,)
+        Mean gradient magnitude of each reference block.
+    """
+    d = 1.0 - sad / (255.0 * block * block)
+    gmax = grad.max() if grad.size else 0.0
+    g = grad / gmax if gmax > 0 else np.zeros_like(grad)
+    return (1.0 - np.exp(-kappa * d * g)) / (1.0 - np.exp(-kappa))
+
+
+@dataclass(frozen=True)
+class RobustFit:
+    """Outcome of the robust similarity fit.
+
+    Attributes
+    ----------
+    theta : Similarity
+        Maps current points to reference points (centred coordinates).
+    weights : ndarray, shape (B,)
+        Final weights ``w^(k)`` (eq. 10).
+    residuals : ndarray, shape (B,)
+        Final residual distances ``|r_i|`` in pixels.
+    rho : float
+        Final robust scale, eq. 11.
+    iterations : int
+    """
+
+    theta: Similarity
+    weights: np.ndarray
+    residuals: np.ndarray
+    rho: float
+    iterations: int
+
+
+def _wls(ref: np.ndarray, cur: np.ndarray, w: np.ndarray) -> np.ndarray | None:
+    """Weighted linear least squares of ``ref = [[a, b], [-b, a]] cur + (c, d)``.
+
+    This is eq. 7 written linearly (a = cos/s, b = sin/s, c = Tu/s, d = Tv/s) so that the
+    residual of eq. 9 is exactly the distance ``|u'_i - theta(u_i)|``.
+    """
+    u, v = cur[:, 0], cur[:, 1]
+    bx, by = ref[:, 0], ref[:, 1]
+    # every weighted sum of the normal equations in one product
+    cols = np.stack(
+        [np.ones_like(u), u, v, u * u + v * v, u * bx + v * by, v * bx - u * by, bx, by]
+    )
+    sw, su, sv, suu, r0, r1, r2, r3 = cols @ w
+    if sw <= 0:
+        return None
+    n = np.array([[suu, 0.0, su, sv], [0.0, suu, sv, -su], [su, sv, sw, 0.0], [sv, -su, 0.0, sw]])
+    rhs = np.array([r0, r1, r2, r3])
+    try:
+        return np.linalg.solve(n, rhs)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _theta(p: np.ndarray) -> Similarity:
+    a, b, c, d = p
+    return Similarity.from_matrix(np.array([[a, b, c], [-b, a, d], [0.0, 0.0, 1.0]]))
+
+
+def robust_similarity(
+    ref: np.ndarray,
+    cur: np.ndarray,
+    w0: np.ndarray,
+    epsilon: float,
+    max_iter: int,
+    hard_reject: bool = False,
+) -> RobustFit | None:
+    """Iteratively re-weighted least squares of §2.2 step 4 (eq. 9-11).
+
+    Parameters
+    ----------
+    ref : ndarray, shape (B, 2)
+        Block centres ``u'_i`` in the reference frame (centred coordinates).
+    cur : ndarray, shape (B, 2)
+        Their matches ``u_i`` in the current frame.
+    w0 : ndarray, shape (B,)
+        Initial weights (eq. 8, or eq. 15 in the refinement cycles).
+    epsilon, max_iter :
+        Stopping test of step (4): ``|dtheta| / |theta| < epsilon`` or ``rho < epsilon`` or
+        ``k > max_iter``.
+    hard_reject :
+        Also zero the weight of matches with ``|r| > 3 rho`` (dmpano's improvement: blocks
+        that do not follow the dominant motion stop pulling on it at all).
+
+    Returns
+    -------
+    RobustFit, or None when the system is degenerate (no weight, collinear points).
+    """
+    w = w0.astype(np.float64).copy()
+    prev = np.zeros(4)  # theta^(-1) = (0, 0, 0, 0), step (1)
+    live = w0 > 0
+    if not live.any():
+        return None
+    p = None
+    rho = np.inf
+    r = np.zeros(len(w0))
+    k = 0
+    for k in range(max_iter + 1):
+        p = _wls(ref, cur, w)
+        if p is None:
+            return None
+        a, b, c, d = p
+        px = a * cur[:, 0] + b * cur[:, 1] + c - ref[:, 0]
+        py = -b * cur[:, 0] + a * cur[:, 1] + d - ref[:, 1]
+        r = np.sqrt(px * px + py * py)  # |r_i| of eq. 9
+        rho = 1.4826 * float(np.median(r[live]))  # eq. 11
+        # theta = (Tu, Tv, alpha, s) for the relative-change test of step (4)
+        s = 1.0 / np.hypot(a, b)
+        vec = np.array([c * s, d * s, np.arctan2(b, a), s])
+        change = np.linalg.norm(vec - prev) / max(np.linalg.norm(vec), 1e-12)
+        prev = vec
+        if change < epsilon or rho < epsilon or k >= max_iter:
+            break
+        w = w0 / (1.0 + (r / rho) ** 2)  # eq. 10
+        if hard_reject:
+            w[r > 3.0 * rho] = 0.0
+    if hard_reject and rho > 0:
+        w = np.where(r > 3.0 * rho, 0.0, w)
+    return RobustFit(theta=_theta(p), weights=w, residuals=r, rho=rho, iterations=k + 1)
