@@ -17,8 +17,10 @@ import cv2
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-#: above this many candidate displacements a level is solved by one broadcast
-#: instead of one OpenCV pass per displacement (cheaper on the tiny coarse levels)
+#: a level whose SAD cube has at most this many pixel differences (or that has more than
+#: _LOOP_LIMIT candidates) is solved in one broadcast pass; larger ones with one OpenCV
+#: pass per candidate displacement (measured crossover on 384x288 frames)
+_BROADCAST_SIZE = 400_000
 _LOOP_LIMIT = 49
 
 
@@ -162,7 +164,7 @@ def solve_level(
     wy = org[:, 1] + pred[:, 1] - ry + pad_y
     windows = sliding_window_view(curp, (sy, sx))[wy, wx]  # (B, sy, sx)
     nd_y, nd_x = 2 * ry + 1, 2 * rx + 1
-    if nd_y * nd_x > _LOOP_LIMIT:
+    if nd_y * nd_x > _LOOP_LIMIT or grid.count * nd_y * nd_x * b * b <= _BROADCAST_SIZE:
         sad = _sad_broadcast(ref, windows, grid)
     else:
         sad = _sad_tiles(ref, windows, grid, rx, ry)
@@ -210,12 +212,13 @@ def _ref_blocks(ref: np.ndarray, grid: Grid) -> np.ndarray:
 
 def _sad_broadcast(ref: np.ndarray, windows: np.ndarray, grid: Grid) -> np.ndarray:
     """SAD cube (B, nd_y, nd_x) in one OpenCV pass (few blocks, many displacements)."""
-    b = grid.block
-    blocks = _ref_blocks(ref, grid).transpose(0, 2, 1, 3).reshape(grid.count, 1, 1, b, b)
+    b, n = grid.block, grid.count
+    blocks = _ref_blocks(ref, grid).transpose(0, 2, 1, 3).reshape(n, b * b)
     cand = np.ascontiguousarray(sliding_window_view(windows, (b, b), axis=(1, 2)))
-    rep = np.ascontiguousarray(np.broadcast_to(blocks, cand.shape))
-    diff = cv2.absdiff(cand.reshape(-1, b * b), rep.reshape(-1, b * b))
-    return cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(cand.shape[:3])
+    shape = cand.shape[:3]
+    # every candidate next to a copy of its block: one absdiff, one row-reduce
+    diff = cv2.absdiff(cand.reshape(n, -1), np.tile(blocks, (1, shape[1] * shape[2])))
+    return cv2.reduce(diff.reshape(-1, b * b), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(shape)
 
 
 def _sad_tiles(ref: np.ndarray, windows: np.ndarray, grid: Grid, rx: int, ry: int) -> np.ndarray:

@@ -70,6 +70,9 @@ class MotionConfig:
     )
     direct_level: int = _f(0, "finest pyramid level the direct refinement runs on")
     direct_levels: int = _f(1, "how many levels the direct refinement runs on, coarse to fine")
+    direct_rho_min: float = _f(
+        8.0, "floor (grey levels) of the robust scale of the refinement's pixel re-weighting"
+    )
     # --- when a pair cannot be registered ---
     min_gradient: float = _f(
         2.0, "frames whose strongest block has a smaller mean gradient are low-texture"

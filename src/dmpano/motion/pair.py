@@ -315,7 +315,12 @@ def _direct(
         hl, wl = ref.pyr[lv].shape
         mask = full if lv == 0 else cv2.resize(full, (wl, hl), interpolation=cv2.INTER_NEAREST)
         m_new, _ = refine_direct(
-            cur.band(lv, config), ref.as_float(lv), m_pix, mask, config.direct_iters
+            cur.band(lv, config),
+            ref.as_float(lv),
+            m_pix,
+            mask,
+            config.direct_iters,
+            config.direct_rho_min,
         )
         if np.all(np.isfinite(m_new)):
             m_pix = m_new

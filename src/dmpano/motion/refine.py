@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from dmpano.geometry import affine_inverse
+from dmpano.motion.robust import fast_median
 
 
 @dataclass
@@ -91,6 +92,7 @@ def refine_direct(
     m_pix: np.ndarray,
     mask: np.ndarray | None,
     iters: int,
+    rho_min: float = 8.0,
 ) -> tuple[np.ndarray, float]:
     """Refine a level-0 pixel motion (current -> reference) on one level.
 
@@ -106,6 +108,9 @@ def refine_direct(
         Per-pixel weight on the *reference* (0 where blocks did not follow the motion).
     iters : int
         Most Gauss-Newton steps.
+    rho_min : float
+        Floor of the robust scale of the intensity residuals (grey levels), so that sensor
+        noise and interpolation do not down-weight ordinary texture.
 
     Returns
     -------
@@ -127,13 +132,6 @@ def refine_direct(
             mask, (m @ unshift)[:2], (bw, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
         )
     base = base.reshape(-1)
-    # the Hessian is kept fixed (every band pixel); only the gradient sees the validity mask,
-    # so the fixed point is still the optimum over the valid pixels
-    jb = model.jac * base[:, None]
-    try:
-        hinv = np.linalg.inv((jb.T @ model.jac).astype(np.float64))
-    except np.linalg.LinAlgError:
-        return m_pix, float("nan")
     mad = float("nan")
     bias = 0.0  # intensity offset between the frames, estimated with the motion
     for _ in range(iters):
@@ -147,13 +145,23 @@ def refine_direct(
         )
         wv = warped.reshape(-1)
         err = wv - model.tmpl - np.float32(bias)
-        outside = wv < -1.0
-        err[outside] = 0.0
-        nvalid = wv.size - np.count_nonzero(outside)
-        if nvalid == 0:
+        valid = wv > -1.0
+        nvalid = np.count_nonzero(valid)
+        if nvalid < 16:
             break
-        mad = float(np.abs(err).sum() / nvalid)
-        dp = hinv @ (jb.T @ err).astype(np.float64)
+        absr = np.abs(err[valid])
+        mad = float(absr.mean())
+        # per-pixel re-weighting in the form of eq. 10-11 (rho has a floor): pixels of an
+        # object that moves differently (a walker on the centre band) stop pulling
+        rho = max(1.4826 * fast_median(absr), rho_min)
+        wgt = np.where(valid, base / (1.0 + (err / rho) ** 2), 0.0).astype(np.float32)
+        jw = model.jac * wgt[:, None]
+        try:
+            dp = np.linalg.solve(
+                (jw.T @ model.jac).astype(np.float64), (jw.T @ err).astype(np.float64)
+            )
+        except np.linalg.LinAlgError:
+            break
         bias += dp[4]
         # T(D(x)) ~ I(M x): the increment acts on the current (template) side, M <- M D^-1
         d = np.array([[1 + dp[0], -dp[1], dp[2]], [dp[1], 1 + dp[0], dp[3]], [0.0, 0.0, 1.0]])

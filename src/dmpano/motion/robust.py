@@ -97,6 +97,16 @@ def _wls(ref: np.ndarray, cur: np.ndarray, w: np.ndarray) -> np.ndarray | None:
         return None
 
 
+def fast_median(x: np.ndarray) -> float:
+    """Median of a 1-D array by partition (np.median's overhead dominates on ~100 values)."""
+    n = x.size
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return 0.5 * float(part[k - 1] + part[k])
+
+
 def _theta(p: np.ndarray) -> Similarity:
     a, b, c, d = p
     return Similarity.from_matrix(np.array([[a, b, c], [-b, a, d], [0.0, 0.0, 1.0]]))
@@ -148,7 +158,7 @@ def robust_similarity(
         px = a * cur[:, 0] + b * cur[:, 1] + c - ref[:, 0]
         py = -b * cur[:, 0] + a * cur[:, 1] + d - ref[:, 1]
         r = np.sqrt(px * px + py * py)  # |r_i| of eq. 9
-        rho = 1.4826 * float(np.median(r[live]))  # eq. 11
+        rho = 1.4826 * fast_median(r[live])  # eq. 11
         # theta = (Tu, Tv, alpha, s) for the relative-change test of step (4)
         s = 1.0 / np.hypot(a, b)
         vec = np.array([c * s, d * s, np.arctan2(b, a), s])

@@ -1,0 +1,1 @@
+"""Stage package (see the package docstring of dmpano)."""

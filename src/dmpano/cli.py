@@ -1,0 +1,292 @@
+"""The ``dmpano`` command line: a thin argparse front over the stages.
+
+Each stage provides a module with two functions::
+
+    add_parser(subparsers) -> argparse.ArgumentParser   # registers one subcommand
+    run(args: argparse.Namespace) -> int                 # runs it, returns the exit code
+
+:func:`main` registers them all, parses, runs, and turns every
+:class:`~dmpano.errors.DmpanoError` into one line ``dmpano: error: <message>`` on stderr
+and the error's ``exit_code``. Any other exception is a bug and keeps its traceback.
+
+:func:`add_config_options` / :func:`config_from_args` generate a stage's tuning options
+from its frozen config dataclass, so the CLI never repeats a default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import enum
+import importlib
+import sys
+import types
+import typing
+from collections.abc import Callable, Sequence
+
+from dmpano import __version__
+from dmpano.errors import DmpanoError, ParameterError
+
+#: modules providing ``add_parser(subparsers)`` and ``run(args)``, in ``--help`` order
+STAGE_MODULES: tuple[str, ...] = ("dmpano.synth.cli", "dmpano.motion.cli")
+
+#: exit code after Ctrl-C (128 + SIGINT, as shells report it)
+EXIT_INTERRUPTED = 130
+
+_RUN = "_dmpano_run"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``dmpano`` parser with every stage's subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="dmpano",
+        description="Dynamic and multi-resolution 360° panoramas from hand-held video.",
+    )
+    parser.add_argument("--version", action="version", version=f"dmpano {__version__}")
+    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND", required=True)
+    for name in STAGE_MODULES:
+        module = importlib.import_module(name)
+        before = set(subparsers.choices)
+        module.add_parser(subparsers)
+        for command in set(subparsers.choices) - before:
+            subparsers.choices[command].set_defaults(**{_RUN: module.run})
+    return parser
+
+
+def run_command(func: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
+    """Run ``func(args)`` and map dmpano's errors and Ctrl-C to one stderr line and a code.
+
+    Returns
+    -------
+    int
+        ``func``'s result; ``error.exit_code`` (2) for a :class:`DmpanoError`; 130 for
+        ``KeyboardInterrupt``. Other exceptions propagate with their traceback.
+    """
+    try:
+        code = func(args)
+    except DmpanoError as exc:
+        print(f"dmpano: error: {one_line(exc)}", file=sys.stderr, flush=True)
+        return int(getattr(exc, "exit_code", 2))
+    except KeyboardInterrupt:
+        print("dmpano: interrupted", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
+    return 0 if code is None else int(code)
+
+
+def one_line(exc: BaseException) -> str:
+    """``str(exc)`` folded onto a single line (the class name if the message is empty)."""
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``dmpano`` and ``python -m dmpano``; returns the process exit code."""
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("dmpano: interrupted", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
+    return run_command(getattr(args, _RUN), args)
+
+
+# --- options generated from a config dataclass --------------------------------------------
+
+
+def _option_name(field_name: str) -> str:
+    return "--" + field_name.replace("_", "-")
+
+
+def _unwrap_optional(hint: object) -> tuple[object, bool]:
+    """``X | None`` -> ``(X, True)``; anything else -> ``(hint, False)``."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(hint)) == 2:
+            return args[0], True
+    return hint, False
+
+
+def _scalar_parser(kind: type, name: str) -> Callable[[str], object] | None:
+    if kind is bool:
+        return None
+    if isinstance(kind, type) and issubclass(kind, enum.Enum):
+        by_text = {str(m.value): m for m in kind} | {m.name.lower(): m for m in kind}
+
+        def parse_enum(text: str) -> object:
+            try:
+                return by_text[text.lower()]
+            except KeyError:
+                choices = ", ".join(str(m.value) for m in kind)
+                raise argparse.ArgumentTypeError(
+                    f"expected one of {choices}, got {text!r}"
+                ) from None
+
+        parse_enum.__name__ = name
+        return parse_enum
+    if kind in (int, float, str):
+        return kind
+    return None
+
+
+def _metavar(kind: object) -> str:
+    if kind is int:
+        return "N"
+    if kind is float:
+        return "X"
+    if isinstance(kind, type) and issubclass(kind, enum.Enum):
+        return "{" + ",".join(str(m.value) for m in kind) + "}"
+    return "TEXT"
+
+
+def add_config_options(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    config_cls: type,
+    *,
+    prefix: str = "cfg_",
+) -> list[str]:
+    """Add one ``--field-name`` option per field of the dataclass ``config_cls``.
+
+    The option type comes from the field's annotation (resolved), or else from its
+    default's type: ``bool`` fields become ``--flag/--no-flag``
+    (``argparse.BooleanOptionalAction``); ``int``, ``float``, ``str`` and ``Enum`` fields
+    take one value; ``tuple`` fields take as many values as the default has; ``X | None``
+    fields also accept ``none``. The help text is the field's ``metadata["help"]`` plus
+    the default. Fields of other types, without a default, or with ``init=False`` are
+    not exposed. Options absent from the command line do not appear in the namespace,
+    so the dataclass keeps every default (see :func:`config_from_args`).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser or argument group
+    config_cls : type
+        A dataclass type.
+    prefix : str
+        Namespace attribute prefix (``args.cfg_block_size``), avoiding clashes with the
+        command's own options.
+
+    Returns
+    -------
+    list of str
+        The names of the exposed fields.
+    """
+    if not (isinstance(config_cls, type) and dataclasses.is_dataclass(config_cls)):
+        raise ParameterError(f"config_cls: expected a dataclass type, got {config_cls!r}")
+    hints = typing.get_type_hints(config_cls)
+    exposed = []
+    for f in dataclasses.fields(config_cls):
+        if not f.init:
+            continue
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            continue
+        hint, optional = _unwrap_optional(hints.get(f.name, type(default)))
+        if not isinstance(hint, type) and typing.get_origin(hint) is not tuple:
+            hint = type(default)  # Any, Literal, ...: fall back to the default's type
+        shown = default.value if isinstance(default, enum.Enum) else default
+        if isinstance(shown, tuple):
+            shown = " ".join(map(str, shown))
+        text = f.metadata.get("help") or f.name.replace("_", " ")
+        help_text = f"{text} (default: {shown})".replace("%", "%%")
+        option = dict(dest=prefix + f.name, default=argparse.SUPPRESS, help=help_text)
+        if hint is bool or (isinstance(default, bool) and not optional):
+            parser.add_argument(
+                _option_name(f.name), action=argparse.BooleanOptionalAction, **option
+            )
+            exposed.append(f.name)
+            continue
+        origin = typing.get_origin(hint) or hint
+        if origin is tuple and isinstance(default, tuple) and default:
+            elem = type(default[0])
+            args = typing.get_args(hint)
+            if args and args[0] is not Ellipsis and isinstance(args[0], type):
+                elem = args[0]
+            parse = _scalar_parser(elem, f.name)
+            if parse is None:
+                continue
+            nargs: int | str = len(default) if Ellipsis not in args else "+"
+            parser.add_argument(
+                _option_name(f.name), type=parse, nargs=nargs, metavar=_metavar(elem), **option
+            )
+            exposed.append(f.name)
+            continue
+        parse = _scalar_parser(hint, f.name) if isinstance(hint, type) else None
+        if parse is None:
+            continue
+        if optional:
+            inner = parse
+
+            def parse(text: str, _inner=inner) -> object:
+                return None if text.lower() == "none" else _inner(text)
+
+            parse.__name__ = getattr(inner, "__name__", f.name)
+        parser.add_argument(_option_name(f.name), type=parse, metavar=_metavar(hint), **option)
+        exposed.append(f.name)
+    return exposed
+
+
+def config_from_args(config_cls: type, args: argparse.Namespace, *, prefix: str = "cfg_"):
+    """Build ``config_cls`` from the options :func:`add_config_options` added.
+
+    Only options given on the command line override the dataclass defaults. A
+    :class:`~dmpano.errors.ParameterError` from the dataclass's own validation is
+    re-raised with the field spelled as its option (``--block-size: expected ...``).
+    """
+    values = {}
+    for f in dataclasses.fields(config_cls):
+        if hasattr(args, prefix + f.name):
+            value = getattr(args, prefix + f.name)
+            values[f.name] = tuple(value) if isinstance(value, list) else value
+    try:
+        return config_cls(**values)
+    except ParameterError as exc:
+        message = str(exc)
+        for f in dataclasses.fields(config_cls):
+            if message.startswith(f.name + ":"):
+                raise ParameterError(_option_name(f.name) + message[len(f.name) :]) from None
+        raise
+
+
+def options_markdown(config_cls: type) -> str:
+    """Markdown table (option, default, meaning) of the options :func:`add_config_options`
+    generates for ``config_cls``; ``docs/cli.md`` embeds it (``make docs`` refreshes it).
+    """
+    parser = argparse.ArgumentParser(add_help=False)
+    add_config_options(parser, config_cls)
+    rows = ["| option | default | meaning |", "|---|---|---|"]
+    defaults = {f.name: f.default for f in dataclasses.fields(config_cls)}
+    for action in parser._actions:
+        name = action.dest.removeprefix("cfg_")
+        default = defaults.get(name)
+        if isinstance(default, enum.Enum):
+            default = default.value
+        meaning = (action.help or "").replace("%%", "%").rsplit(" (default: ", 1)[0]
+        options = ", ".join(f"`{o}`" for o in action.option_strings)
+        rows.append(f"| {options} | {default} | {meaning.replace('|', '/')} |")
+    return "\n".join(rows) + "\n"
+
+
+def replace_between_markers(text: str, name: str, body: str) -> str:
+    """Replace what lies between ``<!-- name:start -->`` and ``<!-- name:end -->``."""
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    head, sep, rest = text.partition(start)
+    _, sep2, tail = rest.partition(end)
+    if not sep or not sep2:
+        raise ParameterError(f"text: expected the markers {start} and {end}, got none")
+    return f"{head}{start}\n{body}{end}{tail}"
+
+
+def refresh_docs(path: str = "docs/cli.md") -> None:
+    """Rewrite the generated option tables of ``docs/cli.md`` (``make docs``)."""
+    from pathlib import Path
+
+    from dmpano.io import atomic_write_text
+    from dmpano.motion import MotionConfig
+
+    doc = Path(path)
+    text = doc.read_text(encoding="utf-8")
+    text = replace_between_markers(text, "motion-options", options_markdown(MotionConfig))
+    atomic_write_text(doc, text)

@@ -1,0 +1,52 @@
+"""Input and output: frame sources (video, image folder, glob), images, atomic files.
+
+Public API
+----------
+open_frames(spec, start=0, stop=None, step=1) -> FrameSource : stream frames of a video,
+    a folder of images or a glob pattern.
+require_frames(source, minimum=2) -> iterator of Frame : the same frames, checked to be
+    at least ``minimum``.
+Frame : ``index`` (input frame number) and ``image`` (H x W x 3 uint8 BGR).
+imread(path) / imwrite(path, image) : single images, with clear errors; writes are atomic.
+atomic_path(path) / atomic_write_text(path, text) / atomic_write_bytes(path, data) : every
+    output file goes through these.
+"""
+
+from dmpano.io.atomic import (
+    atomic_path,
+    atomic_write_bytes,
+    atomic_write_text,
+    check_output_path,
+)
+from dmpano.io.frames import (
+    DEFAULT_FPS,
+    Frame,
+    FrameSource,
+    ImageSource,
+    VideoSource,
+    natural_key,
+    natural_path_key,
+    open_frames,
+    require_frames,
+)
+from dmpano.io.image import IMAGE_EXTENSIONS, imread, imwrite, is_image_file
+
+__all__ = [
+    "DEFAULT_FPS",
+    "IMAGE_EXTENSIONS",
+    "Frame",
+    "FrameSource",
+    "ImageSource",
+    "VideoSource",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "check_output_path",
+    "imread",
+    "imwrite",
+    "is_image_file",
+    "natural_key",
+    "natural_path_key",
+    "open_frames",
+    "require_frames",
+]

@@ -1,0 +1,176 @@
+"""Atomic output files: write to a temporary name in the same folder, then ``os.replace``.
+
+A reader never sees a half-written output: either the old file (or none) or the new one.
+On any exception, ``KeyboardInterrupt`` included, the temporary file is removed and the
+destination is left as it was.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+from collections.abc import Iterator
+from pathlib import Path
+
+from dmpano.errors import OutputError, check_param
+
+
+def check_output_path(path: str | os.PathLike) -> Path:
+    """Raise :class:`OutputError` if ``path`` cannot be an output file; return it as a Path.
+
+    Cheap (no file is created): call it before long work so that a bad ``-o`` fails first.
+    """
+    path = Path(path)
+    parent = path.parent
+    if not parent.is_dir():
+        what = "is not a folder" if parent.exists() else "does not exist"
+        raise OutputError(
+            f"cannot write {path}: the folder {parent} {what}; "
+            "create it or choose another output path"
+        )
+    if path.is_dir():
+        raise OutputError(f"cannot write {path}: it is a folder; choose a file name instead")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(
+            f"cannot write {path}: the folder {parent} is not writable; fix its permissions "
+            "or choose another output path"
+        )
+    return path
+
+
+def temporary_sibling(path: Path) -> Path:
+    """A fresh, unused name next to ``path`` that keeps its suffix.
+
+    ``out/motion.json`` -> ``out/.motion.json.3f9a0c1b.tmp.json``. Keeping the suffix lets
+    writers that pick a format from the extension (``cv2.imwrite``, ``cv2.VideoWriter``)
+    write the temporary file directly. The leading dot hides it from folder listings.
+    """
+    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix}")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Context manager yielding a temporary path to write; it becomes ``path`` on success.
+
+    The caller creates and fills the yielded file (any writer). When the ``with`` body ends
+    without an exception, the file is flushed to disk and moved onto ``path`` with
+    ``os.replace`` (atomic on POSIX and Windows within one folder). If the body raises
+    (``KeyboardInterrupt`` and ``SystemExit`` included) the temporary file is removed,
+    ``path`` is untouched and the exception propagates.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The destination file. Its folder must exist; an existing file is replaced.
+
+    Yields
+    ------
+    pathlib.Path
+        The temporary file to write, in the same folder and with the same suffix.
+
+    Raises
+    ------
+    OutputError
+        The folder does not exist or is not writable, ``path`` is a folder, the body wrote
+        nothing, or the final move failed.
+
+    Examples
+    --------
+    >>> with atomic_path("frame.png") as tmp:  # doctest: +SKIP
+    ...     cv2.imwrite(str(tmp), image)
+    """
+    check_param(isinstance(path, (str, os.PathLike)), "path", "a str or os.PathLike", path)
+    dest = Path(path)
+    check_output_path(dest)
+    tmp = temporary_sibling(dest)
+    try:
+        yield tmp
+        if not tmp.is_file():
+            raise OutputError(
+                f"cannot write {dest}: nothing was written to the temporary file {tmp}"
+            )
+        _fsync_file(tmp)
+        try:
+            os.replace(tmp, dest)
+        except OSError as exc:
+            raise OutputError(
+                f"cannot write {dest}: {exc.strerror or exc}; check the output path"
+            ) from exc
+    except BaseException:
+        _remove_quietly(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str, *, encoding: str = "utf-8") -> Path:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_path`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination file; its folder must exist.
+    text : str
+        The whole content. Written as is (no newline translation).
+    encoding : str
+        Text encoding, UTF-8 by default.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Raises
+    ------
+    OutputError
+        The file cannot be written (see :func:`atomic_path`).
+    """
+    check_param(isinstance(text, str), "text", "a str", type(text).__name__)
+    return atomic_write_bytes(path, text.encode(encoding))
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Destination file; its folder must exist.
+    data : bytes
+        The whole content.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
+    check_param(
+        isinstance(data, (bytes, bytearray, memoryview)), "data", "bytes", type(data).__name__
+    )
+    with atomic_path(path) as tmp:
+        try:
+            with open(tmp, "xb") as fh:
+                fh.write(data)
+        except OSError as exc:
+            raise OutputError(
+                f"cannot write {path}: {exc.strerror or exc}; check the output path"
+            ) from exc
+    return Path(path)
+
+
+def _fsync_file(path: Path) -> None:
+    """Flush ``path``'s content to disk (best effort: some file systems refuse)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _remove_quietly(path: Path) -> None:
+    with contextlib.suppress(FileNotFoundError, IsADirectoryError, PermissionError):
+        path.unlink()

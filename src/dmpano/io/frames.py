@@ -1,0 +1,543 @@
+"""Frame sources: a video file, a folder of images or a glob pattern, streamed frame by frame.
+
+:func:`open_frames` inspects the input cheaply (it decodes one frame) and returns a
+:class:`FrameSource`. Iterating the source yields :class:`Frame` objects one at a time:
+memory does not grow with the length of the input. Every problem with the input is an
+:class:`~dmpano.errors.InputError` whose one-line message names the file and the fix.
+"""
+
+from __future__ import annotations
+
+import glob
+import math
+import os
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from dmpano.errors import InputError, check_param
+from dmpano.io._cvlog import quiet_opencv
+from dmpano.io.image import IMAGE_EXTENSIONS, imread, is_image_file
+
+#: frames per second reported for image sequences, which carry no timing
+DEFAULT_FPS: float = 30.0
+
+_GLOB_CHARS = re.compile(r"[*?\[]")
+_DIGITS = re.compile(r"(\d+)")
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One input frame.
+
+    Attributes
+    ----------
+    index : int
+        Input frame number: position in the video, or in the naturally sorted list of
+        images, counted from 0 before any ``start``/``step`` selection.
+    image : ndarray, shape (H, W, 3), uint8
+        BGR channel order.
+    """
+
+    index: int
+    image: np.ndarray
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key ordering digit runs by value: ``img2.png`` < ``img10.png``.
+
+    Letters compare case-insensitively; names that tie (``img2`` and ``img02``) fall back
+    to their exact spelling, so the order is total and reproducible.
+    """
+    parts = _DIGITS.split(name)
+    key = tuple(int(p) if i % 2 else p.casefold() for i, p in enumerate(parts))
+    return (key, name)
+
+
+def natural_path_key(path: str | os.PathLike) -> tuple:
+    """:func:`natural_key` applied per path component (folders first, then the file name)."""
+    return tuple(natural_key(part) for part in Path(path).parts)
+
+
+def _is_index(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _check_selection(start: object, stop: object, step: object) -> tuple[int, int | None, int]:
+    check_param(_is_index(start) and start >= 0, "start", "an integer >= 0", start)
+    check_param(_is_index(step) and step >= 1, "step", "an integer >= 1", step)
+    check_param(
+        stop is None or (_is_index(stop) and stop > start),
+        "stop",
+        f"None or an integer > start ({start}) (stop is exclusive, like range)",
+        stop,
+    )
+    return int(start), None if stop is None else int(stop), int(step)
+
+
+class FrameSource:
+    """A sequence of frames read on demand (base of the video and image sources).
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The video file, the folder, or the glob pattern as given.
+    kind : {"video", "images"}
+    width, height : int
+        Frame size in pixels (of the first selected frame; all frames must share it).
+    fps : float
+        Frames per second of the video; :data:`DEFAULT_FPS` for images or when the video
+        does not say.
+    start, stop, step : int, int or None, int
+        The selection ``range(start, stop, step)`` over input frame numbers.
+    input_count : int or None
+        Frames in the input before selection: exact for images; for videos the count the
+        container reports (it may be wrong), or None when it reports none.
+
+    Notes
+    -----
+    There is deliberately no ``__len__``: a video's frame count is only a claim until the
+    stream has been read. Use :attr:`frame_count`, which may be None.
+    """
+
+    kind: Literal["video", "images"]
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        width: int,
+        height: int,
+        fps: float,
+        input_count: int | None,
+        start: int,
+        stop: int | None,
+        step: int,
+    ) -> None:
+        self.path = path
+        self.width = int(width)
+        self.height = int(height)
+        self.fps = float(fps)
+        self.input_count = input_count
+        self.start = start
+        self.stop = stop
+        self.step = step
+
+    @property
+    def frame_count(self) -> int | None:
+        """Number of selected frames, or None when the input length is unknown."""
+        if self.input_count is None:
+            return None
+        end = self.input_count if self.stop is None else min(self.stop, self.input_count)
+        return len(range(self.start, end, self.step))
+
+    def selects(self, index: int) -> bool:
+        """Whether input frame ``index`` is in the ``start``/``stop``/``step`` selection."""
+        if index < self.start or (self.stop is not None and index >= self.stop):
+            return False
+        return (index - self.start) % self.step == 0
+
+    def info(self) -> dict:
+        """JSON-ready description of the source (for ``motion.json`` and reports).
+
+        Returns
+        -------
+        dict
+            ``path`` (str), ``kind``, ``width``, ``height``, ``fps``, ``frame_count``
+            (selected, or None), ``input_count``, ``start``, ``stop``, ``step``.
+        """
+        return {
+            "path": str(self.path),
+            "kind": self.kind,
+            "width": self.width,
+            "height": self.height,
+            "fps": self.fps,
+            "frame_count": self.frame_count,
+            "input_count": self.input_count,
+            "start": self.start,
+            "stop": self.stop,
+            "step": self.step,
+        }
+
+    def __iter__(self) -> Iterator[Frame]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def read_frame(self, index: int) -> Frame:  # pragma: no cover - abstract
+        """Read input frame ``index`` (random access, ignoring the selection)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release any open file handles (iteration opens and closes its own)."""
+
+    def __enter__(self) -> FrameSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def describe(self) -> str:
+        """Short human description, e.g. ``video clip.mp4`` or ``folder frames``."""
+        return f"{self.kind} {self.path}"
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(path={str(self.path)!r}, {self.width}x{self.height}, "
+            f"fps={self.fps:g}, frame_count={self.frame_count}, "
+            f"start={self.start}, stop={self.stop}, step={self.step})"
+        )
+
+
+class VideoSource(FrameSource):
+    """Frames of a video file decoded by OpenCV's FFmpeg backend, read sequentially.
+
+    Every iteration opens its own ``cv2.VideoCapture`` and decodes from the first frame,
+    skipping unselected frames with ``grab()`` (no colour conversion, no copy). Only one
+    frame is held at a time.
+    """
+
+    kind = "video"
+
+    def __init__(self, path: Path, *, start: int, stop: int | None, step: int) -> None:
+        cap = _open_capture(path)
+        try:
+            ok, first = cap.read()
+            if not ok or first is None:
+                raise InputError(
+                    f"video {path} has 0 frames OpenCV can decode; re-export it "
+                    "(for example to mp4) or pass a folder of images"
+                )
+            reported = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+            fps = cap.get(cv2.CAP_PROP_FPS)
+        finally:
+            cap.release()
+        first = _as_bgr(first)
+        height, width = first.shape[:2]
+        input_count = int(reported) if math.isfinite(reported) and reported >= 1 else None
+        fps = fps if math.isfinite(fps) and fps > 0 else DEFAULT_FPS
+        super().__init__(
+            path,
+            width=width,
+            height=height,
+            fps=fps,
+            input_count=input_count,
+            start=start,
+            stop=stop,
+            step=step,
+        )
+        self._cap: cv2.VideoCapture | None = None
+        self._cap_next = 0  #: input index the random-access capture reads next
+
+    def __iter__(self) -> Iterator[Frame]:
+        cap = _open_capture(self.path)
+        try:
+            index = 0
+            while self.stop is None or index < self.stop:
+                if self.selects(index):
+                    ok, image = cap.read()
+                    if not ok or image is None:
+                        return
+                    yield Frame(index, self._checked(image, index))
+                elif not cap.grab():
+                    return
+                index += 1
+        finally:
+            cap.release()
+
+    def read_frame(self, index: int) -> Frame:
+        """Read input frame ``index`` by seeking (``CAP_PROP_POS_FRAMES``).
+
+        Consecutive indices are read without seeking. Seeking is exact for the usual
+        codecs (FFmpeg decodes forward from the previous key frame).
+
+        Raises
+        ------
+        ParameterError
+            ``index`` is not an integer >= 0.
+        InputError
+            The frame cannot be decoded (past the end of the video).
+        """
+        check_param(_is_index(index) and index >= 0, "index", "an integer >= 0", index)
+        index = int(index)
+        if self._cap is None:
+            self._cap = _open_capture(self.path)
+            self._cap_next = 0
+        if index != self._cap_next:
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, image = self._cap.read()
+        if not ok or image is None:
+            self._cap_next = -1  # unknown position: seek next time
+            count = "" if self.input_count is None else f" (it reports {self.input_count} frames)"
+            raise InputError(
+                f"cannot read frame {index} of video {self.path}{count}; ask for an earlier frame"
+            )
+        self._cap_next = index + 1
+        return Frame(index, self._checked(image, index))
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+    def _checked(self, image: np.ndarray, index: int) -> np.ndarray:
+        image = _as_bgr(image)
+        if image.shape[:2] != (self.height, self.width):
+            raise InputError(
+                f"frame {index} of video {self.path} is {image.shape[1]}x{image.shape[0]} but "
+                f"the first frame is {self.width}x{self.height}; re-encode it at one size"
+            )
+        return image
+
+
+class ImageSource(FrameSource):
+    """Frames from a list of image files (a folder or a glob), read one at a time.
+
+    Attributes
+    ----------
+    files : tuple of pathlib.Path
+        Every matched image in natural order; input frame ``i`` is ``files[i]``.
+    """
+
+    kind = "images"
+
+    def __init__(
+        self, path: Path, files: list[Path], *, start: int, stop: int | None, step: int
+    ) -> None:
+        self.files = tuple(files)
+        ref = self.files[start] if start < len(self.files) else self.files[0]
+        first = imread(ref)
+        self._ref_file = ref
+        super().__init__(
+            path,
+            width=first.shape[1],
+            height=first.shape[0],
+            fps=DEFAULT_FPS,
+            input_count=len(self.files),
+            start=start,
+            stop=stop,
+            step=step,
+        )
+
+    def __iter__(self) -> Iterator[Frame]:
+        end = len(self.files) if self.stop is None else min(self.stop, len(self.files))
+        for index in range(self.start, end, self.step):
+            yield self.read_frame(index)
+
+    def read_frame(self, index: int) -> Frame:
+        """Read input frame ``index``, i.e. ``files[index]``.
+
+        Raises
+        ------
+        ParameterError
+            ``index`` is outside ``[0, len(files))``.
+        InputError
+            The file is corrupt, or its size differs from the first selected image.
+        """
+        n = len(self.files)
+        check_param(_is_index(index) and 0 <= index < n, "index", f"an integer in [0, {n})", index)
+        file = self.files[int(index)]
+        image = imread(file)
+        if image.shape[:2] != (self.height, self.width):
+            raise InputError(
+                f"images differ in size: {file} is {image.shape[1]}x{image.shape[0]} but "
+                f"{self._ref_file} is {self.width}x{self.height}; resize them to one size"
+            )
+        return Frame(int(index), image)
+
+    def describe(self) -> str:
+        if self.path.is_dir():
+            return f"folder {self.path}"
+        if len(self.files) == 1 and self.files[0] == self.path:
+            return f"image {self.path}"
+        return f"images matching {str(self.path)!r}"
+
+
+def _as_bgr(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 2:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    if image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    return image
+
+
+def _open_capture(path: Path) -> cv2.VideoCapture:
+    with quiet_opencv():
+        cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    if not cap.isOpened():
+        cap.release()
+        raise InputError(
+            f"{path} is not a video OpenCV can decode (FFmpeg cannot open it: it may be "
+            "empty, truncated or not a video); convert it to mp4 or pass a folder of images"
+        )
+    return cap
+
+
+def _folder_images(folder: Path) -> list[Path]:
+    try:
+        entries = list(folder.iterdir())
+    except OSError as exc:
+        raise InputError(
+            f"cannot list folder {folder}: {exc.strerror or exc}; check its permissions"
+        ) from exc
+    files = [p for p in entries if not p.name.startswith(".") and is_image_file(p) and p.is_file()]
+    if not files:
+        raise InputError(
+            f"folder {folder} contains no images ({' '.join(e[1:] for e in IMAGE_EXTENSIONS)}); "
+            "put the frames directly in it or pass a video file"
+        )
+    return sorted(files, key=natural_path_key)
+
+
+def _glob_images(pattern: str) -> list[Path]:
+    matches = [Path(p) for p in glob.glob(pattern, recursive=True)]
+    matches = [p for p in matches if p.is_file()]
+    if not matches:
+        raise InputError(
+            f"the pattern {pattern!r} matches no files; check it (and quote it so the shell "
+            "does not expand it)"
+        )
+    files = [p for p in matches if is_image_file(p)]
+    if not files:
+        raise InputError(
+            f"the pattern {pattern!r} matches {len(matches)} files but no images "
+            f"({' '.join(e[1:] for e in IMAGE_EXTENSIONS)}); match image files"
+        )
+    return sorted(files, key=natural_path_key)
+
+
+def open_frames(
+    spec: str | os.PathLike, *, start: int = 0, stop: int | None = None, step: int = 1
+) -> FrameSource:
+    """Open a video file, a folder of images or a glob pattern as a stream of frames.
+
+    Parameters
+    ----------
+    spec : str or os.PathLike
+        * a video file: anything OpenCV's FFmpeg backend decodes (mp4, avi, mov, mkv ...);
+        * a folder: its image files (extensions jpg jpeg png bmp tif tiff webp, any case;
+          hidden files skipped) in natural order, ``img2.png`` before ``img10.png``;
+        * a glob pattern (contains ``*``, ``?`` or ``[``; ``**`` recurses): the matching
+          image files, in natural order;
+        * a single image file: a sequence of one frame.
+        An existing path is never read as a pattern.
+    start, stop, step : int, int or None, int
+        Select input frames ``range(start, stop, step)`` by input frame number; ``stop``
+        is exclusive and None means the end.
+
+    Returns
+    -------
+    FrameSource
+        ``kind`` is ``"video"`` or ``"images"``. Iterate it for :class:`Frame` objects.
+
+    Raises
+    ------
+    ParameterError
+        ``spec``, ``start``, ``stop`` or ``step`` has a wrong type or value.
+    InputError
+        The path does not exist, is not a decodable video, the video has no frames, the
+        folder or pattern holds no images, or the first selected image is corrupt.
+        Mixed image sizes and later corrupt images are reported when they are reached.
+
+    Notes
+    -----
+    Opening decodes one frame. Use :func:`require_frames` to insist on a minimum number
+    of frames.
+    """
+    check_param(
+        isinstance(spec, (str, os.PathLike)) and str(spec) != "",
+        "spec",
+        "a non-empty path to a video, a folder of images or a glob pattern",
+        spec,
+    )
+    start, stop, step = _check_selection(start, stop, step)
+    text = os.path.expanduser(os.fspath(spec))
+    path = Path(text)
+    if path.is_dir():
+        return ImageSource(path, _folder_images(path), start=start, stop=stop, step=step)
+    if path.exists():
+        if not os.access(path, os.R_OK):
+            raise InputError(f"{path} is not readable (permission denied); fix its permissions")
+        if not path.is_file():  # a device or a pipe: reading it could block forever
+            raise InputError(
+                f"{path} is neither a regular file nor a folder; pass a video file, a folder "
+                "of images or a glob pattern"
+            )
+        if is_image_file(path):
+            return ImageSource(path, [path], start=start, stop=stop, step=step)
+        return VideoSource(path, start=start, stop=stop, step=step)
+    if _GLOB_CHARS.search(text):
+        return ImageSource(path, _glob_images(text), start=start, stop=stop, step=step)
+    raise InputError(
+        f"{path} does not exist; pass a video file, a folder of images or a glob pattern "
+        "such as 'frames/*.png'"
+    )
+
+
+def _selection_text(source: FrameSource) -> str:
+    parts = []
+    if source.start:
+        parts.append(f"start={source.start}")
+    if source.stop is not None:
+        parts.append(f"stop={source.stop}")
+    if source.step != 1:
+        parts.append(f"step={source.step}")
+    return ", ".join(parts)
+
+
+def _too_few(source: FrameSource, got: int, minimum: int, *, read: bool) -> InputError:
+    noun = "frame" if got == 1 else "frames"
+    sel = _selection_text(source)
+    verb = "read from" if read else ("selected from" if sel else "in")
+    where = f"{verb} {source.describe()}"
+    notes = [sel] if sel else []
+    if read and source.input_count is not None:
+        notes.append(f"it reports {source.input_count} frames")
+    if notes:
+        where += f" ({'; '.join(notes)})"
+    fix = "widen the selection (lower start or step, raise stop)" if sel else "pass a longer input"
+    return InputError(f"only {got} {noun} {where}; need at least {minimum}; {fix}")
+
+
+def require_frames(source: FrameSource, minimum: int = 2) -> Iterator[Frame]:
+    """Check that ``source`` has at least ``minimum`` selected frames; iterate it.
+
+    The check is done twice: now, from :attr:`FrameSource.frame_count` when it is known
+    (cheap, nothing is decoded), and again while iterating, because a video's reported
+    frame count may be wrong: if the stream ends before ``minimum`` frames the iterator
+    raises :class:`~dmpano.errors.InputError` instead of ending quietly.
+
+    Parameters
+    ----------
+    source : FrameSource
+    minimum : int
+        Fewest frames the caller can work with (2 for registration).
+
+    Returns
+    -------
+    iterator of Frame
+        The frames of ``source``, streamed.
+
+    Raises
+    ------
+    InputError
+        ``"only 1 frame ...; need at least 2 ..."``, now or when the stream ends early.
+    """
+    check_param(isinstance(source, FrameSource), "source", "a FrameSource", type(source).__name__)
+    check_param(_is_index(minimum) and minimum >= 0, "minimum", "an integer >= 0", minimum)
+    count = source.frame_count
+    if count is not None and count < minimum:
+        raise _too_few(source, count, minimum, read=False)
+    return _counted(source, int(minimum))
+
+
+def _counted(source: FrameSource, minimum: int) -> Iterator[Frame]:
+    n = 0
+    for frame in source:
+        n += 1
+        yield frame
+    if n < minimum:
+        raise _too_few(source, n, minimum, read=True)

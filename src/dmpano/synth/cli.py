@@ -1,0 +1,170 @@
+"""``dmpano synth``: render a ground-truth hand-held 360° sweep from a panorama.
+
+Every option's default comes from :class:`dmpano.synth.SweepConfig`; options left off
+the command line keep the dataclass default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+from dmpano.errors import ParameterError
+
+#: the PANORAMA argument that selects the bundled panorama
+BUNDLED = "bundled"
+
+# option -> (SweepConfig field, type, metavar, help)
+_OPTIONS: tuple[tuple[str, str, type, str, str], ...] = (
+    ("--width", "width", int, "W", "frame width in pixels"),
+    ("--height", "height", int, "H", "frame height in pixels"),
+    ("--focal", "focal_px", float, "F", "focal length in pixels"),
+    ("--fps", "fps", float, "FPS", "frame rate of the video"),
+    ("--pan", "pan_deg", float, "DEG", "pan of the sweep before the overlap"),
+    ("--overlap", "overlap_deg", float, "DEG", "extra pan past the pan (closure overlap)"),
+    ("--pan-speed", "pan_speed_deg", float, "DEG", "mean pan per frame (sets the frame count)"),
+    ("--max-pan-speed", "max_pan_deg_per_frame", float, "DEG", "largest pan per frame"),
+    ("--tilt", "tilt_deg", float, "DEG", "bound of the pitch wobble"),
+    ("--roll", "roll_deg", float, "DEG", "bound of the roll wobble"),
+    ("--shake", "shake_deg", float, "DEG", "high-frequency shake inside the wobble"),
+    ("--pitch", "base_pitch_deg", float, "DEG", "mean pitch, positive up"),
+    ("--start-yaw", "start_yaw_deg", float, "DEG", "yaw of the first frame (default: from --seed)"),
+    ("--noise", "noise_sigma", float, "SIGMA", "Gaussian sensor noise, grey levels"),
+    ("--drift", "exposure_drift", float, "X", "gain ramps from 1 to 1+X over the sweep"),
+    ("--sprites", "n_sprites", int, "N", "moving non-convex sprites"),
+    ("--sprite-area", "sprite_max_area_frac", float, "FRAC", "largest sprite area / frame area"),
+    ("--seed", "seed", int, "N", "seed of every random choice"),
+)
+
+
+def _zoom(text: str) -> tuple[float, float]:
+    """Parse ``AT:K`` (fraction of the pan, peak focal scale)."""
+    try:
+        at, k = text.split(":")
+        return float(at), float(k)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected AT:K such as 0.5:2 (fraction of the pan : peak zoom), got {text!r}"
+        ) from None
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``dmpano synth`` on ``subparsers``."""
+    from dmpano.synth.sweep import VIDEO_CODECS, SweepConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(SweepConfig)}
+    parser = subparsers.add_parser(
+        "synth",
+        help="render a ground-truth hand-held 360° sweep from an equirectangular panorama",
+        description=(
+            "Render a synthetic hand-held 360° sweep (exact pinhole views of an "
+            "equirectangular panorama: smooth pan, tilt/roll wobble, optional zooms, "
+            "exposure drift, sensor noise and moving sprites) and write frames/, masks/, "
+            "sweep.mp4, cylinder.png and truth.json to a new folder. The frame count "
+            "follows from --pan, --overlap, --pan-speed and the zooms."
+        ),
+    )
+    parser.add_argument(
+        "panorama",
+        metavar="PANORAMA",
+        help=f"equirectangular image (2:1), or '{BUNDLED}' for the bundled examplepano.jpg",
+    )
+    parser.add_argument(
+        "-o", "--output", required=True, type=Path, metavar="DIR", help="folder to create"
+    )
+    for opt, field, kind, metavar, text in _OPTIONS:
+        shown = "" if defaults[field] is None else f" (default: {defaults[field]})"
+        parser.add_argument(
+            opt,
+            dest=f"cfg_{field}",
+            type=kind,
+            metavar=metavar,
+            default=argparse.SUPPRESS,
+            help=text + shown,
+        )
+    parser.add_argument(
+        "--zoom",
+        dest="cfg_zoom_segments",
+        type=_zoom,
+        action="append",
+        metavar="AT:K",
+        default=argparse.SUPPRESS,
+        help="stop at fraction AT of the pan, zoom to K x focal and back (repeatable)",
+    )
+    parser.add_argument(
+        "--video",
+        choices=VIDEO_CODECS,
+        default="ffv1",
+        help="sweep.mp4 codec: ffv1 = lossless (default), mp4v = lossy MPEG-4 (~34 dB)",
+    )
+    parser.add_argument("--force", action="store_true", help="replace an existing DIR")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace):
+    """The :class:`SweepConfig` of parsed ``args`` (errors name the option)."""
+    from dmpano.synth.sweep import SweepConfig
+
+    values = {}
+    for f in dataclasses.fields(SweepConfig):
+        if hasattr(args, f"cfg_{f.name}"):
+            v = getattr(args, f"cfg_{f.name}")
+            values[f.name] = tuple(v) if isinstance(v, list) else v
+    try:
+        return SweepConfig(**values)
+    except ParameterError as exc:
+        msg = str(exc)
+        for opt, field, *_ in (*_OPTIONS, ("--zoom", "zoom_segments")):
+            if msg.startswith(field + ":"):
+                raise ParameterError(opt + msg[len(field) :]) from None
+        raise
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the sweep; print a one-line summary. Returns 0 (errors raise DmpanoError)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from dmpano.synth import bundled_panorama, write_sweep
+
+    cfg = config_from_args(args)
+    pano = bundled_panorama() if args.panorama == BUNDLED else Path(args.panorama)
+    t0 = time.perf_counter()
+    if args.quiet:
+        truth = write_sweep(pano, args.output, cfg, force=args.force, video=args.video)
+    else:
+        with Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=True,
+        ) as bar:
+            task = bar.add_task("synth", total=None)
+
+            def step(done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total)
+
+            truth = write_sweep(
+                pano, args.output, cfg, force=args.force, video=args.video, progress=step
+            )
+    dt = time.perf_counter() - t0
+    extras = []
+    if truth.zoom_segments:
+        extras.append(f"{len(truth.zoom_segments)} zoom")
+    if truth.sprites:
+        extras.append(f"{len(truth.sprites)} sprites")
+    if truth.video:
+        db = truth.video.get("psnr_db")
+        q = "lossless" if truth.video.get("lossless") else f"{db:.1f} dB" if db else "?"
+        extras.append(f"sweep.mp4 {truth.video['fourcc']} {q}")
+    pan = float(truth.yaw_deg[-1] - truth.yaw_deg[0])
+    print(
+        f"synth: {truth.n_frames} frames {truth.width}x{truth.height} f={cfg.focal_px:g}px, "
+        f"{pan:.0f}° pan" + "".join(f", {e}" for e in extras) + f" -> {args.output} ({dt:.1f} s)"
+    )
+    return 0

@@ -1,0 +1,455 @@
+"""dmpano.io: frame sources, image helpers, atomic writes."""
+
+from __future__ import annotations
+
+import json
+import tracemalloc
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dmpano.errors import DmpanoError, InputError, OutputError, ParameterError
+from dmpano.io import (
+    DEFAULT_FPS,
+    Frame,
+    FrameSource,
+    atomic_path,
+    atomic_write_text,
+    imread,
+    imwrite,
+    natural_key,
+    open_frames,
+    require_frames,
+)
+
+W, H = 64, 48
+
+
+def level(i: int) -> int:
+    """Grey level of synthetic frame ``i`` (distinct and inside 0-255 for i < 20)."""
+    return 16 + 12 * i
+
+
+def close_to_level(image: np.ndarray, i: int) -> bool:
+    """Whether a decoded video frame is frame ``i`` (mp4v shifts flat levels by ~3)."""
+    return abs(float(image.mean()) - level(i)) < 6
+
+
+def write_video(path: Path, n: int, size=(W, H), *, fourcc="mp4v", texture=False) -> Path:
+    """A small video of ``n`` frames: flat grey levels, or a texture sliding left."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 25.0, size)
+    assert writer.isOpened(), "test setup: VideoWriter could not open"
+    rng = np.random.default_rng(0)
+    tex = rng.integers(0, 256, (size[1], size[0] * 2, 3), dtype=np.uint8)
+    for i in range(n):
+        if texture:
+            frame = np.ascontiguousarray(np.roll(tex, -2 * i, axis=1)[:, : size[0]])
+        else:
+            frame = np.full((size[1], size[0], 3), level(i), np.uint8)
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+def write_images(folder: Path, names, size=(W, H), *, grey=False) -> list[Path]:
+    """One image per name; image k (in the given order) has grey level ``level(k % 20)``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k, name in enumerate(names):
+        shape = (size[1], size[0]) if grey else (size[1], size[0], 3)
+        p = folder / name
+        assert cv2.imwrite(str(p), np.full(shape, level(k % 20), np.uint8))
+        paths.append(p)
+    return paths
+
+
+def levels_of(source) -> list[int]:
+    return [round(float(f.image.mean())) for f in source]
+
+
+# --- natural order -------------------------------------------------------------------------
+
+
+def test_natural_key_orders_numbers_by_value():
+    names = ["img10.png", "img2.png", "IMG1.png", "img02b.png", "img1.png"]
+    assert sorted(names, key=natural_key) == [
+        "IMG1.png",
+        "img1.png",
+        "img2.png",
+        "img02b.png",
+        "img10.png",
+    ]
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.integers(0, 10**6), min_size=1, max_size=30, unique=True))
+def test_natural_key_matches_numeric_order(numbers):
+    names = [f"frame_{n}.png" for n in numbers]
+    assert sorted(names, key=natural_key) == [f"frame_{n}.png" for n in sorted(numbers)]
+
+
+def test_folder_is_read_in_natural_order(tmp_path):
+    # written in natural order, so image k has level(k)
+    write_images(tmp_path, ["img1.png", "img2.PNG", "img10.jpg", "img11.JPEG", "img100.bmp"])
+    (tmp_path / "notes.txt").write_text("not an image")
+    cv2.imwrite(str(tmp_path / ".hidden.png"), np.zeros((H, W, 3), np.uint8))
+    (tmp_path / "sub").mkdir()
+    src = open_frames(tmp_path)
+    assert src.kind == "images"
+    assert [p.name for p in src.files] == [
+        "img1.png",
+        "img2.PNG",
+        "img10.jpg",
+        "img11.JPEG",
+        "img100.bmp",
+    ]
+    assert (src.width, src.height, src.fps, src.frame_count) == (W, H, DEFAULT_FPS, 5)
+    got = levels_of(src)
+    assert all(abs(g - level(k)) <= 2 for k, g in enumerate(got))  # jpg is lossy
+
+
+# --- selection -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("start", "stop", "step"), [(0, None, 1), (2, None, 1), (1, 8, 3), (0, 5, 2), (9, None, 4)]
+)
+def test_start_stop_step_on_images(tmp_path, start, stop, step):
+    write_images(tmp_path, [f"f{i}.png" for i in range(10)])
+    src = open_frames(tmp_path, start=start, stop=stop, step=step)
+    want = list(range(10))[start:stop:step]
+    frames = list(src)
+    assert [f.index for f in frames] == want
+    assert src.frame_count == len(want)
+    assert [round(float(f.image.mean())) for f in frames] == [level(i) for i in want]
+
+
+@pytest.mark.parametrize(("start", "stop", "step"), [(0, None, 1), (3, None, 1), (1, 9, 3)])
+def test_start_stop_step_on_video(tmp_path, start, stop, step):
+    path = write_video(tmp_path / "v.mp4", 12)
+    src = open_frames(path, start=start, stop=stop, step=step)
+    want = list(range(12))[start:stop:step]
+    assert src.kind == "video"
+    assert (src.width, src.height, src.fps) == (W, H, 25.0)
+    assert src.frame_count == len(want)
+    frames = list(src)
+    assert [f.index for f in frames] == want
+    for f in frames:
+        assert f.image.shape == (H, W, 3) and f.image.dtype == np.uint8
+        assert close_to_level(f.image, f.index)
+    assert [f.index for f in src] == want  # a second pass reads the same frames
+
+
+def test_video_random_access(tmp_path):
+    src = open_frames(write_video(tmp_path / "v.mp4", 12))
+    with src:
+        for i in (7, 8, 2, 11, 0):
+            frame = src.read_frame(i)
+            assert frame.index == i
+            assert close_to_level(frame.image, i)
+        with pytest.raises(InputError, match="cannot read frame 40"):
+            src.read_frame(40)
+        assert src.read_frame(5).index == 5  # usable after a failed read
+        with pytest.raises(ParameterError, match="index"):
+            src.read_frame(-1)
+
+
+def test_image_random_access(tmp_path):
+    write_images(tmp_path, [f"f{i}.png" for i in range(4)])
+    src = open_frames(tmp_path, start=1, step=2)
+    assert round(float(src.read_frame(2).image.mean())) == level(2)
+    with pytest.raises(ParameterError, match=r"index: expected an integer in \[0, 4\)"):
+        src.read_frame(4)
+
+
+def test_glob_patterns(tmp_path):
+    write_images(tmp_path / "a", ["x1.png", "x2.png", "x10.png"])
+    write_images(tmp_path / "b", ["y1.png"])
+    (tmp_path / "a" / "x3.txt").write_text("no")
+    src = open_frames(str(tmp_path / "a" / "x*"))
+    assert [p.name for p in src.files] == ["x1.png", "x2.png", "x10.png"]
+    assert src.frame_count == 3
+    src = open_frames(str(tmp_path / "a" / "x[12].png"))
+    assert [p.name for p in src.files] == ["x1.png", "x2.png"]
+    src = open_frames(str(tmp_path / "**" / "*.png"))
+    assert [p.name for p in src.files] == ["x1.png", "x2.png", "x10.png", "y1.png"]
+
+
+def test_grey_images_become_bgr(tmp_path):
+    write_images(tmp_path, ["g1.png", "g2.png"], grey=True)
+    frames = list(open_frames(tmp_path))
+    for f in frames:
+        assert f.image.shape == (H, W, 3) and f.image.dtype == np.uint8
+        assert np.array_equal(f.image[..., 0], f.image[..., 2])
+
+
+def test_single_image_file_is_one_frame(tmp_path):
+    (path,) = write_images(tmp_path, ["only.png"])
+    src = open_frames(path)
+    assert src.kind == "images" and src.frame_count == 1
+    with pytest.raises(InputError, match=r"only 1 frame in image .*only\.png; need at least 2"):
+        require_frames(src)
+
+
+def test_info_is_json_ready(tmp_path):
+    src = open_frames(write_video(tmp_path / "v.mp4", 4), start=1)
+    info = json.loads(json.dumps(src.info()))
+    assert info["kind"] == "video" and info["frame_count"] == 3 and info["input_count"] == 4
+    assert info["start"] == 1 and info["stop"] is None and info["step"] == 1
+
+
+# --- streaming -----------------------------------------------------------------------------
+
+
+def _peak_while_iterating(source) -> tuple[int, int]:
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        n = 0
+        for frame in source:
+            n += 1
+            del frame
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return n, peak
+
+
+def test_video_streams_in_flat_memory(tmp_path):
+    size = (160, 120)
+    path = write_video(tmp_path / "long.mp4", 300, size, texture=True)
+    frame_bytes = size[0] * size[1] * 3
+    n, peak = _peak_while_iterating(open_frames(path))
+    assert n == 300
+    assert peak < 10 * frame_bytes, f"peak {peak} B vs {300 * frame_bytes} B for all frames"
+    n, peak = _peak_while_iterating(open_frames(path, step=7))
+    assert n == len(range(0, 300, 7)) and peak < 10 * frame_bytes
+
+
+def test_image_folder_streams_in_flat_memory(tmp_path):
+    size = (160, 120)
+    write_images(tmp_path, [f"f{i:03d}.png" for i in range(40)], size)
+    n, peak = _peak_while_iterating(open_frames(tmp_path))
+    assert n == 40
+    assert peak < 10 * size[0] * size[1] * 3
+
+
+# --- errors ---------------------------------------------------------------------------------
+
+
+def test_missing_path(tmp_path):
+    with pytest.raises(InputError, match=r"nope\.mp4 does not exist; pass a video file"):
+        open_frames(tmp_path / "nope.mp4")
+
+
+def test_text_file_named_mp4(tmp_path):
+    path = tmp_path / "fake.mp4"
+    path.write_text("this is not a video\n")
+    with pytest.raises(InputError) as info:
+        open_frames(path)
+    msg = str(info.value)
+    assert "fake.mp4 is not a video OpenCV can decode" in msg
+    assert "convert it to mp4 or pass a folder of images" in msg
+
+
+def test_zero_frame_videos(tmp_path):
+    # an empty mp4 has no index at all: FFmpeg cannot open it
+    with pytest.raises(InputError, match="is not a video OpenCV can decode"):
+        open_frames(write_video(tmp_path / "empty.mp4", 0))
+    # an empty avi opens but has no frame
+    with pytest.raises(InputError, match=r"empty\.avi has 0 frames"):
+        open_frames(write_video(tmp_path / "empty.avi", 0, fourcc="MJPG"))
+
+
+def test_empty_folder(tmp_path):
+    (tmp_path / "readme.txt").write_text("x")
+    with pytest.raises(InputError, match="contains no images"):
+        open_frames(tmp_path)
+
+
+def test_glob_without_images(tmp_path):
+    with pytest.raises(InputError, match="matches no files"):
+        open_frames(str(tmp_path / "*.png"))
+    (tmp_path / "a.txt").write_text("x")
+    with pytest.raises(InputError, match="matches 1 files but no images"):
+        open_frames(str(tmp_path / "*"))
+
+
+def test_mixed_image_sizes_name_the_file_and_both_sizes(tmp_path):
+    write_images(tmp_path, ["f1.png", "f2.png"])
+    write_images(tmp_path, ["f3.png"], size=(32, 24))
+    write_images(tmp_path, ["f4.png"], size=(40, 30))
+    src = open_frames(tmp_path)
+    with pytest.raises(InputError) as info:
+        list(src)
+    msg = str(info.value)
+    assert "f3.png is 32x24" in msg and f"f1.png is {W}x{H}" in msg and "f4" not in msg
+
+
+def test_corrupt_image_in_folder_is_named(tmp_path):
+    write_images(tmp_path, ["f1.png", "f2.png"])
+    (tmp_path / "f3.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+    src = open_frames(tmp_path)
+    with pytest.raises(InputError, match=r"f3\.png is corrupt or not an image"):
+        list(src)
+    # a corrupt first image fails at open
+    with pytest.raises(InputError, match=r"f3\.png is corrupt"):
+        open_frames(tmp_path, start=2)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"start": -1}, "start"),
+        ({"start": 1.5}, "start"),
+        ({"start": True}, "start"),
+        ({"step": 0}, "step"),
+        ({"step": "2"}, "step"),
+        ({"stop": 0}, "stop"),
+        ({"start": 3, "stop": 3}, "stop"),
+        ({"stop": 2.0}, "stop"),
+    ],
+)
+def test_bad_selection(tmp_path, kwargs, name):
+    write_images(tmp_path, ["f1.png", "f2.png"])
+    with pytest.raises(ParameterError, match=f"^{name}: expected"):
+        open_frames(tmp_path, **kwargs)
+
+
+def test_bad_spec():
+    with pytest.raises(ParameterError, match="spec"):
+        open_frames("")
+    with pytest.raises(ParameterError, match="spec"):
+        open_frames(3)
+
+
+def test_errors_are_one_line_dmpano_errors(tmp_path):
+    with pytest.raises(DmpanoError) as info:
+        open_frames(tmp_path / "missing")
+    assert "\n" not in str(info.value)
+
+
+# --- require_frames ------------------------------------------------------------------------
+
+
+def test_require_frames_one_frame_video_fails_before_decoding(tmp_path):
+    src = open_frames(write_video(tmp_path / "one.mp4", 1))
+    with pytest.raises(InputError, match=r"only 1 frame in video .*one\.mp4; need at least 2"):
+        require_frames(src)
+
+
+def test_require_frames_names_the_selection(tmp_path):
+    write_images(tmp_path, [f"f{i}.png" for i in range(5)])
+    with pytest.raises(InputError) as info:
+        require_frames(open_frames(tmp_path, start=4))
+    assert "only 1 frame selected from folder" in str(info.value)
+    assert "start=4" in str(info.value) and "widen the selection" in str(info.value)
+    with pytest.raises(InputError, match="only 0 frames selected"):
+        require_frames(open_frames(tmp_path, start=7))
+    frames = list(require_frames(open_frames(tmp_path, start=3)))
+    assert [f.index for f in frames] == [3, 4]
+
+
+class _LyingSource(FrameSource):
+    """Claims ``claimed`` frames but yields only ``real``."""
+
+    kind = "video"
+
+    def __init__(self, claimed: int, real: int) -> None:
+        super().__init__(
+            Path("lying.mp4"),
+            width=W,
+            height=H,
+            fps=25.0,
+            input_count=claimed,
+            start=0,
+            stop=None,
+            step=1,
+        )
+        self.real = real
+
+    def __iter__(self):
+        for i in range(self.real):
+            yield Frame(i, np.zeros((H, W, 3), np.uint8))
+
+
+def test_require_frames_checks_the_stream_too():
+    it = require_frames(_LyingSource(claimed=5, real=1))  # the claim passes the cheap check
+    assert next(it).index == 0
+    with pytest.raises(InputError, match=r"only 1 frame read from video lying\.mp4 .*reports 5"):
+        next(it)
+    assert [f.index for f in require_frames(_LyingSource(5, 2))] == [0, 1]
+    assert len(list(require_frames(_LyingSource(5, 1), minimum=1))) == 1
+
+
+# --- imread / imwrite -------------------------------------------------------------------------
+
+
+def test_imwrite_imread_roundtrip(tmp_path):
+    image = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    out = imwrite(tmp_path / "a.png", image)
+    assert np.array_equal(imread(out), image)
+    assert imread(out, grey=True).shape == (H, W)
+    assert [p.name for p in tmp_path.iterdir()] == ["a.png"]
+
+
+def test_imread_errors(tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        imread(tmp_path / "none.png")
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(InputError, match=r"empty\.png is empty"):
+        imread(tmp_path / "empty.png")
+    with pytest.raises(InputError, match="is a folder"):
+        imread(tmp_path)
+
+
+def test_imwrite_errors(tmp_path):
+    image = np.zeros((H, W, 3), np.uint8)
+    with pytest.raises(OutputError, match=r"\.xyz is not an image format"):
+        imwrite(tmp_path / "a.xyz", image)
+    with pytest.raises(OutputError, match="does not exist; create it"):
+        imwrite(tmp_path / "missing" / "a.png", image)
+    with pytest.raises(ParameterError, match=r"^image: expected"):
+        imwrite(tmp_path / "a.png", np.zeros((H, W), np.float64))
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- atomic writes ---------------------------------------------------------------------------
+
+
+def test_atomic_write_text_replaces(tmp_path):
+    dest = tmp_path / "out.json"
+    atomic_write_text(dest, "one")
+    atomic_write_text(dest, "two")
+    assert dest.read_text() == "two"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.json"]
+
+
+@pytest.mark.parametrize("exc", [RuntimeError("boom"), KeyboardInterrupt()])
+def test_atomic_path_leaves_nothing_on_exception(tmp_path, exc):
+    dest = tmp_path / "out.json"
+    with pytest.raises(type(exc)), atomic_path(dest) as tmp:
+        assert tmp.parent == tmp_path and tmp.suffix == ".json"
+        tmp.write_text("half")
+        raise exc
+    assert list(tmp_path.iterdir()) == []
+    dest.write_text("old")
+    with pytest.raises(type(exc)), atomic_path(dest) as tmp:
+        tmp.write_text("new")
+        raise exc
+    assert dest.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.json"]
+
+
+def test_atomic_path_errors(tmp_path):
+    with pytest.raises(OutputError, match="nothing was written"), atomic_path(tmp_path / "a.txt"):
+        pass
+    with pytest.raises(OutputError, match="does not exist"):
+        atomic_write_text(tmp_path / "no" / "a.txt", "x")
+    with pytest.raises(OutputError, match="it is a folder"):
+        atomic_write_text(tmp_path, "x")
+    assert list(tmp_path.iterdir()) == []

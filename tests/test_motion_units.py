@@ -1,0 +1,124 @@
+"""Unit tests of the per-level solver, the robust fit and the pair registration."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from dmpano.geometry import Similarity, band_error
+from dmpano.motion import MotionConfig, PairStatus, register_pair
+from dmpano.motion import blockmatch as bm
+from dmpano.motion.robust import confidence, robust_similarity
+
+W, H = 384, 288
+
+
+def warp_crop(texture: np.ndarray, theta: Similarity, x0: int = 150, y0: int = 120) -> np.ndarray:
+    """The current frame seen through ``theta`` (current -> reference) from a reference crop at
+    (x0, y0) of ``texture``."""
+    t = np.array([[1.0, 0, x0], [0, 1.0, y0], [0, 0, 1.0]])
+    m = t @ theta.pixel_matrix(W, H)
+    return cv2.warpAffine(texture, m[:2], (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+
+
+def test_solve_level_finds_integer_shift_both_paths(texture):
+    grey = cv2.cvtColor(texture, cv2.COLOR_BGR2GRAY)
+    ref = np.ascontiguousarray(grey[100:244, 100:292])
+    cur = np.ascontiguousarray(grey[103:247, 95:287])  # ref(x) = cur(x + (5, -3))
+    grid = bm.Grid.for_image(ref.shape, 16)
+    pred = np.zeros((grid.count, 2), np.int64)
+    tiles = bm._sad_tiles  # both SAD paths must give the same cube
+    org = grid.origins()
+    curp = cv2.copyMakeBorder(cur, 8, 8, 8, 8, cv2.BORDER_REFLECT_101)
+    win = np.lib.stride_tricks.sliding_window_view(curp, (20, 20))[org[:, 1] + 6, org[:, 0] + 6]
+    assert np.array_equal(bm._sad_broadcast(ref, win, grid), tiles(ref, win, grid, 2, 2))
+    m = bm.solve_level(ref, cur, grid, pred + np.array([5, -3]), (2, 2))
+    inner = m.valid
+    assert inner.sum() > grid.count // 2
+    assert np.all(m.disp[inner] == [5, -3])
+
+
+def test_ties_take_the_smallest_displacement():
+    flat = np.full((64, 64), 128, np.uint8)
+    grid = bm.Grid.for_image(flat.shape, 16)
+    m = bm.solve_level(flat, flat, grid, np.zeros((grid.count, 2), np.int64), (3, 3))
+    assert np.all(m.disp == 0)  # every candidate ties at SAD 0: the zero displacement wins
+
+
+def test_confidence_eq8():
+    w = confidence(np.array([0.0, 0.0, 255.0 * 256]), np.array([10.0, 5.0, 10.0]), 16, 8.0)
+    assert math.isclose(w[0], 1.0)  # perfect match, strongest texture
+    assert math.isclose(w[1], (1 - math.exp(-4.0)) / (1 - math.exp(-8.0)))
+    assert w[2] == 0.0  # worst possible match
+
+
+def test_robust_fit_ignores_outliers():
+    rng = np.random.default_rng(3)
+    th = Similarity(tu=7.5, tv=-2.0, alpha=0.02, s=1.03)
+    ref = rng.uniform(-180, 180, (300, 2))
+    cur = ref @ np.linalg.inv(th.matrix())[:2, :2].T + np.linalg.inv(th.matrix())[:2, 2]
+    cur = cur + rng.normal(0, 0.05, cur.shape)
+    cur[:90] += rng.uniform(-30, 30, (90, 2))  # 30 % of the matches on a moving object
+    fit = robust_similarity(ref, cur, np.ones(300), 1e-3, 20)
+    assert np.allclose(fit.theta.as_tuple(), th.as_tuple(), atol=[0.05, 0.05, 1e-4, 1e-4])
+    assert fit.weights[:90].mean() < 0.1 * fit.weights[90:].mean()
+
+
+@pytest.mark.parametrize("paper", [False, True])
+def test_register_similarity_pairs(texture, paper):
+    cfg = MotionConfig.paper() if paper else MotionConfig()
+    ref = texture[120 : 120 + H, 150 : 150 + W]
+    rng = np.random.default_rng(11)
+    errs = []
+    for _ in range(6):
+        th = Similarity(
+            tu=rng.uniform(-25, 25),
+            tv=rng.uniform(-8, 8),
+            alpha=math.radians(rng.uniform(-1.5, 1.5)),
+            s=rng.uniform(0.97, 1.03),
+        )
+        cur = warp_crop(texture, th)
+        cur = np.clip(cur + rng.normal(0, 2, cur.shape), 0, 255).astype(np.uint8)
+        r = register_pair(ref, cur, cfg)
+        assert r.ok, r.reason
+        errs.append(band_error(r.to_prev, th.pixel_matrix(W, H), W, H))
+    # the paper's integer block matches are good to a few tenths; dmpano's to hundredths
+    assert max(errs) < (0.6 if paper else 0.05), errs
+
+
+def test_blank_frames_are_low_texture():
+    blank = np.full((H, W, 3), 90, np.uint8)
+    r = register_pair(blank, blank)
+    assert r.status is PairStatus.LOW_TEXTURE and not r.ok
+    assert "texture" in r.reason
+    assert np.array_equal(r.to_prev, np.eye(3))
+
+
+def test_unrelated_frames_do_not_register(texture):
+    a = texture[0:H, 0:W]
+    b = cv2.rotate(texture[300 : 300 + H, 400 : 400 + W], cv2.ROTATE_180)
+    r = register_pair(a, np.ascontiguousarray(b))
+    assert r.status is PairStatus.NO_OVERLAP, (r.status, r.theta)
+
+
+def test_excluded_blocks_do_not_pull(texture):
+    ref = texture[120 : 120 + H, 150 : 150 + W].copy()
+    th = Similarity(tu=10.0, tv=1.0)
+    cur = warp_crop(texture, th).copy()
+    # a large "moving object": a bright patch on a third of the current frame
+    cur[60:220, 200:330] = cv2.flip(cur[60:220, 200:330], 1)
+    mask = np.zeros((H, W), bool)
+    mask[50:230, 200:345] = True
+    r = register_pair(ref, cur, MotionConfig(), exclude=mask)
+    assert r.ok
+    assert band_error(r.to_prev, th.pixel_matrix(W, H), W, H) < 0.05
+
+
+def test_config_validation_names_the_parameter():
+    from dmpano.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="kappa"):
+        MotionConfig(kappa=0)

@@ -1,0 +1,580 @@
+"""dmpano.synth: exact pinhole views of an equirectangular panorama, ground-truth sweeps."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from dmpano.errors import DmpanoError, InputError, OutputError, ParameterError
+from dmpano.synth import (
+    MAX_ZOOM_STEP,
+    Equirect,
+    SweepConfig,
+    bundled_panorama,
+    cylinder_geometry,
+    intrinsics,
+    load_truth,
+    pixel_rays,
+    plan_sweep,
+    project_rays,
+    psnr,
+    relative_homography,
+    render_cylinder,
+    render_sweep,
+    rotation_angles,
+    rotation_matrix,
+    true_cylinder_coords,
+    true_homography,
+    true_to_prev,
+    video_psnr,
+    write_sweep,
+)
+from dmpano.synth import cli as synth_cli
+from dmpano.synth.camera import (
+    directions_to_lonlat,
+    equirect_to_lonlat,
+    lonlat_to_directions,
+    lonlat_to_equirect,
+)
+from dmpano.synth.sprites import outline, rasterise
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SPHERE = SHARED / "panoramas" / "test-sphere.jpg"
+
+# small sweeps keep the suite fast: 192 x 144, f = 192 (same field of view as 384 x 288)
+SMALL = dict(width=192, height=144, focal_px=192.0)
+
+
+def _sphere() -> Equirect:
+    if not SPHERE.is_file():
+        pytest.skip(f"{SPHERE} not present (the real test material lives beside the project)")
+    return Equirect.load(SPHERE)
+
+
+@pytest.fixture(scope="module")
+def pano() -> Equirect:
+    return Equirect.load(bundled_panorama())
+
+
+def _grey(img: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float64)
+
+
+def _line_position(profile: np.ndarray, guess: float, half: int = 4) -> float:
+    """Sub-pixel centre of a thin bright line near ``guess`` in a 1-D profile."""
+    i0 = round(guess)
+    xs = np.arange(i0 - half - 6, i0 + half + 7)
+    seg = np.asarray(profile, np.float64)[xs]
+    outer = np.abs(xs - guess) > half
+    bg = np.polyval(np.polyfit(xs[outer], seg[outer], 1), xs)
+    w = np.clip(seg - bg, 0.0, None) * ~outer
+    assert w.sum() > 50, "no line found near the expected position"
+    return float((w * xs).sum() / w.sum())
+
+
+# --------------------------------------------------------------------------- data
+
+
+def test_bundled_panorama_is_the_attributed_pannellum_photo():
+    p = bundled_panorama()
+    assert p.is_file() and p.name == "examplepano.jpg"
+    assert p.stat().st_size == 2022065
+    img = cv2.imread(str(p))
+    assert img.shape == (2048, 4096, 3)
+    readme = (p.parent / "README.md").read_text(encoding="utf-8")
+    assert "examplepano.jpg from the Pannellum project, CC BY-SA 3.0" in readme
+    shared = SHARED / "panoramas" / "examplepano.jpg"
+    if shared.is_file():
+        assert shared.read_bytes() == p.read_bytes()
+
+
+# --------------------------------------------------------------------------- camera maths
+
+
+def test_rotation_sign_conventions():
+    axis = lambda r: r.T @ np.array([0.0, 0.0, 1.0])  # noqa: E731 - optical axis in the world
+    assert axis(rotation_matrix(0.3))[0] > 0.29  # yaw > 0 pans right (+x)
+    assert axis(rotation_matrix(0.0, 0.2))[1] < -0.19  # pitch > 0 looks up (-y)
+    # roll > 0: a point above the image centre moves right (content turns clockwise)
+    k = intrinsics(100.0, 101, 101)
+    xy, _ = project_rays(k, rotation_matrix(0, 0, 0.1), pixel_rays(k, np.eye(3), [[50, 0]]))
+    assert xy[0, 0] > 54.9 and xy[0, 1] > 0
+    for ang in [(0.3, -0.2, 0.1), (-2.5, 0.4, -0.05), (3.0, 0.0, 0.7)]:
+        r = rotation_matrix(*ang)
+        assert np.allclose(r @ r.T, np.eye(3)) and np.isclose(np.linalg.det(r), 1.0)
+        assert np.allclose(rotation_angles(r), ang, atol=1e-12)
+
+
+def test_rays_round_trip():
+    rng = np.random.default_rng(1)
+    k = intrinsics(384.0 * 1.3, 384, 288)
+    r = rotation_matrix(1.1, -0.05, 0.02)
+    xy = rng.uniform([-0.5, -0.5], [383.5, 287.5], (200, 2))
+    d = pixel_rays(k, r, xy)
+    assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
+    back, front = project_rays(k, r, d)
+    assert front.all() and np.abs(back - xy).max() < 1e-9
+    _, front = project_rays(k, r, -d)
+    assert not front.any()
+    lam, phi = directions_to_lonlat(d)
+    assert np.allclose(lonlat_to_directions(lam, phi), d)
+    e = lonlat_to_equirect(lam, phi, 4096, 2048)
+    lam2, phi2 = equirect_to_lonlat(e, 4096, 2048)
+    assert np.allclose(lam2, lam) and np.allclose(phi2, phi)
+    # the equirect's centre point is the forward direction; its left edge is lam = -pi
+    assert np.allclose(lonlat_to_equirect(0.0, 0.0, 4096, 2048), [2047.5, 1023.5])
+    assert np.allclose(lonlat_to_equirect(-math.pi, math.pi / 2, 4096, 2048), [-0.5, -0.5])
+
+
+def test_true_homography_maps_pixels_to_the_same_rays():
+    rng = np.random.default_rng(2)
+    ka, kb = intrinsics(384.0, 384, 288), intrinsics(384.0 * 1.12, 384, 288)
+    ra, rb = rotation_matrix(0.40, 0.01, -0.02), rotation_matrix(0.43, -0.01, 0.01)
+    h = relative_homography(ka, ra, kb, rb)  # a -> b
+    xy = rng.uniform(0, 300, (50, 2))
+    ph = np.column_stack([xy, np.ones(50)]) @ h.T
+    xb = ph[:, :2] / ph[:, 2:]
+    assert np.abs(pixel_rays(kb, rb, xb) - pixel_rays(ka, ra, xy)).max() < 1e-12
+    assert h[2, 2] == 1.0
+
+
+@pytest.mark.shared
+def test_projection_is_exact_on_the_sphere_grid():
+    """Grid lines of test-sphere.jpg (every 45° of longitude, 22.5° of latitude) land where
+    the exact pinhole model puts them, to a few hundredths of a pixel."""
+    e = _sphere()
+    w, h, f = 384, 288, 300.0
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    errors = []
+    for yaw in (30.0, 35.3, 41.7):  # meridian 45° at u = f tan(45° - yaw), a vertical line
+        g = _grey(e.render(rotation_matrix(math.radians(yaw)), f, w, h))
+        want = cx + f * math.tan(math.radians(45.0 - yaw))
+        errors += [_line_position(g[row], want) - want for row in (int(cy) + 30, int(cy) - 40)]
+    for pitch in (10.0, 7.3, 14.1):  # parallel 22.5° on the centre column (yaw 22.5°, clean)
+        g = _grey(e.render(rotation_matrix(math.radians(22.5), math.radians(pitch)), f, w, h))
+        want = cy - f * math.tan(math.radians(22.5 - pitch))
+        errors.append(_line_position(g[:, 191:193].mean(axis=1), want) - want)
+    for roll in (8.0, -5.0):  # meridian 0° through the centre, turned clockwise by roll
+        g = _grey(e.render(rotation_matrix(0.0, 0.0, math.radians(roll)), f, w, h))
+        for row in (int(cy) - 60, int(cy) + 60):
+            want = cx - (row - cy) * math.tan(math.radians(roll))
+            errors.append(_line_position(g[row], want) - want)
+    assert np.abs(errors).max() < 0.12, np.round(errors, 3)
+
+
+@pytest.mark.shared
+def test_centre_pixel_is_the_panorama_centre_colour():
+    """Yaw = pitch = roll = 0 looks at the equirect's centre, unmirrored: the centre pixel
+    is on the crossing of meridian 0 and the equator, and the quadrants around it have the
+    colours of the panorama's quadrants (the label "0,0" sits in the upper-right one)."""
+    e = _sphere()
+    frame = e.render(np.eye(3), 384.0, 385, 289).astype(float)  # odd size: pixel on the axis
+    assert frame[144, 192].min() > 210  # white lines (the background is darker in G)
+    img = e.image.astype(float)
+    for dy, dx in ((-1, -1), (1, -1), (1, 1)):  # (row, column) side of the crossing
+        want = np.median(
+            img[1000 + dy * 16 - 5 : 1000 + dy * 16 + 5, 2000 + dx * 16 - 5 : 2000 + dx * 16 + 5],
+            axis=(0, 1),
+        )
+        got = frame[144 + dy * 10, 192 + dx * 10]  # 10 frame px ~ 1.5 deg ~ 16.6 pano px
+        assert np.abs(got - want).max() < 8, (dy, dx, got, want)
+
+
+def test_rendering_wraps_the_seam(pano):
+    """A view straddling longitude +-180° is seamless: it matches the same view rendered
+    from the panorama rolled by half a turn."""
+    rolled = Equirect(np.roll(pano.image, pano.width // 2, axis=1))
+    a = pano.render(rotation_matrix(math.pi - 0.01), 192.0, 192, 144)
+    b = rolled.render(rotation_matrix(-0.01), 192.0, 192, 144)
+    assert psnr(a, b) > 40.0
+
+
+def test_antialiasing_reduces_aliasing(pano):
+    """Supersampled rendering is close to a heavily supersampled reference, plain bilinear
+    sampling is not."""
+    r = rotation_matrix(0.7, -0.1, 0.0)
+    ref = pano.render(r, 192.0, 192, 144, supersample=4)
+    anti = psnr(pano.render(r, 192.0, 192, 144, supersample=2), ref)
+    plain = psnr(pano.render(r, 192.0, 192, 144, supersample=1), ref)
+    assert anti > plain + 3.0, (anti, plain)
+
+
+def test_equirect_rejects_bad_images(tmp_path):
+    with pytest.raises(ParameterError, match="image"):
+        Equirect(np.zeros((10, 10), np.float32))
+    with pytest.raises(InputError, match="does not exist"):
+        Equirect.load(tmp_path / "missing.jpg")
+    (tmp_path / "bad.jpg").write_bytes(b"not an image")
+    with pytest.raises(InputError, match="not an image"):
+        Equirect.load(tmp_path / "bad.jpg")
+
+
+# --------------------------------------------------------------------------- sweep plans
+
+
+def test_default_plan_pans_390_degrees_within_speed_limits():
+    tr = plan_sweep(SweepConfig(seed=5))
+    steps = np.diff(tr.yaw_deg)
+    assert math.isclose(tr.yaw_deg[-1] - tr.yaw_deg[0], 390.0, abs_tol=1e-9)
+    assert steps.max() <= 2.5 + 1e-12 and steps.min() > 0.5
+    assert abs(steps.mean() - 1.8) < 0.01 and steps.std() > 0.1  # speed really varies
+    assert np.abs(np.diff(steps)).max() < 0.05  # ... smoothly
+    assert np.abs(tr.pitch_deg).max() <= 1.5 + 1e-12 and np.abs(tr.roll_deg).max() <= 1.5 + 1e-12
+    assert np.abs(tr.pitch_deg).max() > 1.2 and np.abs(tr.roll_deg).max() > 1.2
+    assert tr.n_frames == 218 and np.all(tr.focal == 384.0) and np.all(tr.gain == 1.0)
+    assert np.array_equal(tr.to_prev[0], np.eye(3))
+    # small-angle reading: the centre of frame t was f * tan(dyaw) to the right in frame t-1
+    c = np.array([191.5, 143.5, 1.0])
+    shift = np.array([(h @ c)[0] / (h @ c)[2] - 191.5 for h in tr.to_prev[1:]])
+    assert np.allclose(shift, 384.0 * np.tan(np.radians(steps)), rtol=0.01, atol=0.3)
+    other = plan_sweep(SweepConfig(seed=6))
+    assert other.yaw_deg[0] != tr.yaw_deg[0]
+    assert np.array_equal(plan_sweep(SweepConfig(seed=5)).R, tr.R)
+
+
+def test_true_motions_compose_around_the_full_turn():
+    tr = plan_sweep(SweepConfig(tilt_deg=0.0, roll_deg=0.0, seed=3, **SMALL))
+    n = int(np.nonzero(tr.yaw_deg - tr.yaw_deg[0] >= 360.0)[0][0])
+    chain = np.eye(3)
+    for t in range(n, 0, -1):
+        chain = tr.to_prev[t] @ chain  # frame n -> frame 0
+    chain /= chain[2, 2]
+    assert np.abs(chain - true_homography(tr, n, 0)).max() < 1e-8
+    # one full turn plus delta: a pure pan by delta
+    delta = math.radians(tr.yaw_deg[n] - tr.yaw_deg[0] - 360.0)
+    cx, cy = (tr.width - 1) / 2, (tr.height - 1) / 2
+    p = chain @ np.array([cx, cy, 1.0])
+    assert np.allclose(p[:2] / p[2], [cx + 192.0 * math.tan(delta), cy], atol=1e-6)
+    # with wobble the chain still equals the direct relation of the two rotations
+    tw = plan_sweep(SweepConfig(seed=3, **SMALL))
+    chain = np.eye(3)
+    for t in range(n, 0, -1):
+        chain = tw.to_prev[t] @ chain
+    direct = intrinsics(192.0, 192, 144) @ tw.R[0] @ tw.R[n].T @ np.linalg.inv(tw.K[n])
+    assert np.abs(chain / chain[2, 2] - direct / direct[2, 2]).max() < 1e-8
+
+
+def test_zoom_segments_stop_the_pan_and_respect_the_step_limit():
+    cfg = SweepConfig(zoom_segments=((0.3, 3.0), (0.7, 0.6)), pan_deg=60, overlap_deg=0, **SMALL)
+    tr = plan_sweep(cfg)
+    ratio = tr.focal[1:] / tr.focal[:-1]
+    assert ratio.max() <= MAX_ZOOM_STEP + 1e-12 and 1 / ratio.min() <= MAX_ZOOM_STEP + 1e-12
+    assert ratio.max() > 1.12  # the limit is what shapes the 3x ramp
+    assert len(tr.zoom_segments) == 2
+    for z, k in zip(tr.zoom_segments, (3.0, 0.6), strict=True):
+        assert z.peak_scale == k
+        assert tr.focal[z.first] == tr.focal[z.last] == 192.0
+        h0, h1 = z.hold
+        assert h1 - h0 + 1 == cfg.zoom_hold_frames
+        assert np.allclose(tr.focal[h0 : h1 + 1], 192.0 * k)
+        assert np.all(tr.yaw_deg[z.first : z.last + 1] == tr.yaw_deg[z.first])  # pan stopped
+        assert tr.yaw_deg[z.last + 1] > tr.yaw_deg[z.last]  # ... and resumes
+        assert h0 - z.first >= cfg.zoom_ramp_frames
+    assert tr.zoom_segments[0].hold[0] - tr.zoom_segments[0].first > 10  # 3x needs > 10 frames
+    # while zooming, to_prev is a scaling about the centre (up to the wobble)
+    z = tr.zoom_segments[0]
+    s = tr.to_prev[z.first + 3]
+    assert np.isclose(s[0, 0], tr.focal[z.first + 2] / tr.focal[z.first + 3], rtol=0.01)
+
+
+def test_exposure_gain_ramps_linearly(pano):
+    cfg = SweepConfig(pan_deg=20, overlap_deg=0, noise_sigma=0.0, exposure_drift=0.12, **SMALL)
+    sw = render_sweep(pano, cfg)
+    g = sw.truth.gain
+    assert g[0] == 1.0 and math.isclose(g[-1], 1.12) and np.allclose(np.diff(g, 2), 0.0)
+    t = len(sw) - 1
+    bright = sw.frame(t).image.astype(float)
+    plain = sw.frame(t, noise=False).image.astype(float)
+    ok = plain < 200  # away from clipping
+    assert abs(np.median(bright[ok] / np.maximum(plain[ok], 1)) - 1.12) < 0.01
+
+
+def test_noise_is_gaussian_and_deterministic(pano):
+    sw = render_sweep(pano, SweepConfig(pan_deg=10, overlap_deg=0, **SMALL))
+    a, b = sw.frame(3).image, sw.frame(3).image
+    assert np.array_equal(a, b)
+    clean = sw.frame(3, noise=False).image.astype(float)
+    d = (a.astype(float) - clean)[(clean > 10) & (clean < 245)]
+    assert abs(d.std() - 2.0) < 0.1 and abs(d.mean()) < 0.05
+
+
+def test_config_validation_names_the_parameter():
+    with pytest.raises(ParameterError, match="pan_speed_deg"):
+        SweepConfig(pan_speed_deg=3.0)  # above max_pan_deg_per_frame
+    with pytest.raises(ParameterError, match="zoom_segments"):
+        SweepConfig(zoom_segments=((0.5, 1.0),))
+    with pytest.raises(ParameterError, match="width: expected an integer"):
+        SweepConfig(width=100.5)
+    with pytest.raises(ParameterError, match="seed"):
+        SweepConfig(seed=-1)
+    cfg = SweepConfig(zoom_segments=[[0.5, 2]], n_sprites=2)
+    assert cfg.zoom_segments == ((0.5, 2.0),)
+    assert SweepConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ParameterError, match="config"):
+        SweepConfig.from_dict({"bogus": 1})
+    assert issubclass(ParameterError, DmpanoError)
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+@pytest.mark.parametrize("pair", [(5, 4), (14, 13), (20, 12)])
+def test_true_homography_aligns_rendered_frames(pano, pair):
+    """Warping frame t by the true motion onto frame s reproduces frame s (noise-free),
+    through pan, wobble and zoom; a one-pixel error in the motion is clearly worse."""
+    cfg = SweepConfig(pan_deg=40, overlap_deg=0, zoom_segments=((0.4, 1.6),), seed=4, **SMALL)
+    sw = render_sweep(pano, cfg)
+    t, s = pair
+    h = true_homography(sw.truth, t, s)
+    if s == t - 1:
+        assert np.array_equal(h, true_to_prev(sw.truth, t))
+    src, ref = sw.frame(t, noise=False).image, sw.frame(s, noise=False).image
+    size = (cfg.width, cfg.height)
+
+    def score(m: np.ndarray) -> float:
+        warped = cv2.warpPerspective(src, m, size, flags=cv2.INTER_LINEAR)
+        valid = cv2.warpPerspective(np.full(src.shape[:2], 255, np.uint8), m, size)
+        valid = cv2.erode(valid, np.ones((5, 5), np.uint8)) == 255
+        assert valid.mean() > 0.3
+        return psnr(warped[valid], ref[valid])
+
+    good = score(h)
+    bad = score(np.array([[1, 0, 1.0], [0, 1, 0], [0, 0, 1]]) @ h)
+    assert good > 30.0, good
+    assert good > bad + 4.0, (good, bad)
+
+
+def test_sprites_are_non_convex_textured_and_bounded(pano):
+    cfg = SweepConfig(pan_deg=40, overlap_deg=0, n_sprites=2, seed=7, noise_sigma=0.0, **SMALL)
+    sw = render_sweep(pano, cfg)
+    limit = cfg.sprite_max_area_frac * cfg.width * cfg.height
+    seen = {1: 0, 2: 0}
+    ratios = []
+    for fr in sw:
+        assert fr.mask.dtype == np.uint8 and set(np.unique(fr.mask)) <= {0, 255}
+        assert np.array_equal(fr.mask > 0, fr.ids > 0)
+        for i in fr.sprite_ids_visible:
+            m = (fr.ids == i).astype(np.uint8)
+            area = int(m.sum())
+            assert 0 < area <= limit
+            seen[i] += 1
+            ys, xs = np.nonzero(m)
+            inside = xs.min() > 0 and ys.min() > 0 and xs.max() < cfg.width - 1
+            if inside and ys.max() < cfg.height - 1 and area > 200:
+                hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
+                ratios.append(area / max(1.0, cv2.contourArea(hull) + 0.5 * len(hull)))
+    assert min(seen.values()) >= 8  # each sprite is seen for a good part of the small sweep
+    assert ratios and max(ratios) < 0.9, ratios  # non-convex in every full view
+    # the sprite's texture differs from the background it hides
+    fr = next(f for f in sw if f.mask.sum() > 255 * 300)
+    clean = sw.panorama.render(sw.truth.R[fr.index], sw.truth.focal[fr.index], 192, 144)
+    on = fr.mask > 0
+    assert np.abs(fr.image[on].astype(float) - clean[on]).mean() > 40
+    far = cv2.dilate(fr.mask, np.ones((5, 5), np.uint8)) == 0
+    assert np.array_equal(fr.image[far], clean[far])  # untouched away from the sprites
+
+
+def test_outlines_are_non_convex_at_every_phase():
+    cfg = SweepConfig(n_sprites=2)
+    for spec in plan_sweep(cfg).sprites:
+        for t in np.linspace(0, spec.gait_period, 9):
+            a = rasterise(spec, float(t), 200)
+            pts = cv2.findNonZero((a > 127).astype(np.uint8))
+            hull = cv2.contourArea(cv2.convexHull(pts))
+            assert (a > 127).sum() < 0.8 * hull, (spec.kind, t)
+        assert len(outline(spec, 0.0)) >= 1
+
+
+# --------------------------------------------------------------------------- cylinder
+
+
+def test_cylinder_matches_frames_through_true_coordinates(pano):
+    cfg = SweepConfig(pan_deg=30, overlap_deg=0, noise_sigma=0.0, seed=2, **SMALL)
+    sw = render_sweep(pano, cfg)
+    geo = cylinder_geometry(sw.truth)
+    assert geo.width == round(2 * math.pi * 192.0) and geo.height % 2 == 0
+    cyl = render_cylinder(pano, geo.focal_px, geo.height, geo.horizon_row, geo.width, geo.yaw0_deg)
+    assert cyl.shape == (geo.height, geo.width, 3) and cyl.dtype == np.uint8
+    ys, xs = np.mgrid[0:144, 0:192]
+    xy = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
+    for t in (0, 9, len(sw) - 1):
+        c = true_cylinder_coords(sw.truth, t, xy, geo)
+        assert c[:, 1].min() >= 0 and c[:, 1].max() <= geo.height - 1  # every frame fits
+        mx = c[:, 0].reshape(144, 192).astype(np.float32)
+        my = c[:, 1].reshape(144, 192).astype(np.float32)
+        back = cv2.remap(cyl, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        assert psnr(back, sw.frame(t, noise=False).image) > 28.0
+    # frame 0's optical axis is column 0 on the horizon (when the camera is level)
+    flat = plan_sweep(SweepConfig(tilt_deg=0, roll_deg=0, pan_deg=30, overlap_deg=0, **SMALL))
+    c = true_cylinder_coords(flat, 0, [[95.5, 71.5]], cylinder_geometry(flat))
+    assert np.allclose(c, [[0.0, cylinder_geometry(flat).horizon_row]], atol=1e-9)
+
+
+def test_cylinder_coordinates_wrap_or_unwrap_past_the_full_turn():
+    tr = plan_sweep(SweepConfig(seed=1, **SMALL))
+    geo = cylinder_geometry(tr)
+    centre = [[95.5, 71.5]]
+    last = tr.n_frames - 1
+    un = true_cylinder_coords(tr, last, centre, geo, wrap=False)[0, 0]
+    wr = true_cylinder_coords(tr, last, centre, geo)[0, 0]
+    expect = math.radians(tr.yaw_deg[last] - tr.yaw_deg[0]) * geo.width / (2 * math.pi)
+    assert un > geo.width and math.isclose(wr, un - geo.width, abs_tol=1e-6)
+    assert abs(un - expect) < 0.5 * 192 * math.radians(3.0)  # wobble moves it a little
+
+
+# --------------------------------------------------------------------------- writing
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory, pano):
+    out = tmp_path_factory.mktemp("synth") / "sweep"
+    cfg = SweepConfig(
+        pan_deg=36,
+        overlap_deg=0,
+        n_sprites=2,
+        zoom_segments=((0.5, 1.5),),
+        exposure_drift=0.12,
+        zoom_ramp_frames=4,
+        zoom_hold_frames=3,
+        seed=11,
+        **SMALL,
+    )
+    truth = write_sweep(pano, out, cfg)
+    return out, cfg, truth
+
+
+def test_written_sweep_layout_and_truth(written):
+    out, cfg, truth = written
+    n = truth.n_frames
+    assert sorted(p.name for p in out.iterdir()) == [
+        "cylinder.png",
+        "frames",
+        "masks",
+        "sprite_ids",
+        "sweep.mp4",
+        "truth.json",
+    ]
+    assert len(list((out / "frames").glob("*.png"))) == n == len(list((out / "masks").glob("*")))
+    assert truth.frame_path(n - 1).is_file() and truth.mask_path(0).is_file()
+    doc = json.loads((out / "truth.json").read_text())
+    assert doc["format"] == "dmpano-synth-truth" and doc["version"] == 1
+    assert doc["panorama"] == "examplepano.jpg" and doc["masks"] == "masks/"
+    assert set(doc["config"]) == set(cfg.to_dict()) and truth.config == cfg
+    assert set(doc["frames"][0]) >= {
+        "index", "yaw_deg", "pitch_deg", "roll_deg", "focal_px", "gain", "R", "to_prev",
+        "sprite_ids_visible",
+    }  # fmt: skip
+    z = doc["zoom_segments"][0]
+    assert z["peak_scale"] == 1.5 and z["first"] < z["hold"][0] <= z["hold"][1] < z["last"]
+    plan = plan_sweep(cfg)
+    assert np.array_equal(truth.to_prev, plan.to_prev) and np.array_equal(truth.R, plan.R)
+    assert truth.to_prev.shape == (n, 3, 3) and truth.focal.shape == (n,)
+    cyl = cv2.imread(str(truth.cylinder_path()))
+    assert cyl.shape == (truth.cylinder.height, truth.cylinder.width, 3)
+    assert truth.cylinder.yaw0_deg == truth.yaw_deg[0]
+    # visibility agrees with the masks on disk
+    for t in range(0, n, 5):
+        ids = cv2.imread(str(truth.sprite_ids_path(t)), cv2.IMREAD_UNCHANGED)
+        assert tuple(int(i) for i in np.unique(ids) if i) == truth.sprite_ids_visible[t]
+    assert any(truth.sprite_ids_visible)
+    # frames on disk are the rendered frames
+    again = render_sweep(bundled_panorama(), cfg).frame(n // 2).image
+    assert np.array_equal(cv2.imread(str(truth.frame_path(n // 2))), again)
+
+
+def test_video_has_every_frame_and_is_lossless(written):
+    out, _, truth = written
+    cap = cv2.VideoCapture(str(out / "sweep.mp4"))
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    assert count == truth.n_frames
+    assert truth.video["frames"] == truth.n_frames and truth.video["lossless"] is True
+    assert video_psnr(out / "sweep.mp4", out / "frames")[0] == truth.n_frames
+
+
+def test_mp4v_video_is_lossy_but_complete(tmp_path, pano):
+    cfg = SweepConfig(pan_deg=12, overlap_deg=0, **SMALL)
+    truth = write_sweep(pano, tmp_path / "s", cfg, video="mp4v", cylinder=False)
+    assert truth.video["fourcc"] == "mp4v" and truth.video["frames"] == truth.n_frames
+    assert 28.0 < truth.video["psnr_db"] < 60.0 and truth.video["lossless"] is False
+    assert truth.cylinder is None and not (tmp_path / "s" / "cylinder.png").exists()
+
+
+def test_writing_is_atomic_and_refuses_existing_folders(tmp_path, pano):
+    cfg = SweepConfig(pan_deg=4, overlap_deg=0, **SMALL)
+    out = tmp_path / "s"
+    write_sweep(pano, out, cfg, video="none", cylinder=False)
+    stamp = (out / "truth.json").stat().st_mtime_ns
+    with pytest.raises(OutputError, match="--force") as err:
+        write_sweep(pano, out, cfg)
+    assert "\n" not in str(err.value)
+    assert (out / "truth.json").stat().st_mtime_ns == stamp
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OutputError):
+        write_sweep(pano, tmp_path / "file", cfg, force=True)
+
+    def boom(done: int, total: int) -> None:
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_sweep(pano, tmp_path / "t", cfg, progress=boom, video="none")
+    assert not (tmp_path / "t").exists()
+    truth = write_sweep(pano, out, SweepConfig(pan_deg=6, overlap_deg=0, **SMALL), force=True)
+    assert truth.n_frames == len(list((out / "frames").iterdir())) == 5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "s"]  # no temporaries left
+
+
+def test_load_truth_rejects_other_files(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        load_truth(tmp_path)
+    (tmp_path / "truth.json").write_text('{"format": "other"}')
+    with pytest.raises(InputError, match="format"):
+        load_truth(tmp_path)
+    (tmp_path / "truth.json").write_text("{")
+    with pytest.raises(InputError, match="JSON"):
+        load_truth(tmp_path / "truth.json")
+
+
+# --------------------------------------------------------------------------- cli
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="dmpano")
+    synth_cli.add_parser(parser.add_subparsers())
+    return parser.parse_args(argv)
+
+
+def test_cli_options_default_to_the_config():
+    args = _parse(["synth", "bundled", "-o", "x"])
+    assert synth_cli.config_from_args(args) == SweepConfig()
+    args = _parse(
+        ["synth", "bundled", "-o", "x", "--zoom", "0.3:2", "--zoom", "0.6:1.5", "--noise", "0",
+         "--sprites", "3", "--focal", "300", "--drift", "0.1", "--seed", "4"]
+    )  # fmt: skip
+    cfg = synth_cli.config_from_args(args)
+    assert cfg.zoom_segments == ((0.3, 2.0), (0.6, 1.5)) and cfg.n_sprites == 3
+    assert cfg.noise_sigma == 0.0 and cfg.focal_px == 300.0 and cfg.seed == 4
+    with pytest.raises(ParameterError, match=r"^--pan-speed"):
+        synth_cli.config_from_args(_parse(["synth", "bundled", "-o", "x", "--pan-speed", "9"]))
+    with pytest.raises(SystemExit):
+        _parse(["synth", "bundled", "-o", "x", "--zoom", "half"])
+
+
+def test_cli_run_writes_a_sweep(tmp_path, capsys):
+    out = tmp_path / "cli"
+    argv = ["synth", "bundled", "-o", str(out), "--width", "96", "--height", "72", "--focal",
+            "96", "--pan", "5", "--overlap", "0", "--quiet", "--video", "mp4v"]  # fmt: skip
+    assert synth_cli.run(_parse(argv)) == 0
+    line = capsys.readouterr().out.strip()
+    assert "\n" not in line and "frames 96x72" in line and "mp4v" in line
+    assert load_truth(out).n_frames == 4
+    with pytest.raises(OutputError, match="--force"):
+        synth_cli.run(_parse(argv))
+    assert synth_cli.run(_parse([*argv, "--force"])) == 0
