@@ -23,7 +23,7 @@ What it does, in one process
    A baseline pair that raises ``cv2.error`` or yields no motion counts as failed, gets the
    identity, and stays in the error statistics.
 3. Checks that dmpano's memory stays flat: :func:`dmpano.motion.estimate_motion` over a
-   lazily rendered generator of N and of 4N frames (tracemalloc peak and max RSS).
+   lazily rendered generator of N and of 4N frames (tracemalloc peak and peak RSS).
 4. Prints a rich table per frame size and writes the Markdown report to ``--out``.
 
 Timing is single-core: ``OPENBLAS_NUM_THREADS`` / ``OMP_NUM_THREADS`` are set to 1 before
@@ -43,13 +43,15 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import dataclasses
+import gc
+import hashlib
 import platform
-import resource
+import subprocess
 import sys
 import tempfile
 import time
 import tracemalloc
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,7 +63,15 @@ from rich.table import Table
 from dmpano.io import open_frames
 from dmpano.motion import MotionConfig, estimate_motion
 from dmpano.motion.score import MotionScore, band_errors, score_motion
-from dmpano.synth import SweepConfig, bundled_panorama, render_sweep, write_sweep
+from dmpano.synth import (
+    Equirect,
+    SweepConfig,
+    SweepFrame,
+    bundled_panorama,
+    load_panorama,
+    render_sweep,
+    write_sweep,
+)
 
 cv2.setNumThreads(1)
 
@@ -462,36 +472,68 @@ def sign_checks(seq: Clip) -> list[SignCheck]:
 
 @dataclass
 class MemoryRun:
-    """dmpano's memory over a lazily rendered sweep of ``frames`` frames."""
+    """dmpano's memory over a lazily rendered sweep of ``frames`` frames.
+
+    Attributes
+    ----------
+    frames : int
+    tracemalloc_peak_mib : float
+        Peak of Python and numpy allocations traced during the run.
+    rss_start_mib, rss_peak_mib : float or None
+        Resident set size before the run and its high-water mark during the run (the
+        mark is reset through ``/proc/self/clear_refs`` first; None where that fails).
+    mean_px : float
+        Mean band error of the run (it did register the frames).
+    failed : int
+    """
 
     frames: int
     tracemalloc_peak_mib: float
-    maxrss_mib: float
+    rss_start_mib: float | None
+    rss_peak_mib: float | None
     mean_px: float
     failed: int
 
 
-def _maxrss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+def _status_mib(key: str) -> float | None:
+    """A ``kB`` field of ``/proc/self/status`` in MiB (None when unavailable)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
-def memory_run(n_frames: int, seed: int = 1) -> MemoryRun:
+def _reset_peak_rss() -> bool:
+    """Reset this process's RSS high-water mark (Linux: write 5 to /proc/self/clear_refs)."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        return False
+    return True
+
+
+def memory_run(panorama: Equirect, n_frames: int, seed: int = 1) -> MemoryRun:
     """Run :func:`estimate_motion` over a generator of ``n_frames`` rendered frames.
 
-    The sweep (panorama loaded, camera path planned) is built before tracing starts; the
-    frames are rendered one at a time as the generator is consumed and nothing is kept
-    but running sums, so the traced peak is what registration (and rendering one frame)
-    needs, whatever the length.
+    The panorama is loaded and the camera path planned before measuring; frames are
+    rendered one at a time as the generator is consumed and nothing is kept but running
+    sums, so what is measured is what registration (and rendering one frame) needs.
     """
     w, h, f = SIZES[0]
-    sweep = render_sweep(bundled_panorama(), sweep_config(w, h, f, n_frames, seed))
+    sweep = render_sweep(panorama, sweep_config(w, h, f, n_frames, seed))
     truth = sweep.truth.to_prev
 
-    def frames() -> Iterable:
+    def frames() -> Iterator[SweepFrame]:
         for t in range(len(sweep)):
             yield sweep[t]
 
     total, count, failed = 0.0, 0, 0
+    gc.collect()
+    rss_start = _status_mib("VmRSS")
+    reset = _reset_peak_rss()
     tracemalloc.start()
     try:
         for fm in estimate_motion(frames(), MotionConfig()):
@@ -504,7 +546,8 @@ def memory_run(n_frames: int, seed: int = 1) -> MemoryRun:
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    return MemoryRun(len(sweep), peak / 2**20, _maxrss_mib(), total / max(1, count), failed)
+    rss_peak = _status_mib("VmHWM") if reset else None
+    return MemoryRun(len(sweep), peak / 2**20, rss_start, rss_peak, total / max(1, count), failed)
 
 
 # --------------------------------------------------------------------------- reporting
@@ -557,6 +600,31 @@ def rich_table(title: str, rows: list[tuple[str, list[str]]]) -> Table:
     return table
 
 
+def code_fingerprint() -> str:
+    """Git HEAD, whether ``src/dmpano`` has uncommitted changes, and a hash of its sources.
+
+    dmpano is imported when this script starts, so the hash (taken at the same time)
+    identifies the code that was measured even while the tree is being edited.
+    """
+    src = REPO / "src/dmpano"
+    digest = hashlib.sha256()
+    for path in sorted(src.rglob("*.py")):
+        digest.update(path.relative_to(src).as_posix().encode() + b"\0" + path.read_bytes())
+
+    def git(*cmd: str) -> str:
+        try:
+            res = subprocess.run(
+                ["git", "-C", str(REPO), *cmd], capture_output=True, text=True, timeout=10
+            )
+        except (OSError, subprocess.SubprocessError):
+            return ""
+        return res.stdout.strip() if res.returncode == 0 else ""
+
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    dirty = " + uncommitted changes" if git("status", "--porcelain", "--", "src/dmpano") else ""
+    return f"git {head}{dirty}; sha256 of src/dmpano/**/*.py {digest.hexdigest()[:12]}"
+
+
 def machine_facts() -> list[str]:
     """CPU, core count, load and library versions, one fact a line."""
     cpu = platform.processor() or "unknown"
@@ -569,10 +637,37 @@ def machine_facts() -> list[str]:
         pass
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     return [
+        f"dmpano code: {code_fingerprint()}",
         f"CPU: {cpu} ({os.cpu_count()} logical cores visible; load average {load} at start)",
         "Threads: one core: OPENBLAS_NUM_THREADS=OMP_NUM_THREADS=1 set before numpy import, "
         f"cv2.setNumThreads(1) (cv2.getNumThreads() = {cv2.getNumThreads()})",
         f"Python {platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__}",
+    ]
+
+
+MEMORY_HEADER = (
+    "frames",
+    "tracemalloc peak MiB",
+    "RSS before MiB",
+    "peak RSS during run MiB",
+    "mean px",
+    "failed pairs",
+)
+
+
+def memory_cells(m: MemoryRun) -> list[str]:
+    """The cells of a memory row under :data:`MEMORY_HEADER`."""
+
+    def mib(x: float | None) -> str:
+        return "n/a" if x is None else f"{x:.0f}"
+
+    return [
+        str(m.frames),
+        f"{m.tracemalloc_peak_mib:.1f}",
+        mib(m.rss_start_mib),
+        mib(m.rss_peak_mib),
+        f"{m.mean_px:.3f}",
+        str(m.failed),
     ]
 
 
@@ -613,7 +708,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; returns the exit status (0 unless something crashed)."""
     args = parse_args(argv)
-    console = Console()
+    console = Console(width=None if sys.stdout.isatty() else 132)
     t_start = time.perf_counter()
     repeats = args.repeats or (2 if args.quick else 3)
     n_frames = QUICK_FRAMES if args.quick else FRAMES
@@ -621,10 +716,12 @@ def main(argv: list[str] | None = None) -> int:
     for fact in facts:
         console.print(fact)
 
-    # memory first, so that max RSS is not already set by the 1280x720 sequences
+    # memory first, while the process is small
     mem_n = 20 if args.quick else 60
     console.print(f"[bold]memory[/] estimate_motion over {mem_n} and {4 * mem_n} lazy frames")
-    memory = [memory_run(mem_n), memory_run(4 * mem_n)]
+    panorama = load_panorama(bundled_panorama())
+    memory = [memory_run(panorama, mem_n), memory_run(panorama, 4 * mem_n)]
+    del panorama
 
     srcs = sources()
     all_methods = methods()
@@ -668,16 +765,10 @@ def main(argv: list[str] | None = None) -> int:
 
     elapsed = time.perf_counter() - t_start
     mem_table = Table(title="memory: estimate_motion over a lazily rendered 384x288 sweep")
-    for col in ("frames", "tracemalloc peak MiB", "max RSS MiB so far", "mean px", "failed"):
+    for col in MEMORY_HEADER:
         mem_table.add_column(col, justify="right")
     for m in memory:
-        mem_table.add_row(
-            str(m.frames),
-            f"{m.tracemalloc_peak_mib:.1f}",
-            f"{m.maxrss_mib:.0f}",
-            f"{m.mean_px:.3f}",
-            str(m.failed),
-        )
+        mem_table.add_row(*memory_cells(m))
     console.print(mem_table)
     for c in checks:
         verdict = "confirmed" if c.ok else "[red]WRONG[/]"
@@ -736,15 +827,8 @@ def write_report(r: Report, args: argparse.Namespace) -> None:
     for title, rows in r.tables:
         md += [f"## {title}", "", markdown_table(rows), ""]
     md += ["## Memory flatness (dmpano default, 384x288, frames rendered lazily)", ""]
-    md += [
-        "| frames | tracemalloc peak MiB | max RSS MiB so far | mean px | failed |",
-        "|---:|---:|---:|---:|---:|",
-    ]
-    md += [
-        f"| {m.frames} | {m.tracemalloc_peak_mib:.1f} | {m.maxrss_mib:.0f} | "
-        f"{m.mean_px:.3f} | {m.failed} |"
-        for m in r.memory
-    ]
+    md += ["| " + " | ".join(MEMORY_HEADER) + " |", "|" + "|".join(["---:"] * 6) + "|"]
+    md += ["| " + " | ".join(memory_cells(m)) + " |" for m in r.memory]
     md += ["", "## Sign checks (band error on the first pair, px)", ""]
     md += ["| sequence | baseline | used convention | opposite | verdict |"]
     md += ["|---|---|---:|---:|---|"]

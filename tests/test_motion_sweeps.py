@@ -36,15 +36,50 @@ def sweep_dir(tmp_path_factory):
             pano, extra = SWEEPS[name]
             src = bundled_panorama() if pano == "bundled" else shared_path("panoramas", pano)
             out = tmp_path_factory.mktemp("sweeps") / name
-            write_sweep(src, out, SweepConfig(**BASE, **extra))
+            write_sweep(src, out, SweepConfig(**BASE, **extra))  # mp4 (lossless FFV1)
+            lossy = out.parent / f"{name}-mp4v.mp4"  # the same frames as a user's lossy mp4
+            _transcode(out / "frames", lossy)
             made[name] = out
         return made[name]
 
     return get
 
 
+def _transcode(frames_dir, dst) -> None:
+    """Encode a folder of frames to mp4v (MPEG-4 part 2, about 34.5 dB here)."""
+    import cv2
+
+    src = open_frames(frames_dir)
+    w = cv2.VideoWriter(str(dst), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (src.width, src.height))
+    for f in src:
+        w.write(f.image)
+    w.release()
+
+
 def _estimate(path, config=MotionConfig()):
     return list(estimate_motion(open_frames(path), config))
+
+
+def _score(d, video):
+    truth = load_truth(d)
+    motions = _estimate(video)
+    assert len(motions) == truth.n_frames
+    est = np.array([m.result.to_prev for m in motions])
+    failed = sum(not m.result.ok for m in motions[1:])
+    return score_motion(est, truth.to_prev, truth.width, truth.height, failed)
+
+
+@pytest.mark.parametrize("name", list(SWEEPS))
+def test_registration_on_lossy_mp4v(sweep_dir, name):
+    """The same sweep through a lossy codec (mp4v, about 34.5 dB): compression costs about
+    0.03 px of mean error, so the mean bound is looser; p95 and worst frame are the same."""
+    d = sweep_dir(name)
+    score = _score(d, d.parent / f"{name}-mp4v.mp4")
+    print(f"{name} (mp4v): {score.summary()}")
+    assert score.failed == 0
+    assert score.mean <= 0.13, score.summary()
+    assert score.p95 <= 0.3, score.summary()
+    assert score.max <= 3.0, score.summary()
 
 
 @pytest.mark.parametrize("name", list(SWEEPS))

@@ -122,3 +122,36 @@ def test_config_validation_names_the_parameter():
 
     with pytest.raises(ParameterError, match="kappa"):
         MotionConfig(kappa=0)
+
+
+def test_match_correction_restarts_from_the_average(texture):
+    """Fig. 5: a motion far from the average of the previous few, with a large difference,
+    is re-matched from that average."""
+    from collections import deque
+
+    from dmpano.motion.pair import prepare
+    from dmpano.motion.result import PairResult
+    from dmpano.motion.sequence import correct
+
+    th = Similarity(tu=12.0, tv=1.0)
+    ref = prepare(texture[120 : 120 + H, 150 : 150 + W])
+    cur = prepare(warp_crop(texture, th))
+    good = register_pair(ref, cur)
+    wrong_theta = Similarity(tu=12.0 + 140.0, tv=1.0)  # a repetitive-texture mismatch
+    wrong = PairResult(
+        theta=wrong_theta,
+        to_prev=wrong_theta.pixel_matrix(W, H),
+        confidence=0.2,
+        residual_sad=40.0,
+    )
+    history = deque([Similarity(tu=11.0 + 0.5 * k, tv=1.0) for k in range(5)], maxlen=5)
+    residuals = deque([good.residual_sad] * 5, maxlen=5)
+    fixed = correct(ref, cur, wrong, history, residuals, MotionConfig())
+    assert fixed.corrected
+    assert band_error(fixed.to_prev, th.pixel_matrix(W, H), W, H) < 0.05
+    # a plausible motion is left alone
+    kept = correct(ref, cur, good, history, residuals, MotionConfig())
+    assert not kept.corrected and kept is good
+    # and with correction off, the mismatch stays
+    off = correct(ref, cur, wrong, history, residuals, MotionConfig(correction=False))
+    assert off is wrong

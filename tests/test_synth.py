@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 from pathlib import Path
@@ -54,6 +55,11 @@ SMALL = dict(width=192, height=144, focal_px=192.0)
 def _sphere() -> Equirect:
     if not SPHERE.is_file():
         pytest.skip(f"{SPHERE} not present (the real test material lives beside the project)")
+    return _load_sphere()
+
+
+@functools.cache
+def _load_sphere() -> Equirect:
     return Equirect.load(SPHERE)
 
 

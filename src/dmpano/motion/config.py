@@ -70,6 +70,11 @@ class MotionConfig:
     )
     direct_level: int = _f(0, "finest pyramid level the direct refinement runs on")
     direct_levels: int = _f(1, "how many levels the direct refinement runs on, coarse to fine")
+    direct_prior: float = _f(
+        3.0,
+        "weight of the block fit's scale and rotation as a prior of the direct refinement "
+        "(0: the band alone decides)",
+    )
     direct_rho_min: float = _f(
         8.0, "floor (grey levels) of the robust scale of the refinement's pixel re-weighting"
     )

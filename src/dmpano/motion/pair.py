@@ -56,6 +56,7 @@ class Prepared:
         return self._bands[level]
 
     def as_float(self, level: int) -> np.ndarray:
+        """Level ``level`` as float32 (cached)."""
         if level not in self._floats:
             self._floats[level] = self.pyr[level].astype(np.float32)
         return self._floats[level]
@@ -261,7 +262,14 @@ def register_pair(
     inliers = live & (fit.residuals < max(2.0, 2.0 * fit.rho))
     m_pix = cinv @ m @ cent
     if config.direct_refine:
-        m_pix = _direct(ref, cur, m_pix, inliers | (~textured & keep), grid, unit, config)
+        # the block fit's information on scale and rotation, in the increment's parameters
+        # (p0, p1), which change (a, b) by (-p0, p1) to first order. Translation is left to
+        # the band: the blocks' keystone error makes their translation information a lie
+        # (bench: a full prior costs synthetic accuracy, none leaves a sky band unsteady)
+        prior = np.zeros((4, 4))
+        flip = np.array([-1.0, 1.0])
+        prior[:2, :2] = fit.info[:2, :2] * np.outer(flip, flip) * config.direct_prior
+        m_pix = _direct(ref, cur, m_pix, inliers | (~textured & keep), grid, unit, config, prior)
     mad, overlap = residual(ref, cur, m_pix)
     if overlap < config.min_overlap_frac:
         return _identity_result(
@@ -297,6 +305,7 @@ def _direct(
     grid: Grid,
     unit: float,
     config: MotionConfig,
+    prior: np.ndarray | None = None,
 ) -> np.ndarray:
     """Direct refinement on ``direct_levels`` levels, coarse to fine, ending at ``direct_level``.
 
@@ -321,6 +330,7 @@ def _direct(
             mask,
             config.direct_iters,
             config.direct_rho_min,
+            prior if config.direct_prior > 0 else None,
         )
         if np.all(np.isfinite(m_new)):
             m_pix = m_new

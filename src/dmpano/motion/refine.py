@@ -93,6 +93,7 @@ def refine_direct(
     mask: np.ndarray | None,
     iters: int,
     rho_min: float = 8.0,
+    prior: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Refine a level-0 pixel motion (current -> reference) on one level.
 
@@ -111,6 +112,11 @@ def refine_direct(
     rho_min : float
         Floor of the robust scale of the intensity residuals (grey levels), so that sensor
         noise and interpolation do not down-weight ordinary texture.
+    prior : ndarray, shape (4, 4), optional
+        Information of the starting motion in the increment's parameters (level 0): the
+        block fit's. The band then only moves the motion along directions it determines
+        better than the blocks did (a band of sky and water leaves rotation and scale to
+        the blocks); without it the band alone decides.
 
     Returns
     -------
@@ -134,6 +140,11 @@ def refine_direct(
     base = base.reshape(-1)
     mad = float("nan")
     bias = 0.0  # intensity offset between the frames, estimated with the motion
+    pri = np.zeros((5, 5))
+    if prior is not None:
+        tr = np.array([1.0, 1.0, 1.0 / s, 1.0 / s])  # level-0 -> level units per parameter
+        pri[:4, :4] = prior * np.outer(tr, tr)
+    acc = np.zeros(5)  # increments applied so far: the departure from the starting motion
     for _ in range(iters):
         warped = cv2.warpAffine(
             ref,
@@ -156,12 +167,15 @@ def refine_direct(
         rho = max(1.4826 * fast_median(absr), rho_min)
         wgt = np.where(valid, base / (1.0 + (err / rho) ** 2), 0.0).astype(np.float32)
         jw = model.jac * wgt[:, None]
+        # intensity information in the prior's units: residual variance of the fit
+        var = max(float((wgt * err * err).sum() / max(wgt.sum(), 1e-9)), 1e-6)
+        hess = (jw.T @ model.jac).astype(np.float64) / var + pri
+        grad = (jw.T @ err).astype(np.float64) / var - pri @ acc
         try:
-            dp = np.linalg.solve(
-                (jw.T @ model.jac).astype(np.float64), (jw.T @ err).astype(np.float64)
-            )
+            dp = np.linalg.solve(hess, grad)
         except np.linalg.LinAlgError:
             break
+        acc += dp
         bias += dp[4]
         # T(D(x)) ~ I(M x): the increment acts on the current (template) side, M <- M D^-1
         d = np.array([[1 + dp[0], -dp[1], dp[2]], [dp[1], 1 + dp[0], dp[3]], [0.0, 0.0, 1.0]])

@@ -65,6 +65,9 @@ class RobustFit:
     rho : float
         Final robust scale, eq. 11.
     iterations : int
+    info : ndarray, shape (4, 4)
+        Information (inverse covariance) of the linear parameters ``(a, b, c, d)`` of
+        :func:`normal_equations`: the final normal matrix over ``rho**2``.
     """
 
     theta: Similarity
@@ -72,13 +75,21 @@ class RobustFit:
     residuals: np.ndarray
     rho: float
     iterations: int
+    info: np.ndarray
 
 
-def _wls(ref: np.ndarray, cur: np.ndarray, w: np.ndarray) -> np.ndarray | None:
-    """Weighted linear least squares of ``ref = [[a, b], [-b, a]] cur + (c, d)``.
+def normal_equations(
+    ref: np.ndarray, cur: np.ndarray, w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted normal equations of ``ref = [[a, b], [-b, a]] cur + (c, d)``.
 
     This is eq. 7 written linearly (a = cos/s, b = sin/s, c = Tu/s, d = Tv/s) so that the
     residual of eq. 9 is exactly the distance ``|u'_i - theta(u_i)|``.
+
+    Returns
+    -------
+    (ndarray (4, 4), ndarray (4,))
+        Normal matrix and right-hand side in the parameters ``(a, b, c, d)``.
     """
     u, v = cur[:, 0], cur[:, 1]
     bx, by = ref[:, 0], ref[:, 1]
@@ -87,10 +98,15 @@ def _wls(ref: np.ndarray, cur: np.ndarray, w: np.ndarray) -> np.ndarray | None:
         [np.ones_like(u), u, v, u * u + v * v, u * bx + v * by, v * bx - u * by, bx, by]
     )
     sw, su, sv, suu, r0, r1, r2, r3 = cols @ w
-    if sw <= 0:
-        return None
     n = np.array([[suu, 0.0, su, sv], [0.0, suu, sv, -su], [su, sv, sw, 0.0], [sv, -su, 0.0, sw]])
-    rhs = np.array([r0, r1, r2, r3])
+    return n, np.array([r0, r1, r2, r3])
+
+
+def _wls(ref: np.ndarray, cur: np.ndarray, w: np.ndarray) -> np.ndarray | None:
+    """Weighted linear least squares of eq. 7 (see :func:`normal_equations`)."""
+    if w.sum() <= 0:
+        return None
+    n, rhs = normal_equations(ref, cur, w)
     try:
         return np.linalg.solve(n, rhs)
     except np.linalg.LinAlgError:
@@ -171,4 +187,6 @@ def robust_similarity(
             w[r > 3.0 * rho] = 0.0
     if hard_reject and rho > 0:
         w = np.where(r > 3.0 * rho, 0.0, w)
-    return RobustFit(theta=_theta(p), weights=w, residuals=r, rho=rho, iterations=k + 1)
+    n, _ = normal_equations(ref, cur, w)
+    info = n / max(rho, 0.05) ** 2
+    return RobustFit(theta=_theta(p), weights=w, residuals=r, rho=rho, iterations=k + 1, info=info)

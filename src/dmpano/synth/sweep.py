@@ -136,11 +136,13 @@ class SweepConfig:
                 f"an integer in [{lo}, {hi}]",
                 v,
             )
+            object.__setattr__(self, name, int(v))
 
         def need_num(name: str, lo: float, hi: float, lo_open: bool = False) -> None:
             v = getattr(self, name)
             ok = _is_number(v) and (v > lo if lo_open else v >= lo) and v <= hi
             check_param(ok, name, f"a number in {'(' if lo_open else '['}{lo}, {hi}]", v)
+            object.__setattr__(self, name, float(v))
 
         need_int("width", 16, 8192)
         need_int("height", 16, 8192)

@@ -31,7 +31,7 @@ Yaw is unwrapped: it grows continuously from the start yaw over the whole sweep.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -166,7 +166,6 @@ class Truth:
     cylinder: CylinderInfo | None = None
     root: Path | None = None
     video: dict | None = None
-    extra: dict = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
