@@ -600,16 +600,26 @@ def rich_table(title: str, rows: list[tuple[str, list[str]]]) -> Table:
     return table
 
 
-def code_fingerprint() -> str:
-    """Git HEAD, whether ``src/dmpano`` has uncommitted changes, and a hash of its sources.
+#: the sources whose content the measurement depends on (relative to src/dmpano)
+MEASURED_CODE = ("motion", "synth", "io", "geometry.py", "errors.py")
 
-    dmpano is imported when this script starts, so the hash (taken at the same time)
-    identifies the code that was measured even while the tree is being edited.
+
+def code_fingerprint() -> str:
+    """Git HEAD, uncommitted changes, and a hash of the measured dmpano sources.
+
+    dmpano is imported when this script starts, so the hash of :data:`MEASURED_CODE`
+    (taken at the same time) identifies the code that was measured even while the tree
+    is being edited.
     """
     src = REPO / "src/dmpano"
     digest = hashlib.sha256()
-    for path in sorted(src.rglob("*.py")):
-        digest.update(path.relative_to(src).as_posix().encode() + b"\0" + path.read_bytes())
+    paths = []
+    for name in MEASURED_CODE:
+        p = src / name
+        paths += sorted(p.rglob("*.py")) if p.is_dir() else [p]
+    for path in paths:
+        if path.is_file():
+            digest.update(path.relative_to(src).as_posix().encode() + b"\0" + path.read_bytes())
 
     def git(*cmd: str) -> str:
         try:
@@ -621,8 +631,10 @@ def code_fingerprint() -> str:
         return res.stdout.strip() if res.returncode == 0 else ""
 
     head = git("rev-parse", "--short", "HEAD") or "unknown"
-    dirty = " + uncommitted changes" if git("status", "--porcelain", "--", "src/dmpano") else ""
-    return f"git {head}{dirty}; sha256 of src/dmpano/**/*.py {digest.hexdigest()[:12]}"
+    specs = [f"src/dmpano/{name}" for name in MEASURED_CODE]
+    dirty = " + uncommitted changes" if git("status", "--porcelain", "--", *specs) else ""
+    where = "src/dmpano/{" + ",".join(MEASURED_CODE) + "}"
+    return f"git {head}{dirty}; sha256 of {where} {digest.hexdigest()[:12]}"
 
 
 def machine_facts() -> list[str]:
@@ -807,7 +819,7 @@ def write_report(r: Report, args: argparse.Namespace) -> None:
     md = ["# Motion benchmark", ""]
     md += [f"- {fact}" for fact in r.facts]
     md += [
-        f"- Command: `python bench/motion.py {' '.join(sys.argv[1:])}`",
+        f"- Command: `{' '.join(['python bench/motion.py', *sys.argv[1:]])}`",
         f"- Sweeps: {', '.join(s.name for s in r.sources)}; pan {PAN_SPEED_DEG:g} deg/frame on "
         "average (at most 2.5), tilt and roll wobble 1.5 deg, noise sigma 2, one sprite; "
         f"frames read back from sweep.mp4 ({args.video}); "

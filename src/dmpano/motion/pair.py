@@ -126,9 +126,11 @@ def residual(
     valid = warped > -1.0
     n = int(valid.sum())
     if n == 0:
-        return float("inf"), 0.0
-    diff = np.abs(warped[valid] - ref.pyr[level][valid].astype(np.float32))
-    return float(diff.mean()), n / valid.size
+        return float("inf"), 0.0, 1.0
+    a = ref.pyr[level][valid].astype(np.float32)
+    b = warped[valid]
+    gain = float(a.mean() / max(float(b.mean()), 1e-3))
+    return float(np.abs(b - a).mean()), n / valid.size, gain
 
 
 def _identity_result(status: PairStatus, reason: str, **kw) -> PairResult:
@@ -270,7 +272,7 @@ def register_pair(
         flip = np.array([-1.0, 1.0])
         prior[:2, :2] = fit.info[:2, :2] * np.outer(flip, flip) * config.direct_prior
         m_pix = _direct(ref, cur, m_pix, inliers | (~textured & keep), grid, unit, config, prior)
-    mad, overlap = residual(ref, cur, m_pix)
+    mad, overlap, gain = residual(ref, cur, m_pix)
     if overlap < config.min_overlap_frac:
         return _identity_result(
             PairStatus.NO_OVERLAP,
@@ -293,6 +295,7 @@ def register_pair(
         status=PairStatus.OK,
         confidence=float(fit.weights.sum() / max(1, grid.count)),
         residual_sad=mad,
+        gain=gain,
         diagnostics=diag,
     )
 

@@ -37,6 +37,9 @@ class PairResult:
         frame over their overlap, after the final motion.
     corrected : bool
         Whether match correction (§3.1, Fig. 5) fired.
+    gain : float
+        Exposure ratio reference / current over the overlap (mean grey levels), 1 when not
+        registered; the mosaic uses it to bring every frame to frame 0's exposure.
     reason : str
         Human-readable explanation when ``status`` is not OK, else ``""``.
     diagnostics : dict
@@ -49,6 +52,7 @@ class PairResult:
     confidence: float = 0.0
     residual_sad: float = 0.0
     corrected: bool = False
+    gain: float = 1.0
     reason: str = ""
     diagnostics: dict = field(default_factory=dict, compare=False, repr=False)
 

@@ -54,6 +54,7 @@ def correct(
             status=alt.status,
             confidence=alt.confidence,
             residual_sad=alt.residual_sad,
+            gain=alt.gain,
             corrected=True,
             diagnostics=alt.diagnostics | {"before_correction": result},
         )
@@ -137,6 +138,7 @@ def motion_to_json(
                 "confidence": float(r.confidence),
                 "residual_sad": float(r.residual_sad),
                 "corrected": bool(r.corrected),
+                "gain": float(r.gain),
                 "status": r.status.value,
                 "reason": r.reason,
             }

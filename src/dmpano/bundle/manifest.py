@@ -1,0 +1,270 @@
+"""The bundle manifest: format name, version, JSON schema and validation.
+
+``manifest.json`` describes everything in a bundle folder (see ``docs/bundle.md``). Its
+schema ships as package data (``dmpano/bundle/manifest.schema.json``, the canonical copy;
+``docs/manifest.schema.json`` is an identical copy checked by the tests).
+
+Validation has two layers: the JSON schema (types, required keys, ranges) and a few
+cross-field rules the schema cannot express (frame indices increasing, the cone's size
+equal to the panorama's, the closure frame one of the frames, ...). Either way the first
+problem found is reported as one line naming its JSON path, e.g.
+``manifest.json: $.frames[1].status: missing; ...``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import functools
+import json
+import math
+from collections.abc import Mapping
+from importlib import resources
+
+from dmpano.errors import BundleError
+
+#: value of the manifest's ``format`` key
+FORMAT = "dmpano-bundle"
+#: the manifest version this dmpano reads and writes
+VERSION = 1
+#: file name of the manifest inside a bundle folder
+MANIFEST_NAME = "manifest.json"
+#: file name of the schema, in this package and in ``docs/``
+SCHEMA_NAME = "manifest.schema.json"
+
+_ADVICE = (
+    "the bundle is corrupt or was written by another dmpano version; "
+    "rebuild it with `dmpano build` (or open it with the dmpano that wrote it)"
+)
+
+_JSON_TYPES = {
+    type(None): "null",
+    bool: "boolean",
+    int: "integer",
+    float: "number",
+    str: "string",
+    list: "array",
+    tuple: "array",
+    dict: "object",
+}
+
+
+@functools.cache
+def manifest_schema() -> dict:
+    """The manifest JSON schema (draft 2020-12), loaded once from the package data.
+
+    Returns
+    -------
+    dict
+        The parsed schema. Treat it as read-only: it is shared.
+    """
+    text = resources.files("dmpano.bundle").joinpath(SCHEMA_NAME).read_text(encoding="utf-8")
+    return json.loads(text)
+
+
+@functools.cache
+def _validator():
+    import jsonschema
+
+    return jsonschema.Draft202012Validator(manifest_schema())
+
+
+def json_path(parts) -> str:
+    """JSON path of a location given as keys and indices: ``$.frames[1].to_prev[0]``."""
+    out = "$"
+    for p in parts:
+        if isinstance(p, int):
+            out += f"[{p}]"
+        elif isinstance(p, str) and p.isidentifier():
+            out += f".{p}"
+        else:
+            out += f"[{json.dumps(str(p))}]"
+    return out
+
+
+def _short(value: object, limit: int = 40) -> str:
+    try:
+        text = json.dumps(value, allow_nan=True)
+    except (TypeError, ValueError):
+        text = repr(value)
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _json_type(value: object) -> str:
+    for t, name in _JSON_TYPES.items():
+        if type(value) is t:
+            return name
+    return type(value).__name__
+
+
+def _describe(error) -> tuple[list, str]:
+    """``(path parts, one-line problem)`` of a jsonschema ``ValidationError``."""
+    parts = list(error.absolute_path)
+    v, val, inst = error.validator, error.validator_value, error.instance
+    if v == "required":
+        missing = [k for k in val if isinstance(inst, dict) and k not in inst]
+        return [*parts, missing[0] if missing else "?"], "missing"
+    if v == "type":
+        want = " or ".join(val) if isinstance(val, list) else val
+        return parts, f"expected {want}, got {_json_type(inst)} {_short(inst)}"
+    if v == "const":
+        return parts, f"expected {_short(val)}, got {_short(inst)}"
+    if v == "enum":
+        return parts, f"expected one of {_short(val, 80)}, got {_short(inst)}"
+    bounds = {
+        "minimum": ">=",
+        "maximum": "<=",
+        "exclusiveMinimum": ">",
+        "exclusiveMaximum": "<",
+    }
+    if v in bounds:
+        return parts, f"expected a number {bounds[v]} {val}, got {_short(inst)}"
+    if v in ("minItems", "maxItems"):
+        n = len(inst) if isinstance(inst, list) else "?"
+        word = "at least" if v == "minItems" else "at most"
+        return parts, f"expected {word} {val} items, got {n}"
+    if v == "pattern":
+        return parts, f"expected a string matching {val}, got {_short(inst)}"
+    if v == "minLength":
+        return parts, f"expected a non-empty string, got {_short(inst)}"
+    return parts, " ".join(str(error.message).split())[:120]
+
+
+def _semantic_problem(doc: Mapping) -> tuple[list, str] | None:
+    """Cross-field rules of version 1 (the schema has already passed)."""
+    frames = doc["frames"]
+    for t in range(1, len(frames)):
+        if frames[t]["index"] <= frames[t - 1]["index"]:
+            return (
+                ["frames", t, "index"],
+                f"frame indices must increase, got {frames[t]['index']} after "
+                f"{frames[t - 1]['index']}",
+            )
+    for t, fr in enumerate(frames):
+        if fr["in_panorama"] and fr["to_mosaic"] is None:
+            return ["frames", t, "to_mosaic"], "null but in_panorama is true"
+    pano = doc["panorama"]
+    cone, mosaic, eq = pano["cone"], pano["mosaic"], pano["equirect"]
+    if cone is None:
+        if pano["wraps"]:
+            return ["panorama", "cone"], "null but wraps is true (a 360° panorama needs its cone)"
+        if eq is not None:
+            return ["panorama", "equirect"], "must be null when cone is null (partial panorama)"
+        for key in ("width", "height"):
+            if pano[key] != mosaic[key]:
+                return (
+                    ["panorama", key],
+                    f"a partial panorama is the conic mosaic, but {key} {pano[key]} != "
+                    f"mosaic.{key} {mosaic[key]}",
+                )
+    else:
+        for key in ("width", "height"):
+            if pano[key] != cone[key]:
+                return ["panorama", key], f"{pano[key]} != cone.{key} {cone[key]}"
+    if pano["wraps"] and not math.isclose(pano["span_deg"], 360.0, abs_tol=1e-6):
+        return ["panorama", "span_deg"], f"expected 360 when wraps is true, got {pano['span_deg']}"
+    if eq is not None:
+        if (
+            eq["CroppedAreaLeftPixels"] + eq["CroppedAreaImageWidthPixels"]
+            > eq["FullPanoWidthPixels"]
+        ):
+            return ["panorama", "equirect", "CroppedAreaImageWidthPixels"], (
+                "the crop extends past FullPanoWidthPixels"
+            )
+        if (
+            eq["CroppedAreaTopPixels"] + eq["CroppedAreaImageHeightPixels"]
+            > eq["FullPanoHeightPixels"]
+        ):
+            return ["panorama", "equirect", "CroppedAreaImageHeightPixels"], (
+                "the crop extends past FullPanoHeightPixels"
+            )
+    e = pano["closure"]["frame"]
+    if e is not None and not any(fr["index"] == e for fr in frames):
+        return ["panorama", "closure", "frame"], f"{e} is not the index of any frame"
+    return None
+
+
+def manifest_problem(doc: object) -> str | None:
+    """The first problem of ``doc`` as ``"<json path>: <problem>"``, or None if it is valid.
+
+    The same checks as :func:`validate_manifest`, without the advice and without raising.
+    """
+    if not isinstance(doc, dict):
+        return f"$: expected object, got {_json_type(doc)}"
+    fmt = doc.get("format")
+    if fmt != FORMAT:
+        return f"$.format: expected {FORMAT!r}, got {_short(fmt)} (not a dmpano bundle manifest)"
+    version = doc.get("version")
+    if version != VERSION or type(version) is not int:
+        if type(version) is int and version > VERSION:
+            return (
+                f"$.version: bundle version {version} is newer than this dmpano reads ({VERSION})"
+            )
+        return f"$.version: expected {VERSION}, got {_short(version)}"
+    import jsonschema
+
+    error = jsonschema.exceptions.best_match(_validator().iter_errors(doc))
+    if error is not None:
+        parts, problem = _describe(error)
+        return f"{json_path(parts)}: {problem}"
+    sem = _semantic_problem(doc)
+    if sem is not None:
+        return f"{json_path(sem[0])}: {sem[1]}"
+    return None
+
+
+def validate_manifest(doc: object, *, where: str = MANIFEST_NAME) -> None:
+    """Check a manifest document against the version-1 schema and rules.
+
+    Parameters
+    ----------
+    doc : object
+        The parsed ``manifest.json`` (normally a dict).
+    where : str
+        How the message names the file, e.g. the bundle's manifest path.
+
+    Raises
+    ------
+    BundleError
+        One line: ``"<where>: <json path>: <problem>; the bundle is corrupt or was written
+        by another dmpano version; rebuild it with `dmpano build` (...)"``. Only the first
+        problem is reported.
+    """
+    problem = manifest_problem(doc)
+    if problem is not None:
+        raise BundleError(f"{where}: {problem}; {_ADVICE}")
+
+
+def build_section(
+    seconds_per_stage: Mapping[str, float] | None = None,
+    config: Mapping | None = None,
+    created: _dt.datetime | None = None,
+) -> dict:
+    """The manifest's ``build`` section for a bundle written now by this dmpano.
+
+    Parameters
+    ----------
+    seconds_per_stage : mapping of str to float, optional
+        Wall-clock seconds spent in each stage (``{"motion": 12.3, ...}``).
+    config : mapping, optional
+        The JSON-ready configuration of every stage.
+    created : datetime, optional
+        Creation time; default now. Naive times are taken as UTC.
+
+    Returns
+    -------
+    dict
+        ``dmpano_version``, ``created`` (ISO 8601 with offset, seconds), ``seconds_per_stage``,
+        ``config``.
+    """
+    from dmpano import __version__
+
+    when = created or _dt.datetime.now(_dt.UTC)
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=_dt.UTC)
+    return {
+        "dmpano_version": __version__,
+        "created": when.isoformat(timespec="seconds"),
+        "seconds_per_stage": {str(k): float(v) for k, v in (seconds_per_stage or {}).items()},
+        "config": dict(config or {}),
+    }

@@ -1,0 +1,325 @@
+"""Writing a bundle folder all-or-nothing.
+
+:class:`BundleWriter` fills a hidden temporary folder next to the destination and renames
+it into place only after the manifest validated, so a reader (or a crashed run) never
+sees a folder that looks like a complete bundle but is not.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import secrets
+import shutil
+from pathlib import Path, PurePosixPath
+from types import TracebackType
+
+import cv2
+import numpy as np
+
+from dmpano.errors import BundleError, OutputError, ParameterError, check_param
+from dmpano.io.atomic import atomic_write_text
+from dmpano.io.image import imwrite
+
+from .manifest import MANIFEST_NAME, json_path, manifest_problem
+
+
+def to_json_ready(obj: object, where: tuple = ()) -> object:
+    """A copy of ``obj`` made of plain JSON types (numpy scalars and arrays converted).
+
+    Parameters
+    ----------
+    obj : object
+        dicts (str keys), lists, tuples, numpy arrays, str, bool, int, float, numpy
+        scalars, None.
+
+    Raises
+    ------
+    ParameterError
+        A NaN or infinite number, a non-str key or an unsupported type, naming its JSON
+        path.
+    """
+    if obj is None or isinstance(obj, bool | str):
+        return obj
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, int | np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        if not math.isfinite(obj):
+            raise ParameterError(
+                f"obj: {json_path(where)} is {float(obj)}; JSON has no NaN or infinity, "
+                "store null or a finite number"
+            )
+        return float(obj)
+    if isinstance(obj, dict):
+        out = {}
+        for k, v in obj.items():
+            check_param(isinstance(k, str), f"obj: {json_path(where)}", "str keys", k)
+            out[k] = to_json_ready(v, (*where, k))
+        return out
+    if isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    if isinstance(obj, list | tuple):
+        return [to_json_ready(v, (*where, i)) for i, v in enumerate(obj)]
+    raise ParameterError(
+        f"obj: {json_path(where)} is a {type(obj).__name__}, which JSON cannot hold; "
+        "convert it to dict, list, str, number, bool or None"
+    )
+
+
+def _inner_path(root: Path, name: object) -> Path:
+    check_param(isinstance(name, str | os.PathLike), "name", "a file name inside the bundle", name)
+    rel = PurePosixPath(Path(name).as_posix())
+    check_param(
+        bool(rel.parts) and not rel.is_absolute() and ".." not in rel.parts,
+        "name",
+        "a relative file name inside the bundle (no absolute path, no '..')",
+        str(name),
+    )
+    return root.joinpath(*rel.parts)
+
+
+def check_referenced_files(root: Path, manifest: dict) -> str | None:
+    """The first image the manifest names that is not a file under ``root``, as
+    ``"<json path> names <file>, which does not exist"``; None when all exist."""
+    pano = manifest["panorama"]
+    refs = [
+        (("panorama", "image"), pano["image"]),
+        (("panorama", "mosaic", "image"), pano["mosaic"]["image"]),
+    ]
+    if pano["equirect"] is not None:
+        refs.append((("panorama", "equirect", "image"), pano["equirect"]["image"]))
+    for where, name in refs:
+        if not (root / name).is_file():
+            return f"{json_path(where)} names {name}, which does not exist"
+    return None
+
+
+class BundleWriter:
+    """Context manager that writes a bundle folder atomically.
+
+    On entry a temporary sibling folder ``.NAME.tmp-<hex>`` is created; write every file
+    into :attr:`path` (with :meth:`write_image`, :meth:`write_json` or any writer). When
+    the ``with`` body ends without an exception, ``manifest.json`` is read back and
+    validated (schema, cross-field rules and that the images it names exist); then the
+    folder is renamed to ``out_dir``. An existing ``out_dir`` (allowed only with
+    ``force``) is first renamed away, and removed once the new bundle is in place.
+
+    If the body raises (``KeyboardInterrupt`` included), or validation fails, the
+    temporary folder is removed and ``out_dir`` is left as it was.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        The bundle folder to create. Missing parent folders are created.
+    force : bool
+        Replace an existing ``out_dir``.
+
+    Raises
+    ------
+    OutputError
+        (at construction) ``out_dir`` exists and ``force`` is false, or it exists and is
+        not a folder; (on entry) the temporary folder cannot be created; (on exit) the
+        rename fails or ``out_dir`` appeared meanwhile.
+    BundleError
+        (on exit) ``manifest.json`` is missing or invalid, or an image it names is
+        missing. Nothing is left on disk.
+
+    Examples
+    --------
+    >>> with BundleWriter("out/bundle", force=True) as w:  # doctest: +SKIP
+    ...     w.write_image("panorama.jpg", pano)
+    ...     w.write_json("manifest.json", manifest)
+    """
+
+    def __init__(self, out_dir: str | os.PathLike, force: bool = False) -> None:
+        check_param(
+            isinstance(out_dir, str | os.PathLike), "out_dir", "a str or os.PathLike", out_dir
+        )
+        check_param(isinstance(force, bool), "force", "a bool", force)
+        out = Path(out_dir)
+        check_param(out.name not in ("", ".", ".."), "out_dir", "a folder name", str(out_dir))
+        if out.exists() and not out.is_dir():
+            raise OutputError(f"{out} exists and is not a folder; choose another output path")
+        if out.exists() and not force:
+            raise OutputError(f"{out} exists; pass --force to replace it")
+        self._out = out
+        self._force = force
+        self._tmp: Path | None = None
+        #: bytes of the manifest last written (and validated) by write_json
+        self._validated: bytes | None = None
+
+    # ---- paths ---------------------------------------------------------------------
+    @property
+    def out_dir(self) -> Path:
+        """The final bundle folder."""
+        return self._out
+
+    @property
+    def path(self) -> Path:
+        """The temporary folder to write into (valid inside the ``with`` block)."""
+        if self._tmp is None:
+            raise OutputError(
+                "BundleWriter.path is only valid inside `with BundleWriter(...) as w:`"
+            )
+        return self._tmp
+
+    # ---- context manager -----------------------------------------------------------
+    def __enter__(self) -> BundleWriter:
+        if self._tmp is not None:
+            raise OutputError("a BundleWriter can be entered once; create a new one")
+        parent = self._out.parent
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            tmp = parent / f".{self._out.name}.tmp-{secrets.token_hex(6)}"
+            tmp.mkdir()
+        except OSError as exc:
+            raise OutputError(
+                f"cannot create a folder in {parent}: {exc.strerror or exc}; "
+                "check the output path and its permissions"
+            ) from exc
+        self._tmp = tmp
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> bool:
+        tmp = self.path
+        try:
+            if exc_type is None:
+                self._finish(tmp)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        if exc_type is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+        return False
+
+    def _finish(self, tmp: Path) -> None:
+        manifest_file = tmp / MANIFEST_NAME
+        if not manifest_file.is_file():
+            raise BundleError(
+                f"refusing to create {self._out}: no {MANIFEST_NAME} was written; "
+                "write it with writer.write_json('manifest.json', doc) inside the with block"
+            )
+        try:
+            raw = manifest_file.read_bytes()
+            doc = json.loads(raw.decode("utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise BundleError(
+                f"refusing to create {self._out}: {MANIFEST_NAME} is not readable JSON "
+                f"({' '.join(str(exc).split())}); write it with writer.write_json"
+            ) from exc
+        # a manifest written by write_json was validated then; anything else is checked now
+        problem = None if raw == self._validated else manifest_problem(doc)
+        if problem is None:
+            problem = check_referenced_files(tmp, doc)
+        if problem is not None:
+            raise BundleError(
+                f"refusing to create {self._out}: invalid {MANIFEST_NAME}: {problem}; "
+                "fix the manifest (see docs/bundle.md)"
+            )
+        self._move_into_place(tmp)
+
+    def _move_into_place(self, tmp: Path) -> None:
+        out = self._out
+        if out.exists() and not self._force:
+            raise OutputError(f"{out} exists; pass --force to replace it")
+        try:
+            if out.exists():
+                trash = out.parent / f".{out.name}.old-{secrets.token_hex(6)}"
+                out.rename(trash)
+                try:
+                    tmp.rename(out)
+                except BaseException:
+                    with contextlib.suppress(OSError):
+                        trash.rename(out)
+                    raise
+                shutil.rmtree(trash, ignore_errors=True)
+            else:
+                tmp.rename(out)
+        except OSError as exc:
+            raise OutputError(
+                f"cannot move the new bundle into {out}: {exc.strerror or exc}; "
+                "check the output path"
+            ) from exc
+
+    # ---- helpers -------------------------------------------------------------------
+    def write_image(self, name: str, img: np.ndarray, quality: int = 92) -> Path:
+        """Write an image into the bundle; the format comes from the extension.
+
+        Parameters
+        ----------
+        name : str
+            File name inside the bundle, e.g. ``"panorama.jpg"`` (sub-folders are created).
+        img : ndarray, shape (H, W) or (H, W, 3), uint8
+            BGR channel order.
+        quality : int
+            JPEG quality 1-100 (ignored for other formats).
+
+        Returns
+        -------
+        pathlib.Path
+            The file written (inside the temporary folder).
+        """
+        check_param(
+            isinstance(quality, int) and not isinstance(quality, bool) and 1 <= quality <= 100,
+            "quality",
+            "an int in [1, 100]",
+            quality,
+        )
+        dest = _inner_path(self.path, name)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        params = None
+        if dest.suffix.lower() in (".jpg", ".jpeg"):
+            params = [cv2.IMWRITE_JPEG_QUALITY, quality]
+        return imwrite(dest, img, params)
+
+    def write_json(self, name: str, obj: object) -> Path:
+        """Write ``obj`` as JSON (indented, UTF-8, trailing newline) into the bundle.
+
+        numpy scalars and arrays are converted; NaN and infinity are refused. Writing
+        ``manifest.json`` also validates it against the schema right away (the images it
+        names are checked at the end of the ``with`` block).
+
+        Parameters
+        ----------
+        name : str
+            File name inside the bundle, e.g. ``"manifest.json"``.
+        obj : object
+            JSON-ready data (see :func:`to_json_ready`).
+
+        Returns
+        -------
+        pathlib.Path
+            The file written (inside the temporary folder).
+
+        Raises
+        ------
+        ParameterError
+            ``obj`` holds NaN/inf or a type JSON cannot hold.
+        BundleError
+            ``name`` is ``manifest.json`` and ``obj`` is not a valid manifest.
+        """
+        dest = _inner_path(self.path, name)
+        doc = to_json_ready(obj)
+        text = json.dumps(doc, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+        is_manifest = dest == self.path / MANIFEST_NAME
+        if is_manifest:
+            problem = manifest_problem(doc)
+            if problem is not None:
+                raise BundleError(
+                    f"refusing to write {MANIFEST_NAME} for {self._out}: {problem}; "
+                    "fix the manifest (see docs/bundle.md)"
+                )
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(dest, text)
+        if is_manifest:
+            self._validated = text.encode("utf-8")
+        return dest

@@ -1,0 +1,122 @@
+"""Accumulated transforms of the mosaic (eq. 19-20) and exposure gains."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dmpano.geometry import Similarity, centring
+
+
+def fill_failed(to_prev: np.ndarray, ok: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Replace the motion of pairs that could not be registered by the mean of their nearest
+    registered neighbours (two on each side), so the chain of eq. 19 does not break.
+
+    Parameters
+    ----------
+    to_prev : ndarray, shape (N, 3, 3)
+        Pixel motions frame t -> t-1 (entry 0 ignored).
+    ok : ndarray, shape (N,), bool
+        Which entries were registered (entry 0 ignored).
+    """
+    out = to_prev.copy()
+    good = np.flatnonzero(ok[1:]) + 1
+    if len(good) == 0:
+        return out
+    for t in np.flatnonzero(~ok[1:]) + 1:
+        near = good[np.argsort(np.abs(good - t))[:4]]
+        theta = np.mean(
+            [Similarity.from_pixel_matrix(to_prev[k], width, height).as_tuple() for k in near],
+            axis=0,
+        )
+        out[t] = Similarity(*theta).pixel_matrix(width, height)
+    return out
+
+
+def accumulate(to_prev: np.ndarray) -> np.ndarray:
+    """``P_t``, frame t pixel -> frame 0 (mosaic) pixel, eq. 19.
+
+    The paper writes ``P_t = M_t P_{t-1}``; with matrices acting on column vectors the
+    order that maps frame t to frame 0 is ``P_t = P_{t-1} M_t``.
+
+    Returns
+    -------
+    ndarray, shape (N, 3, 3), float64
+    """
+    p = np.empty_like(to_prev)
+    p[0] = np.eye(3)
+    for t in range(1, len(to_prev)):
+        p[t] = p[t - 1] @ to_prev[t]
+    return p
+
+
+def accumulate_gains(gains: np.ndarray) -> np.ndarray:
+    """Exposure of every frame relative to frame 0's: multiplying frame t by the result
+    brings it to frame 0's exposure (``gains[t]`` is reference / current of pair t)."""
+    g = np.asarray(gains, dtype=np.float64).copy()
+    g[0] = 1.0
+    return np.cumprod(g)
+
+
+def to_cylindrical(
+    m_pix: np.ndarray, focal: float, width: int, height: int, rigid: bool = True
+) -> np.ndarray:
+    """A pair motion re-expressed between the frames' cylindrical projections.
+
+    For a pinhole camera panning by ``g``, the current frame's central column lands at
+    ``f tan g`` in the previous frame, magnified by ``1 / cos g``: the pair's similarity
+    rightly carries the scale ``cos g``, but chained over a turn those scales compound to
+    ``exp(sum g**2 / 2)`` (12 % over 180 frames of 2°) and stretch the mosaic. On the
+    cylinder the frames' central columns are ``f g`` apart and equally scaled, so the
+    centre's displacement becomes an arc length and the perspective scale is divided out.
+
+    Parameters
+    ----------
+    m_pix : ndarray, shape (3, 3) or (N, 3, 3)
+        Similarities in pixel coordinates (current -> previous).
+    focal : float
+        Focal length in pixels.
+    rigid : bool
+        Keep only the rotation of the linear part: on the cylinder a frame's central column
+        has the scale of every other's unless the camera zooms, and the pairs' small scale
+        errors would otherwise random-walk through the chain (1 % over a turn) and stretch
+        the panorama unevenly. Zoomed stretches are the multi-resolution stage's.
+    """
+    c = centring(width, height)
+    cinv = np.linalg.inv(c)
+    ms = np.asarray(m_pix, dtype=np.float64)
+    single = ms.ndim == 2
+    ms = ms[None] if single else ms
+    out = np.empty_like(ms)
+    for k, m in enumerate(ms):
+        mc = c @ m @ cinv
+        tx, ty = mc[0, 2], mc[1, 2]
+        g = np.arctan2(tx, focal)
+        # the centre's horizontal position on the cylinder: an arc, not a tangent
+        mc2 = mc.copy()
+        lin = mc[:2, :2]
+        mc2[:2, :2] = lin / np.sqrt(abs(np.linalg.det(lin))) if rigid else lin * np.cos(g)
+        mc2[0, 2] = focal * g
+        mc2[1, 2] = ty * np.cos(g)
+        out[k] = cinv @ mc2 @ c
+    return out[0] if single else out
+
+
+def estimate_focal(to_prev: np.ndarray, ok: np.ndarray, width: int, height: int) -> float | None:
+    """Focal length from the pan-induced scale of the pairs, ``s = f / sqrt(f**2 + Tu**2)``
+    (see :func:`to_cylindrical`): the median over pairs that pan at least 4 px, or None when
+    it is implausible (zoom, translation, too little pan)."""
+    c = centring(width, height)
+    vals = []
+    for m, good in zip(to_prev[1:], ok[1:], strict=True):
+        if not good:
+            continue
+        th = Similarity.from_matrix(c @ m @ np.linalg.inv(c))
+        tu = abs(th.tu)
+        if tu < 4.0 or not 0.9 < th.s < 1.0:
+            continue
+        vals.append(tu * th.s / np.sqrt(1.0 - th.s**2))
+    if len(vals) < 10:
+        return None
+    f = float(np.median(vals))
+    hfov = 2 * np.degrees(np.arctan(width / (2 * f)))
+    return f if 15.0 <= hfov <= 150.0 else None

@@ -1,0 +1,473 @@
+"""The 360° panorama from registered frames: strip mosaic (§3.2), rectification of the
+unfolded cone (§3.3) and the temporal-median background (§3.4).
+
+Two passes over the frames: the motion pass (which also looks for the closing frame) and
+the mosaic pass here, which pastes each frame's central strip into the conic mosaic and
+feeds the median background band by band, so memory stays bounded by the panorama's size.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from dmpano.geometry import affine_inverse, apply_homography, image_centre
+from dmpano.mosaic.closure import Closure
+from dmpano.mosaic.cone import ConeGeometry
+from dmpano.mosaic.config import MosaicConfig
+
+
+@dataclass
+class MosaicGeometry:
+    """Where every frame goes.
+
+    Attributes
+    ----------
+    width, height : int
+        Frame size.
+    to_mosaic : ndarray, shape (N, 3, 3)
+        ``P_t`` (eq. 19): frame-t pixel -> conic mosaic pixel (frame 0's coordinates).
+    gains : ndarray, shape (N,)
+        Exposure factor bringing each frame to frame 0's.
+    cone : ConeGeometry or None
+        The rectification when the circle closed; None for a partial pan.
+    focal : float
+        Equivalent focal length (px): from the closure, else from ``assumed_hfov_deg``.
+    mosaic_origin : (int, int)
+        Mosaic coordinate of the conic mosaic image's top-left pixel.
+    mosaic_size : (int, int)
+        Conic mosaic image width and height.
+    closure : Closure or None
+    strip_half : ndarray, shape (N,)
+        Half width (px) of each frame's strip, blend included.
+    """
+
+    width: int
+    height: int
+    to_mosaic: np.ndarray
+    gains: np.ndarray
+    cone: ConeGeometry | None
+    focal: float
+    mosaic_origin: tuple[int, int]
+    mosaic_size: tuple[int, int]
+    closure: Closure | None
+    strip_half: np.ndarray
+    residual_before: float = float("nan")
+    residual_after: float = float("nan")
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def wraps(self) -> bool:
+        return self.cone is not None
+
+    @property
+    def panorama_size(self) -> tuple[int, int]:
+        """(width, height) of the panorama image."""
+        if self.cone is not None:
+            return self.cone.width, self.cone.height
+        return self.mosaic_size
+
+    @property
+    def span_deg(self) -> float:
+        if self.cone is not None:
+            return 360.0
+        # the pan's extent between the first and the last frame centre, plus one field of view
+        c = np.array([image_centre(self.width, self.height)])
+        xs = [apply_homography(p, c)[0, 0] for p in self.to_mosaic]
+        pan = (max(xs) - min(xs)) / self.focal
+        return float(min(360.0, math.degrees(pan + 2 * math.atan(self.width / (2 * self.focal)))))
+
+    def mosaic_to_panorama(self, xy: np.ndarray) -> np.ndarray:
+        """Conic mosaic pixels -> panorama pixels (wrapped into [0, width) when it wraps)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        if self.cone is None:
+            return xy - np.asarray(self.mosaic_origin, dtype=np.float64)
+        lr = self.cone.mosaic_to_panorama(xy)
+        lr[..., 0] = np.mod(lr[..., 0] + 0.5, self.cone.width) - 0.5
+        return lr
+
+    def panorama_to_mosaic(self, lr: np.ndarray) -> np.ndarray:
+        lr = np.asarray(lr, dtype=np.float64)
+        if self.cone is None:
+            return lr + np.asarray(self.mosaic_origin, dtype=np.float64)
+        return self.cone.panorama_to_mosaic(lr)
+
+    def frame_to_panorama(self, t: int, xy: np.ndarray) -> np.ndarray:
+        """Frame-t pixels (N, 2) -> panorama pixels (N, 2)."""
+        return self.mosaic_to_panorama(apply_homography(self.to_mosaic[t], np.asarray(xy)))
+
+
+def _strip_half(to_prev: np.ndarray, config: MosaicConfig) -> np.ndarray:
+    """Half width of each frame's strip: half the larger of its pan steps to its neighbours."""
+    steps = np.abs(to_prev[:, 0, 2])
+    steps[0] = steps[1] if len(steps) > 1 else 0.0
+    nxt = np.append(steps[1:], steps[-1])
+    return 0.5 * np.maximum(np.maximum(steps, nxt), 2.0) + config.strip_blend + 1.0
+
+
+def _pan_positions(to_mosaic: np.ndarray, width: int, height: int) -> np.ndarray:
+    c = np.array([image_centre(width, height)])
+    return np.array([apply_homography(p, c)[0] for p in to_mosaic])
+
+
+def plan_geometry(
+    to_mosaic: np.ndarray,
+    to_prev: np.ndarray,
+    gains: np.ndarray,
+    closure: Closure | None,
+    width: int,
+    height: int,
+    config: MosaicConfig,
+    closure_gain: float = 1.0,
+    focal: float | None = None,
+) -> MosaicGeometry:
+    """Everything the mosaic pass needs, from the motions alone (eq. 21-29).
+
+    Parameters
+    ----------
+    to_mosaic : ndarray (N, 3, 3)
+        ``P_t`` of eq. 19.
+    to_prev : ndarray (N, 3, 3)
+        The pair motions (for the strip widths).
+    gains : ndarray (N,)
+        Accumulated exposure factors.
+    closure : Closure or None
+        The head-tail match; None for a pan that does not close.
+    closure_gain : float
+        Exposure factor that brings frame E (after ``gains``) to frame 0 (1: none).
+    focal : float, optional
+        Focal length for a partial pan (default: from ``assumed_hfov_deg``); a closing pan
+        takes its own from the turn's length.
+    """
+    n = len(to_mosaic)
+    cx, _ = image_centre(width, height)
+    half = _strip_half(to_prev, config)
+    centres = _pan_positions(to_mosaic, width, height)
+    direction = 1.0 if centres[-1, 0] >= centres[0, 0] else -1.0
+    cone = None
+    if focal is None:
+        focal = width / (2.0 * math.tan(math.radians(config.assumed_hfov_deg) / 2.0))
+    before = after = float("nan")
+    gains = np.asarray(gains, dtype=np.float64).copy()
+    if closure is not None:
+        e = closure.frame
+        chain = to_mosaic[e] @ closure.m_e1  # frame 0 pixel -> mosaic one turn later (eq. 23)
+        p, q = (cx, 0.0), (cx, height - 1.0)
+        p2, q2 = (tuple(apply_homography(chain, np.array([pt]))[0]) for pt in (p, q))
+        if direction < 0:  # a leftward pan: the turn runs from P'Q' to PQ, left to right
+            p, q, p2, q2 = p2, q2, p, q
+        cone = ConeGeometry.from_segments(p, q, p2, q2)
+        # rows: extend PQ and P'Q' so that every frame's strip fits (tilt wanders)
+        corners = []
+        for t in range(n):
+            pts = np.array(
+                [
+                    [cx - half[t], 0],
+                    [cx + half[t], 0],
+                    [cx - half[t], height - 1],
+                    [cx + half[t], height - 1],
+                ]
+            )
+            corners.append(apply_homography(to_mosaic[t], pts))
+        lr = cone.mosaic_to_panorama(np.concatenate(corners))
+        lo = min(0.0, float(lr[:, 1].min()) - 1.0)
+        hi = max(cone.height - 1.0, float(lr[:, 1].max()) + 1.0)
+        a, b = (lo + 0.5) / cone.height, (hi + 0.5) / cone.height
+
+        def along(u, v, k):
+            return (u[0] + k * (v[0] - u[0]), u[1] + k * (v[1] - u[1]))
+
+        cone = ConeGeometry.from_segments(
+            along(cone.p, cone.q, a),
+            along(cone.p, cone.q, b),
+            along(cone.p2, cone.q2, a),
+            along(cone.p2, cone.q2, b),
+            height=round(hi - lo + 1),
+            ref=(0.5 - a) / (b - a),  # frame 0's centre row on the extended segment
+        )
+        focal = cone.focal
+        # exposure: spread the head-tail mismatch along the turn like the drift
+        lam = np.clip((centres[:, 0] - centres[0, 0]) * direction / cone.width, 0.0, None)
+        gains = gains * closure_gain**lam
+        before, after = _closure_residuals(to_mosaic, closure, cone, width, height, direction)
+    # conic mosaic extent: every frame's strip
+    boxes = []
+    for t in range(n):
+        pts = np.array(
+            [
+                [cx - half[t], 0],
+                [cx + half[t], 0],
+                [cx - half[t], height - 1],
+                [cx + half[t], height - 1],
+            ]
+        )
+        boxes.append(apply_homography(to_mosaic[t], pts))
+    allpts = np.concatenate(boxes)
+    x0, y0 = np.floor(allpts.min(axis=0)).astype(int) - 1
+    x1, y1 = np.ceil(allpts.max(axis=0)).astype(int) + 2
+    return MosaicGeometry(
+        width=width,
+        height=height,
+        to_mosaic=to_mosaic,
+        gains=gains,
+        cone=cone,
+        focal=focal,
+        mosaic_origin=(int(x0), int(y0)),
+        mosaic_size=(int(x1 - x0), int(y1 - y0)),
+        closure=closure,
+        strip_half=half,
+        residual_before=before,
+        residual_after=after,
+        extra={"direction": direction},
+    )
+
+
+def _closure_residuals(to_mosaic, closure, cone, width, height, direction) -> tuple[float, float]:
+    """Head-tail mismatch in pixels, before and after rectification.
+
+    Frame 0's pixels (a grid over its central half) are carried one turn later by the
+    chain ``P_E M_E1``. Before: their distance from where a straight, level strip mosaic
+    would put them (the same points shifted by one turn along x). After: their distance
+    in the rectified panorama from the same points seen in frame 0 (modulo 360°).
+    """
+    xs = np.linspace(width * 0.25, width * 0.75, 9)
+    ys = np.linspace(0, height - 1, 9)
+    pts = np.array([[x, y] for x in xs for y in ys])
+    late = apply_homography(to_mosaic[closure.frame] @ closure.m_e1, pts)
+    shift = np.array([direction * cone.width, 0.0])
+    before = float(np.hypot(*(late - pts - shift).T).mean())
+    a = cone.mosaic_to_panorama(pts)
+    b = cone.mosaic_to_panorama(late)
+    d = b - a
+    d[:, 0] = np.mod(d[:, 0] + cone.width / 2, cone.width) - cone.width / 2
+    return before, float(np.hypot(*d.T).mean())
+
+
+# ---- the mosaic pass ------------------------------------------------------------------
+
+
+class MosaicBuilder:
+    """Accumulates the conic strip mosaic and the median background while frames stream.
+
+    Feed every frame with :meth:`add` in order, then call :meth:`finish`.
+    """
+
+    def __init__(self, geo: MosaicGeometry, config: MosaicConfig) -> None:
+        self.geo = geo
+        self.config = config
+        mw, mh = geo.mosaic_size
+        self._acc = np.zeros((mh, mw, 3), np.float32)
+        self._wsum = np.zeros((mh, mw), np.float32)
+        w = geo.width
+        self._cols = np.arange(w, dtype=np.float32) - (w - 1) / 2.0
+        self._median = config.background == "median"
+        pw, ph = geo.panorama_size
+        self._bands = [(b0, min(pw, b0 + config.band)) for b0 in range(0, pw, config.band)]
+        self._band_maps: dict[int, np.ndarray] = {}
+        self._stacks: dict[int, list] = {}
+        self._last_user = self._plan_band_users() if self._median else {}
+        self.background = np.zeros((ph, pw, 3), np.uint8) if self._median else None
+        self._filled = np.zeros((ph, pw), bool) if self._median else None
+
+    # -- strips (§3.2) --
+    def _strip_weight(self, t: int) -> np.ndarray:
+        half = self.geo.strip_half[t]
+        wcol = np.clip(1.0 - np.abs(self._cols) / half, 0.0, 1.0)
+        return np.broadcast_to(wcol, (self.geo.height, self.geo.width)).astype(np.float32)
+
+    def _paste_strip(self, t: int, image: np.ndarray) -> None:
+        geo = self.geo
+        cx = (geo.width - 1) / 2.0
+        hs = geo.strip_half[t]
+        pts = np.array(
+            [[cx - hs, 0], [cx + hs, 0], [cx - hs, geo.height - 1], [cx + hs, geo.height - 1]]
+        )
+        box = apply_homography(geo.to_mosaic[t], pts) - np.asarray(geo.mosaic_origin)
+        x0, y0 = np.maximum(np.floor(box.min(axis=0)).astype(int) - 1, 0)
+        x1 = min(int(np.ceil(box[:, 0].max())) + 2, geo.mosaic_size[0])
+        y1 = min(int(np.ceil(box[:, 1].max())) + 2, geo.mosaic_size[1])
+        if x1 <= x0 or y1 <= y0:
+            return
+        shift = np.array(
+            [
+                [1.0, 0, -geo.mosaic_origin[0] - x0],
+                [0, 1.0, -geo.mosaic_origin[1] - y0],
+                [0, 0, 1.0],
+            ]
+        )
+        a = (shift @ geo.to_mosaic[t])[:2]
+        size = (x1 - x0, y1 - y0)
+        img = cv2.warpAffine(image, a, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        wgt = cv2.warpAffine(
+            self._strip_weight(t), a, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+        )
+        wgt *= np.float32(geo.gains[t] > 0)
+        self._acc[y0:y1, x0:x1] += (
+            img.astype(np.float32) * (wgt * np.float32(geo.gains[t]))[..., None]
+        )
+        self._wsum[y0:y1, x0:x1] += wgt
+
+    # -- median background (§3.4) --
+    def _frame_lrange(self, t: int) -> list[tuple[float, float]]:
+        """Panorama column ranges the median region of frame t covers (up to wrap)."""
+        geo = self.geo
+        w, h = geo.width, geo.height
+        half = 0.5 * self.config.median_frac * w
+        cx = (w - 1) / 2.0
+        xs = np.linspace(cx - half, cx + half, 5)
+        pts = np.array([[x, y] for x in xs for y in (0, h - 1)])
+        mos = apply_homography(geo.to_mosaic[t], pts)
+        if geo.cone is None:
+            lr = mos - np.asarray(geo.mosaic_origin)
+            return [(float(lr[:, 0].min()), float(lr[:, 0].max()))]
+        lr = geo.cone.mosaic_to_panorama(mos)
+        lo, hi = float(lr[:, 0].min()), float(lr[:, 0].max())
+        pw = geo.cone.width
+        k = math.floor(lo / pw)
+        out = []
+        for j in range(k, math.floor(hi / pw) + 1):
+            out.append((max(lo - j * pw, 0.0), min(hi - j * pw, pw - 1.0), j))
+        return out
+
+    def _plan_band_users(self) -> dict[int, int]:
+        last: dict[int, int] = {}
+        for t in range(len(self.geo.to_mosaic)):
+            for rng in self._frame_lrange(t):
+                lo, hi = rng[0], rng[1]
+                for b, (b0, b1) in enumerate(self._bands):
+                    if b0 <= hi and b1 - 1 >= lo:
+                        last[b] = t
+        return last
+
+    def _band_map(self, b: int, turn: int) -> np.ndarray:
+        key = (b, turn)
+        if key not in self._band_maps:
+            b0, b1 = self._bands[b]
+            ph = self.geo.panorama_size[1]
+            ll, rr = np.meshgrid(
+                np.arange(b0, b1, dtype=np.float64), np.arange(ph, dtype=np.float64)
+            )
+            if self.geo.cone is not None:
+                ll = ll + turn * self.geo.cone.width
+            self._band_maps[key] = self.geo.panorama_to_mosaic(np.stack([ll, rr], axis=-1))
+        return self._band_maps[key]
+
+    def _contribute(self, t: int, image: np.ndarray) -> None:
+        geo = self.geo
+        w, h = geo.width, geo.height
+        cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+        f = geo.focal
+        half = 0.5 * self.config.median_frac * w
+        inv = affine_inverse(geo.to_mosaic[t])
+        for rng in self._frame_lrange(t):
+            lo, hi = rng[0], rng[1]
+            turn = rng[2] if len(rng) > 2 else 0
+            for b, (b0, b1) in enumerate(self._bands):
+                if not (b0 <= hi and b1 - 1 >= lo):
+                    continue
+                mos = self._band_map(b, turn)
+                # mosaic -> frame t's cylindrical-local coordinates -> its pixels: the
+                # strips of §3.2 place a frame's columns by arc length, so off-centre
+                # columns need the pinhole's tangent back (f from the closure)
+                c = mos @ inv[:2, :2].T + inv[:2, 2]
+                uc, vc = c[..., 0] - cx, c[..., 1] - cy
+                ang = uc / f
+                inside = np.abs(ang) < 1.2
+                u = f * np.tan(np.where(inside, ang, 0.0))
+                v = vc / np.cos(np.where(inside, ang, 0.0))
+                mx = (u + cx).astype(np.float32)
+                my = (v + cy).astype(np.float32)
+                ok = (
+                    inside
+                    & (np.abs(u) <= half)
+                    & (my >= 0)
+                    & (my <= h - 1)
+                    & (mx >= 0)
+                    & (mx <= w - 1)
+                )
+                if not ok.any():
+                    continue
+                sample = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                if geo.gains[t] != 1.0:
+                    sample = cv2.convertScaleAbs(sample, alpha=float(geo.gains[t]))
+                self._stacks.setdefault(b, []).append((sample, ok))
+
+    def _finish_band(self, b: int) -> None:
+        items = self._stacks.pop(b, [])
+        if not items:
+            return
+        k = self.config.median_stack
+        if len(items) > k:
+            keep = np.linspace(0, len(items) - 1, k).round().astype(int)
+            items = [items[i] for i in keep]
+        vals = np.stack([s for s, _ in items]).astype(np.uint16)  # (K, H, B, 3)
+        ok = np.stack([m for _, m in items])  # (K, H, B)
+        vals[~ok] = 256  # invalid samples sort last
+        vals.sort(axis=0)
+        count = ok.sum(axis=0)
+        idx = np.maximum(count - 1, 0) // 2
+        med = np.take_along_axis(vals, idx[None, ..., None].repeat(3, axis=-1), axis=0)[0]
+        b0, b1 = self._bands[b]
+        filled = count > 0
+        self.background[:, b0:b1][filled] = med[filled].astype(np.uint8)
+        self._filled[:, b0:b1] |= filled
+        for key in [k2 for k2 in self._band_maps if k2[0] == b]:
+            del self._band_maps[key]
+
+    def add(self, t: int, image: np.ndarray) -> None:
+        """Paste frame t's strip and add its samples to the median."""
+        self._paste_strip(t, image)
+        if self._median:
+            self._contribute(t, image)
+            for b, last in list(self._last_user.items()):
+                if last == t:
+                    self._finish_band(b)
+                    del self._last_user[b]
+
+    def finish(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the conic mosaic (uint8), its coverage mask, and the panorama (uint8).
+
+        The panorama is the median background where frames covered it and the rectified
+        strip mosaic elsewhere (or everywhere with ``background='strips'``).
+        """
+        for b in list(self._last_user):
+            self._finish_band(b)
+        cover = self._wsum > 1e-6
+        mosaic = np.zeros(self._acc.shape, np.uint8)
+        mosaic[cover] = np.clip(self._acc[cover] / self._wsum[cover][:, None] + 0.5, 0, 255).astype(
+            np.uint8
+        )
+        strips = self.rectify(mosaic)
+        if self.background is None:
+            return mosaic, cover, strips
+        pano = np.where(self._filled[..., None], self.background, strips)
+        return mosaic, cover, pano
+
+    def rectify(self, mosaic: np.ndarray) -> np.ndarray:
+        """Re-project the conic mosaic to the panorama (eq. 28-29); identity for a partial."""
+        geo = self.geo
+        if geo.cone is None:
+            return mosaic
+        pw, ph = geo.panorama_size
+        ll, rr = np.meshgrid(np.arange(pw, dtype=np.float64), np.arange(ph, dtype=np.float64))
+        mos = geo.cone.panorama_to_mosaic(np.stack([ll, rr], axis=-1)) - np.asarray(
+            geo.mosaic_origin
+        )
+        mx, my = mos[..., 0].astype(np.float32), mos[..., 1].astype(np.float32)
+        return cv2.remap(mosaic, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def build_panorama(
+    frames: Iterable, geo: MosaicGeometry, config: MosaicConfig, progress: Callable | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run the mosaic pass over ``frames`` (in order; ``.image`` or arrays)."""
+    builder = MosaicBuilder(geo, config)
+    for t, frame in enumerate(frames):
+        builder.add(t, getattr(frame, "image", frame))
+        if progress is not None:
+            progress(1)
+    return builder.finish()

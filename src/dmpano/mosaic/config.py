@@ -1,0 +1,67 @@
+"""Configuration of the mosaic stage (§3.2-3.4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from dmpano.errors import check_param
+
+
+def _f(default, help_text: str):
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass(frozen=True)
+class MosaicConfig:
+    """Parameters of the strip mosaic, the head-tail closure and the background.
+
+    The paper fixes none of these numbers; the defaults are dmpano's, chosen on the
+    synthetic sweeps of ``tests/test_build.py``.
+    """
+
+    strip_blend: int = _f(4, "feathered overlap (px) on each side of a frame's strip (§3.2)")
+    closure_min_widths: float = _f(
+        2.0, "closing candidates: frames after the pan has covered this many frame widths"
+    )
+    closure_candidates: int = _f(5, "candidates matched in full against frame 0 (§3.3)")
+    closure_max_residual: float = _f(
+        4.0, "a closing match whose residual exceeds this many times the median pair's fails"
+    )
+    background: str = _f(
+        "median", "panorama pixels: 'median' of the co-registered frames (§3.4) or 'strips'"
+    )
+    median_frac: float = _f(
+        0.7, "central fraction of each frame's width that feeds the median background"
+    )
+    median_stack: int = _f(31, "most frames in one pixel's median (evenly subsampled beyond)")
+    band: int = _f(128, "panorama columns per band of the median (bounds memory)")
+    gain_compensation: bool = _f(True, "bring every frame to frame 0's exposure first")
+    assumed_hfov_deg: float = _f(
+        55.0, "horizontal field of view assumed for a pan that never closes the circle"
+    )
+
+    def __post_init__(self) -> None:
+        check_param(self.strip_blend >= 0, "strip_blend", "an integer >= 0", self.strip_blend)
+        check_param(
+            self.background in ("median", "strips"),
+            "background",
+            "'median' or 'strips'",
+            self.background,
+        )
+        check_param(
+            0.05 <= self.median_frac <= 1.0,
+            "median_frac",
+            "a fraction in [0.05, 1]",
+            self.median_frac,
+        )
+        check_param(self.median_stack >= 1, "median_stack", "an integer >= 1", self.median_stack)
+        check_param(self.band >= 8, "band", "an integer >= 8", self.band)
+        check_param(
+            5.0 <= self.assumed_hfov_deg <= 170.0,
+            "assumed_hfov_deg",
+            "degrees in [5, 170]",
+            self.assumed_hfov_deg,
+        )
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}

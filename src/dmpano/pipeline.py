@@ -1,0 +1,295 @@
+"""``dmpano build``: the pipeline of the paper, top to bottom.
+
+1. inter-frame motion (§2, §3.1), streaming, while looking for the closing frame;
+2. accumulated transforms and exposure (eq. 19);
+3. head-tail closure and the cone (§3.3, eq. 21-29) — or a partial panorama;
+4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4);
+5. the bundle, written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dmpano import __version__
+from dmpano.errors import InputError
+from dmpano.geometry import apply_homography, image_centre
+from dmpano.io import open_frames, require_frames
+from dmpano.mosaic.accumulate import (
+    accumulate,
+    accumulate_gains,
+    estimate_focal,
+    fill_failed,
+    to_cylindrical,
+)
+from dmpano.mosaic.build import MosaicGeometry, build_panorama, plan_geometry
+from dmpano.mosaic.closure import ClosureSearch
+from dmpano.mosaic.config import MosaicConfig
+from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
+from dmpano.motion.pair import prepare, residual
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """Every stage's configuration (each defaults to its stage's defaults)."""
+
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    mosaic: MosaicConfig = field(default_factory=MosaicConfig)
+    jpeg_quality: int = 92
+
+
+@dataclass
+class BuildResult:
+    """What a build produced, before it is written (also what the summary prints)."""
+
+    source: dict
+    motions: list
+    geometry: MosaicGeometry
+    panorama: np.ndarray
+    mosaic: np.ndarray
+    seconds: dict
+    config: BuildConfig
+
+    @property
+    def wraps(self) -> bool:
+        return self.geometry.wraps
+
+
+class _Tee:
+    """Passes frames through while remembering the current one (for the closure search)."""
+
+    def __init__(self, frames):
+        self._it = iter(frames)
+        self.current = None
+
+    def __iter__(self):
+        for f in self._it:
+            self.current = f
+            yield f
+
+
+def run_pipeline(
+    source,
+    config: BuildConfig = BuildConfig(),
+    progress: Callable[[str, int, int | None], None] | None = None,
+) -> BuildResult:
+    """Run stages 1-4 on an opened frame source (see :func:`dmpano.io.open_frames`).
+
+    Parameters
+    ----------
+    progress : callable(stage, advance, total), optional
+    """
+    tick = progress or (lambda stage, n, total: None)
+    seconds: dict[str, float] = {}
+    w, h = source.width, source.height
+    cx, cy = image_centre(w, h)
+    t0 = time.perf_counter()
+    # 1. motion, with the closing-frame search fed on the fly
+    tee = _Tee(require_frames(source, 2))
+    search = None
+    p_t = np.eye(3)
+    motions = []
+    total = source.frame_count
+    for pos, fm in enumerate(estimate_motion(tee, config.motion)):
+        image = tee.current.image
+        if pos == 0:
+            search = ClosureSearch(
+                image, w, config.mosaic.closure_min_widths, config.mosaic.closure_candidates
+            )
+        else:
+            p_t = p_t @ fm.result.to_prev
+            pan = apply_homography(p_t, np.array([[cx, cy]]))[0, 0] - cx
+            search.offer(pos, image, pan)
+        motions.append(fm)
+        tick("motion", 1, total)
+    seconds["motion"] = time.perf_counter() - t0
+    _check_input(motions, w)
+
+    # 2. accumulated transforms and exposure (eq. 19)
+    t1 = time.perf_counter()
+    to_prev = np.array([m.result.to_prev for m in motions])
+    ok = np.array([m.result.ok for m in motions])
+    to_prev = fill_failed(to_prev, ok, w, h)
+    gains = np.array([m.result.gain if m.result.ok else 1.0 for m in motions])
+    gains = accumulate_gains(gains) if config.mosaic.gain_compensation else np.ones(len(motions))
+    focal = estimate_focal(to_prev, ok, w, h)
+
+    # 3. head-tail closure (§3.3)
+    typical = float(np.median([m.result.residual_sad for m in motions[1:] if m.result.ok]))
+    closure = search.resolve(config.motion, config.mosaic.closure_max_residual * max(typical, 1.0))
+    closure_gain = 1.0
+    if closure is not None and config.mosaic.gain_compensation:
+        a, b = prepare(search.first), prepare(closure.image)
+        # frame 0 seen through frame E: mean(frame 0) / mean(frame E) over the overlap
+        _, _, ratio = residual(b, a, closure.m_e1)
+        closure_gain = 1.0 / (ratio * gains[closure.frame])
+    # the chain is accumulated on the cylinder (see to_cylindrical), whose focal length the
+    # closure measures: a few rounds settle both
+    if focal is None:
+        focal = w / (2.0 * math.tan(math.radians(config.mosaic.assumed_hfov_deg) / 2.0))
+    for _ in range(4 if closure is not None else 1):
+        cyl = to_cylindrical(to_prev, focal, w, h)
+        cyl[0] = np.eye(3)
+        closing = None
+        if closure is not None:
+            closing = replace(closure, m_e1=to_cylindrical(closure.m_e1, focal, w, h))
+        geo = plan_geometry(
+            accumulate(cyl), cyl, gains, closing, w, h, config.mosaic, closure_gain, focal
+        )
+        if abs(geo.focal - focal) < 1e-4 * focal:
+            break
+        focal = geo.focal
+    seconds["closure"] = time.perf_counter() - t1
+
+    # 4. the mosaic pass (frames read again)
+    t2 = time.perf_counter()
+    again = open_frames(source.path, start=source.start, stop=source.stop, step=source.step)
+    mosaic, _, panorama = build_panorama(
+        again, geo, config.mosaic, progress=lambda n: tick("mosaic", n, total)
+    )
+    seconds["mosaic"] = time.perf_counter() - t2
+    return BuildResult(
+        source=source.info(),
+        motions=motions,
+        geometry=geo,
+        panorama=panorama,
+        mosaic=mosaic,
+        seconds=seconds,
+        config=config,
+    )
+
+
+def _check_input(motions: list, width: int) -> None:
+    """A blank video or a static camera is an error; a short pan is a partial result."""
+    pairs = [m.result for m in motions[1:]]
+    if all(r.status.value == "low_texture" for r in pairs):
+        raise InputError(
+            "every frame is blank or without texture, so nothing can be registered; "
+            "check the video (lens cap, exposure) or pass another file"
+        )
+    tu = [abs(r.theta.tu) for r in pairs if r.ok]
+    travel = float(np.sum(tu)) if tu else 0.0
+    if travel < 0.25 * width:
+        raise InputError(
+            f"the camera hardly moves (it pans {travel:.0f} px over {len(motions)} frames, "
+            f"a quarter frame width is needed): film a turn around you, panning steadily"
+        )
+
+
+def build(
+    input_path: str | Path,
+    output: str | Path,
+    config: BuildConfig = BuildConfig(),
+    *,
+    force: bool = False,
+    start: int = 0,
+    stop: int | None = None,
+    step: int = 1,
+    progress: Callable[[str, int, int | None], None] | None = None,
+):
+    """Build a DMP bundle from a video, a folder of images or a glob.
+
+    Returns
+    -------
+    dmpano.bundle.Bundle
+        The bundle, reopened from disk.
+    """
+    from dmpano.bundle import Bundle, BundleWriter
+
+    source = open_frames(input_path, start=start, stop=stop, step=step)
+    with BundleWriter(output, force=force) as writer:
+        result = run_pipeline(source, config, progress)
+        write_result(writer, result)
+    return Bundle.open(output)
+
+
+def write_result(writer, result: BuildResult) -> None:
+    """Write the images and the manifest of a build into an open BundleWriter."""
+    from dmpano.bundle import cylinder_to_equirect, write_jpeg_with_xmp
+
+    t = time.perf_counter()
+    geo = result.geometry
+    q = result.config.jpeg_quality
+    writer.write_image("panorama.jpg", result.panorama, quality=q)
+    writer.write_image("mosaic_conic.jpg", result.mosaic, quality=q)
+    pw, ph = geo.panorama_size
+    horizon = _horizon_row(geo)
+    equirect = None
+    if geo.wraps:
+        img, gpano = cylinder_to_equirect(result.panorama, geo.focal, horizon)
+        write_jpeg_with_xmp(writer.path / "panorama_equirect.jpg", img, gpano, quality=q)
+        equirect = {"image": "panorama_equirect.jpg", **gpano}
+    motion_doc = motion_to_json(result.motions, result.source)
+    frames = []
+    for entry, p in zip(motion_doc["frames"], geo.to_mosaic, strict=True):
+        entry["to_mosaic"] = [[float(x) for x in row] for row in p]
+        entry["in_panorama"] = True
+        frames.append(entry)
+    closure = geo.closure
+    manifest = {
+        "format": "dmpano-bundle",
+        "version": 1,
+        "source": result.source,
+        "frames": frames,
+        "panorama": {
+            "image": "panorama.jpg",
+            "width": pw,
+            "height": ph,
+            "wraps": geo.wraps,
+            "span_deg": geo.span_deg,
+            "focal_px": geo.focal,
+            "focal_assumed": not geo.wraps,
+            "horizon_row": horizon,
+            "cone": None if geo.cone is None else geo.cone.to_dict(),
+            "mosaic": {
+                "image": "mosaic_conic.jpg",
+                "width": geo.mosaic_size[0],
+                "height": geo.mosaic_size[1],
+                "origin": list(geo.mosaic_origin),
+            },
+            "equirect": equirect,
+            "closure": {
+                "frame": None if closure is None else int(result.motions[closure.frame].index),
+                "residual_sad": None if closure is None else closure.residual_sad,
+                "residual_before_px": _num(geo.residual_before),
+                "residual_after_px": _num(geo.residual_after),
+            },
+        },
+        "objects": {"tracks": []},
+        "zoom_spots": [],
+        "hotspots": [],
+        "build": {
+            "dmpano_version": __version__,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "seconds_per_stage": {**result.seconds, "write": time.perf_counter() - t},
+            "config": {
+                "motion": result.config.motion.to_dict(),
+                "mosaic": result.config.mosaic.to_dict(),
+            },
+        },
+    }
+    writer.write_json("manifest.json", manifest)
+
+
+def _num(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _horizon_row(geo: MosaicGeometry) -> float:
+    """Panorama row of frame 0's optical axis height (the horizon of a level camera)."""
+    c = np.array([image_centre(geo.width, geo.height)])
+    return float(geo.frame_to_panorama(0, c)[0, 1])
+
+
+def debug_images(result: BuildResult, out: Path) -> None:
+    """Numbered per-stage images of the mosaic stage (``--debug``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out / "10_mosaic_conic.jpg"), result.mosaic)
+    cv2.imwrite(str(out / "20_panorama.jpg"), result.panorama)
