@@ -46,9 +46,9 @@ format:
 	$(PYTHON) -m ruff check --fix .
 	$(PYTHON) -m ruff format .
 
-# For now the benchmark is the accuracy of the motion stage on the demo sweep (the last
-# step of `make demo`); further bench/*.py scripts go here.
+# benchmarks: figures for the README and the issue notes (not tests; several minutes)
 bench: demo
+	$(PYTHON) bench/motion.py
 
 clean:
 	rm -rf $(DEMO) build .pytest_cache .ruff_cache

@@ -22,13 +22,13 @@ import importlib
 import sys
 import types
 import typing
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 from dmpano import __version__
 from dmpano.errors import DmpanoError, ParameterError
 
 #: modules providing ``add_parser(subparsers)`` and ``run(args)``, in ``--help`` order
-STAGE_MODULES: tuple[str, ...] = ("dmpano.synth.cli", "dmpano.motion.cli")
+STAGE_MODULES: tuple[str, ...] = ("dmpano.synth.cli", "dmpano.motion.cli", "dmpano.build_cli")
 
 #: exit code after Ctrl-C (128 + SIGINT, as shells report it)
 EXIT_INTERRUPTED = 130
@@ -144,6 +144,7 @@ def add_config_options(
     config_cls: type,
     *,
     prefix: str = "cfg_",
+    option_names: Mapping[str, str] | None = None,
 ) -> list[str]:
     """Add one ``--field-name`` option per field of the dataclass ``config_cls``.
 
@@ -164,6 +165,9 @@ def add_config_options(
     prefix : str
         Namespace attribute prefix (``args.cfg_block_size``), avoiding clashes with the
         command's own options.
+    option_names : mapping of str to str, optional
+        Field name -> option spelling, overriding ``--field-name`` for those fields
+        (e.g. ``{"band": "--mosaic-band"}`` when two configs of one command share a name).
 
     Returns
     -------
@@ -173,10 +177,12 @@ def add_config_options(
     if not (isinstance(config_cls, type) and dataclasses.is_dataclass(config_cls)):
         raise ParameterError(f"config_cls: expected a dataclass type, got {config_cls!r}")
     hints = typing.get_type_hints(config_cls)
+    names = dict(option_names or {})
     exposed = []
     for f in dataclasses.fields(config_cls):
         if not f.init:
             continue
+        flag = names.get(f.name) or _option_name(f.name)
         if f.default is not dataclasses.MISSING:
             default = f.default
         elif f.default_factory is not dataclasses.MISSING:
@@ -193,9 +199,7 @@ def add_config_options(
         help_text = f"{text} (default: {shown})".replace("%", "%%")
         option = dict(dest=prefix + f.name, default=argparse.SUPPRESS, help=help_text)
         if hint is bool or (isinstance(default, bool) and not optional):
-            parser.add_argument(
-                _option_name(f.name), action=argparse.BooleanOptionalAction, **option
-            )
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, **option)
             exposed.append(f.name)
             continue
         origin = typing.get_origin(hint) or hint
@@ -208,9 +212,7 @@ def add_config_options(
             if parse is None:
                 continue
             nargs: int | str = len(default) if Ellipsis not in args else "+"
-            parser.add_argument(
-                _option_name(f.name), type=parse, nargs=nargs, metavar=_metavar(elem), **option
-            )
+            parser.add_argument(flag, type=parse, nargs=nargs, metavar=_metavar(elem), **option)
             exposed.append(f.name)
             continue
         parse = _scalar_parser(hint, f.name) if isinstance(hint, type) else None
@@ -223,17 +225,24 @@ def add_config_options(
                 return None if text.lower() == "none" else _inner(text)
 
             parse.__name__ = getattr(inner, "__name__", f.name)
-        parser.add_argument(_option_name(f.name), type=parse, metavar=_metavar(hint), **option)
+        parser.add_argument(flag, type=parse, metavar=_metavar(hint), **option)
         exposed.append(f.name)
     return exposed
 
 
-def config_from_args(config_cls: type, args: argparse.Namespace, *, prefix: str = "cfg_"):
+def config_from_args(
+    config_cls: type,
+    args: argparse.Namespace,
+    *,
+    prefix: str = "cfg_",
+    option_names: Mapping[str, str] | None = None,
+):
     """Build ``config_cls`` from the options :func:`add_config_options` added.
 
     Only options given on the command line override the dataclass defaults. A
     :class:`~dmpano.errors.ParameterError` from the dataclass's own validation is
-    re-raised with the field spelled as its option (``--block-size: expected ...``).
+    re-raised with the field spelled as its option (``--block-size: expected ...``);
+    pass the ``prefix`` and ``option_names`` given to :func:`add_config_options`.
     """
     values = {}
     for f in dataclasses.fields(config_cls):
@@ -244,18 +253,20 @@ def config_from_args(config_cls: type, args: argparse.Namespace, *, prefix: str 
         return config_cls(**values)
     except ParameterError as exc:
         message = str(exc)
+        names = dict(option_names or {})
         for f in dataclasses.fields(config_cls):
             if message.startswith(f.name + ":"):
-                raise ParameterError(_option_name(f.name) + message[len(f.name) :]) from None
+                flag = names.get(f.name) or _option_name(f.name)
+                raise ParameterError(flag + message[len(f.name) :]) from None
         raise
 
 
-def options_markdown(config_cls: type) -> str:
+def options_markdown(config_cls: type, option_names: Mapping[str, str] | None = None) -> str:
     """Markdown table (option, default, meaning) of the options :func:`add_config_options`
     generates for ``config_cls``; ``docs/cli.md`` embeds it (``make docs`` refreshes it).
     """
     parser = argparse.ArgumentParser(add_help=False)
-    add_config_options(parser, config_cls)
+    add_config_options(parser, config_cls, option_names=option_names)
     rows = ["| option | default | meaning |", "|---|---|---|"]
     defaults = {f.name: f.default for f in dataclasses.fields(config_cls)}
     for action in parser._actions:
@@ -283,10 +294,14 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
     """Rewrite the generated option tables of ``docs/cli.md`` (``make docs``)."""
     from pathlib import Path
 
+    from dmpano.build_cli import mosaic_option_names
     from dmpano.io import atomic_write_text
+    from dmpano.mosaic.config import MosaicConfig
     from dmpano.motion import MotionConfig
 
     doc = Path(path)
     text = doc.read_text(encoding="utf-8")
     text = replace_between_markers(text, "motion-options", options_markdown(MotionConfig))
+    mosaic = options_markdown(MosaicConfig, mosaic_option_names())
+    text = replace_between_markers(text, "mosaic-options", mosaic)
     atomic_write_text(doc, text)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,8 +33,10 @@ from dmpano.mosaic.accumulate import (
 from dmpano.mosaic.build import MosaicGeometry, build_panorama, plan_geometry
 from dmpano.mosaic.closure import ClosureSearch
 from dmpano.mosaic.config import MosaicConfig
+from dmpano.mosaic.graph import solve_chain
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
-from dmpano.motion.pair import prepare, residual
+from dmpano.motion.pair import prepare, refine_motion, residual
+from dmpano.motion.result import FrameMotion
 
 
 @dataclass(frozen=True)
@@ -79,35 +82,49 @@ def run_pipeline(
     source,
     config: BuildConfig = BuildConfig(),
     progress: Callable[[str, int, int | None], None] | None = None,
+    debug_dir: Path | None = None,
 ) -> BuildResult:
     """Run stages 1-4 on an opened frame source (see :func:`dmpano.io.open_frames`).
 
     Parameters
     ----------
     progress : callable(stage, advance, total), optional
+    debug_dir : Path, optional
+        Where numbered per-stage debug images go: the motion stage's per-pair images in
+        ``debug_dir / "1_motion"`` (see :mod:`dmpano.motion.debug`), the mosaic stage's in
+        ``debug_dir / "2_mosaic"`` (see :func:`debug_images`).
     """
     tick = progress or (lambda stage, n, total: None)
     seconds: dict[str, float] = {}
     w, h = source.width, source.height
     cx, cy = image_centre(w, h)
     t0 = time.perf_counter()
-    # 1. motion, with the closing-frame search fed on the fly
+    # 1. motion, with the closing-frame search and the long-range links fed on the fly
     tee = _Tee(require_frames(source, 2))
     search = None
     p_t = np.eye(3)
     motions = []
+    links: list = []
+    recent: deque = deque(maxlen=config.mosaic.link_max + 1)  # (pos, prepared, P_t, pan)
     total = source.frame_count
-    for pos, fm in enumerate(estimate_motion(tee, config.motion)):
+    motion_debug = None if debug_dir is None else Path(debug_dir) / "1_motion"
+    for pos, fm in enumerate(estimate_motion(tee, config.motion, debug_dir=motion_debug)):
         image = tee.current.image
         if pos == 0:
             search = ClosureSearch(
                 image, w, config.mosaic.closure_min_widths, config.mosaic.closure_candidates
             )
+            pan = 0.0
         else:
             p_t = p_t @ fm.result.to_prev
             pan = apply_homography(p_t, np.array([[cx, cy]]))[0, 0] - cx
             search.offer(pos, image, pan)
-        motions.append(fm)
+            if config.mosaic.links:
+                link = _long_link(pos, fm.frame, p_t, pan, recent, w, config)
+                if link is not None:
+                    links.append(link)
+        recent.append((pos, fm.frame, p_t.copy(), pan))
+        motions.append(FrameMotion(index=fm.index, result=fm.result))  # drop the frame
         tick("motion", 1, total)
     seconds["motion"] = time.perf_counter() - t0
     _check_input(motions, w)
@@ -140,9 +157,8 @@ def run_pipeline(
         closing = None
         if closure is not None:
             closing = replace(closure, m_e1=to_cylindrical(closure.m_e1, focal, w, h))
-        geo = plan_geometry(
-            accumulate(cyl), cyl, gains, closing, w, h, config.mosaic, closure_gain, focal
-        )
+        chain = solve_chain(cyl, [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m in links], w, h)
+        geo = plan_geometry(chain, cyl, gains, closing, w, h, config.mosaic, closure_gain, focal)
         if abs(geo.focal - focal) < 1e-4 * focal:
             break
         focal = geo.focal
@@ -155,7 +171,7 @@ def run_pipeline(
         again, geo, config.mosaic, progress=lambda n: tick("mosaic", n, total)
     )
     seconds["mosaic"] = time.perf_counter() - t2
-    return BuildResult(
+    result = BuildResult(
         source=source.info(),
         motions=motions,
         geometry=geo,
@@ -164,6 +180,27 @@ def run_pipeline(
         seconds=seconds,
         config=config,
     )
+    if debug_dir is not None:
+        debug_images(result, Path(debug_dir) / "2_mosaic")
+    return result
+
+
+def _long_link(pos, frame, p_t, pan, recent, width, config: BuildConfig):
+    """Register frame ``pos`` to the latest kept frame at least ``link_frac`` frame widths
+    of pan back, starting from the chain's prediction; None when there is none (or the
+    refinement fails)."""
+    reach = config.mosaic.link_frac * width
+    for j, prep_j, p_j, pan_j in reversed(recent):
+        if pos - j < 2:
+            continue
+        if abs(pan - pan_j) >= reach:
+            if abs(pan - pan_j) > 0.45 * width:
+                return None
+            m, mad = refine_motion(prep_j, frame, np.linalg.inv(p_j) @ p_t, config.motion)
+            if not np.isfinite(mad) or not np.all(np.isfinite(m)):
+                return None
+            return (pos, j, m)
+    return None
 
 
 def _check_input(motions: list, width: int) -> None:
@@ -193,8 +230,30 @@ def build(
     stop: int | None = None,
     step: int = 1,
     progress: Callable[[str, int, int | None], None] | None = None,
+    debug_dir: str | Path | None = None,
 ):
     """Build a DMP bundle from a video, a folder of images or a glob.
+
+    The output is checked before any frame is read: an existing ``output`` without
+    ``force`` raises at once. The bundle is written atomically (see
+    :class:`~dmpano.bundle.BundleWriter`): an error or Ctrl-C midway leaves no ``output``
+    and no temporary folder, and an ``output`` being replaced stays as it was.
+
+    Parameters
+    ----------
+    input_path : str or Path
+        A video, a folder of images or a glob (see :func:`dmpano.io.open_frames`).
+    output : str or Path
+        The bundle folder to create.
+    config : BuildConfig
+    force : bool
+        Replace an existing ``output``.
+    start, stop, step : int
+        Frame selection, ``range(start, stop, step)`` of input frame numbers.
+    progress : callable(stage, advance, total), optional
+        Called by the stages as they advance (see :func:`run_pipeline`).
+    debug_dir : str or Path, optional
+        Folder for numbered per-stage debug images (see :func:`run_pipeline`).
 
     Returns
     -------
@@ -203,11 +262,26 @@ def build(
     """
     from dmpano.bundle import Bundle, BundleWriter
 
+    writer = BundleWriter(output, force=force)  # refuses an existing output before any work
     source = open_frames(input_path, start=start, stop=stop, step=step)
-    with BundleWriter(output, force=force) as writer:
-        result = run_pipeline(source, config, progress)
+    debug = None if debug_dir is None else _debug_folder(Path(debug_dir))
+    with source, writer:
+        result = run_pipeline(source, config, progress, debug_dir=debug)
         write_result(writer, result)
     return Bundle.open(output)
+
+
+def _debug_folder(path: Path) -> Path:
+    """Create the ``--debug`` folder (and its parents), or raise OutputError saying why."""
+    from dmpano.errors import OutputError
+
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(
+            f"cannot create the debug folder {path}: {exc.strerror or exc}; choose another --debug"
+        ) from exc
+    return path
 
 
 def write_result(writer, result: BuildResult) -> None:

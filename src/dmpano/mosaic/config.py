@@ -36,6 +36,11 @@ class MosaicConfig:
     median_stack: int = _f(31, "most frames in one pixel's median (evenly subsampled beyond)")
     band: int = _f(128, "panorama columns per band of the median (bounds memory)")
     gain_compensation: bool = _f(True, "bring every frame to frame 0's exposure first")
+    links: bool = _f(
+        True, "also register each frame to an earlier one and solve the chain as a whole"
+    )
+    link_frac: float = _f(0.3, "how far back a long link reaches, in frame widths of pan")
+    link_max: int = _f(40, "most frames a long link may span (bounds the frames kept)")
     assumed_hfov_deg: float = _f(
         55.0, "horizontal field of view assumed for a pan that never closes the circle"
     )

@@ -306,7 +306,7 @@ def match_hierarchy(
     for level in range(start_level - 1, finest_level - 1, -1):
         child = Grid.for_image(ref_pyr[level].shape, block)
         pred = inherit(grid, match, child)
-        # sub-pixel peaks at every level make the inherited prediction better than +-1 px
+        # sub-pixel parents still leave +-1 px of doubt: radius 1 is not enough (bench)
         match = solve_level(
             ref_pyr[level], cur_pyr[level], child, pred, (fine_radius, fine_radius), subpixel
         )

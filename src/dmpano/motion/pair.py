@@ -227,7 +227,14 @@ def register_pair(
             max(1, round(config.coarse_search_frac * shape[0] / 2)),
         )
         _, match = match_hierarchy(
-            ref.pyr, cur.pyr, b, lvl, rad, config.fine_radius, config.subpixel, finest_level=lm
+            ref.pyr,
+            cur.pyr,
+            b,
+            lvl,
+            rad,
+            config.fine_radius,
+            config.subpixel,
+            finest_level=lm,
         )
         fit, disp = fit_blocks(match, eye)
         if fit is None:
@@ -338,3 +345,31 @@ def _direct(
         if np.all(np.isfinite(m_new)):
             m_pix = m_new
     return m_pix
+
+
+def refine_motion(
+    ref: Prepared, cur: Prepared, m_pix: np.ndarray, config: MotionConfig = MotionConfig()
+) -> tuple[np.ndarray, float]:
+    """Refine a predicted motion (current -> reference, pixels) by the direct centre-band
+    refinement alone, with no block matching: for pairs whose motion is already known to a
+    pixel or two (long-range links of the mosaic).
+
+    Returns
+    -------
+    (ndarray (3, 3), float)
+        The refined motion and the band's mean absolute residual (grey levels).
+    """
+    mad = float("nan")
+    top = min(config.direct_level + config.direct_levels, len(ref.pyr) - 1)
+    for lv in range(top, config.direct_level - 1, -1):
+        m_new, mad = refine_direct(
+            cur.band(lv, config),
+            ref.as_float(lv),
+            m_pix,
+            None,
+            config.direct_iters,
+            config.direct_rho_min,
+        )
+        if np.all(np.isfinite(m_new)):
+            m_pix = m_new
+    return m_pix, mad

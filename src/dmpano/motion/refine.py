@@ -11,6 +11,7 @@ of the quantisation and of the model error where the strips are taken.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import cv2
 import numpy as np
@@ -49,6 +50,15 @@ class BandModel:
     cy: float
 
 
+@cache
+def _band_grid(h: int, x0: int, x1: int, cx: float, cy: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centred coordinates (u, v) of the band's pixels, (h, x1 - x0) float32 each (cached)."""
+    uu = (np.arange(x0, x1, dtype=np.float32) - np.float32(cx))[None, :].repeat(h, 0)
+    vv = (np.arange(h, dtype=np.float32) - np.float32(cy))[:, None].repeat(x1 - x0, 1)
+    uu.flags.writeable = vv.flags.writeable = False
+    return uu, vv
+
+
 def band_model(grey: np.ndarray, level: int, band_frac: float, sigma_frac: float) -> BandModel:
     """Precompute the central band of a frame at one pyramid level.
 
@@ -69,8 +79,7 @@ def band_model(grey: np.ndarray, level: int, band_frac: float, sigma_frac: float
     gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=1.0 / 8.0)[:, x0 - lo : x1 - lo]
     gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=1.0 / 8.0)[:, x0 - lo : x1 - lo]
     g = g[:, x0 - lo : x1 - lo]
-    uu = (np.arange(x0, x1, dtype=np.float32) - np.float32(cx))[None, :].repeat(h, 0)
-    vv = (np.arange(h, dtype=np.float32) - np.float32(cy))[:, None].repeat(x1 - x0, 1)
+    uu, vv = _band_grid(h, x0, x1, cx, cy)
     # d/dp of the increment D(u, v) = ((1+p0) u - p1 v + p2, p1 u + (1+p0) v + p3) at p = 0
     jac = np.stack([gx * uu + gy * vv, gy * uu - gx * vv, gx, gy, np.ones_like(gx)], axis=-1)
     weight = np.exp(-0.5 * (uu / (sigma_frac * w)) ** 2).astype(np.float32)

@@ -63,7 +63,12 @@ class PairResult:
 
 @dataclass(frozen=True)
 class FrameMotion:
-    """One entry of ``motion.json``: the motion of input frame ``index`` to its predecessor."""
+    """One entry of ``motion.json``: the motion of input frame ``index`` to its predecessor.
+
+    ``frame`` is the frame as prepared for matching (see :func:`dmpano.motion.pair.prepare`),
+    for callers that register it again (long-range links); not serialised.
+    """
 
     index: int
     result: PairResult
+    frame: object = field(default=None, compare=False, repr=False)

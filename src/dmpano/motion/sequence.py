@@ -111,7 +111,7 @@ def estimate_motion(
                 from dmpano.motion.debug import write_pair_debug
 
                 write_pair_debug(debug_dir, index, prev_image, image, result)
-        yield FrameMotion(index=index, result=result)
+        yield FrameMotion(index=index, result=result, frame=cur)
         if progress is not None:
             progress(1)
         prev, prev_image = cur, image

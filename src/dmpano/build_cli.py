@@ -1,0 +1,322 @@
+"""``dmpano build``: a video (or image sequence) to a DMP bundle folder, every stage in one go.
+
+A thin front over :func:`dmpano.pipeline.build`: it parses the options, shows one rich
+progress bar per stage (motion, mosaic) on stderr when stderr is a terminal, and prints a
+closing summary table read back from the written bundle's manifest. ``--quiet`` prints
+nothing on success. The tuning options are generated from
+:class:`dmpano.motion.MotionConfig` and :class:`dmpano.mosaic.config.MosaicConfig`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from collections import Counter
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from dmpano.cli import add_config_options, config_from_args
+from dmpano.errors import ParameterError
+
+#: namespace prefixes of the generated options (``args.motion_block_size`` ...)
+MOTION_PREFIX = "motion_"
+MOSAIC_PREFIX = "mosaic_"
+
+#: the stages that report progress, in order
+STAGES = ("motion", "mosaic")
+
+_SELECTION = ("start:", "stop:", "step:")
+
+
+def mosaic_option_names() -> dict[str, str]:
+    """Option spellings of the MosaicConfig fields whose name a MotionConfig field also has.
+
+    Such a field is spelled ``--mosaic-NAME`` on ``dmpano build`` (so that both stay
+    reachable); every other field keeps its plain ``--name``.
+
+    Returns
+    -------
+    dict
+        Field name -> option string (empty when the two configs share no field name).
+    """
+    from dmpano.mosaic.config import MosaicConfig
+    from dmpano.motion import MotionConfig
+
+    motion = {f.name for f in dataclasses.fields(MotionConfig)}
+    shared = [f.name for f in dataclasses.fields(MosaicConfig) if f.name in motion]
+    return {name: "--mosaic-" + name.replace("_", "-") for name in shared}
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``dmpano build`` on ``subparsers``.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        The ``dmpano`` parser's sub-command registry.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The ``build`` parser.
+    """
+    from dmpano.mosaic.config import MosaicConfig
+    from dmpano.motion import MotionConfig
+
+    parser = subparsers.add_parser(
+        "build",
+        help="build a panorama bundle (motion, closure, mosaic) from a video",
+        description=(
+            "Estimate the inter-frame motion, find the frame that closes the circle, "
+            "rectify the conic mosaic onto a 360° cylinder (or keep a partial panorama "
+            "when the pan never closes) and write a bundle folder: manifest.json, "
+            "panorama.jpg, mosaic_conic.jpg and, for a full turn, panorama_equirect.jpg."
+        ),
+    )
+    parser.add_argument(
+        "input",
+        metavar="INPUT",
+        help="a video file, a folder of images, or a quoted glob pattern such as 'f/*.png'",
+    )
+    parser.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        type=Path,
+        metavar="OUT",
+        help="the bundle folder to create (missing parent folders are created)",
+    )
+    parser.add_argument("--force", action="store_true", help="replace an existing OUT")
+    parser.add_argument(
+        "-q", "--quiet", action="store_true", help="print nothing on success (errors still)"
+    )
+    parser.add_argument(
+        "--debug",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write numbered per-stage debug images to DIR/1_motion and DIR/2_mosaic",
+    )
+    sel = parser.add_argument_group("frame selection (input frame numbers, like range)")
+    sel.add_argument("--start", type=int, default=0, metavar="N", help="first frame (default 0)")
+    sel.add_argument("--stop", type=int, default=None, metavar="N", help="end, exclusive")
+    sel.add_argument("--step", type=int, default=1, metavar="N", help="use every N-th frame")
+    motion = parser.add_argument_group(
+        "motion parameters",
+        "inter-frame registration, as for `dmpano motion`; see dmpano.motion.MotionConfig",
+    )
+    add_config_options(motion, MotionConfig, prefix=MOTION_PREFIX)
+    mosaic = parser.add_argument_group(
+        "mosaic parameters",
+        "strips, head-tail closure and background; see dmpano.mosaic.config.MosaicConfig",
+    )
+    add_config_options(
+        mosaic, MosaicConfig, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
+    )
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``dmpano build``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        As parsed by the parser of :func:`add_parser`.
+
+    Returns
+    -------
+    int
+        0 (a partial panorama included); errors are raised as DmpanoError.
+    """
+    from dmpano.mosaic.config import MosaicConfig
+    from dmpano.motion import MotionConfig
+    from dmpano.pipeline import BuildConfig, build
+
+    console = Console(stderr=True, quiet=args.quiet)
+    config = BuildConfig(
+        motion=config_from_args(MotionConfig, args, prefix=MOTION_PREFIX),
+        mosaic=config_from_args(
+            MosaicConfig, args, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
+        ),
+    )
+    bars = StageProgress(console, disable=args.quiet or not console.is_terminal)
+    t0 = time.perf_counter()
+    try:
+        with bars:
+            bundle = build(
+                args.input,
+                args.output,
+                config,
+                force=args.force,
+                start=args.start,
+                stop=args.stop,
+                step=args.step,
+                progress=bars.update,
+                debug_dir=args.debug,
+            )
+    except ParameterError as exc:  # spell start/stop/step as the options the user typed
+        if str(exc).startswith(_SELECTION):
+            raise ParameterError(f"--{exc}") from None
+        raise
+    elapsed = time.perf_counter() - t0
+    if not args.quiet:
+        stats = summary_stats(bundle.manifest, elapsed, bundle.path, args.debug)
+        console.print(summary_table(stats))
+        if not stats["wraps"]:
+            console.print(partial_line(stats["span_deg"]), soft_wrap=True, highlight=False)
+    return 0
+
+
+class StageProgress:
+    """One rich progress bar per stage, fed by the pipeline's ``progress`` callback.
+
+    Parameters
+    ----------
+    console : rich.console.Console
+        Where the bars are drawn (stderr).
+    disable : bool
+        Draw nothing (``--quiet``, or stderr is not a terminal).
+    """
+
+    def __init__(self, console: Console, *, disable: bool) -> None:
+        self._progress = Progress(
+            TextColumn("{task.description:<7}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("frames"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            disable=disable,
+        )
+        self._tasks: dict[str, TaskID] = {}
+
+    def __enter__(self) -> StageProgress:
+        self._progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._progress.__exit__(*exc)
+
+    def update(self, stage: str, advance: int, total: int | None) -> None:
+        """The pipeline's ``progress(stage, advance, total)`` callback.
+
+        The first call of a stage adds its bar and completes the bars of earlier stages
+        (their frame count may have been an estimate, as a video's often is).
+        """
+        if stage not in self._tasks:
+            for task in self._tasks.values():
+                done = self._progress.tasks[task].completed
+                self._progress.update(task, total=done, completed=done)
+            self._tasks[stage] = self._progress.add_task(stage, total=total)
+        self._progress.advance(self._tasks[stage], advance)
+
+
+def partial_line(span_deg: float) -> str:
+    """The one line printed after the summary of a pan that never closes the circle."""
+    return f"partial panorama: the pan covers about {span_deg:.0f}°, it never closes the circle"
+
+
+def summary_stats(
+    manifest: dict, elapsed: float, bundle_path: Path, debug_dir: Path | None = None
+) -> dict:
+    """Figures of the closing summary, from the written bundle's manifest.
+
+    Parameters
+    ----------
+    manifest : dict
+        The bundle's ``manifest.json``.
+    elapsed : float
+        Wall time of the whole build in seconds.
+    bundle_path : Path
+        The bundle folder.
+    debug_dir : Path, optional
+        The ``--debug`` folder, listed with the outputs.
+
+    Returns
+    -------
+    dict
+        ``frames``, ``pairs``, ``ok``, ``not_ok`` (status -> count over the pairs that
+        failed), ``wraps``, ``span_deg``, ``closing_frame`` (input frame number or None),
+        ``residual_before_px``, ``residual_after_px`` (None when unknown),
+        ``panorama_size`` ((width, height)), ``focal_px``, ``focal_assumed``,
+        ``seconds`` (stage -> seconds), ``total_seconds``, ``frames_per_second``,
+        ``outputs`` (paths written: the bundle folder, its files, the debug folder).
+    """
+    frames = manifest["frames"]
+    statuses = [f["status"] for f in frames if f["status"] != "first"]
+    pano = manifest["panorama"]
+    closure = pano["closure"]
+    outputs = [bundle_path, bundle_path / "manifest.json", bundle_path / pano["image"]]
+    outputs.append(bundle_path / pano["mosaic"]["image"])
+    if pano["equirect"] is not None:
+        outputs.append(bundle_path / pano["equirect"]["image"])
+    if debug_dir is not None:
+        outputs.append(Path(debug_dir))
+    return {
+        "frames": len(frames),
+        "pairs": len(statuses),
+        "ok": statuses.count("ok"),
+        "not_ok": dict(sorted(Counter(s for s in statuses if s != "ok").items())),
+        "wraps": bool(pano["wraps"]),
+        "span_deg": float(pano["span_deg"]),
+        "closing_frame": closure["frame"],
+        "residual_before_px": closure["residual_before_px"],
+        "residual_after_px": closure["residual_after_px"],
+        "panorama_size": (int(pano["width"]), int(pano["height"])),
+        "focal_px": float(pano["focal_px"]),
+        "focal_assumed": bool(pano["focal_assumed"]),
+        "seconds": dict(manifest["build"]["seconds_per_stage"]),
+        "total_seconds": elapsed,
+        "frames_per_second": len(frames) / elapsed if elapsed > 0 else math.nan,
+        "outputs": outputs,
+    }
+
+
+def summary_table(stats: dict) -> Table:
+    """The rich table printed after ``dmpano build`` (see :func:`summary_stats`)."""
+
+    def px(x: float | None) -> str:
+        return "—" if x is None or not math.isfinite(x) else f"{x:.2f}"
+
+    table = Table(title="dmpano build", show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    table.add_row("frames", str(stats["frames"]))
+    table.add_row("pairs OK", f"{stats['ok']} / {stats['pairs']}")
+    others = ", ".join(f"{k} {v}" for k, v in stats["not_ok"].items())
+    table.add_row("pairs not OK", others or "none")
+    table.add_row("span (deg)", f"{stats['span_deg']:.1f}")
+    table.add_row("wraps", "yes" if stats["wraps"] else "no")
+    closing = stats["closing_frame"]
+    table.add_row("closing frame", "none" if closing is None else str(closing))
+    table.add_row("closure residual before (px)", px(stats["residual_before_px"]))
+    table.add_row("closure residual after (px)", px(stats["residual_after_px"]))
+    width, height = stats["panorama_size"]
+    table.add_row("panorama size", f"{width} x {height}")
+    focal = f"{stats['focal_px']:.1f} px"
+    if stats["focal_assumed"]:
+        focal += " (not measured by a closure)"
+    table.add_row("equivalent focal length", focal)
+    for stage, seconds in stats["seconds"].items():
+        table.add_row(f"time: {stage}", f"{seconds:.2f} s")
+    table.add_row("time: total", f"{stats['total_seconds']:.2f} s")
+    fps = stats["frames_per_second"]
+    table.add_row("frames/s", "—" if not math.isfinite(fps) else f"{fps:.1f}")
+    for i, path in enumerate(stats["outputs"]):
+        table.add_row("outputs" if i == 0 else "", str(path))
+    return table

@@ -1,0 +1,333 @@
+"""``dmpano build`` end to end, as a subprocess, on small synthetic sweeps (192x144)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import select
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from dmpano.build_cli import mosaic_option_names, partial_line
+from dmpano.bundle import Bundle
+from dmpano.cli import EXIT_INTERRUPTED, add_config_options, build_parser, config_from_args
+from dmpano.errors import ParameterError, check_param
+from dmpano.mosaic.config import MosaicConfig
+from dmpano.motion import MotionConfig
+from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
+
+W, H = 192, 144
+SMALL = dict(width=W, height=H, focal_px=192.0, seed=1)
+#: a full turn plus the default 30° of overlap, 2.5° a frame: about 160 frames
+CLOSING = SweepConfig(**SMALL, pan_speed_deg=2.5, max_pan_deg_per_frame=3.0)
+#: 150° and no overlap: the circle never closes
+PARTIAL = SweepConfig(**SMALL, pan_deg=150.0, overlap_deg=0.0, pan_speed_deg=2.5)
+HFOV_DEG = 2 * np.degrees(np.arctan(W / (2 * 192.0)))  # 53.1°
+#: slow motion settings (the paper's baseline), to make an interruption land midway
+SLOW = ["--refine-cycles", "2", "--match-finest-level", "0", "--no-direct-refine"]
+
+
+def dmpano(*args: str | Path, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "dmpano", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def _render(root: Path, name: str, config: SweepConfig) -> Path:
+    out = root / name
+    write_sweep(bundled_panorama(), out, config, video="mp4v", verify_video=False, cylinder=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def sweeps(tmp_path_factory) -> dict[str, Path]:
+    """``closing``: the closing sweep's mp4; ``partial``: the partial sweep's frame folder."""
+    root = tmp_path_factory.mktemp("build_sweeps")
+    return {
+        "closing": _render(root, "closing", CLOSING) / "sweep.mp4",
+        "partial": _render(root, "partial", PARTIAL) / "frames",
+    }
+
+
+def leftovers(folder: Path, name: str) -> list[str]:
+    """Whatever of the bundle ``name`` (or its temporary folders) is in ``folder``."""
+    return sorted(p.name for p in folder.iterdir() if p.name == name or f".{name}." in p.name)
+
+
+def assert_one_error_line(proc: subprocess.CompletedProcess, fragment: str) -> None:
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("dmpano: error: ")
+    assert fragment in lines[0]
+    assert proc.stdout == ""
+
+
+def write_video(path: Path, frame: np.ndarray, n: int = 20) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (W, H))
+    assert writer.isOpened(), "test setup: VideoWriter could not open"
+    for _ in range(n):
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+# --- results ------------------------------------------------------------------------------
+
+
+def test_closing_sweep_builds_a_360_bundle(tmp_path, sweeps):
+    proc = dmpano("build", sweeps["closing"], "-o", "out", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == ""
+    bundle = Bundle.open(tmp_path / "out")
+    pano = bundle.manifest["panorama"]
+    assert pano["wraps"] is True
+    assert pano["span_deg"] == pytest.approx(360.0)
+    assert pano["closure"]["frame"] is not None
+    assert (tmp_path / "out" / "panorama_equirect.jpg").is_file()
+    # the closing frame comes back to frame 0's view: about 360° of pan at 2.5° a frame
+    assert pano["closure"]["frame"] == pytest.approx(360.0 / 2.5, abs=8)
+    # a full turn's cylinder is 2 pi f wide, f the equivalent focal length
+    assert pano["width"] == pytest.approx(2 * np.pi * pano["focal_px"], abs=2)
+    assert pano["focal_px"] == pytest.approx(192.0, rel=0.05)
+    after = pano["closure"]["residual_after_px"]
+    assert after is not None and after < 1.0
+    assert leftovers(tmp_path, "out") == ["out"]
+    err = proc.stderr
+    assert "dmpano build" in err
+    for row in ("frames", "pairs OK", "span (deg)", "closing frame", "panorama size"):
+        assert row in err
+    assert re.search(r"wraps\s*│\s*yes", err), err
+    assert str(Path("out") / "manifest.json") in err
+    assert "partial panorama" not in err
+
+
+def test_quiet_prints_nothing(tmp_path, sweeps):
+    proc = dmpano("build", sweeps["closing"], "-o", "out", "--quiet", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "" and proc.stderr == ""
+    assert Bundle.open(tmp_path / "out").manifest["panorama"]["wraps"] is True
+
+
+def test_partial_pan_is_a_result(tmp_path, sweeps):
+    proc = dmpano("build", sweeps["partial"], "-o", "out", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    pano = Bundle.open(tmp_path / "out").manifest["panorama"]
+    assert pano["wraps"] is False
+    assert pano["cone"] is None and pano["equirect"] is None
+    closure = pano["closure"]  # unknown figures are null in the manifest, never NaN
+    assert closure["frame"] is None
+    assert closure["residual_before_px"] is None and closure["residual_after_px"] is None
+    assert pano["span_deg"] == pytest.approx(150.0 + HFOV_DEG, abs=25.0)
+    lines = [ln for ln in proc.stderr.splitlines() if "partial panorama" in ln]
+    assert lines == [partial_line(pano["span_deg"])]
+    assert re.search(r"wraps\s*│\s*no", proc.stderr), proc.stderr
+
+
+# --- errors -------------------------------------------------------------------------------
+
+
+def test_static_camera_is_an_error(tmp_path):
+    rng = np.random.default_rng(0)
+    tex = cv2.GaussianBlur(rng.integers(0, 256, (H, W, 3), dtype=np.uint8), (0, 0), 2)
+    video = write_video(tmp_path / "static.mp4", tex)
+    proc = dmpano("build", video, "-o", "out", cwd=tmp_path)
+    assert_one_error_line(proc, "the camera hardly moves")
+    assert leftovers(tmp_path, "out") == []
+
+
+def test_blank_video_is_an_error(tmp_path):
+    video = write_video(tmp_path / "blank.mp4", np.full((H, W, 3), 128, np.uint8))
+    proc = dmpano("build", video, "-o", "out", cwd=tmp_path)
+    assert_one_error_line(proc, "blank or without texture")
+    assert leftovers(tmp_path, "out") == []
+
+
+def test_missing_and_unreadable_input(tmp_path):
+    proc = dmpano("build", tmp_path / "missing.mp4", "-o", "out", cwd=tmp_path)
+    assert_one_error_line(proc, "missing.mp4 does not exist")
+    text = tmp_path / "text.mp4"
+    text.write_text("not a video\n")
+    proc = dmpano("build", text, "-o", "out", cwd=tmp_path)
+    assert_one_error_line(proc, "is not a video OpenCV can decode")
+    assert leftovers(tmp_path, "out") == []
+
+
+def test_bad_options_are_named(tmp_path, sweeps):
+    proc = dmpano("build", sweeps["partial"], "-o", "out", "--step", "0", cwd=tmp_path)
+    assert_one_error_line(proc, "--step: expected an integer >= 1, got 0")
+    proc = dmpano("build", sweeps["partial"], "-o", "out", "--band", "2", cwd=tmp_path)
+    assert_one_error_line(proc, "--band: expected an integer >= 8, got 2")
+    proc = dmpano("build", sweeps["partial"], "-o", "out", "--block-size", "2", cwd=tmp_path)
+    assert_one_error_line(proc, "--block-size: expected an integer >= 4, got 2")
+    assert leftovers(tmp_path, "out") == []
+
+
+def test_existing_output_refused_then_replaced(tmp_path, sweeps):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("the user's\n")
+    proc = dmpano("build", sweeps["partial"], "-o", "out", cwd=tmp_path)
+    assert_one_error_line(proc, "out exists; pass --force to replace it")
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    proc = dmpano("build", sweeps["partial"], "-o", "out", "--force", "--quiet", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    assert not (out / "keep.txt").exists()
+    assert Bundle.open(out).manifest["panorama"]["wraps"] is False
+    assert leftovers(tmp_path, "out") == ["out"]
+
+
+def _interrupt(cmd: list[str], cwd: Path, name: str) -> subprocess.CompletedProcess:
+    """Run ``cmd``, send SIGINT once the bundle's temporary folder exists (plus ~0.3 s)."""
+    proc = subprocess.Popen(
+        cmd,
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        # a child of a non-interactive shell may inherit SIGINT ignored: restore it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    deadline = time.monotonic() + 60
+    while not any(p.name.startswith(f".{name}.tmp-") for p in cwd.iterdir()):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the build never started writing"
+        time.sleep(0.01)
+    time.sleep(0.3)
+    assert proc.poll() is None, "the build finished before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
+
+
+@pytest.mark.parametrize("existing", [False, True], ids=["new", "force-over-existing"])
+def test_interrupt_leaves_no_bundle(tmp_path, sweeps, existing):
+    cmd = [sys.executable, "-m", "dmpano", "build", str(sweeps["closing"]), "-o", "out", *SLOW]
+    if existing:
+        (tmp_path / "out").mkdir()
+        (tmp_path / "out" / "keep.txt").write_text("the old bundle\n")
+        cmd.append("--force")
+    proc = _interrupt(cmd, tmp_path, "out")
+    assert proc.returncode == EXIT_INTERRUPTED, proc.stderr
+    assert proc.stderr.splitlines() == ["dmpano: interrupted"]
+    assert "Traceback" not in proc.stderr
+    if existing:
+        assert leftovers(tmp_path, "out") == ["out"]
+        assert [p.name for p in (tmp_path / "out").iterdir()] == ["keep.txt"]
+    else:
+        assert leftovers(tmp_path, "out") == []
+
+
+def test_debug_writes_numbered_images_per_stage(tmp_path, sweeps):
+    proc = dmpano("build", sweeps["partial"], "-o", "out", "--debug", "dbg", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    motion = sorted(p.name for p in (tmp_path / "dbg" / "1_motion").iterdir())
+    assert motion and all(re.fullmatch(r"\d{5}_\d_[a-z_]+\.jpg", n) for n in motion), motion
+    assert "00010_1_pair.jpg" in motion
+    mosaic = sorted(p.name for p in (tmp_path / "dbg" / "2_mosaic").iterdir())
+    assert mosaic == ["10_mosaic_conic.jpg", "20_panorama.jpg"]
+    for name in mosaic:
+        assert cv2.imread(str(tmp_path / "dbg" / "2_mosaic" / name)) is not None
+    assert "dbg" in proc.stderr
+    assert Bundle.open(tmp_path / "out").manifest["panorama"]["wraps"] is False
+
+
+def test_progress_bars_on_a_terminal(tmp_path, sweeps):
+    """On a terminal, stderr shows one bar per stage; the summary follows them."""
+    master, slave = os.openpty()
+    env = {k: v for k, v in os.environ.items() if k not in ("NO_COLOR", "TTY_COMPATIBLE")}
+    env.update(TERM="xterm", COLUMNS="120")
+    cmd = [sys.executable, "-m", "dmpano", "build", str(sweeps["partial"]), "-o", "out"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=slave, env=env)
+    os.close(slave)
+    chunks = []
+    try:
+        while True:
+            ready, _, _ = select.select([master], [], [], 120)
+            assert ready, "no output from the build"
+            try:
+                data = os.read(master, 65536)
+            except OSError:  # EIO: the child closed the terminal
+                break
+            if not data:
+                break
+            chunks.append(data)
+    finally:
+        os.close(master)
+    assert proc.wait(timeout=60) == 0
+    assert proc.stdout.read() == b""
+    proc.stdout.close()
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", b"".join(chunks).decode("utf-8", "replace"))
+    frames = len(list(sweeps["partial"].iterdir()))
+    assert re.search(rf"motion\s.*{frames}/{frames} frames", text), text
+    assert re.search(rf"mosaic\s.*{frames}/{frames} frames", text), text
+    assert text.index("mosaic") < text.index("dmpano build")
+    assert "partial panorama" in text
+
+
+# --- options ------------------------------------------------------------------------------
+
+
+def _build_options() -> set[str]:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {s for a in sub.choices["build"]._actions for s in a.option_strings}
+
+
+def test_every_config_field_is_an_option():
+    options = _build_options()
+    renamed = mosaic_option_names()
+    for f in fields(MotionConfig):
+        assert "--" + f.name.replace("_", "-") in options, f.name
+    for f in fields(MosaicConfig):
+        assert renamed.get(f.name, "--" + f.name.replace("_", "-")) in options, f.name
+    # a renamed field is one both configs have: its plain spelling stays the motion one's
+    motion_names = {f.name for f in fields(MotionConfig)}
+    assert set(renamed) <= motion_names
+
+
+@dataclass(frozen=True)
+class _Toy:
+    band: int = field(default=16, metadata={"help": "a band"})
+
+    def __post_init__(self) -> None:
+        check_param(self.band >= 8, "band", "an integer >= 8", self.band)
+
+
+def test_option_names_override_the_spelling():
+    parser = argparse.ArgumentParser()
+    add_config_options(parser, _Toy, prefix="toy_", option_names={"band": "--mosaic-band"})
+    args = parser.parse_args(["--mosaic-band", "12"])
+    assert config_from_args(_Toy, args, prefix="toy_") == _Toy(band=12)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--band", "12"])
+    bad = parser.parse_args(["--mosaic-band", "2"])
+    names = {"band": "--mosaic-band"}
+    with pytest.raises(ParameterError, match=r"^--mosaic-band: expected an integer >= 8"):
+        config_from_args(_Toy, bad, prefix="toy_", option_names=names)
+
+
+def test_docs_list_every_mosaic_option():
+    from dmpano.cli import options_markdown, replace_between_markers
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text(encoding="utf-8")
+    table = options_markdown(MosaicConfig, mosaic_option_names())
+    assert replace_between_markers(doc, "mosaic-options", table) == doc, (
+        "docs/cli.md: the mosaic options table is out of date; run `make docs`"
+    )
