@@ -24,7 +24,6 @@ from dmpano.errors import InputError
 from dmpano.geometry import apply_homography, image_centre
 from dmpano.io import open_frames, require_frames
 from dmpano.mosaic.accumulate import (
-    accumulate,
     accumulate_gains,
     estimate_focal,
     fill_failed,
@@ -157,7 +156,8 @@ def run_pipeline(
         closing = None
         if closure is not None:
             closing = replace(closure, m_e1=to_cylindrical(closure.m_e1, focal, w, h))
-        chain = solve_chain(cyl, [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m in links], w, h)
+        cyl_links = [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m in links]
+        chain = solve_chain(cyl, cyl_links, w, h)
         geo = plan_geometry(chain, cyl, gains, closing, w, h, config.mosaic, closure_gain, focal)
         if abs(geo.focal - focal) < 1e-4 * focal:
             break

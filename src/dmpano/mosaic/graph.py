@@ -72,7 +72,7 @@ def solve_chain(
         psi[1:] = lsqr(a_mat, np.array(rhs), atol=1e-12, btol=1e-12)[0]
     # centres: X_i - X_j = R(psi_j) tau_ij, the same sparsity as the rotations
     bx, by = [], []
-    for i, j, _a, tau, wgt in meas:
+    for _i, j, _a, tau, wgt in meas:
         cj, sj = np.cos(psi[j]), np.sin(psi[j])
         bx.append(wgt * (cj * tau[0] + sj * tau[1]))
         by.append(wgt * (-sj * tau[0] + cj * tau[1]))
