@@ -136,6 +136,7 @@ def run_pipeline(
     gains = np.array([m.result.gain if m.result.ok else 1.0 for m in motions])
     gains = accumulate_gains(gains) if config.mosaic.gain_compensation else np.ones(len(motions))
     focal = estimate_focal(to_prev, ok, w, h)
+    focal_source = "pan-induced scale of the pairs"
 
     # 3. head-tail closure (§3.3)
     typical = float(np.median([m.result.residual_sad for m in motions[1:] if m.result.ok]))
@@ -150,6 +151,7 @@ def run_pipeline(
     # closure measures: a few rounds settle both
     if focal is None:
         focal = w / (2.0 * math.tan(math.radians(config.mosaic.assumed_hfov_deg) / 2.0))
+        focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
     for _ in range(4 if closure is not None else 1):
         cyl = to_cylindrical(to_prev, focal, w, h)
         cyl[0] = np.eye(3)
@@ -162,6 +164,9 @@ def run_pipeline(
         if abs(geo.focal - focal) < 1e-4 * focal:
             break
         focal = geo.focal
+    if geo.wraps:
+        focal_source = "length of the closed turn"
+    geo.extra["focal_source"] = focal_source
     seconds["closure"] = time.perf_counter() - t1
 
     # 4. the mosaic pass (frames read again)
@@ -319,7 +324,8 @@ def write_result(writer, result: BuildResult) -> None:
             "wraps": geo.wraps,
             "span_deg": geo.span_deg,
             "focal_px": geo.focal,
-            "focal_assumed": not geo.wraps,
+            "focal_assumed": not geo.wraps,  # not measured by a closed turn
+            "focal_source": geo.extra.get("focal_source", ""),
             "horizon_row": horizon,
             "cone": None if geo.cone is None else geo.cone.to_dict(),
             "mosaic": {

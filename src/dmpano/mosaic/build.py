@@ -36,7 +36,8 @@ class MosaicGeometry:
     cone : ConeGeometry or None
         The rectification when the circle closed; None for a partial pan.
     focal : float
-        Equivalent focal length (px): from the closure, else from ``assumed_hfov_deg``.
+        Equivalent focal length (px): from the closed turn's length; for a partial pan, the
+        caller's estimate (the pairs' pan-induced scale) or ``assumed_hfov_deg``.
     mosaic_origin : (int, int)
         Mosaic coordinate of the conic mosaic image's top-left pixel.
     mosaic_size : (int, int)
