@@ -33,6 +33,7 @@ from dmpano.mosaic.build import MosaicGeometry, build_panorama, plan_geometry
 from dmpano.mosaic.closure import ClosureSearch
 from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
+from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
 from dmpano.motion.pair import prepare, refine_motion, residual
 from dmpano.motion.result import FrameMotion
@@ -119,9 +120,10 @@ def run_pipeline(
             pan = apply_homography(p_t, np.array([[cx, cy]]))[0, 0] - cx
             search.offer(pos, image, pan)
             if config.mosaic.links:
-                link = _long_link(pos, fm.frame, p_t, pan, recent, w, config)
-                if link is not None:
-                    links.append(link)
+                for frac in config.mosaic.link_fracs:
+                    link = _long_link(pos, fm.frame, p_t, pan, recent, frac * w, config)
+                    if link is not None:
+                        links.append(link)
         recent.append((pos, fm.frame, p_t.copy(), pan))
         motions.append(FrameMotion(index=fm.index, result=fm.result))  # drop the frame
         tick("motion", 1, total)
@@ -164,6 +166,19 @@ def run_pipeline(
         if abs(geo.focal - focal) < 1e-4 * focal:
             break
         focal = geo.focal
+    if config.mosaic.rectify == "rotations":
+        model = build_rotation_model(
+            to_prev,
+            links,
+            None if closure is None else closure.frame,
+            None if closure is None else closure.m_e1,
+            geo.focal,
+            w,
+            h,
+        )
+        geo.rotations = model
+        geo.cylinder = plan_cylinder(model, wraps=closure is not None)
+        geo.focal = model.focal
     if geo.wraps:
         focal_source = "length of the closed turn"
     geo.extra["focal_source"] = focal_source
@@ -190,16 +205,15 @@ def run_pipeline(
     return result
 
 
-def _long_link(pos, frame, p_t, pan, recent, width, config: BuildConfig):
-    """Register frame ``pos`` to the latest kept frame at least ``link_frac`` frame widths
-    of pan back, starting from the chain's prediction; None when there is none (or the
-    refinement fails)."""
-    reach = config.mosaic.link_frac * width
+def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
+    """Register frame ``pos`` to the latest kept frame at least ``reach`` pixels of pan back,
+    starting from the chain's prediction; None when there is none (or the refinement fails).
+    """
     for j, prep_j, p_j, pan_j in reversed(recent):
         if pos - j < 2:
             continue
         if abs(pan - pan_j) >= reach:
-            if abs(pan - pan_j) > 0.45 * width:
+            if abs(pan - pan_j) > reach + 0.15 * frame.width:
                 return None
             m, mad = refine_motion(prep_j, frame, np.linalg.inv(p_j) @ p_t, config.motion)
             if not np.isfinite(mad) or not np.all(np.isfinite(m)):
@@ -307,10 +321,21 @@ def write_result(writer, result: BuildResult) -> None:
         equirect = {"image": "panorama_equirect.jpg", **gpano}
     motion_doc = motion_to_json(result.motions, result.source)
     frames = []
-    for entry, p in zip(motion_doc["frames"], geo.to_mosaic, strict=True):
+    for t, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
         entry["to_mosaic"] = [[float(x) for x in row] for row in p]
+        if geo.rotations is not None:
+            entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[t]]
         entry["in_panorama"] = True
         frames.append(entry)
+    projection = {"kind": "cone" if geo.cone is not None else "mosaic"}
+    if geo.cylinder is not None:
+        projection = {
+            "kind": "rotations",
+            "focal_px": geo.cylinder.focal,
+            "horizon_row": geo.cylinder.horizon,
+            "yaw0_rad": geo.cylinder.yaw0,
+            "wraps": geo.cylinder.wraps,
+        }
     closure = geo.closure
     manifest = {
         "format": "dmpano-bundle",
@@ -327,6 +352,7 @@ def write_result(writer, result: BuildResult) -> None:
             "focal_assumed": not geo.wraps,  # not measured by a closed turn
             "focal_source": geo.extra.get("focal_source", ""),
             "horizon_row": horizon,
+            "projection": projection,
             "cone": None if geo.cone is None else geo.cone.to_dict(),
             "mosaic": {
                 "image": "mosaic_conic.jpg",
@@ -363,7 +389,10 @@ def _num(x: float) -> float | None:
 
 
 def _horizon_row(geo: MosaicGeometry) -> float:
-    """Panorama row of frame 0's optical axis height (the horizon of a level camera)."""
+    """Panorama row of the horizon: the cylinder's when levelled by rotations, else the
+    height of frame 0's optical axis (the horizon of a level camera)."""
+    if geo.cylinder is not None:
+        return float(geo.cylinder.horizon)
     c = np.array([image_centre(geo.width, geo.height)])
     return float(geo.frame_to_panorama(0, c)[0, 1])
 

@@ -261,6 +261,32 @@ class Bundle:
     def _origin(self) -> np.ndarray:
         return np.asarray(self._manifest["panorama"]["mosaic"]["origin"], dtype=np.float64)
 
+    def _rotation_model(self, t: int):
+        """(RotationModel of frame t alone, CylinderProjection) when the panorama is reached
+        through camera rotations (``panorama.projection.kind == "rotations"``), else None."""
+        from dmpano.mosaic.rotations import CylinderProjection, RotationModel
+
+        proj = self._manifest["panorama"].get("projection") or {}
+        if proj.get("kind") != "rotations":
+            return None
+        src = self._manifest["source"]
+        rot = np.asarray(self._manifest["frames"][t]["rotation"], dtype=np.float64)
+        model = RotationModel(
+            v=rot[None],
+            focal=float(proj["focal_px"]),
+            width=int(src["width"]),
+            height=int(src["height"]),
+        )
+        cyl = CylinderProjection(
+            focal=float(proj["focal_px"]),
+            width=int(self._manifest["panorama"]["width"]),
+            height=int(self._manifest["panorama"]["height"]),
+            horizon=float(proj["horizon_row"]),
+            yaw0=float(proj["yaw0_rad"]),
+            wraps=bool(proj["wraps"]),
+        )
+        return model, cyl
+
     def frame_to_panorama(self, t: int, xy: np.ndarray) -> np.ndarray:
         """Frame-``t`` pixels -> panorama pixels.
 
@@ -282,6 +308,10 @@ class Bundle:
             Panorama pixels ``(l, r)`` (l right, r down).
         """
         pts = self._points(xy, "xy")
+        rot = self._rotation_model(t)
+        if rot is not None:
+            model, proj = rot
+            return proj.to_panorama(model.frame_to_dirs(0, pts))
         mos = apply_homography(self.to_mosaic(t), pts)
         cone = self._cone
         if cone is None:
@@ -312,6 +342,11 @@ class Bundle:
             Frame pixels ``(x, y)``; may lie outside the frame.
         """
         pts = self._points(lr, "lr")
+        rot = self._rotation_model(t)
+        if rot is not None:
+            model, proj = rot
+            xy, _ = model.dirs_to_frame(0, proj.dirs(pts))
+            return xy
         inv = np.linalg.inv(self.to_mosaic(t))
         cone = self._cone
         if cone is None:

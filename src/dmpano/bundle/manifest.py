@@ -145,7 +145,19 @@ def _semantic_problem(doc: Mapping) -> tuple[list, str] | None:
             return ["frames", t, "to_mosaic"], "null but in_panorama is true"
     pano = doc["panorama"]
     cone, mosaic, eq = pano["cone"], pano["mosaic"], pano["equirect"]
-    if cone is None:
+    projection = pano.get("projection") or {}
+    if projection.get("kind") == "rotations":
+        # the panorama is a cylinder reached through each frame's camera rotation; the
+        # cone, when present, is the paper's head-tail geometry, kept for reference
+        for t, fr in enumerate(frames):
+            rot = fr.get("rotation")
+            if fr["in_panorama"] and not (
+                isinstance(rot, list) and len(rot) == 3 and all(len(row) == 3 for row in rot)
+            ):
+                return ["frames", t, "rotation"], "a 3x3 rotation is needed (projection rotations)"
+        if bool(projection.get("wraps")) != bool(pano["wraps"]):
+            return ["panorama", "projection", "wraps"], "differs from panorama.wraps"
+    elif cone is None:
         if pano["wraps"]:
             return ["panorama", "cone"], "null but wraps is true (a 360° panorama needs its cone)"
         if eq is not None:

@@ -60,20 +60,28 @@ class MosaicGeometry:
     residual_before: float = float("nan")
     residual_after: float = float("nan")
     extra: dict = field(default_factory=dict)
+    rotations: object = None  #: RotationModel when the panorama is rectified by rotations
+    cylinder: object = None  #: its CylinderProjection
 
     @property
     def wraps(self) -> bool:
+        if self.cylinder is not None:
+            return self.cylinder.wraps
         return self.cone is not None
 
     @property
     def panorama_size(self) -> tuple[int, int]:
         """(width, height) of the panorama image."""
+        if self.cylinder is not None:
+            return self.cylinder.width, self.cylinder.height
         if self.cone is not None:
             return self.cone.width, self.cone.height
         return self.mosaic_size
 
     @property
     def span_deg(self) -> float:
+        if self.cylinder is not None:
+            return 360.0 if self.cylinder.wraps else math.degrees(self.cylinder.width / self.focal)
         if self.cone is not None:
             return 360.0
         # the pan's extent between the first and the last frame centre, plus one field of view
@@ -99,6 +107,8 @@ class MosaicGeometry:
 
     def frame_to_panorama(self, t: int, xy: np.ndarray) -> np.ndarray:
         """Frame-t pixels (N, 2) -> panorama pixels (N, 2)."""
+        if self.rotations is not None:
+            return self.cylinder.to_panorama(self.rotations.frame_to_dirs(t, np.asarray(xy)))
         return self.mosaic_to_panorama(apply_homography(self.to_mosaic[t], np.asarray(xy)))
 
 
@@ -251,10 +261,107 @@ def _closure_residuals(to_mosaic, closure, cone, width, height, direction) -> tu
 # ---- the mosaic pass ------------------------------------------------------------------
 
 
-class MosaicBuilder:
-    """Accumulates the conic strip mosaic and the median background while frames stream.
+class _ConeView:
+    """Panorama pixels <-> frame pixels through the cone of §3.3 (the paper's rectification):
+    panorama -> conic mosaic (eq. 28-29) -> frame t's cylindrical-local coordinates
+    (``P_t^-1``) -> its pixels (the strips place columns by arc length, so off-centre columns
+    need the pinhole's tangent back, with f from the closure)."""
 
-    Feed every frame with :meth:`add` in order, then call :meth:`finish`.
+    def __init__(self, geo: MosaicGeometry, median_frac: float) -> None:
+        self.geo = geo
+        self.size = geo.panorama_size
+        self.half = 0.5 * median_frac * geo.width
+
+    def ranges(self, t: int) -> list[tuple[float, float, int]]:
+        geo = self.geo
+        w, h = geo.width, geo.height
+        cx = (w - 1) / 2.0
+        xs = np.linspace(cx - self.half, cx + self.half, 5)
+        pts = np.array([[x, y] for x in xs for y in (0, h - 1)])
+        mos = apply_homography(geo.to_mosaic[t], pts)
+        if geo.cone is None:
+            lr = mos - np.asarray(geo.mosaic_origin)
+            return [(float(lr[:, 0].min()), float(lr[:, 0].max()), 0)]
+        lr = geo.cone.mosaic_to_panorama(mos)
+        return _split_turns(float(lr[:, 0].min()), float(lr[:, 0].max()), geo.cone.width)
+
+    def band_data(self, b0: int, b1: int, turn: int) -> np.ndarray:
+        ph = self.size[1]
+        ll, rr = np.meshgrid(np.arange(b0, b1, dtype=np.float64), np.arange(ph, dtype=np.float64))
+        if self.geo.cone is not None:
+            ll = ll + turn * self.geo.cone.width
+        return self.geo.panorama_to_mosaic(np.stack([ll, rr], axis=-1))
+
+    def frame_map(self, t: int, mos: np.ndarray):
+        geo = self.geo
+        w, h = geo.width, geo.height
+        cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+        f = geo.focal
+        inv = affine_inverse(geo.to_mosaic[t])
+        c = mos @ inv[:2, :2].T + inv[:2, 2]
+        ang = (c[..., 0] - cx) / f
+        inside = np.abs(ang) < 1.2
+        ang = np.where(inside, ang, 0.0)
+        u = f * np.tan(ang)
+        v = (c[..., 1] - cy) / np.cos(ang)
+        mx, my = u + cx, v + cy
+        ok = inside & (np.abs(u) <= self.half) & (my >= 0) & (my <= h - 1) & (mx >= 0)
+        ok &= mx <= w - 1
+        return mx.astype(np.float32), my.astype(np.float32), ok
+
+
+class _RotationView:
+    """Panorama pixels <-> frame pixels through the cameras' rotations (exact pinhole)."""
+
+    def __init__(self, geo: MosaicGeometry, median_frac: float) -> None:
+        self.geo = geo
+        self.model = geo.rotations
+        self.proj = geo.cylinder
+        self.size = (self.proj.width, self.proj.height)
+        self.half = 0.5 * median_frac * geo.width
+
+    def centre_column(self, t: int) -> float:
+        c = np.array([[(self.geo.width - 1) / 2.0, (self.geo.height - 1) / 2.0]])
+        return float(self.proj.to_panorama(self.model.frame_to_dirs(t, c))[0, 0])
+
+    def ranges(self, t: int, half_px: float | None = None) -> list[tuple[float, float, int]]:
+        # the frame's region spans about f * atan(half / f) columns either side of its centre
+        half = self.half if half_px is None else half_px
+        f = self.model.focal
+        reach = f * math.atan(half / f) + 2.0
+        c = self.centre_column(t)
+        if not self.proj.wraps:
+            return [(c - reach, c + reach, 0)]
+        return _split_turns(c - reach, c + reach, self.proj.width)
+
+    def band_data(self, b0: int, b1: int, turn: int) -> np.ndarray:
+        ph = self.size[1]
+        ll, rr = np.meshgrid(np.arange(b0, b1, dtype=np.float64), np.arange(ph, dtype=np.float64))
+        return self.proj.dirs(np.stack([ll, rr], axis=-1))
+
+    def frame_map(self, t: int, dirs: np.ndarray, half: float | None = None):
+        w, h = self.geo.width, self.geo.height
+        xy, front = self.model.dirs_to_frame(t, dirs)
+        mx, my = xy[..., 0], xy[..., 1]
+        lim = self.half if half is None else half
+        ok = front & (np.abs(mx - (w - 1) / 2.0) <= lim) & (my >= 0) & (my <= h - 1)
+        ok &= (mx >= 0) & (mx <= w - 1)
+        return mx.astype(np.float32), my.astype(np.float32), ok
+
+
+def _split_turns(lo: float, hi: float, width: int) -> list[tuple[float, float, int]]:
+    """Pieces of the column range [lo, hi] within [0, width), with the turn each is in."""
+    out = []
+    for j in range(math.floor(lo / width), math.floor(hi / width) + 1):
+        a, b = max(lo - j * width, 0.0), min(hi - j * width, width - 1.0)
+        if a <= b:
+            out.append((a, b, j))
+    return out
+
+
+class MosaicBuilder:
+    """Accumulates the conic strip mosaic, the panorama's strips and the median background
+    while frames stream. Feed every frame with :meth:`add` in order, then :meth:`finish`.
     """
 
     def __init__(self, geo: MosaicGeometry, config: MosaicConfig) -> None:
@@ -263,12 +370,16 @@ class MosaicBuilder:
         mw, mh = geo.mosaic_size
         self._acc = np.zeros((mh, mw, 3), np.float32)
         self._wsum = np.zeros((mh, mw), np.float32)
-        w = geo.width
-        self._cols = np.arange(w, dtype=np.float32) - (w - 1) / 2.0
+        self._cols = np.arange(geo.width, dtype=np.float32) - (geo.width - 1) / 2.0
+        view_cls = _RotationView if geo.rotations is not None else _ConeView
+        self.view = view_cls(geo, config.median_frac)
+        pw, ph = self.view.size
+        if geo.rotations is not None:  # strips go straight onto the cylinder
+            self._pacc = np.zeros((ph, pw, 3), np.float32)
+            self._pw = np.zeros((ph, pw), np.float32)
         self._median = config.background == "median"
-        pw, ph = geo.panorama_size
         self._bands = [(b0, min(pw, b0 + config.band)) for b0 in range(0, pw, config.band)]
-        self._band_maps: dict[int, np.ndarray] = {}
+        self._band_cache: dict[tuple[int, int], np.ndarray] = {}
         self._stacks: dict[int, list] = {}
         self._last_user = self._plan_band_users() if self._median else {}
         self.background = np.zeros((ph, pw, 3), np.uint8) if self._median else None
@@ -293,112 +404,72 @@ class MosaicBuilder:
         y1 = min(int(np.ceil(box[:, 1].max())) + 2, geo.mosaic_size[1])
         if x1 <= x0 or y1 <= y0:
             return
-        shift = np.array(
-            [
-                [1.0, 0, -geo.mosaic_origin[0] - x0],
-                [0, 1.0, -geo.mosaic_origin[1] - y0],
-                [0, 0, 1.0],
-            ]
-        )
+        ox, oy = geo.mosaic_origin
+        shift = np.array([[1.0, 0, -ox - x0], [0, 1.0, -oy - y0], [0, 0, 1.0]])
         a = (shift @ geo.to_mosaic[t])[:2]
         size = (x1 - x0, y1 - y0)
-        img = cv2.warpAffine(image, a, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        border = cv2.BORDER_CONSTANT
+        img = cv2.warpAffine(image, a, size, flags=cv2.INTER_LINEAR, borderMode=border)
         wgt = cv2.warpAffine(
-            self._strip_weight(t), a, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+            self._strip_weight(t), a, size, flags=cv2.INTER_LINEAR, borderMode=border
         )
-        wgt *= np.float32(geo.gains[t] > 0)
-        self._acc[y0:y1, x0:x1] += (
-            img.astype(np.float32) * (wgt * np.float32(geo.gains[t]))[..., None]
-        )
+        gain = np.float32(geo.gains[t])
+        self._acc[y0:y1, x0:x1] += img.astype(np.float32) * (wgt * gain)[..., None]
         self._wsum[y0:y1, x0:x1] += wgt
 
-    # -- median background (§3.4) --
-    def _frame_lrange(self, t: int) -> list[tuple[float, float]]:
-        """Panorama column ranges the median region of frame t covers (up to wrap)."""
-        geo = self.geo
-        w, h = geo.width, geo.height
-        half = 0.5 * self.config.median_frac * w
-        cx = (w - 1) / 2.0
-        xs = np.linspace(cx - half, cx + half, 5)
-        pts = np.array([[x, y] for x in xs for y in (0, h - 1)])
-        mos = apply_homography(geo.to_mosaic[t], pts)
-        if geo.cone is None:
-            lr = mos - np.asarray(geo.mosaic_origin)
-            return [(float(lr[:, 0].min()), float(lr[:, 0].max()))]
-        lr = geo.cone.mosaic_to_panorama(mos)
-        lo, hi = float(lr[:, 0].min()), float(lr[:, 0].max())
-        pw = geo.cone.width
-        k = math.floor(lo / pw)
-        out = []
-        for j in range(k, math.floor(hi / pw) + 1):
-            out.append((max(lo - j * pw, 0.0), min(hi - j * pw, pw - 1.0), j))
-        return out
+    def _paste_strip_cylinder(self, t: int, image: np.ndarray) -> None:
+        """The strip straight onto the cylinder through the frame's rotation."""
+        hs = float(self.geo.strip_half[t])
+        view = self.view
+        for lo, hi, _ in view.ranges(t, hs):
+            x0, x1 = max(math.floor(lo), 0), min(math.ceil(hi) + 1, view.size[0])
+            if x1 <= x0:
+                continue
+            dirs = view.band_data(x0, x1, 0)
+            mx, my, ok = view.frame_map(t, dirs, half=hs)
+            if not ok.any():
+                continue
+            sample = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            wcol = np.clip(1.0 - np.abs(mx - (self.geo.width - 1) / 2.0) / hs, 0.0, 1.0)
+            wgt = np.where(ok, wcol, 0.0).astype(np.float32)
+            gain = np.float32(self.geo.gains[t])
+            self._pacc[:, x0:x1] += sample.astype(np.float32) * (wgt * gain)[..., None]
+            self._pw[:, x0:x1] += wgt
 
+    # -- median background (§3.4) --
     def _plan_band_users(self) -> dict[int, int]:
         last: dict[int, int] = {}
         for t in range(len(self.geo.to_mosaic)):
-            for rng in self._frame_lrange(t):
-                lo, hi = rng[0], rng[1]
+            for lo, hi, _ in self.view.ranges(t):
                 for b, (b0, b1) in enumerate(self._bands):
                     if b0 <= hi and b1 - 1 >= lo:
                         last[b] = t
         return last
 
-    def _band_map(self, b: int, turn: int) -> np.ndarray:
+    def _band_data(self, b: int, turn: int) -> np.ndarray:
         key = (b, turn)
-        if key not in self._band_maps:
-            b0, b1 = self._bands[b]
-            ph = self.geo.panorama_size[1]
-            ll, rr = np.meshgrid(
-                np.arange(b0, b1, dtype=np.float64), np.arange(ph, dtype=np.float64)
-            )
-            if self.geo.cone is not None:
-                ll = ll + turn * self.geo.cone.width
-            self._band_maps[key] = self.geo.panorama_to_mosaic(np.stack([ll, rr], axis=-1))
-        return self._band_maps[key]
+        if key not in self._band_cache:
+            self._band_cache[key] = self.view.band_data(*self._bands[b], turn)
+        return self._band_cache[key]
 
     def _contribute(self, t: int, image: np.ndarray) -> None:
-        geo = self.geo
-        w, h = geo.width, geo.height
-        cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
-        f = geo.focal
-        half = 0.5 * self.config.median_frac * w
-        inv = affine_inverse(geo.to_mosaic[t])
-        for rng in self._frame_lrange(t):
-            lo, hi = rng[0], rng[1]
-            turn = rng[2] if len(rng) > 2 else 0
+        gain = float(self.geo.gains[t])
+        for lo, hi, turn in self.view.ranges(t):
             for b, (b0, b1) in enumerate(self._bands):
                 if not (b0 <= hi and b1 - 1 >= lo):
                     continue
-                mos = self._band_map(b, turn)
-                # mosaic -> frame t's cylindrical-local coordinates -> its pixels: the
-                # strips of §3.2 place a frame's columns by arc length, so off-centre
-                # columns need the pinhole's tangent back (f from the closure)
-                c = mos @ inv[:2, :2].T + inv[:2, 2]
-                uc, vc = c[..., 0] - cx, c[..., 1] - cy
-                ang = uc / f
-                inside = np.abs(ang) < 1.2
-                u = f * np.tan(np.where(inside, ang, 0.0))
-                v = vc / np.cos(np.where(inside, ang, 0.0))
-                mx = (u + cx).astype(np.float32)
-                my = (v + cy).astype(np.float32)
-                ok = (
-                    inside
-                    & (np.abs(u) <= half)
-                    & (my >= 0)
-                    & (my <= h - 1)
-                    & (mx >= 0)
-                    & (mx <= w - 1)
-                )
+                mx, my, ok = self.view.frame_map(t, self._band_data(b, turn))
                 if not ok.any():
                     continue
                 sample = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                if geo.gains[t] != 1.0:
-                    sample = cv2.convertScaleAbs(sample, alpha=float(geo.gains[t]))
+                if gain != 1.0:
+                    sample = cv2.convertScaleAbs(sample, alpha=gain)
                 self._stacks.setdefault(b, []).append((sample, ok))
 
     def _finish_band(self, b: int) -> None:
         items = self._stacks.pop(b, [])
+        for key in [k2 for k2 in self._band_cache if k2[0] == b]:
+            del self._band_cache[key]
         if not items:
             return
         k = self.config.median_stack
@@ -416,12 +487,12 @@ class MosaicBuilder:
         filled = count > 0
         self.background[:, b0:b1][filled] = med[filled].astype(np.uint8)
         self._filled[:, b0:b1] |= filled
-        for key in [k2 for k2 in self._band_maps if k2[0] == b]:
-            del self._band_maps[key]
 
     def add(self, t: int, image: np.ndarray) -> None:
         """Paste frame t's strip and add its samples to the median."""
         self._paste_strip(t, image)
+        if self.geo.rotations is not None:
+            self._paste_strip_cylinder(t, image)
         if self._median:
             self._contribute(t, image)
             for b, last in list(self._last_user.items()):
@@ -432,17 +503,17 @@ class MosaicBuilder:
     def finish(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return the conic mosaic (uint8), its coverage mask, and the panorama (uint8).
 
-        The panorama is the median background where frames covered it and the rectified
-        strip mosaic elsewhere (or everywhere with ``background='strips'``).
+        The panorama is the median background where frames covered it and the strips
+        elsewhere (or everywhere with ``background='strips'``).
         """
         for b in list(self._last_user):
             self._finish_band(b)
+        mosaic = _normalise(self._acc, self._wsum)
         cover = self._wsum > 1e-6
-        mosaic = np.zeros(self._acc.shape, np.uint8)
-        mosaic[cover] = np.clip(self._acc[cover] / self._wsum[cover][:, None] + 0.5, 0, 255).astype(
-            np.uint8
-        )
-        strips = self.rectify(mosaic)
+        if self.geo.rotations is not None:
+            strips = _normalise(self._pacc, self._pw)
+        else:
+            strips = self.rectify(mosaic)
         if self.background is None:
             return mosaic, cover, strips
         pano = np.where(self._filled[..., None], self.background, strips)
@@ -455,11 +526,17 @@ class MosaicBuilder:
             return mosaic
         pw, ph = geo.panorama_size
         ll, rr = np.meshgrid(np.arange(pw, dtype=np.float64), np.arange(ph, dtype=np.float64))
-        mos = geo.cone.panorama_to_mosaic(np.stack([ll, rr], axis=-1)) - np.asarray(
-            geo.mosaic_origin
-        )
+        mos = geo.cone.panorama_to_mosaic(np.stack([ll, rr], axis=-1))
+        mos -= np.asarray(geo.mosaic_origin)
         mx, my = mos[..., 0].astype(np.float32), mos[..., 1].astype(np.float32)
         return cv2.remap(mosaic, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def _normalise(acc: np.ndarray, wsum: np.ndarray) -> np.ndarray:
+    out = np.zeros(acc.shape, np.uint8)
+    cover = wsum > 1e-6
+    out[cover] = np.clip(acc[cover] / wsum[cover][:, None] + 0.5, 0, 255).astype(np.uint8)
+    return out
 
 
 def build_panorama(

@@ -27,6 +27,11 @@ class MosaicConfig:
     closure_max_residual: float = _f(
         4.0, "a closing match whose residual exceeds this many times the median pair's fails"
     )
+    rectify: str = _f(
+        "rotations",
+        "'cone': the paper's unfolded cone (§3.3); 'rotations': the cameras' rotations, "
+        "levelled (exact for a wobbling tilt)",
+    )
     background: str = _f(
         "median", "panorama pixels: 'median' of the co-registered frames (§3.4) or 'strips'"
     )
@@ -39,7 +44,9 @@ class MosaicConfig:
     links: bool = _f(
         True, "also register each frame to an earlier one and solve the chain as a whole"
     )
-    link_frac: float = _f(0.3, "how far back a long link reaches, in frame widths of pan")
+    link_fracs: tuple[float, ...] = _f(
+        (0.2,), "how far back the long links reach, in frame widths of pan (one link each)"
+    )
     link_max: int = _f(40, "most frames a long link may span (bounds the frames kept)")
     assumed_hfov_deg: float = _f(
         55.0, "horizontal field of view assumed for a pan that never closes the circle"
@@ -47,6 +54,9 @@ class MosaicConfig:
 
     def __post_init__(self) -> None:
         check_param(self.strip_blend >= 0, "strip_blend", "an integer >= 0", self.strip_blend)
+        check_param(
+            self.rectify in ("cone", "rotations"), "rectify", "'cone' or 'rotations'", self.rectify
+        )
         check_param(
             self.background in ("median", "strips"),
             "background",

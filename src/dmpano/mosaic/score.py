@@ -1,9 +1,14 @@
 """Scoring a panorama against the true cylinder of a synthetic sweep (tests, bench, demo).
 
-One global alignment (a scale from the widths, then the offset that best aligns the two,
-found by phase correlation), then local offsets of column tiles across the whole width
-(phase correlation of each tile with the truth): their spread shows drift or a step at
-the closure; the PSNR over the pixels both images cover shows the rest.
+One global alignment, then local offsets of column tiles across the whole width (phase
+correlation of each tile with the truth): their spread shows drift or a step at the
+closure; the PSNR over the pixels both images cover shows the rest.
+
+The global alignment is a rotation of the whole sphere: a scale from the widths, the
+offset that best aligns the two images (phase correlation) and, because images alone
+cannot tell a tilted turning axis from a wobble that rises and falls once per turn, the
+tilt of the axis -- on a cylinder, to first order, a vertical offset ``b cos(yaw) +
+c sin(yaw)``, fitted to the tiles' offsets and removed from them (``tilt_px`` reports it).
 """
 
 from __future__ import annotations
@@ -31,6 +36,8 @@ class PanoramaScore:
     wrap_dx, wrap_dy : float
         Offset between the panorama's last and first tiles across the seam, measured on
         the panorama alone (a seamless wrap has ~0).
+    tilt_px : float
+        Amplitude of the once-per-turn vertical offset removed as the axis tilt.
     """
 
     scale: float
@@ -40,6 +47,7 @@ class PanoramaScore:
     psnr_db: float
     wrap_dx: float
     wrap_dy: float
+    tilt_px: float = 0.0
 
     @property
     def spread(self) -> float:
@@ -50,7 +58,8 @@ class PanoramaScore:
         return (
             f"width scale {self.scale:.4f}, local offset spread {self.spread:.2f} px "
             f"(x {np.ptp(self.local_dx):.2f}, y {np.ptp(self.local_dy):.2f}), "
-            f"PSNR {self.psnr_db:.1f} dB, wrap ({self.wrap_dx:.2f}, {self.wrap_dy:.2f}) px"
+            f"PSNR {self.psnr_db:.1f} dB, wrap ({self.wrap_dx:.2f}, {self.wrap_dy:.2f}) px, "
+            f"axis tilt {self.tilt_px:.2f} px"
         )
 
 
@@ -66,8 +75,18 @@ def _shift(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return dx, dy
 
 
+def _covered(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pixels covered in both images, eroded so interpolation at the edges does not count."""
+    both = (a.max(axis=2) > 0) & (b.max(axis=2) > 0)
+    return cv2.erode(both.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+
+
 def score_panorama(
-    ours: np.ndarray, truth: np.ndarray, tile: int = 128, valid_frac: float = 0.8
+    ours: np.ndarray,
+    truth: np.ndarray,
+    tile: int = 128,
+    valid_frac: float = 0.8,
+    align_tilt: bool = True,
 ) -> PanoramaScore:
     """Compare a 360° panorama with the true cylinder.
 
@@ -79,36 +98,27 @@ def score_panorama(
         Width of the column tiles of the local offsets (in the truth's pixels).
     valid_frac : float
         Tiles where fewer pixels than this are covered are skipped.
+    align_tilt : bool
+        Remove the once-per-turn vertical offset of an axis tilt (see the module docstring).
     """
-    scale = truth.shape[1] / ours.shape[1]
-    ours_s = cv2.resize(
-        ours, (truth.shape[1], round(ours.shape[0] * scale)), interpolation=cv2.INTER_AREA
-    )
+    tw, th = truth.shape[1], truth.shape[0]
+    scale = tw / ours.shape[1]
+    ours_s = cv2.resize(ours, (tw, round(ours.shape[0] * scale)), interpolation=cv2.INTER_AREA)
     ga, gb = _grey(truth), _grey(ours_s)
-    # common height: pad the shorter one
-    h = max(ga.shape[0], gb.shape[0])
-    pa = np.zeros((h, ga.shape[1]), np.float32)
-    pb = np.zeros((h, ga.shape[1]), np.float32)
+    h = max(ga.shape[0], gb.shape[0])  # common height: pad the shorter one
+    pa = np.zeros((h, tw), np.float32)
+    pb = np.zeros((h, tw), np.float32)
     pa[: ga.shape[0]] = ga
     pb[: gb.shape[0]] = gb
     dx, dy = _shift(pa, pb)
     # bring ours onto the truth: undo (dx, dy), wrapping horizontally
-    m = np.float32([[1, 0, -dx], [0, 1, -dy]])
     wrapped = np.concatenate([ours_s, ours_s, ours_s], axis=1)
-    m3 = np.float32([[1, 0, -dx - truth.shape[1]], [0, 1, -dy]])
-    al = cv2.warpAffine(wrapped, m3, (truth.shape[1], truth.shape[0]), flags=cv2.INTER_LINEAR)
-    del m
-    va = truth.max(axis=2) > 0
-    vb = al.max(axis=2) > 0
-    both = va & vb
-    # erode so interpolation at the coverage edges does not count
-    both = cv2.erode(both.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    diff = truth.astype(np.float32)[both] - al.astype(np.float32)[both]
-    mse = float((diff**2).mean()) if diff.size else float("inf")
-    psnr = 10 * np.log10(255.0**2 / max(mse, 1e-9))
+    m3 = np.float32([[1, 0, -dx - tw], [0, 1, -dy]])
+    al = cv2.warpAffine(wrapped, m3, (tw, th), flags=cv2.INTER_LINEAR)
+    both = _covered(truth, al)
     ta, tb = _grey(truth), _grey(al)
-    ldx, ldy = [], []
-    for x0 in range(0, truth.shape[1] - tile + 1, tile):
+    ldx, ldy, yaws = [], [], []
+    for x0 in range(0, tw - tile + 1, tile):
         sl = slice(x0, x0 + tile)
         if both[:, sl].mean() < valid_frac * 0.9:
             continue
@@ -119,30 +129,39 @@ def score_panorama(
         ddx, ddy = _shift(ta[r, sl], tb[r, sl])
         ldx.append(ddx)
         ldy.append(ddy)
-    # the wrap, on our panorama alone: its last tile continued by its first
-    go = _grey(ours)
-    seam = np.concatenate([go[:, -tile:], go[:, :tile]], axis=1)
-    rows = np.flatnonzero((seam > 0).all(axis=1))
+        yaws.append(2 * np.pi * (x0 + tile / 2) / tw)
+    ldy_arr = np.array(ldy)
+    tilt = 0.0
+    if align_tilt and len(yaws) >= 6:
+        y = np.array(yaws)
+        basis = np.column_stack([np.cos(y), np.sin(y)])
+        coef = np.linalg.lstsq(basis, ldy_arr - ldy_arr.mean(), rcond=None)[0]
+        ldy_arr = ldy_arr - basis @ coef
+        tilt = float(np.hypot(*coef))
+        # the same tilt taken out of the image: shift every column by its fitted offset
+        yaw_col = 2 * np.pi * (np.arange(tw) + 0.5) / tw
+        off = (coef[0] * np.cos(yaw_col) + coef[1] * np.sin(yaw_col)).astype(np.float32)
+        mx, my = np.meshgrid(np.arange(tw, dtype=np.float32), np.arange(th, dtype=np.float32))
+        al = cv2.remap(al, mx, my + off[None, :], cv2.INTER_LINEAR)
+        both = _covered(truth, al)
+    diff = truth.astype(np.float32)[both] - al.astype(np.float32)[both]
+    mse = float((diff**2).mean()) if diff.size else float("inf")
+    psnr = 10 * np.log10(255.0**2 / max(mse, 1e-9))
+    # the wrap: the aligned panorama's last tile continued by its first, against the truth's
+    lr = np.concatenate([al[:, -tile:], al[:, :tile]], axis=1)
+    tr = np.concatenate([truth[:, -tile:], truth[:, :tile]], axis=1)
+    rws = np.flatnonzero(_covered(lr, tr).all(axis=1))
     wdx = wdy = float("nan")
-    if len(rows) > 32:
-        band = seam[rows[0] : rows[-1] + 1]
-        # compare the seam region with the truth's region around the same scene (aligned)
-        left = al[:, :tile]
-        right = al[:, -tile:]
-        lr = np.concatenate([right, left], axis=1)
-        tr = np.concatenate([truth[:, -tile:], truth[:, :tile]], axis=1)
-        ok = (lr.max(axis=2) > 0) & (tr.max(axis=2) > 0)
-        rws = np.flatnonzero(ok.all(axis=1))
-        if len(rws) > 32:
-            rr = slice(rws[0], rws[-1] + 1)
-            wdx, wdy = _shift(_grey(tr)[rr], _grey(lr)[rr])
-        del band
+    if len(rws) > 32:
+        rr = slice(rws[0], rws[-1] + 1)
+        wdx, wdy = _shift(_grey(tr)[rr], _grey(lr)[rr])
     return PanoramaScore(
         scale=scale,
         offset=(dx, dy),
         local_dx=np.array(ldx),
-        local_dy=np.array(ldy),
+        local_dy=ldy_arr,
         psnr_db=float(psnr),
         wrap_dx=float(wdx),
         wrap_dy=float(wdy),
+        tilt_px=tilt,
     )

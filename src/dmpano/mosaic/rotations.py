@@ -1,0 +1,306 @@
+"""Rectification through camera rotations (dmpano's improvement over the cone of §3.3).
+
+The unfolded cone of §3.3 assumes one tilt for the whole turn; a hand-held camera's tilt
+wobbles, and then no single cone fits (2.5 px of vertical wander on a ±1.5° wobble even
+with exact pair motions). Here every pair's similarity is read as a small camera rotation
+(the centre's displacement gives the optical axis, ``alpha`` the roll), the rotations are
+chained, closed on the head-tail match and on the long-range links by least squares, and
+the turn's axis (the normal of the plane the optical axes sweep) is made vertical. A
+panorama pixel is then a direction, projected exactly into any frame: no cone, and no
+small-angle model away from the frames' centres.
+
+Camera coordinates: x right, y down, z forward; ``W_t`` maps camera-t rays to world rays
+(world = camera 0 before levelling).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import lsqr
+
+from dmpano.geometry import centring
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector ``w`` (Rodrigues)."""
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3) + _skew(w)
+    k = _skew(np.asarray(w) / th)
+    return np.eye(3) + math.sin(th) * k + (1 - math.cos(th)) * (k @ k)
+
+
+def log_so3(r: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix."""
+    c = max(-1.0, min(1.0, (np.trace(r) - 1.0) / 2.0))
+    th = math.acos(c)
+    v = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    if th < 1e-9:
+        return 0.5 * v
+    return th / (2.0 * math.sin(th)) * v
+
+
+def pair_rotation(m_pix: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
+    """The camera rotation of a similarity (current -> previous pixels): maps current-camera
+    rays to previous-camera rays, so that the current frame's centre lands where the
+    similarity puts it and the image turns by its roll."""
+    c = centring(width, height)
+    mc = c @ np.asarray(m_pix, dtype=np.float64) @ np.linalg.inv(c)
+    d = np.array([mc[0, 2], mc[1, 2], focal])
+    d /= np.linalg.norm(d)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, d)
+    s = np.linalg.norm(axis)
+    r_axis = np.eye(3) if s < 1e-15 else exp_so3(axis / s * math.atan2(s, d[2]))
+    a = math.atan2(mc[0, 1], mc[0, 0])  # eq. 14's roll
+    ca, sa = math.cos(a), math.sin(a)
+    r_roll = np.array([[ca, sa, 0.0], [-sa, ca, 0.0], [0.0, 0.0, 1.0]])
+    return r_axis @ r_roll
+
+
+def chain_rotations(pairs: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
+    """``W_t`` by chaining the pairs' rotations (``W_0`` the identity), shape (N, 3, 3)."""
+    out = np.empty((len(pairs), 3, 3))
+    out[0] = np.eye(3)
+    for t in range(1, len(pairs)):
+        out[t] = out[t - 1] @ pair_rotation(pairs[t], focal, width, height)
+    return out
+
+
+def loop_error(w: np.ndarray, r_e0: np.ndarray, e: int) -> float:
+    """Angle (radians) by which the turn fails to close: ``W_E R_E0`` should be ``W_0``."""
+    return float(np.linalg.norm(log_so3(w[e] @ r_e0)))
+
+
+def solve_rotations(
+    w0: np.ndarray, edges: list[tuple[int, int, np.ndarray]], iterations: int = 3
+) -> np.ndarray:
+    """Least-squares rotations from relative ones (``W_i = W_j R_ji`` for every edge), by
+    linearising about ``w0`` in world-frame tangent space; ``W_0`` stays fixed.
+
+    Parameters
+    ----------
+    w0 : ndarray, shape (N, 3, 3)
+        Starting rotations (the chain).
+    edges : list of (i, j, R_ji)
+        Relative rotations; consecutive pairs, long links and the closure alike.
+    """
+    n = len(w0)
+    w = w0.copy()
+    rows, cols, vals = [], [], []
+    for k, (i, j, _) in enumerate(edges):
+        for node, sign in ((i, 1.0), (j, -1.0)):
+            if node > 0:
+                rows.append(k)
+                cols.append(node - 1)
+                vals.append(sign)
+    a = sp.csr_matrix((vals, (rows, cols)), shape=(len(edges), n - 1))
+    for _ in range(iterations):
+        e = np.array([log_so3(w[j] @ r @ w[i].T) for i, j, r in edges])
+        delta = np.zeros((n, 3))
+        for ax in range(3):
+            delta[1:, ax] = lsqr(a, e[:, ax], atol=1e-14, btol=1e-14)[0]
+        w = np.array([exp_so3(delta[t]) @ w[t] for t in range(n)])
+        if np.abs(delta).max() < 1e-9:
+            break
+    return w
+
+
+def level(w: np.ndarray, min_span_deg: float = 90.0) -> np.ndarray:
+    """Rotation that makes the turn's axis vertical and frame 0 look at yaw 0.
+
+    The optical axes of a camera turning about the vertical sweep a cone about it: the
+    axis is the normal of the plane they lie in (for a pan too short to tell, the mean of
+    the cameras' up directions). Images alone cannot tell a tilted axis from a wobble that
+    rises and falls once per turn, so this vertical is good to the wobble's once-per-turn
+    part (about 0.15° on the test sweeps); the summed rotation axis was worse (0.25°).
+    """
+    z = w[:, :, 2]  # optical axes in the world
+    up_mean = -w[:, :, 1].mean(axis=0)  # cameras' "up" (-y)
+    yaw = np.unwrap(np.arctan2(z[:, 0], z[:, 2]))
+    if np.degrees(np.ptp(yaw)) >= min_span_deg:
+        _, _, vt = np.linalg.svd(z - z.mean(axis=0))
+        n = vt[2]
+        if n @ up_mean < 0:
+            n = -n
+    else:
+        n = up_mean / np.linalg.norm(up_mean)
+    target = np.array([0.0, -1.0, 0.0])
+    axis = np.cross(n, target)
+    s = np.linalg.norm(axis)
+    lev = np.eye(3) if s < 1e-15 else exp_so3(axis / s * math.atan2(s, n @ target))
+    z0 = lev @ z[0]
+    g = math.atan2(z0[0], z0[2])
+    cg, sg = math.cos(-g), math.sin(-g)
+    yaw_fix = np.array([[cg, 0.0, sg], [0.0, 1.0, 0.0], [-sg, 0.0, cg]])
+    return yaw_fix @ lev
+
+
+@dataclass
+class RotationModel:
+    """Camera rotations of the whole sequence, levelled.
+
+    Attributes
+    ----------
+    v : ndarray, shape (N, 3, 3)
+        Camera-t rays -> levelled world rays.
+    focal : float
+    width, height : int
+        Frame size.
+    """
+
+    v: np.ndarray
+    focal: float
+    width: int
+    height: int
+
+    def k(self) -> np.ndarray:
+        cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
+        return np.array([[self.focal, 0, cx], [0, self.focal, cy], [0, 0, 1.0]])
+
+    def yaw_of(self, t: int) -> float:
+        z = self.v[t][:, 2]
+        return math.atan2(z[0], z[2])
+
+    def frame_to_dirs(self, t: int, xy: np.ndarray) -> np.ndarray:
+        """Frame-t pixels (..., 2) -> levelled world directions (..., 3)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        kinv = np.linalg.inv(self.k())
+        rays = np.concatenate([xy, np.ones((*xy.shape[:-1], 1))], axis=-1) @ kinv.T
+        return rays @ self.v[t].T
+
+    def dirs_to_frame(self, t: int, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Directions (..., 3) -> frame-t pixels (..., 2) and whether they are in front."""
+        cam = d @ self.v[t]  # V^T d
+        front = cam[..., 2] > 1e-6
+        z = np.where(front, cam[..., 2], 1.0)
+        k = self.k()
+        x = k[0, 0] * cam[..., 0] / z + k[0, 2]
+        y = k[1, 1] * cam[..., 1] / z + k[1, 2]
+        return np.stack([x, y], axis=-1), front
+
+
+def build_rotation_model(
+    pairs: np.ndarray,
+    links: list[tuple[int, int, np.ndarray]],
+    closure_frame: int | None,
+    m_e1: np.ndarray | None,
+    focal: float,
+    width: int,
+    height: int,
+) -> RotationModel:
+    """Rotations from the pair motions, long links and the closure; the focal length is the
+    one that closes the turn (golden-section search about ``focal``) when there is one.
+
+    Parameters
+    ----------
+    pairs : ndarray (N, 3, 3)
+        Pixel similarities frame t -> t-1.
+    links : list of (i, j, m_pix)
+        Pixel similarities frame i -> frame j.
+    m_e1 : ndarray (3, 3) or None
+        Pixel similarity frame 0 -> frame E.
+    """
+    if closure_frame is not None:
+        e = closure_frame
+
+        def err(f: float) -> float:
+            w = chain_rotations(pairs[: e + 1], f, width, height)
+            # M_E1 maps frame 0 pixels to frame E pixels: R maps camera-0 rays to camera E
+            return loop_error(w, pair_rotation(m_e1, f, width, height), e)
+
+        lo, hi = 0.6 * focal, 1.6 * focal
+        g = (math.sqrt(5) - 1) / 2
+        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+        fa, fb = err(a), err(b)
+        for _ in range(40):
+            if fa < fb:
+                hi, b, fb = b, a, fa
+                a = hi - g * (hi - lo)
+                fa = err(a)
+            else:
+                lo, a, fa = a, b, fb
+                b = lo + g * (hi - lo)
+                fb = err(b)
+        focal = 0.5 * (lo + hi)
+    w = chain_rotations(pairs, focal, width, height)
+    edges = [
+        (t, t - 1, pair_rotation(pairs[t], focal, width, height)) for t in range(1, len(pairs))
+    ]
+    edges += [(i, j, pair_rotation(m, focal, width, height)) for i, j, m in links]
+    if closure_frame is not None:
+        # W_0 = W_E R_E0: the closure is an edge from frame 0 to frame E
+        edges.append((0, closure_frame, pair_rotation(m_e1, focal, width, height)))
+    w = solve_rotations(w, edges)
+    lev = level(w)
+    return RotationModel(
+        v=np.array([lev @ wt for wt in w]), focal=focal, width=width, height=height
+    )
+
+
+@dataclass
+class CylinderProjection:
+    """The panorama as a cylinder of radius ``focal`` about the levelled vertical.
+
+    Column ``x`` is yaw ``yaw0 + 2 pi (x + 0.5) / (2 pi f)`` -- i.e. ``f`` pixels per
+    radian -- and row ``y`` the height ``(y - horizon) / f`` on the cylinder (y down), as
+    the true cylinders of :mod:`dmpano.synth` are laid out.
+    """
+
+    focal: float
+    width: int
+    height: int
+    horizon: float
+    yaw0: float
+    wraps: bool
+
+    def dirs(self, lr: np.ndarray) -> np.ndarray:
+        lr = np.asarray(lr, dtype=np.float64)
+        yaw = self.yaw0 + lr[..., 0] / self.focal
+        h = (lr[..., 1] - self.horizon) / self.focal
+        return np.stack([np.sin(yaw), h, np.cos(yaw)], axis=-1)
+
+    def to_panorama(self, d: np.ndarray) -> np.ndarray:
+        """Directions (..., 3) -> panorama pixels (..., 2); columns wrap into [0, width)
+        for a full turn, and into the span's neighbourhood for a partial one."""
+        d = np.asarray(d, dtype=np.float64)
+        yaw = np.arctan2(d[..., 0], d[..., 2]) - self.yaw0
+        rad = np.hypot(d[..., 0], d[..., 2])
+        if self.wraps:
+            yaw = np.mod(yaw + 0.5 / self.focal, 2 * np.pi) - 0.5 / self.focal
+        else:
+            mid = 0.5 * self.width / self.focal
+            yaw = np.mod(yaw - mid + np.pi, 2 * np.pi) - np.pi + mid
+        return np.stack([yaw * self.focal, self.horizon + self.focal * d[..., 1] / rad], axis=-1)
+
+
+def plan_cylinder(model: RotationModel, wraps: bool, margin: int = 2) -> CylinderProjection:
+    """The cylinder that holds every frame: 360° wide when the turn closed, else the span
+    of the frames; tall enough for every frame's central two thirds."""
+    w, h = model.width, model.height
+    xs = np.linspace(w / 6, 5 * w / 6, 9)
+    edge = np.array([[x, y] for x in xs for y in (0.0, h - 1.0)])
+    f = model.focal
+    rows, yaws = [], []
+    for t in range(len(model.v)):
+        d = model.frame_to_dirs(t, edge)
+        rows.append(f * d[:, 1] / np.hypot(d[:, 0], d[:, 2]))
+        yaws.append(np.arctan2(d[:, 0], d[:, 2]))
+    rows = np.concatenate(rows)
+    top, bottom = float(rows.min()), float(rows.max())
+    height = math.ceil(bottom - top) + 2 * margin + 1
+    horizon = margin - top
+    if wraps:
+        return CylinderProjection(f, round(2 * math.pi * f), height, horizon, 0.0, True)
+    yaw = np.unwrap(np.concatenate(yaws))  # frame 0 looks at yaw 0 after levelling
+    lo, hi = float(yaw.min()), float(yaw.max())
+    width = math.ceil((hi - lo) * f) + 2 * margin + 1
+    return CylinderProjection(f, width, height, horizon, lo - margin / f, False)

@@ -1,0 +1,93 @@
+"""The 360° panorama against the true cylinder of synthetic sweeps (the mosaic stage).
+
+The bounds here are the build's present quality (see the issue notes), tight enough to catch
+a regression in the geometry: a wrong focal length, a broken closure, drift, a step at the
+seam, a mis-levelled cylinder or the exposure drift left in.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from conftest import shared_path
+
+from dmpano.io import open_frames
+from dmpano.mosaic.score import score_panorama
+from dmpano.pipeline import BuildConfig, run_pipeline
+from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
+from dmpano.synth.truth import load_truth
+
+BASE = dict(width=384, height=288, focal_px=384.0, tilt_deg=1.5, roll_deg=1.5, noise_sigma=2.0)
+CASES = {
+    "examplepano-sprite": ("bundled", dict(pan_speed_deg=2.0, n_sprites=1, seed=1)),
+    "puydesancy-drift": ("puydesancy.jpg", dict(pan_speed_deg=2.0, exposure_drift=0.12, seed=4)),
+}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = {}
+
+    def get(name):
+        if name not in out:
+            pano, extra = CASES[name]
+            src = bundled_panorama() if pano == "bundled" else shared_path("panoramas", pano)
+            d = tmp_path_factory.mktemp("build") / name
+            write_sweep(src, d, SweepConfig(**BASE, **extra))
+            res = run_pipeline(open_frames(d / "sweep.mp4"), BuildConfig())
+            out[name] = (d, res)
+        return out[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_panorama_against_true_cylinder(built, name):
+    d, res = built(name)
+    truth = load_truth(d)
+    geo = res.geometry
+    assert geo.wraps and geo.closure is not None
+    # the closed turn measures the focal length: the panorama is 2 pi f wide
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.005, geo.focal
+    cyl = cv2.imread(str(d / "cylinder.png"))
+    score = score_panorama(res.panorama, cyl)
+    print(f"{name}: f {geo.focal:.2f} px; {score.summary()}")
+    assert abs(score.scale - 1) < 0.005
+    assert score.spread <= 2.0, score.summary()
+    assert score.psnr_db >= 25.0, score.summary()
+    assert abs(score.wrap_dx) <= 1.0 and abs(score.wrap_dy) <= 1.5, score.summary()
+    assert score.tilt_px <= 3.0, score.summary()  # the levelling is good to a fraction of a degree
+
+
+def test_exposure_drift_is_compensated(built):
+    """12 % exposure drift from start to end: both sides of the seam match the true cylinder's
+    brightness (which has none) within a few percent."""
+    d, res = built("puydesancy-drift")
+    cyl = cv2.imread(str(d / "cylinder.png")).astype(np.float32)
+    pano = res.panorama.astype(np.float32)
+    w = 200
+    # the same columns (the widths agree to 0.5 %); rows differ by the levelling, so compare
+    # the mean brightness of the covered pixels
+    for ours, true in ((pano[:, :w], cyl[:, :w]), (pano[:, -w:], cyl[:, -w:])):
+        a = ours[ours.max(axis=2) > 0].mean()
+        b = true[true.max(axis=2) > 0].mean()
+        assert abs(a / b - 1) < 0.04, (a, b)
+
+
+def test_frame_to_panorama_matches_the_image(built):
+    """A frame's pixels mapped into the panorama land on the same scene: compare patches."""
+    d, res = built("examplepano-sprite")
+    geo = res.geometry
+    frames = list(open_frames(d / "frames", start=60, stop=61))
+    img = cv2.cvtColor(frames[0].image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    pano = cv2.cvtColor(res.panorama, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    ys, xs = np.mgrid[40:248:4, 150:234:4]
+    pts = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)
+    lr = geo.frame_to_panorama(60, pts)
+    sampled = cv2.remap(
+        pano, lr[:, 0].astype(np.float32).reshape(-1, 1), lr[:, 1].astype(np.float32).reshape(-1, 1),
+        cv2.INTER_LINEAR,
+    ).ravel()
+    original = img[ys.ravel(), xs.ravel()]
+    assert np.abs(sampled - original).mean() < 8.0
