@@ -10,13 +10,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from conftest import shared_path
 
 from dmpano.io import open_frames
 from dmpano.mosaic.score import score_panorama
 from dmpano.pipeline import BuildConfig, run_pipeline
 from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
 from dmpano.synth.truth import load_truth
+
+from conftest import shared_path
 
 BASE = dict(width=384, height=288, focal_px=384.0, tilt_deg=1.5, roll_deg=1.5, noise_sigma=2.0)
 CASES = {
@@ -85,9 +86,8 @@ def test_frame_to_panorama_matches_the_image(built):
     ys, xs = np.mgrid[40:248:4, 150:234:4]
     pts = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)
     lr = geo.frame_to_panorama(60, pts)
-    sampled = cv2.remap(
-        pano, lr[:, 0].astype(np.float32).reshape(-1, 1), lr[:, 1].astype(np.float32).reshape(-1, 1),
-        cv2.INTER_LINEAR,
-    ).ravel()
+    mx = lr[:, 0].astype(np.float32).reshape(-1, 1)
+    my = lr[:, 1].astype(np.float32).reshape(-1, 1)
+    sampled = cv2.remap(pano, mx, my, cv2.INTER_LINEAR).ravel()
     original = img[ys.ravel(), xs.ravel()]
     assert np.abs(sampled - original).mean() < 8.0

@@ -8,7 +8,6 @@ import json
 import numpy as np
 import pytest
 
-from conftest import shared_path
 from dmpano.geometry import band_error
 from dmpano.io import open_frames
 from dmpano.motion import MotionConfig, estimate_motion, register_pair
@@ -16,6 +15,8 @@ from dmpano.motion.pair import prepare
 from dmpano.motion.score import score_motion
 from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
 from dmpano.synth.truth import load_truth
+
+from conftest import shared_path
 
 # the registration issue's conditions: 384x288, f = 384, pans up to 2.5 deg a frame,
 # tilt and roll wobble up to 1.5 deg, sensor noise sigma 2, a sprite up to 10 % of the frame
