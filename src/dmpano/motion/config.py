@@ -61,7 +61,7 @@ class MotionConfig:
     direct_refine: bool = _f(
         True, "final direct intensity refinement of the similarity over the centre band"
     )
-    direct_iters: int = _f(4, "most Gauss-Newton iterations of the direct refinement")
+    direct_iters: int = _f(6, "most Gauss-Newton iterations of the direct refinement")
     direct_band_frac: float = _f(
         0.0625, "width of the band used by the direct refinement, as a fraction of the width"
     )

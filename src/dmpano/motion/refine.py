@@ -50,6 +50,11 @@ class BandModel:
     cy: float
 
 
+#: the refinement stops when a step moves no point of the band by more than this (level
+#: pixels); smaller steps are lost in the noise (bench)
+STEP_PX = 0.005
+
+
 @cache
 def _band_grid(h: int, x0: int, x1: int, cx: float, cy: float) -> tuple[np.ndarray, np.ndarray]:
     """Centred coordinates (u, v) of the band's pixels, (h, x1 - x0) float32 each (cached)."""
@@ -149,6 +154,7 @@ def refine_direct(
     base = base.reshape(-1)
     mad = float("nan")
     bias = 0.0  # intensity offset between the frames, estimated with the motion
+    reach = 0.5 * h  # a turn or scale step moves the band's ends by this much times it
     pri = np.zeros((5, 5))
     if prior is not None:
         tr = np.array([1.0, 1.0, 1.0 / s, 1.0 / s])  # level-0 -> level units per parameter
@@ -189,6 +195,6 @@ def refine_direct(
         # T(D(x)) ~ I(M x): the increment acts on the current (template) side, M <- M D^-1
         d = np.array([[1 + dp[0], -dp[1], dp[2]], [dp[1], 1 + dp[0], dp[3]], [0.0, 0.0, 1.0]])
         m = m @ cent_inv @ affine_inverse(d) @ cent
-        if abs(dp[2]) < 2e-3 and abs(dp[3]) < 2e-3 and abs(dp[0]) < 1e-5 and abs(dp[1]) < 1e-5:
+        if max(abs(dp[2]), abs(dp[3]), reach * abs(dp[0]), reach * abs(dp[1])) < STEP_PX:
             break
     return affine_inverse(sc) @ m @ sc, mad
