@@ -97,6 +97,7 @@ ISSUE = dict(
 )
 #: dmpano's improvement switches, each set back to the paper's value on its own
 SWITCHES = (
+    ("predict", False),
     ("subpixel", False),
     ("hard_reject", False),
     ("direct_refine", False),

@@ -41,6 +41,9 @@ class MotionConfig:
         0, "warp-and-rematch cycles of §3.1, eq. 14-18 (the paper: about 2; dmpano: 0, see above)"
     )
     refine_start_level: int = _f(1, "pyramid level where a re-match starts (§3.1)")
+    init_level: int = _f(
+        2, "pyramid level where matching starts from a known motion (prediction, correction)"
+    )
     centre_sigma_frac: float = _f(
         0.08, "sigma of the centre-column Gaussian h(u) of eq. 12/15, as a fraction of the width"
     )
@@ -53,6 +56,10 @@ class MotionConfig:
         1.5, "... and suspect only if its residual SAD exceeds the recent median by this factor"
     )
     # --- improvements over the paper (each measured on and off in bench/motion.py) ---
+    predict: bool = _f(
+        True,
+        "start each pair from the previous pair's motion (full search when the result is doubtful)",
+    )
     subpixel: bool = _f(True, "sub-pixel parabola fit of the SAD minimum of every block")
     hard_reject: bool = _f(True, "drop blocks whose residual exceeds 3 rho (non-dominant motion)")
     match_finest_level: int = _f(
@@ -129,6 +136,7 @@ class MotionConfig:
     def paper(cls, **overrides) -> MotionConfig:
         """The paper's method without dmpano's improvements (the baseline)."""
         base = dict(
+            predict=False,
             subpixel=False,
             hard_reject=False,
             direct_refine=False,

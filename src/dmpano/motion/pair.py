@@ -242,10 +242,13 @@ def register_pair(
         m = fit.theta.matrix()
         diag["initial"] = {"disp": disp, "weights": fit.weights, "theta": fit.theta}
         cycles = config.refine_cycles
+        start = max(config.refine_start_level, lm)
     else:
         m = init.matrix()
         cycles = max(1, config.refine_cycles)
-    start = max(config.refine_start_level, lm)
+        # a start from a known motion: the re-match begins where the remaining displacement
+        # is detectable (§3.1), here init_level
+        start = max(min(config.init_level, len(ref.pyr) - 1), lm)
     for _ in range(cycles):
         warped = _warp(cur.grey, cinv @ m @ cent)
         wpyr = build_pyramid(warped, start + 1)

@@ -61,6 +61,20 @@ def correct(
     return result
 
 
+def _register(
+    prev: Prepared, cur: Prepared, history: deque, residuals: deque, config: MotionConfig
+) -> PairResult:
+    """Register a pair, from the previous motion when ``predict`` is on; a result that looks
+    doubtful (not registered, or a residual well above the recent ones) is redone with the
+    full search of §2.2, so an abrupt change of motion costs one more registration."""
+    if config.predict and history and residuals:
+        guess = register_pair(prev, cur, config, init=history[-1])
+        typical = float(np.median(residuals))
+        if guess.ok and guess.residual_sad <= config.correction_sad_ratio * typical:
+            return guess
+    return register_pair(prev, cur, config)
+
+
 def estimate_motion(
     frames: Iterable,
     config: MotionConfig = MotionConfig(),
@@ -102,7 +116,7 @@ def estimate_motion(
                     f"frame {index} is {cur.width}x{cur.height} but earlier frames are "
                     f"{prev.width}x{prev.height}; all frames must have one size"
                 )
-            result = register_pair(prev, cur, config)
+            result = _register(prev, cur, history, residuals, config)
             result = correct(prev, cur, result, history, residuals, config)
             if result.ok:
                 history.append(result.theta)
