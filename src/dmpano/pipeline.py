@@ -22,7 +22,7 @@ import numpy as np
 from dmpano import __version__
 from dmpano.errors import InputError
 from dmpano.geometry import apply_homography, image_centre
-from dmpano.io import open_frames, require_frames
+from dmpano.io import make_folder, open_frames, require_frames
 from dmpano.mosaic.accumulate import (
     accumulate_gains,
     estimate_focal,
@@ -283,24 +283,11 @@ def build(
 
     writer = BundleWriter(output, force=force)  # refuses an existing output before any work
     source = open_frames(input_path, start=start, stop=stop, step=step)
-    debug = None if debug_dir is None else _debug_folder(Path(debug_dir))
+    debug = None if debug_dir is None else make_folder(Path(debug_dir), "--debug")
     with source, writer:
         result = run_pipeline(source, config, progress, debug_dir=debug)
         write_result(writer, result)
     return Bundle.open(output)
-
-
-def _debug_folder(path: Path) -> Path:
-    """Create the ``--debug`` folder (and its parents), or raise OutputError saying why."""
-    from dmpano.errors import OutputError
-
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(
-            f"cannot create the debug folder {path}: {exc.strerror or exc}; choose another --debug"
-        ) from exc
-    return path
 
 
 def write_result(writer, result: BuildResult) -> None:

@@ -17,6 +17,7 @@ from dmpano.io.atomic import (
     atomic_write_bytes,
     atomic_write_text,
     check_output_path,
+    make_folder,
 )
 from dmpano.io.frames import (
     DEFAULT_FPS,
@@ -45,6 +46,7 @@ __all__ = [
     "imread",
     "imwrite",
     "is_image_file",
+    "make_folder",
     "natural_key",
     "natural_path_key",
     "open_frames",

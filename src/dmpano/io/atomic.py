@@ -174,3 +174,16 @@ def _fsync_file(path: Path) -> None:
 def _remove_quietly(path: Path) -> None:
     with contextlib.suppress(FileNotFoundError, IsADirectoryError, PermissionError):
         path.unlink()
+
+
+def make_folder(path: Path, option: str = "--debug") -> Path:
+    """Create a folder (and its parents) for extra outputs, or raise OutputError saying why
+    and which option to change."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(
+            f"cannot create the folder {path}: {exc.strerror or exc}; choose another {option}"
+        ) from exc
+    return path

@@ -154,11 +154,22 @@ def plan_geometry(
         Focal length for a partial pan (default: from ``assumed_hfov_deg``); a closing pan
         takes its own from the turn's length.
     """
-    n = len(to_mosaic)
     cx, _ = image_centre(width, height)
     half = _strip_half(to_prev, config)
     centres = _pan_positions(to_mosaic, width, height)
     direction = 1.0 if centres[-1, 0] >= centres[0, 0] else -1.0
+    # the corners of every frame's strip in the mosaic, (4 N, 2)
+    corners = np.concatenate(
+        [
+            apply_homography(
+                to_mosaic[t],
+                np.array(
+                    [[cx - hs, 0], [cx + hs, 0], [cx - hs, height - 1], [cx + hs, height - 1]]
+                ),
+            )
+            for t, hs in enumerate(half)
+        ]
+    )
     cone = None
     if focal is None:
         focal = width / (2.0 * math.tan(math.radians(config.assumed_hfov_deg) / 2.0))
@@ -173,18 +184,7 @@ def plan_geometry(
             p, q, p2, q2 = p2, q2, p, q
         cone = ConeGeometry.from_segments(p, q, p2, q2)
         # rows: extend PQ and P'Q' so that every frame's strip fits (tilt wanders)
-        corners = []
-        for t in range(n):
-            pts = np.array(
-                [
-                    [cx - half[t], 0],
-                    [cx + half[t], 0],
-                    [cx - half[t], height - 1],
-                    [cx + half[t], height - 1],
-                ]
-            )
-            corners.append(apply_homography(to_mosaic[t], pts))
-        lr = cone.mosaic_to_panorama(np.concatenate(corners))
+        lr = cone.mosaic_to_panorama(corners)
         lo = min(0.0, float(lr[:, 1].min()) - 1.0)
         hi = max(cone.height - 1.0, float(lr[:, 1].max()) + 1.0)
         a, b = (lo + 0.5) / cone.height, (hi + 0.5) / cone.height
@@ -206,20 +206,8 @@ def plan_geometry(
         gains = gains * closure_gain**lam
         before, after = _closure_residuals(to_mosaic, closure, cone, width, height, direction)
     # conic mosaic extent: every frame's strip
-    boxes = []
-    for t in range(n):
-        pts = np.array(
-            [
-                [cx - half[t], 0],
-                [cx + half[t], 0],
-                [cx - half[t], height - 1],
-                [cx + half[t], height - 1],
-            ]
-        )
-        boxes.append(apply_homography(to_mosaic[t], pts))
-    allpts = np.concatenate(boxes)
-    x0, y0 = np.floor(allpts.min(axis=0)).astype(int) - 1
-    x1, y1 = np.ceil(allpts.max(axis=0)).astype(int) + 2
+    x0, y0 = np.floor(corners.min(axis=0)).astype(int) - 1
+    x1, y1 = np.ceil(corners.max(axis=0)).astype(int) + 2
     return MosaicGeometry(
         width=width,
         height=height,

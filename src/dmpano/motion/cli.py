@@ -29,8 +29,14 @@ from rich.progress import (
 from rich.table import Table
 
 from dmpano.cli import add_config_options, config_from_args
-from dmpano.errors import OutputError, ParameterError
-from dmpano.io import atomic_write_text, check_output_path, open_frames, require_frames
+from dmpano.errors import ParameterError
+from dmpano.io import (
+    atomic_write_text,
+    check_output_path,
+    make_folder,
+    open_frames,
+    require_frames,
+)
 
 #: fewest frames the motion stage accepts (one pair)
 MIN_FRAMES = 2
@@ -92,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     frames = require_frames(source, MIN_FRAMES)
     kwargs = {}
     if args.debug is not None:
-        kwargs["debug_dir"] = _make_dir(args.debug)
+        kwargs["debug_dir"] = make_folder(args.debug, "--debug")
 
     t0 = time.perf_counter()
     progress = Progress(
@@ -121,16 +127,6 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         console.print(summary_table(motions, elapsed, output))
     return 0
-
-
-def _make_dir(path: Path) -> Path:
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(
-            f"cannot create the debug folder {path}: {exc.strerror or exc}; choose another --debug"
-        ) from exc
-    return path
 
 
 def _json_value(value: object) -> object:
