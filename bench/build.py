@@ -40,7 +40,7 @@ What it does
    A peer "closed the 360°" when its output covers 360° (OpenCV: width >= 98 % of
    ``2 pi f`` at its own median focal; Hugin: ``pano_modify --fov=AUTO`` gives 360°) and
    the ring has no break: the offsets of its 128-px column tiles against the true cylinder
-   (:func:`ring_offsets`) never step by more than :data:`SEAM_TOL_PX` between neighbours,
+   (:func:`ring_offsets`) never step by more than :data:`SEAM_TOL_DEG` between neighbours,
    the wrap from the last tile to the first included (the *step* figure, also given for
    dmpano). An open loop breaks where its chain was cut, which for Hugin is the middle of
    its output, not its ends. Outputs that cover 360° are scored like dmpano's.
@@ -63,6 +63,7 @@ import platform
 import re
 import resource
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -87,8 +88,9 @@ DEFAULT_OUT = REPO / "bench/results/build.md"
 
 #: frames given to the peers, evenly spaced in true pan over the first turn
 PEER_FRAMES = 24
-#: largest offset step (px, truth scale) between neighbouring tiles of a closed panorama
-SEAM_TOL_PX = 3.0
+#: largest offset step between neighbouring tiles of a closed panorama, as an angle
+#: (3.4 px on the 384-px cylinder, 11.2 px on the 1280-px one)
+SEAM_TOL_DEG = 0.5
 #: width of the column tiles of the ring check (truth pixels)
 SEAM_TILE = 128
 #: the paper's Library sequence: 246 frames in under 3 s
@@ -244,7 +246,7 @@ class Limited:
     seconds : float
         Wall time from start to exit.
     maxrss_mib : float
-        Its peak resident set size (``wait4`` rusage).
+        Its peak resident set size (``ru_maxrss``; NaN when unknown, 0 when not run).
     """
 
     returncode: int | None
@@ -256,31 +258,57 @@ class Limited:
         return self.returncode == 0
 
 
+#: run by ``python -I -S``: spawn argv[2:], wait for it, write its ru_maxrss (KiB) to argv[1]
+_LAUNCHER = """
+import os, sys
+try:
+    pid = os.posix_spawnp(sys.argv[2], sys.argv[2:], os.environ)
+except OSError as exc:
+    print(exc, file=sys.stderr)
+    open(sys.argv[1], "w").write("-1")
+    sys.exit(127)
+_, status, usage = os.wait4(pid, 0)
+open(sys.argv[1], "w").write(str(usage.ru_maxrss))
+sys.exit(os.waitstatus_to_exitcode(status))
+"""
+
+
 def run_limited(cmd: list[str], timeout: float, log: Path, cwd: Path | None = None) -> Limited:
     """Run ``cmd`` with stdout and stderr appended to ``log``; kill it after ``timeout`` s.
 
-    The child is reaped with ``os.wait4`` so that its own peak RSS is known (not the
-    high-water mark of every child this process ever had, as ``RUSAGE_CHILDREN`` gives).
+    ``cmd`` is started by a minimal launcher (``python -I -S``, about 9 MiB), which reports
+    its ``ru_maxrss``: on Linux a process's ``ru_maxrss`` starts from the high-water mark of
+    the memory image it was forked from and kept across ``execve``, so a command started
+    straight from this (large) process would report at least this process's RSS. At the
+    time limit the launcher's process group (the launcher and the command) is killed.
     """
+    with tempfile.NamedTemporaryFile(prefix="maxrss-", suffix=".txt", delete=False) as f:
+        rss_file = Path(f.name)
     with open(log, "ab") as out:
         out.write(f"$ {' '.join(cmd)}\n".encode())
         out.flush()
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=cwd)
+        proc = subprocess.Popen(
+            [sys.executable, "-I", "-S", "-c", _LAUNCHER, str(rss_file), *cmd],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            cwd=cwd,
+            start_new_session=True,
+        )
     killed = False
-    while True:
-        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
-        if pid:
-            break
-        if time.perf_counter() - t0 > timeout:
-            proc.kill()
-            pid, status, usage = os.wait4(proc.pid, 0)
-            killed = True
-            break
-        time.sleep(0.01)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        killed = True
     seconds = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return Limited(None if killed else proc.returncode, seconds, usage.ru_maxrss * 1024 / MIB)
+    try:
+        maxrss = max(0.0, float(rss_file.read_text() or 0)) * 1024 / MIB
+    except (OSError, ValueError):
+        maxrss = float("nan")
+    rss_file.unlink(missing_ok=True)
+    return Limited(None if killed else proc.returncode, seconds, maxrss)
 
 
 def _status_mib(key: str) -> float | None:
@@ -334,7 +362,9 @@ def child_opencv(out_json: Path, out_png: Path, frames: list[Path]) -> None:
     if status == cv2.Stitcher_OK and pano is not None:
         cv2.imwrite(str(out_png), pano)
         doc["shape"] = list(pano.shape)
+        # the cameras are at the registration scale; the output is at full resolution
         doc["focal"] = float(np.median([c.focal for c in stitcher.cameras()]))
+        doc["work_scale"] = float(stitcher.workScale())
         doc["images_used"] = len(stitcher.component())
     out_json.write_text(json.dumps(doc))
 
@@ -352,10 +382,13 @@ class Quality:
     offsets : ndarray, shape (K, 2)
         Residual offset (x, y, truth px) of each column tile around the ring, from
         :func:`ring_offsets` (NaN where a tile is not covered enough).
+    tol_px : float
+        :data:`SEAM_TOL_DEG` in truth pixels.
     """
 
     score: PanoramaScore
     offsets: np.ndarray
+    tol_px: float
 
     def _steps(self) -> np.ndarray:
         """Offset differences between consecutive located tiles, the wrap included."""
@@ -383,8 +416,8 @@ class Quality:
 
     @property
     def joined(self) -> bool:
-        """No step larger than :data:`SEAM_TOL_PX` anywhere around the ring."""
-        return math.isfinite(self.step_px) and self.step_px <= SEAM_TOL_PX
+        """No step larger than :data:`SEAM_TOL_DEG` anywhere around the ring."""
+        return math.isfinite(self.step_px) and self.step_px <= self.tol_px
 
     def describe(self) -> str:
         return (
@@ -392,6 +425,11 @@ class Quality:
             f"{self.step_at:.2f} of the width ({int(np.isfinite(self.offsets[:, 0]).sum())}/"
             f"{len(self.offsets)} tiles located)"
         )
+
+
+def true_focal(truth: np.ndarray) -> float:
+    """Radius (px) of a true 360° cylinder image: its width over 2 pi."""
+    return truth.shape[1] / (2.0 * math.pi)
 
 
 def _grey(image: np.ndarray) -> np.ndarray:
@@ -475,10 +513,13 @@ def ring_offsets(
     return out
 
 
-def assess(ours: np.ndarray, truth: np.ndarray) -> Quality:
-    """Score a 360° panorama (BGR, black = not covered) against the true cylinder."""
+def assess(ours: np.ndarray, truth: np.ndarray, focal: float) -> Quality:
+    """Score a 360° panorama (BGR, black = not covered) against the true cylinder.
+
+    ``focal`` is the truth's radius in pixels (its width is ``2 pi focal``).
+    """
     score = score_panorama(ours, truth)
-    return Quality(score, ring_offsets(ours, truth, score))
+    return Quality(score, ring_offsets(ours, truth, score), focal * math.radians(SEAM_TOL_DEG))
 
 
 # --------------------------------------------------------------------------- results
@@ -665,7 +706,7 @@ def dmpano_row(
     stages: Stages, result: BuildResult, memory: Memory | None, truth: np.ndarray
 ) -> Row:
     """The dmpano row of a sweep (scored only when it wraps)."""
-    quality = assess(result.panorama, truth) if stages.wraps else None
+    quality = assess(result.panorama, truth, true_focal(truth)) if stages.wraps else None
     if stages.wraps:
         closed = f"yes (step {quality.step_px:.1f} px)"
     else:
@@ -718,19 +759,21 @@ def run_opencv(
         row.seconds = None
         return row
     h, w = doc["shape"][:2]
-    f_est = doc["focal"]
+    f_est = doc["focal"] / doc["work_scale"]
     full_true, full_est = 2 * math.pi * clip.spec.focal, 2 * math.pi * f_est
     row.notes.append(
         f"OpenCV: output {w}x{h}, {doc['images_used']}/{len(frames)} images used; "
         f"2 pi f = {full_true:.0f} px (true f), {full_est:.0f} px (its median focal "
-        f"{f_est:.1f}); width / 2 pi f_est = {w / full_est:.3f}"
+        f"{f_est:.1f} at full resolution, work scale {doc['work_scale']:.3f}); "
+        f"width / 2 pi f_est = {w / full_est:.3f}"
     )
     if w < 0.98 * full_est:
         row.closed = f"no (covers {360 * w / full_est:.0f}°)"
         return row
     pano = cv2.imread(str(out_png), cv2.IMREAD_COLOR)
     row.image = out_png
-    row.quality = assess(pano, clip.cylinder())
+    truth = clip.cylinder()
+    row.quality = assess(pano, truth, true_focal(truth))
     row.closed = _closed_by_steps(row.quality)
     row.notes.append(
         f"OpenCV: {row.quality.score.summary()}; {row.quality.describe()} (spherical output "
@@ -740,7 +783,7 @@ def run_opencv(
 
 
 def _closed_by_steps(quality: Quality) -> str:
-    """``"yes (step x px)"`` when the ring has no break above :data:`SEAM_TOL_PX`."""
+    """``"yes (step x px)"`` when the ring has no break above :data:`SEAM_TOL_DEG`."""
     if not math.isfinite(quality.step_px):
         return "no (not enough coverage to check)"
     return f"{'yes' if quality.joined else 'no'} (step {quality.step_px:.1f} px)"
@@ -906,7 +949,7 @@ def run_hugin(clip: Clip, frames: list[Path], work: Path, timeout: float) -> lis
             if pano is None:
                 row.closed = "no (no output image)"
             else:
-                row.quality = assess(pano, truth)
+                row.quality = assess(pano, truth, true_focal(truth))
                 row.closed = _closed_by_steps(row.quality)[:-1] + f"; {pto.seam_points()} seam cps)"
                 row.notes.append(f"{name}: {row.quality.score.summary()}; {row.quality.describe()}")
         rows.append(row)
@@ -1076,7 +1119,9 @@ def write_report(r: Report) -> None:
         f"- dmpano: wall time of `run_pipeline(open_frames(sweep.mp4), BuildConfig())`, both "
         f"decoding passes included, best of up to {a.repeats} (once when a run exceeds "
         f"{a.max_repeat_seconds:g} s). Peak MB: max RSS (getrusage) of a separate child "
-        "process making one traced run (interpreter and imports included, MiB).",
+        "process making one traced run (interpreter and imports included, MiB). Every child "
+        "is started through a minimal launcher and its own `ru_maxrss` reported (a process "
+        "forked straight from the benchmark would inherit the benchmark's high-water mark).",
         f"- Peers: {PEER_FRAMES} PNG frames nearest to every {360 / PEER_FRAMES:g}° of true pan, "
         f"in child processes limited to {a.peer_timeout:g} s each; OpenCV's time is its "
         "`stitch()` call (best of the same repeats), Hugin's is the sum of its tools' wall "
@@ -1084,7 +1129,9 @@ def write_report(r: Report) -> None:
         "default threads.",
         f"- Closed 360°: dmpano's `geometry.wraps`; a peer closes when its output covers 360° "
         f"and the offsets of its {SEAM_TILE}-px column tiles against the true cylinder never "
-        f"step by more than {SEAM_TOL_PX:g} px between neighbours, the wrap included (the "
+        f"step by more than {SEAM_TOL_DEG:g}° ({SEAM_TOL_DEG * math.pi / 180 * 384:.1f} px at "
+        f"f = 384, {SEAM_TOL_DEG * math.pi / 180 * 1280:.1f} px at f = 1280) between "
+        "neighbours, the wrap included (the "
         "*step* figure, also measured for dmpano; an open loop shows a step where it broke). "
         "'seam cps' counts Hugin's control points between images more than half the ring "
         "apart. Spread / PSNR: `score_panorama` against the true cylinder, only for outputs "

@@ -95,9 +95,9 @@ ISSUE = dict(
     n_sprites=1,
     overlap_deg=0.0,
 )
-#: dmpano's improvement switches, each set back to the paper's value on its own
+#: dmpano's switches, each flipped on its own (to the paper's value, or on for predict)
 SWITCHES = (
-    ("predict", False),
+    ("predict", True),
     ("subpixel", False),
     ("hard_reject", False),
     ("direct_refine", False),

@@ -57,8 +57,9 @@ class MotionConfig:
     )
     # --- improvements over the paper (each measured on and off in bench/motion.py) ---
     predict: bool = _f(
-        True,
-        "start each pair from the previous pair's motion (full search when the result is doubtful)",
+        False,
+        "start each pair from the previous pair's motion (full search when the result is "
+        "doubtful): 15 % faster, but a mover entering the centre band can pull it (bench)",
     )
     subpixel: bool = _f(True, "sub-pixel parabola fit of the SAD minimum of every block")
     hard_reject: bool = _f(True, "drop blocks whose residual exceeds 3 rho (non-dominant motion)")
@@ -83,7 +84,7 @@ class MotionConfig:
         "(0: the band alone decides)",
     )
     direct_rho_min: float = _f(
-        8.0, "floor (grey levels) of the robust scale of the refinement's pixel re-weighting"
+        5.0, "floor (grey levels) of the robust scale of the refinement's pixel re-weighting"
     )
     # --- when a pair cannot be registered ---
     min_gradient: float = _f(
@@ -136,7 +137,6 @@ class MotionConfig:
     def paper(cls, **overrides) -> MotionConfig:
         """The paper's method without dmpano's improvements (the baseline)."""
         base = dict(
-            predict=False,
             subpixel=False,
             hard_reject=False,
             direct_refine=False,

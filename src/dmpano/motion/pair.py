@@ -200,8 +200,8 @@ def register_pair(
     texture_w = keep & textured
     diag: dict = {"block": b * unit, "centres": cref, "cycles": []}
 
-    def fit_blocks(match, m_prev):
-        """Eq. 8 / 15 weights and the robust fit of one matching pass."""
+    def fit_blocks(match, m_prev, centre: bool):
+        """Eq. 8 weights (``centre``: times eq. 15's h) and the robust fit of one pass."""
         disp = match.disp * unit
         minv = affine_inverse(m_prev)
         src = (cref + disp) @ minv[:2, :2].T + minv[:2, 2]  # u_i in the current frame
@@ -210,7 +210,7 @@ def register_pair(
             np.abs(src[:, 1]) <= (h - 1) / 2.0 - half
         )
         w0 = confidence(match.sad, grad, b, config.kappa) * (match.valid & inside & texture_w)
-        if m_prev is not eye:
+        if centre:
             w0 = w0 * np.exp(-0.5 * (src[:, 0] / sigma) ** 2)  # eq. 15, h at u_i
         f = robust_similarity(
             cref, cref + disp, w0, config.epsilon, config.max_iter, config.hard_reject
@@ -236,7 +236,7 @@ def register_pair(
             config.subpixel,
             finest_level=lm,
         )
-        fit, disp = fit_blocks(match, eye)
+        fit, disp = fit_blocks(match, eye, centre=False)
         if fit is None:
             return _identity_result(PairStatus.NO_OVERLAP, "no block match agrees with any motion")
         m = fit.theta.matrix()
@@ -249,7 +249,7 @@ def register_pair(
         # a start from a known motion: the re-match begins where the remaining displacement
         # is detectable (§3.1), here init_level
         start = max(min(config.init_level, len(ref.pyr) - 1), lm)
-    for _ in range(cycles):
+    for cycle in range(cycles):
         warped = _warp(cur.grey, cinv @ m @ cent)
         wpyr = build_pyramid(warped, start + 1)
         _, match = match_hierarchy(
@@ -262,7 +262,9 @@ def register_pair(
             config.subpixel,
             finest_level=lm,
         )
-        step, disp = fit_blocks(match, m)
+        # a start from a known motion is still the pair's initial match (eq. 8 weights);
+        # only the re-match cycles after it favour the centre column (eq. 15)
+        step, disp = fit_blocks(match, m, centre=init is None or cycle > 0)
         if step is None:
             break
         fit = step

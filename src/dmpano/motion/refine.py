@@ -106,7 +106,7 @@ def refine_direct(
     m_pix: np.ndarray,
     mask: np.ndarray | None,
     iters: int,
-    rho_min: float = 8.0,
+    rho_min: float = 5.0,
     prior: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Refine a level-0 pixel motion (current -> reference) on one level.
