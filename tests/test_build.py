@@ -91,3 +91,32 @@ def test_frame_to_panorama_matches_the_image(built):
     sampled = cv2.remap(pano, mx, my, cv2.INTER_LINEAR).ravel()
     original = img[ys.ravel(), xs.ravel()]
     assert np.abs(sampled - original).mean() < 8.0
+
+
+def test_an_open_pan_never_spans_a_full_turn(tmp_path):
+    """A pan of 300° that never closes, with the focal length badly underestimated (an
+    assumed 120° field of view instead of the true 53°), still comes out as an open
+    panorama narrower than 360°, its focal length raised to fit."""
+    from dmpano.mosaic.config import MosaicConfig
+    from dmpano.motion import MotionConfig
+
+    d = tmp_path / "open"
+    write_sweep(
+        bundled_panorama(),
+        d,
+        SweepConfig(width=192, height=144, focal_px=192.0, pan_deg=300, overlap_deg=0, seed=3),
+    )
+    # no usable pair-scale estimate: force the assumed field of view
+    cfg = BuildConfig(motion=MotionConfig(), mosaic=MosaicConfig(assumed_hfov_deg=120.0))
+    import dmpano.pipeline as pipeline
+
+    real = pipeline.estimate_focal
+    pipeline.estimate_focal = lambda *a, **k: None
+    try:
+        res = run_pipeline(open_frames(d / "sweep.mp4"), cfg)
+    finally:
+        pipeline.estimate_focal = real
+    geo = res.geometry
+    assert not geo.wraps
+    assert geo.span_deg <= 345.0
+    assert "lengthened" in geo.extra["focal_source"]

@@ -38,6 +38,9 @@ from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
 from dmpano.motion.pair import prepare, refine_motion, residual
 from dmpano.motion.result import FrameMotion
 
+#: widest span (degrees) a pan that never closed the circle may be given
+MAX_OPEN_SPAN_DEG = 330.0
+
 
 @dataclass(frozen=True)
 class BuildConfig:
@@ -176,8 +179,23 @@ def run_pipeline(
             w,
             h,
         )
+        cylinder = plan_cylinder(model, wraps=closure is not None)
+        span = math.degrees(cylinder.width / model.focal)
+        if closure is None and span > MAX_OPEN_SPAN_DEG:
+            # a pan that never closed cannot cover a full turn: the focal length was too short
+            focal0 = model.focal
+            for _ in range(8):
+                f_new = model.focal * span / MAX_OPEN_SPAN_DEG
+                model = build_rotation_model(to_prev, links, None, None, f_new, w, h)
+                cylinder = plan_cylinder(model, wraps=False)
+                span = math.degrees(cylinder.width / model.focal)
+                if span <= MAX_OPEN_SPAN_DEG + 5.0:
+                    break
+            focal_source += (
+                f", lengthened {model.focal / focal0:.2f}x so that the open pan stays under 360°"
+            )
         geo.rotations = model
-        geo.cylinder = plan_cylinder(model, wraps=closure is not None)
+        geo.cylinder = cylinder
         geo.focal = model.focal
     if geo.wraps:
         focal_source = "length of the closed turn"
