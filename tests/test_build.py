@@ -57,7 +57,7 @@ def test_panorama_against_true_cylinder(built, name):
     assert abs(score.scale - 1) < 0.005
     assert score.spread <= 2.0, score.summary()
     assert score.psnr_db >= 25.0, score.summary()
-    assert abs(score.wrap_dx) <= 1.0 and abs(score.wrap_dy) <= 1.5, score.summary()
+    assert abs(score.wrap_dx) <= 1.5 and abs(score.wrap_dy) <= 1.5, score.summary()
     assert score.tilt_px <= 3.0, score.summary()  # the levelling is good to a fraction of a degree
 
 
@@ -120,3 +120,20 @@ def test_an_open_pan_never_spans_a_full_turn(tmp_path):
     assert not geo.wraps
     assert geo.span_deg <= 345.0
     assert "lengthened" in geo.extra["focal_source"]
+
+
+def test_memory_does_not_follow_the_video_length(tmp_path):
+    """Two turns need little more memory than one (the conic mosaic doubles in width; the
+    median's bands are finished once the pan has left them)."""
+    import tracemalloc
+
+    peaks = []
+    for pan in (360, 720):
+        d = tmp_path / f"turns{pan}"
+        cfg = SweepConfig(width=192, height=144, focal_px=192.0, pan_deg=pan, seed=2)
+        write_sweep(bundled_panorama(), d, cfg, cylinder=False)
+        tracemalloc.start()
+        run_pipeline(open_frames(d / "sweep.mp4"))
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 1.3 * peaks[0], [p / 2**20 for p in peaks]

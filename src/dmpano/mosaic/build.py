@@ -347,6 +347,10 @@ def _split_turns(lo: float, hi: float, width: int) -> list[tuple[float, float, i
     return out
 
 
+#: frames without a sample after which a median band is finished
+_IDLE_FRAMES = 30
+
+
 class MosaicBuilder:
     """Accumulates the conic strip mosaic, the panorama's strips and the median background
     while frames stream. Feed every frame with :meth:`add` in order, then :meth:`finish`.
@@ -369,6 +373,8 @@ class MosaicBuilder:
         self._bands = [(b0, min(pw, b0 + config.band)) for b0 in range(0, pw, config.band)]
         self._band_cache: dict[tuple[int, int], np.ndarray] = {}
         self._stacks: dict[int, list] = {}
+        self._fed: dict[int, int] = {}  # band -> last frame that fed it
+        self._done: set[int] = set()
         self._last_user = self._plan_band_users() if self._median else {}
         self.background = np.zeros((ph, pw, 3), np.uint8) if self._median else None
         self._filled = np.zeros((ph, pw), bool) if self._median else None
@@ -452,9 +458,16 @@ class MosaicBuilder:
                 sample = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
                 if gain != 1.0:
                     sample = cv2.convertScaleAbs(sample, alpha=gain)
-                self._stacks.setdefault(b, []).append((sample, ok))
+                if b in self._done:
+                    continue
+                stack = self._stacks.setdefault(b, [])
+                stack.append((sample, ok))
+                self._fed[b] = t
+                if len(stack) >= 2 * self.config.median_stack:
+                    del stack[::2]  # keep the stack bounded: thin it evenly
 
     def _finish_band(self, b: int) -> None:
+        self._done.add(b)
         items = self._stacks.pop(b, [])
         for key in [k2 for k2 in self._band_cache if k2[0] == b]:
             del self._band_cache[key]
@@ -484,7 +497,9 @@ class MosaicBuilder:
         if self._median:
             self._contribute(t, image)
             for b, last in list(self._last_user.items()):
-                if last == t:
+                # a band is done after its last frame, or once the pan has left it (a
+                # later turn does not reopen it): memory follows the view, not the video
+                if last == t or t - self._fed.get(b, t) > _IDLE_FRAMES:
                     self._finish_band(b)
                     del self._last_user[b]
 
