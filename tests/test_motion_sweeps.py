@@ -14,7 +14,7 @@ from dmpano.motion import MotionConfig, estimate_motion, register_pair
 from dmpano.motion.pair import prepare
 from dmpano.motion.score import score_motion
 from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
-from dmpano.synth.truth import load_truth
+from dmpano.synth.truth import frame_of_closure, load_truth
 
 from conftest import shared_path
 
@@ -136,9 +136,8 @@ def test_true_chain_around_360_closes(sweep_dir):
     """Chaining the true to_prev from the frame whose yaw is one full turn past frame 0 back to
     frame 0 gives the rotation between the two views: the identity up to their pitch/roll."""
     truth = load_truth(sweep_dir("puydesancy-fast"))
-    yaw = truth.yaw_deg - truth.yaw_deg[0]
-    n = int(np.argmin(np.abs(yaw - 360.0)))
-    assert abs(yaw[n] - 360.0) < 2.5
+    n = frame_of_closure(truth)
+    assert n is not None and truth.yaw_deg[n] - truth.yaw_deg[0] - 360.0 < 2.5
     chain = np.eye(3)
     for t in range(n, 0, -1):
         chain = truth.to_prev[t] @ chain

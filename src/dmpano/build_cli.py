@@ -17,18 +17,9 @@ from collections import Counter
 from pathlib import Path
 
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TaskID,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
 
-from dmpano.cli import add_config_options, config_from_args
+from dmpano.cli import StageProgress, add_config_options, config_from_args
 from dmpano.errors import ParameterError
 
 #: namespace prefixes of the generated options (``args.motion_block_size`` ...)
@@ -179,51 +170,6 @@ def run(args: argparse.Namespace) -> int:
         if not stats["wraps"]:
             console.print(partial_line(stats["span_deg"]), soft_wrap=True, highlight=False)
     return 0
-
-
-class StageProgress:
-    """One rich progress bar per stage, fed by the pipeline's ``progress`` callback.
-
-    Parameters
-    ----------
-    console : rich.console.Console
-        Where the bars are drawn (stderr).
-    disable : bool
-        Draw nothing (``--quiet``, or stderr is not a terminal).
-    """
-
-    def __init__(self, console: Console, *, disable: bool) -> None:
-        self._progress = Progress(
-            TextColumn("{task.description:<7}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("frames"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=console,
-            disable=disable,
-        )
-        self._tasks: dict[str, TaskID] = {}
-
-    def __enter__(self) -> StageProgress:
-        self._progress.__enter__()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._progress.__exit__(*exc)
-
-    def update(self, stage: str, advance: int, total: int | None) -> None:
-        """The pipeline's ``progress(stage, advance, total)`` callback.
-
-        The first call of a stage adds its bar and completes the bars of earlier stages
-        (their frame count may have been an estimate, as a video's often is).
-        """
-        if stage not in self._tasks:
-            for task in self._tasks.values():
-                done = self._progress.tasks[task].completed
-                self._progress.update(task, total=done, completed=done)
-            self._tasks[stage] = self._progress.add_task(stage, total=total)
-        self._progress.advance(self._tasks[stage], advance)
 
 
 def partial_line(span_deg: float) -> str:

@@ -24,6 +24,17 @@ import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
 
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
 from dmpano import __version__
 from dmpano.errors import DmpanoError, ParameterError
 
@@ -305,3 +316,51 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
     mosaic = options_markdown(MosaicConfig, mosaic_option_names())
     text = replace_between_markers(text, "mosaic-options", mosaic)
     atomic_write_text(doc, text)
+
+
+# --- progress bars shared by the stage commands ------------------------------------------
+
+
+class StageProgress:
+    """One rich progress bar per stage, fed by the pipeline's ``progress`` callback.
+
+    Parameters
+    ----------
+    console : rich.console.Console
+        Where the bars are drawn (stderr).
+    disable : bool
+        Draw nothing (``--quiet``, or stderr is not a terminal).
+    """
+
+    def __init__(self, console: Console, *, disable: bool) -> None:
+        self._progress = Progress(
+            TextColumn("{task.description:<7}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("frames"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            disable=disable,
+        )
+        self._tasks: dict[str, TaskID] = {}
+
+    def __enter__(self) -> StageProgress:
+        self._progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._progress.__exit__(*exc)
+
+    def update(self, stage: str, advance: int, total: int | None) -> None:
+        """The pipeline's ``progress(stage, advance, total)`` callback.
+
+        The first call of a stage adds its bar and completes the bars of earlier stages
+        (their frame count may have been an estimate, as a video's often is).
+        """
+        if stage not in self._tasks:
+            for task in self._tasks.values():
+                done = self._progress.tasks[task].completed
+                self._progress.update(task, total=done, completed=done)
+            self._tasks[stage] = self._progress.add_task(stage, total=total)
+        self._progress.advance(self._tasks[stage], advance)

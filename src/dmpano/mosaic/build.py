@@ -221,7 +221,6 @@ def plan_geometry(
         strip_half=half,
         residual_before=before,
         residual_after=after,
-        extra={"direction": direction},
     )
 
 

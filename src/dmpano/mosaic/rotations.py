@@ -166,10 +166,6 @@ class RotationModel:
         cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
         return np.array([[self.focal, 0, cx], [0, self.focal, cy], [0, 0, 1.0]])
 
-    def yaw_of(self, t: int) -> float:
-        z = self.v[t][:, 2]
-        return math.atan2(z[0], z[2])
-
     def frame_to_dirs(self, t: int, xy: np.ndarray) -> np.ndarray:
         """Frame-t pixels (..., 2) -> levelled world directions (..., 3)."""
         xy = np.asarray(xy, dtype=np.float64)

@@ -18,17 +18,9 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
 
-from dmpano.cli import add_config_options, config_from_args
+from dmpano.cli import StageProgress, add_config_options, config_from_args
 from dmpano.errors import ParameterError
 from dmpano.io import (
     atomic_write_text,
@@ -101,22 +93,11 @@ def run(args: argparse.Namespace) -> int:
         kwargs["debug_dir"] = make_folder(args.debug, "--debug")
 
     t0 = time.perf_counter()
-    progress = Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("frames"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        disable=args.quiet or not console.is_terminal,
-    )
     motions = []
-    with progress:
-        task = progress.add_task("motion", total=source.frame_count)
-
-        def advance(n: int) -> None:  # estimate_motion calls it with 1 after every frame
-            progress.advance(task, n)
+    with StageProgress(console, disable=args.quiet or not console.is_terminal) as bars:
+        # estimate_motion calls it with 1 after every frame
+        def advance(n: int) -> None:
+            bars.update("motion", n, source.frame_count)
 
         motions.extend(estimate_motion(frames, config, progress=advance, **kwargs))
     elapsed = time.perf_counter() - t0

@@ -328,28 +328,48 @@ def _direct(
     fit, and untextured ones that carry no signal anyway).
     """
     top = min(config.direct_level + config.direct_levels - 1, len(ref.pyr) - 1)
-    levels = range(top, config.direct_level - 1, -1)
     side = int(grid.block * unit)
     blockmask = good.reshape(grid.ny, grid.nx).astype(np.float32)
     full = np.ones(ref.grey.shape, np.float32)
     full[: grid.ny * side, : grid.nx * side] = cv2.resize(
         blockmask, (grid.nx * side, grid.ny * side), interpolation=cv2.INTER_NEAREST
     )
-    for lv in levels:
-        hl, wl = ref.pyr[lv].shape
-        mask = full if lv == 0 else cv2.resize(full, (wl, hl), interpolation=cv2.INTER_NEAREST)
-        m_new, _ = refine_direct(
+    prior = prior if config.direct_prior > 0 else None
+    return _refine_levels(ref, cur, m_pix, top, config, full, prior)[0]
+
+
+def _refine_levels(
+    ref: Prepared,
+    cur: Prepared,
+    m_pix: np.ndarray,
+    top: int,
+    config: MotionConfig,
+    mask: np.ndarray | None = None,
+    prior: np.ndarray | None = None,
+) -> tuple[np.ndarray, float]:
+    """The direct refinement from level ``top`` down to ``direct_level``.
+
+    ``mask`` (level-0 size, float32) weights the reference's pixels; it is resized per
+    level. Returns the refined level-0 motion and the last band residual (grey levels).
+    """
+    mad = float("nan")
+    for lv in range(top, config.direct_level - 1, -1):
+        level_mask = mask
+        if mask is not None and lv > 0:
+            hl, wl = ref.pyr[lv].shape
+            level_mask = cv2.resize(mask, (wl, hl), interpolation=cv2.INTER_NEAREST)
+        m_new, mad = refine_direct(
             cur.band(lv, config),
             ref.as_float(lv),
             m_pix,
-            mask,
+            level_mask,
             config.direct_iters,
             config.direct_rho_min,
-            prior if config.direct_prior > 0 else None,
+            prior,
         )
         if np.all(np.isfinite(m_new)):
             m_pix = m_new
-    return m_pix
+    return m_pix, mad
 
 
 def refine_motion(
@@ -357,24 +377,12 @@ def refine_motion(
 ) -> tuple[np.ndarray, float]:
     """Refine a predicted motion (current -> reference, pixels) by the direct centre-band
     refinement alone, with no block matching: for pairs whose motion is already known to a
-    pixel or two (long-range links of the mosaic).
+    pixel or two (long-range links of the mosaic), so it starts one level higher.
 
     Returns
     -------
     (ndarray (3, 3), float)
         The refined motion and the band's mean absolute residual (grey levels).
     """
-    mad = float("nan")
     top = min(config.direct_level + config.direct_levels, len(ref.pyr) - 1)
-    for lv in range(top, config.direct_level - 1, -1):
-        m_new, mad = refine_direct(
-            cur.band(lv, config),
-            ref.as_float(lv),
-            m_pix,
-            None,
-            config.direct_iters,
-            config.direct_rho_min,
-        )
-        if np.all(np.isfinite(m_new)):
-            m_pix = m_new
-    return m_pix, mad
+    return _refine_levels(ref, cur, m_pix, top, config)
