@@ -117,6 +117,7 @@ def run_pipeline(
             search = ClosureSearch(
                 image, w, config.mosaic.closure_min_widths, config.mosaic.closure_candidates
             )
+            first = fm.frame  # frame 0 as prepared for matching, kept for the closure
             pan = 0.0
         else:
             p_t = p_t @ fm.result.to_prev
@@ -148,9 +149,8 @@ def run_pipeline(
     closure = search.resolve(config.motion, config.mosaic.closure_max_residual * max(typical, 1.0))
     closure_gain = 1.0
     if closure is not None and config.mosaic.gain_compensation:
-        a, b = prepare(search.first), prepare(closure.image)
         # frame 0 seen through frame E: mean(frame 0) / mean(frame E) over the overlap
-        _, _, ratio = residual(b, a, closure.m_e1)
+        _, _, ratio = residual(prepare(closure.image), first, closure.m_e1)
         closure_gain = 1.0 / (ratio * gains[closure.frame])
     # the chain is accumulated on the cylinder (see to_cylindrical), whose focal length the
     # closure measures: a few rounds settle both
