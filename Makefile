@@ -1,7 +1,7 @@
 # dmpano developer tasks. The two to know: `make demo` and `make test`.
 #
 #   make setup      editable install with the dev tools (pytest, ruff, pre-commit ...)
-#   make demo       render the bundled synthetic sweep, estimate its motion, score it
+#   make demo       render the bundled synthetic sweep, build its DMP bundle, score both
 #   make test       every test, slow ones included
 #   make test-fast  the tests not marked slow
 #   make lint       ruff check + ruff format --check (what CI runs)
@@ -27,8 +27,8 @@ $(SETUP_STAMP): pyproject.toml
 
 demo: $(SETUP_STAMP)
 	$(DMPANO) synth bundled -o $(DEMO)/sweep --force --quiet
-	$(DMPANO) motion $(DEMO)/sweep/sweep.mp4 -o $(DEMO)/motion.json
-	$(PYTHON) bench/accuracy.py $(DEMO)/sweep $(DEMO)/motion.json
+	$(DMPANO) build $(DEMO)/sweep/sweep.mp4 -o $(DEMO)/bundle --force
+	$(PYTHON) bench/accuracy.py $(DEMO)/sweep $(DEMO)/bundle
 
 # pytest exits 5 when it collects no test; make fails on any non-zero exit, so an
 # empty or mis-configured suite fails too.

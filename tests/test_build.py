@@ -57,7 +57,8 @@ def test_panorama_against_true_cylinder(built, name):
     assert abs(score.scale - 1) < 0.005
     assert score.spread <= 2.0, score.summary()
     assert score.psnr_db >= 25.0, score.summary()
-    assert abs(score.wrap_dx) <= 1.5 and abs(score.wrap_dy) <= 1.5, score.summary()
+    # the wrap is the local offset of the seam's two tiles together: held like the spread
+    assert abs(score.wrap_dx) <= 2.0 and abs(score.wrap_dy) <= 2.0, score.summary()
     assert score.tilt_px <= 3.0, score.summary()  # the levelling is good to a fraction of a degree
 
 

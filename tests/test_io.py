@@ -453,3 +453,44 @@ def test_atomic_path_errors(tmp_path):
     with pytest.raises(OutputError, match="it is a folder"):
         atomic_write_text(tmp_path, "x")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_prefetch_keeps_order_and_reraises_where_it_happened():
+    from dmpano.io import prefetch
+
+    assert list(prefetch(range(50), depth=3)) == list(range(50))
+
+    def broken():
+        yield 1
+        yield 2
+        raise ValueError("frame 3 is corrupt")
+
+    got = []
+    with pytest.raises(ValueError, match="frame 3"):
+        for x in prefetch(broken()):
+            got.append(x)
+    assert got == [1, 2]
+
+
+def test_prefetch_stops_its_reader_when_the_consumer_stops():
+    import threading
+
+    from dmpano.io import prefetch
+
+    read = []
+
+    def endless():
+        i = 0
+        while True:
+            read.append(i)
+            yield i
+            i += 1
+
+    it = prefetch(endless(), depth=2)
+    assert next(it) == 0
+    it.close()
+    n = len(read)
+    assert not any(t.name == "dmpano-prefetch" for t in threading.enumerate())
+    assert n <= 5  # at most depth ahead, plus the items in flight
+    with pytest.raises(ParameterError, match="depth"):
+        list(prefetch([1], depth=0))

@@ -50,3 +50,56 @@ def test_cone_maps_round_trip():
     assert np.allclose(cone.mosaic_to_panorama(cone.panorama_to_mosaic(lr)), lr, atol=1e-6)
     flat = ConeGeometry.from_segments((0, 0), (0, 288), (2400, 5), (2401, 290))
     assert np.allclose(flat.mosaic_to_panorama(flat.panorama_to_mosaic(lr)), lr, atol=1e-6)
+
+
+def _band_similarity(h: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Least-squares similarity (pixels) of a homography over the central band."""
+    from dmpano.geometry import BAND_FRAC
+
+    cx = (width - 1) / 2.0
+    half = 0.5 * BAND_FRAC * width
+    xs, ys = np.meshgrid(np.linspace(cx - half, cx + half, 5), np.linspace(0, height - 1, 25))
+    p = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], axis=1)
+    q = p @ h.T
+    q = q[:, :2] / q[:, 2:]
+    # x' = a x + b y + tx, y' = -b x + a y + ty
+    rows = np.zeros((2 * len(p), 4))
+    rows[0::2] = np.column_stack([p[:, 0], p[:, 1], np.ones(len(p)), np.zeros(len(p))])
+    rows[1::2] = np.column_stack([p[:, 1], -p[:, 0], np.zeros(len(p)), np.ones(len(p))])
+    a, b, tx, ty = np.linalg.lstsq(rows, q.ravel(), rcond=None)[0]
+    return np.array([[a, b, tx], [-b, a, ty], [0.0, 0.0, 1.0]])
+
+
+def test_pair_rotations_recover_the_camera_rotation_from_band_similarities():
+    from dmpano.mosaic.rotations import log_so3, pair_rotation, pair_rotations
+    from dmpano.synth.camera import intrinsics, rotation_matrix
+
+    w, h, f = 384, 288, 384.0
+    k = intrinsics(f, w, h)
+    truths, sims = [], []
+    for yaw, pitch, roll in [(2.0, 0.5, -0.4), (-1.5, 1.2, 0.8), (25.0, 1.0, 1.5), (0, 0, 0)]:
+        # camera t relative to camera t-1: current rays -> previous rays
+        r = rotation_matrix(*np.radians([yaw, pitch, roll])).T
+        hom = k @ r @ np.linalg.inv(k)
+        truths.append(r)
+        sims.append(_band_similarity(hom / hom[2, 2], w, h))
+    got = pair_rotations(np.array(sims), f, w, h)
+    for r_true, r_est, m in zip(truths, got, sims, strict=True):
+        err = np.degrees(np.linalg.norm(log_so3(r_est @ r_true.T)))
+        assert err < 0.01, err  # a hundredth of a degree, even 25 degrees apart
+        assert np.allclose(pair_rotation(m, f, w, h), r_est)
+        assert np.allclose(r_est @ r_est.T, np.eye(3), atol=1e-12)
+
+
+def test_so3_maps_are_inverse_and_batched():
+    from dmpano.mosaic.rotations import exp_so3, log_so3
+
+    rng = np.random.default_rng(0)
+    v = rng.normal(0, 0.5, (20, 3))
+    v[0] = 0.0
+    v[1] = [1e-13, 0, 0]
+    r = exp_so3(v)
+    assert r.shape == (20, 3, 3)
+    assert np.allclose(log_so3(r), v, atol=1e-12)
+    assert np.allclose(r @ np.swapaxes(r, 1, 2), np.eye(3), atol=1e-12)
+    assert np.allclose(exp_so3(v[5]), r[5])

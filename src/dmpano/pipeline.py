@@ -22,7 +22,7 @@ import numpy as np
 from dmpano import __version__
 from dmpano.errors import InputError
 from dmpano.geometry import apply_homography, image_centre
-from dmpano.io import make_folder, open_frames, require_frames
+from dmpano.io import make_folder, open_frames, prefetch, require_frames
 from dmpano.mosaic.accumulate import (
     accumulate_gains,
     estimate_focal,
@@ -103,7 +103,7 @@ def run_pipeline(
     cx, cy = image_centre(w, h)
     t0 = time.perf_counter()
     # 1. motion, with the closing-frame search and the long-range links fed on the fly
-    tee = _Tee(require_frames(source, 2))
+    tee = _Tee(prefetch(require_frames(source, 2)))  # decoding overlaps the matching
     search = None
     p_t = np.eye(3)
     motions = []
@@ -123,7 +123,7 @@ def run_pipeline(
             p_t = p_t @ fm.result.to_prev
             pan = apply_homography(p_t, np.array([[cx, cy]]))[0, 0] - cx
             search.offer(pos, image, pan)
-            if config.mosaic.links:
+            if config.mosaic.links and pos % config.mosaic.link_every == 0:
                 for frac in config.mosaic.link_fracs:
                     link = _long_link(pos, fm.frame, p_t, pan, recent, frac * w, config)
                     if link is not None:
@@ -205,9 +205,10 @@ def run_pipeline(
     # 4. the mosaic pass (frames read again)
     t2 = time.perf_counter()
     again = open_frames(source.path, start=source.start, stop=source.stop, step=source.step)
-    mosaic, _, panorama = build_panorama(
-        again, geo, config.mosaic, progress=lambda n: tick("mosaic", n, total)
-    )
+    with again:
+        mosaic, _, panorama = build_panorama(
+            prefetch(again), geo, config.mosaic, progress=lambda n: tick("mosaic", n, total)
+        )
     seconds["mosaic"] = time.perf_counter() - t2
     result = BuildResult(
         source=source.info(),
@@ -326,10 +327,10 @@ def write_result(writer, result: BuildResult) -> None:
         equirect = {"image": "panorama_equirect.jpg", **gpano}
     motion_doc = motion_to_json(result.motions, result.source)
     frames = []
-    for t, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
+    for k, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
         entry["to_mosaic"] = [[float(x) for x in row] for row in p]
         if geo.rotations is not None:
-            entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[t]]
+            entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[k]]
         entry["in_panorama"] = True
         frames.append(entry)
     projection = {"kind": "cone" if geo.cone is not None else "mosaic"}

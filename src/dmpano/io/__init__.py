@@ -7,6 +7,7 @@ open_frames(spec, start=0, stop=None, step=1) -> FrameSource : stream frames of 
 require_frames(source, minimum=2) -> iterator of Frame : the same frames, checked to be
     at least ``minimum``.
 Frame : ``index`` (input frame number) and ``image`` (H x W x 3 uint8 BGR).
+prefetch(items, depth=4) -> iterator : the same items, read ahead on a second thread.
 imread(path) / imwrite(path, image) : single images, with clear errors; writes are atomic.
 atomic_path(path) / atomic_write_text(path, text) / atomic_write_bytes(path, data) : every
     output file goes through these.
@@ -31,6 +32,7 @@ from dmpano.io.frames import (
     require_frames,
 )
 from dmpano.io.image import IMAGE_EXTENSIONS, imread, imwrite, is_image_file
+from dmpano.io.prefetch import prefetch
 
 __all__ = [
     "DEFAULT_FPS",
@@ -50,5 +52,6 @@ __all__ = [
     "natural_key",
     "natural_path_key",
     "open_frames",
+    "prefetch",
     "require_frames",
 ]

@@ -321,19 +321,34 @@ class _RotationView:
             return [(c - reach, c + reach, 0)]
         return _split_turns(c - reach, c + reach, self.proj.width)
 
-    def band_data(self, b0: int, b1: int, turn: int) -> np.ndarray:
-        ph = self.size[1]
-        ll, rr = np.meshgrid(np.arange(b0, b1, dtype=np.float64), np.arange(ph, dtype=np.float64))
-        return self.proj.dirs(np.stack([ll, rr], axis=-1))
+    def band_data(self, b0: int, b1: int, turn: int) -> tuple[np.ndarray, np.ndarray]:
+        """The directions of panorama columns [b0, b1), kept separable: the horizontal part
+        ``(sin yaw, cos yaw)`` per column (2, B) and the height per row (H,)."""
+        proj = self.proj
+        yaw = proj.yaw0 + np.arange(b0, b1, dtype=np.float64) / proj.focal
+        h = (np.arange(self.size[1], dtype=np.float64) - proj.horizon) / proj.focal
+        return np.stack([np.sin(yaw), np.cos(yaw)]), h
 
-    def frame_map(self, t: int, dirs: np.ndarray, half: float | None = None):
+    def frame_map(self, t: int, dirs: tuple[np.ndarray, np.ndarray], half: float | None = None):
         w, h = self.geo.width, self.geo.height
-        xy, front = self.model.dirs_to_frame(t, dirs)
-        mx, my = xy[..., 0], xy[..., 1]
+        sc, rows = dirs
+        v = self.model.v[t]
+        # camera ray of direction (sin yaw, h, cos yaw): V^T d, an outer sum of a per-column
+        # and a per-row part (no (H, B, 3) array)
+        cam = [
+            (v[0, k] * sc[0] + v[2, k] * sc[1])[None, :].astype(np.float32)
+            + (v[1, k] * rows)[:, None].astype(np.float32)
+            for k in range(3)
+        ]
+        front = cam[2] > 1e-6
+        z = np.where(front, cam[2], np.float32(1.0))
+        k = self.model.k()
+        mx = np.float32(k[0, 0]) * cam[0] / z + np.float32(k[0, 2])
+        my = np.float32(k[1, 1]) * cam[1] / z + np.float32(k[1, 2])
         lim = self.half if half is None else half
-        ok = front & (np.abs(mx - (w - 1) / 2.0) <= lim) & (my >= 0) & (my <= h - 1)
+        ok = front & (np.abs(mx - np.float32((w - 1) / 2.0)) <= lim) & (my >= 0) & (my <= h - 1)
         ok &= (mx >= 0) & (mx <= w - 1)
-        return mx.astype(np.float32), my.astype(np.float32), ok
+        return mx, my, ok
 
 
 def _split_turns(lo: float, hi: float, width: int) -> list[tuple[float, float, int]]:
@@ -493,7 +508,7 @@ class MosaicBuilder:
         self._paste_strip(t, image)
         if self.geo.rotations is not None:
             self._paste_strip_cylinder(t, image)
-        if self._median:
+        if self._median and self._feeds_median(t):
             self._contribute(t, image)
             for b, last in list(self._last_user.items()):
                 # a band is done after its last frame, or once the pan has left it (a
@@ -501,6 +516,24 @@ class MosaicBuilder:
                 if last == t or t - self._fed.get(b, t) > _IDLE_FRAMES:
                     self._finish_band(b)
                     del self._last_user[b]
+
+    def _feeds_median(self, t: int) -> bool:
+        """Whether frame t feeds the median: frames that barely moved since the last one
+        that did (a slow pan, a stop) add time but no view, so they are thinned."""
+        step = self.config.median_step_frac * self.geo.width
+        where = getattr(self.view, "centre_column", None)
+        if step <= 0 or where is None:
+            return True
+        c = where(t)
+        last = getattr(self, "_last_fed_col", None)
+        if last is not None:
+            d = abs(c - last)
+            if self.view.proj.wraps:
+                d = min(d, self.view.size[0] - d)
+            if d < step:
+                return False
+        self._last_fed_col = c
+        return True
 
     def finish(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return the conic mosaic (uint8), its coverage mask, and the panorama (uint8).

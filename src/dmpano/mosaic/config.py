@@ -36,11 +36,17 @@ class MosaicConfig:
         0.7, "central fraction of each frame's width that feeds the median background"
     )
     median_stack: int = _f(31, "most frames in one pixel's median (evenly subsampled beyond)")
+    median_step_frac: float = _f(
+        0.05,
+        "a frame feeds the median only once its centre moved this fraction of the frame "
+        "width since the last one that did (0: every frame)",
+    )
     band: int = _f(128, "panorama columns per band of the median (bounds memory)")
     gain_compensation: bool = _f(True, "bring every frame to frame 0's exposure first")
     links: bool = _f(
         True, "also register each frame to an earlier one and solve the chain as a whole"
     )
+    link_every: int = _f(2, "register every n-th frame's long links (1: every frame)")
     link_fracs: tuple[float, ...] = _f(
         (0.2,), "how far back the long links reach, in frame widths of pan (one link each)"
     )
@@ -67,6 +73,13 @@ class MosaicConfig:
             self.median_frac,
         )
         check_param(self.median_stack >= 1, "median_stack", "an integer >= 1", self.median_stack)
+        check_param(
+            0.0 <= self.median_step_frac <= 0.5,
+            "median_step_frac",
+            "a number in [0, 0.5]",
+            self.median_step_frac,
+        )
+        check_param(self.link_every >= 1, "link_every", "an integer >= 1", self.link_every)
         check_param(self.band >= 8, "band", "an integer >= 8", self.band)
         check_param(
             5.0 <= self.assumed_hfov_deg <= 170.0,

@@ -22,56 +22,91 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import lsqr
 
-from dmpano.geometry import centring
+from dmpano.geometry import BAND_FRAC
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    """Cross-product matrices of rotation vectors, shape (..., 3) -> (..., 3, 3)."""
+    w = np.asarray(w, dtype=np.float64)
+    k = np.zeros((*w.shape[:-1], 3, 3))
+    k[..., 0, 1], k[..., 0, 2] = -w[..., 2], w[..., 1]
+    k[..., 1, 0], k[..., 1, 2] = w[..., 2], -w[..., 0]
+    k[..., 2, 0], k[..., 2, 1] = -w[..., 1], w[..., 0]
+    return k
 
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` (Rodrigues)."""
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        return np.eye(3) + _skew(w)
-    k = _skew(np.asarray(w) / th)
-    return np.eye(3) + math.sin(th) * k + (1 - math.cos(th)) * (k @ k)
+    """Rotation matrices of rotation vectors (Rodrigues), shape (..., 3) -> (..., 3, 3)."""
+    w = np.asarray(w, dtype=np.float64)
+    th = np.linalg.norm(w, axis=-1)[..., None, None]
+    k = _skew(w)
+    small = th < 1e-12
+    safe = np.where(small, 1.0, th)
+    # below 1e-12 rad the first-order form is exact to rounding
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    b = np.where(small, 0.0, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * k + b * (k @ k)
 
 
 def log_so3(r: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix."""
-    c = max(-1.0, min(1.0, (np.trace(r) - 1.0) / 2.0))
-    th = math.acos(c)
-    v = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    if th < 1e-9:
-        return 0.5 * v
-    return th / (2.0 * math.sin(th)) * v
+    """Rotation vectors of rotation matrices, shape (..., 3, 3) -> (..., 3)."""
+    r = np.asarray(r, dtype=np.float64)
+    c = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    th = np.arccos(c)
+    v = np.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]],
+        axis=-1,
+    )
+    small = th < 1e-9
+    f = np.where(small, 0.5, th / (2.0 * np.sin(np.where(small, 1.0, th))))
+    return f[..., None] * v
+
+
+def pair_rotations(m_pix: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
+    """The camera rotations of similarities (current -> previous pixels), shape
+    (..., 3, 3) -> (..., 3, 3): each maps current-camera rays to previous-camera rays.
+
+    A similarity is what the motion stage fits on the current frame's central band
+    (:data:`dmpano.geometry.BAND_FRAC` of the width, the full height), so the rotation is
+    the one whose exact pinhole mapping best agrees with it there: the rays of points
+    spread over that band and the rays of their images are aligned by least squares
+    (orthogonal Procrustes, closed form by SVD). Reading only the centre's displacement
+    and ``alpha`` as the roll, as before, is right for small steps but not for the long
+    links, where the similarity's rotation also absorbs part of the perspective.
+    """
+    m = np.asarray(m_pix, dtype=np.float64)
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    half = 0.5 * BAND_FRAC * width
+    xs, ys = np.meshgrid(cx + np.array([-half, half]), np.linspace(0.0, height - 1.0, 9))
+    p = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], axis=-1)  # (P, 3) current
+    q = p @ np.swapaxes(m, -1, -2)  # (..., P, 3) their images in the previous frame
+    q = q[..., :2] / q[..., 2:3]
+
+    def rays(xy: np.ndarray) -> np.ndarray:
+        r = np.stack([xy[..., 0] - cx, xy[..., 1] - cy, np.full(xy.shape[:-1], focal)], -1)
+        return r / np.linalg.norm(r, axis=-1, keepdims=True)
+
+    a, b = rays(p[:, :2]), rays(q)
+    # R maximising sum b_i . R a_i: SVD of the cross-covariance (Kabsch)
+    u, _, vt = np.linalg.svd(np.swapaxes(b, -1, -2) @ a)
+    d = np.sign(np.linalg.det(u @ vt))
+    fix = np.ones((*d.shape, 3))
+    fix[..., 2] = d
+    return (u * fix[..., None, :]) @ vt
 
 
 def pair_rotation(m_pix: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
-    """The camera rotation of a similarity (current -> previous pixels): maps current-camera
-    rays to previous-camera rays, so that the current frame's centre lands where the
-    similarity puts it and the image turns by its roll."""
-    c = centring(width, height)
-    mc = c @ np.asarray(m_pix, dtype=np.float64) @ np.linalg.inv(c)
-    d = np.array([mc[0, 2], mc[1, 2], focal])
-    d /= np.linalg.norm(d)
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(z, d)
-    s = np.linalg.norm(axis)
-    r_axis = np.eye(3) if s < 1e-15 else exp_so3(axis / s * math.atan2(s, d[2]))
-    a = math.atan2(mc[0, 1], mc[0, 0])  # eq. 14's roll
-    ca, sa = math.cos(a), math.sin(a)
-    r_roll = np.array([[ca, sa, 0.0], [-sa, ca, 0.0], [0.0, 0.0, 1.0]])
-    return r_axis @ r_roll
+    """:func:`pair_rotations` of one similarity, shape (3, 3)."""
+    return pair_rotations(np.asarray(m_pix)[None], focal, width, height)[0]
 
 
 def chain_rotations(pairs: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
     """``W_t`` by chaining the pairs' rotations (``W_0`` the identity), shape (N, 3, 3)."""
+    r = pair_rotations(pairs, focal, width, height)
     out = np.empty((len(pairs), 3, 3))
     out[0] = np.eye(3)
     for t in range(1, len(pairs)):
-        out[t] = out[t - 1] @ pair_rotation(pairs[t], focal, width, height)
+        out[t] = out[t - 1] @ r[t]
     return out
 
 
@@ -103,12 +138,15 @@ def solve_rotations(
                 cols.append(node - 1)
                 vals.append(sign)
     a = sp.csr_matrix((vals, (rows, cols)), shape=(len(edges), n - 1))
+    ei = np.array([i for i, _, _ in edges])
+    ej = np.array([j for _, j, _ in edges])
+    er = np.array([r for _, _, r in edges])
     for _ in range(iterations):
-        e = np.array([log_so3(w[j] @ r @ w[i].T) for i, j, r in edges])
+        e = log_so3(w[ej] @ er @ np.swapaxes(w[ei], 1, 2))
         delta = np.zeros((n, 3))
         for ax in range(3):
             delta[1:, ax] = lsqr(a, e[:, ax], atol=1e-14, btol=1e-14)[0]
-        w = np.array([exp_so3(delta[t]) @ w[t] for t in range(n)])
+        w = exp_so3(delta) @ w
         if np.abs(delta).max() < 1e-9:
             break
     return w
@@ -228,10 +266,11 @@ def build_rotation_model(
                 fb = err(b)
         focal = 0.5 * (lo + hi)
     w = chain_rotations(pairs, focal, width, height)
-    edges = [
-        (t, t - 1, pair_rotation(pairs[t], focal, width, height)) for t in range(1, len(pairs))
-    ]
-    edges += [(i, j, pair_rotation(m, focal, width, height)) for i, j, m in links]
+    r_pairs = pair_rotations(pairs, focal, width, height)
+    edges = [(t, t - 1, r_pairs[t]) for t in range(1, len(pairs))]
+    if links:
+        r_links = pair_rotations(np.array([m for _, _, m in links]), focal, width, height)
+        edges += [(i, j, r) for (i, j, _), r in zip(links, r_links, strict=True)]
     if closure_frame is not None:
         # W_0 = W_E R_E0: the closure is an edge from frame 0 to frame E
         edges.append((0, closure_frame, pair_rotation(m_e1, focal, width, height)))

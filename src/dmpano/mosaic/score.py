@@ -75,9 +75,9 @@ def _shift(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return dx, dy
 
 
-def _covered(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _covered(a: np.ndarray, b: np.ndarray, black: int = 0) -> np.ndarray:
     """Pixels covered in both images, eroded so interpolation at the edges does not count."""
-    both = (a.max(axis=2) > 0) & (b.max(axis=2) > 0)
+    both = (a.max(axis=2) > black) & (b.max(axis=2) > black)
     return cv2.erode(both.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
 
 
@@ -87,6 +87,7 @@ def score_panorama(
     tile: int = 128,
     valid_frac: float = 0.8,
     align_tilt: bool = True,
+    black_level: int = 0,
 ) -> PanoramaScore:
     """Compare a 360° panorama with the true cylinder.
 
@@ -100,6 +101,9 @@ def score_panorama(
         Tiles where fewer pixels than this are covered are skipped.
     align_tilt : bool
         Remove the once-per-turn vertical offset of an axis tilt (see the module docstring).
+    black_level : int
+        Pixels of ``ours`` whose channels are all at or below this count as not covered
+        (a JPEG's uncovered black is not exactly 0).
     """
     tw, th = truth.shape[1], truth.shape[0]
     scale = tw / ours.shape[1]
@@ -115,7 +119,7 @@ def score_panorama(
     wrapped = np.concatenate([ours_s, ours_s, ours_s], axis=1)
     m3 = np.float32([[1, 0, -dx - tw], [0, 1, -dy]])
     al = cv2.warpAffine(wrapped, m3, (tw, th), flags=cv2.INTER_LINEAR)
-    both = _covered(truth, al)
+    both = _covered(truth, al, black_level)
     ta, tb = _grey(truth), _grey(al)
     ldx, ldy, yaws = [], [], []
     for x0 in range(0, tw - tile + 1, tile):
@@ -143,7 +147,7 @@ def score_panorama(
         off = (coef[0] * np.cos(yaw_col) + coef[1] * np.sin(yaw_col)).astype(np.float32)
         mx, my = np.meshgrid(np.arange(tw, dtype=np.float32), np.arange(th, dtype=np.float32))
         al = cv2.remap(al, mx, my + off[None, :], cv2.INTER_LINEAR)
-        both = _covered(truth, al)
+        both = _covered(truth, al, black_level)
     diff = truth.astype(np.float32)[both] - al.astype(np.float32)[both]
     mse = float((diff**2).mean()) if diff.size else float("inf")
     psnr = 10 * np.log10(255.0**2 / max(mse, 1e-9))
