@@ -103,3 +103,35 @@ def test_so3_maps_are_inverse_and_batched():
     assert np.allclose(log_so3(r), v, atol=1e-12)
     assert np.allclose(r @ np.swapaxes(r, 1, 2), np.eye(3), atol=1e-12)
     assert np.allclose(exp_so3(v[5]), r[5])
+
+
+def test_score_panorama_removes_a_global_rotation_and_finds_a_step():
+    import cv2
+
+    from dmpano.mosaic.score import _untilt, score_panorama
+    from dmpano.synth import bundled_panorama
+    from dmpano.synth.cylinder import render_cylinder
+
+    truth = render_cylinder(bundled_panorama(), 240.0, 260)  # 1508 px around
+    tw = truth.shape[1]
+    # ours: the truth turned (a tilted axis of 3 px amplitude), shifted 7.3 columns and
+    # 2.6 rows down, with black borders where nothing was seen
+    ours = _untilt(truth, np.array([2.0, -2.2]), (truth.shape[0] - 1) / 2.0)
+    ours = cv2.warpAffine(
+        np.concatenate([ours] * 3, axis=1), np.float32([[1, 0, 7.3 - tw], [0, 1, 2.6]]), (tw, 260)
+    )
+    ours[:12] = 0
+    ours[-20:] = 0
+    good = score_panorama(ours, truth)
+    assert good.spread < 0.1, good.summary()
+    # two bilinear resamplings of a textured image, not the alignment, bound the PSNR
+    assert good.psnr_db > 28.0, good.summary()
+    assert abs(good.tilt_px - np.hypot(2.0, 2.2)) < 0.1, good.summary()
+    assert np.allclose(good.offset, (7.3, 2.6), atol=0.05), good.offset
+    assert abs(good.wrap_dx) < 0.1 and abs(good.wrap_dy) < 0.1, good.summary()
+    # a 3-row step in the middle of the turn shows as the spread and costs PSNR
+    bad = ours.copy()
+    bad[:, tw // 3 : 2 * tw // 3] = np.roll(bad[:, tw // 3 : 2 * tw // 3], 3, axis=0)
+    worse = score_panorama(bad, truth)
+    assert worse.spread > 2.0, worse.summary()
+    assert worse.psnr_db < good.psnr_db - 3.0, worse.summary()

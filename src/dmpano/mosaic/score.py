@@ -68,10 +68,45 @@ def _grey(img: np.ndarray) -> np.ndarray:
     return g.astype(np.float32)
 
 
+def _fast_even(n: int) -> int:
+    """The largest even m <= n that the DFT takes as it is (no padding)."""
+    m = n - (n % 2)
+    while m > 2 and cv2.getOptimalDFTSize(m) != m:
+        m -= 2
+    return max(m, 1)
+
+
 def _shift(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """(dx, dy) such that b(x) ~ a(x - d), by phase correlation."""
+    """(dx, dy) such that b(x) ~ a(x - d), by phase correlation.
+
+    Both are cropped to sizes the DFT does not pad: OpenCV 5.1's ``phaseCorrelate`` is off
+    by half a pixel along an axis it pads to an odd length (identical images give 0.5).
+    """
+    h, w = _fast_even(a.shape[0]), _fast_even(a.shape[1])
+    y0, x0 = (a.shape[0] - h) // 2, (a.shape[1] - w) // 2
+    a = np.ascontiguousarray(a[y0 : y0 + h, x0 : x0 + w])
+    b = np.ascontiguousarray(b[y0 : y0 + h, x0 : x0 + w])
     win = cv2.createHanningWindow(a.shape[::-1], cv2.CV_32F)
     (dx, dy), _ = cv2.phaseCorrelate(a, b, win)
+    # its sub-pixel peak is biased (0.3 px reads as about 0.47): finish with least squares
+    # on the gradients (Lucas-Kanade), shifting b back by the estimate each round
+    gy, gx = np.gradient(a)
+    k = 4 + int(max(abs(dx), abs(dy)))  # border lost to the shift
+    inner = (slice(k, -k), slice(k, -k))
+    if a.shape[0] <= 2 * k + 4 or a.shape[1] <= 2 * k + 4:
+        return dx, dy
+    g = np.stack([gx[inner].ravel(), gy[inner].ravel()], axis=1).astype(np.float64)
+    gtg = g.T @ g
+    if np.linalg.cond(gtg) > 1e8:
+        return dx, dy
+    for _ in range(5):
+        m = np.float32([[1, 0, -dx], [0, 1, -dy]])
+        back = cv2.warpAffine(b, m, b.shape[::-1], flags=cv2.INTER_CUBIC)
+        e = (back[inner] - a[inner]).ravel().astype(np.float64)
+        r = -np.linalg.solve(gtg, g.T @ e)
+        dx, dy = dx + float(r[0]), dy + float(r[1])
+        if np.abs(r).max() < 1e-3:
+            break
     return dx, dy
 
 
@@ -88,6 +123,7 @@ def score_panorama(
     valid_frac: float = 0.8,
     align_tilt: bool = True,
     black_level: int = 0,
+    horizon: float | None = None,
 ) -> PanoramaScore:
     """Compare a 360° panorama with the true cylinder.
 
@@ -104,8 +140,10 @@ def score_panorama(
     black_level : int
         Pixels of ``ours`` whose channels are all at or below this count as not covered
         (a JPEG's uncovered black is not exactly 0).
+    horizon : float, optional
+        The truth's horizon row (the centre of the tilt rotation); default its middle row.
     """
-    tw, th = truth.shape[1], truth.shape[0]
+    tw = truth.shape[1]
     scale = tw / ours.shape[1]
     ours_s = cv2.resize(ours, (tw, round(ours.shape[0] * scale)), interpolation=cv2.INTER_AREA)
     ga, gb = _grey(truth), _grey(ours_s)
@@ -115,39 +153,32 @@ def score_panorama(
     pa[: ga.shape[0]] = ga
     pb[: gb.shape[0]] = gb
     dx, dy = _shift(pa, pb)
-    # bring ours onto the truth: undo (dx, dy), wrapping horizontally
     wrapped = np.concatenate([ours_s, ours_s, ours_s], axis=1)
-    m3 = np.float32([[1, 0, -dx - tw], [0, 1, -dy]])
-    al = cv2.warpAffine(wrapped, m3, (tw, th), flags=cv2.INTER_LINEAR)
-    both = _covered(truth, al, black_level)
-    ta, tb = _grey(truth), _grey(al)
-    ldx, ldy, yaws = [], [], []
-    for x0 in range(0, tw - tile + 1, tile):
-        sl = slice(x0, x0 + tile)
-        if both[:, sl].mean() < valid_frac * 0.9:
-            continue
-        rows = np.flatnonzero(both[:, sl].all(axis=1))
-        if len(rows) < 32:
-            continue
-        r = slice(rows[0], rows[-1] + 1)
-        ddx, ddy = _shift(ta[r, sl], tb[r, sl])
-        ldx.append(ddx)
-        ldy.append(ddy)
-        yaws.append(2 * np.pi * (x0 + tile / 2) / tw)
-    ldy_arr = np.array(ldy)
-    tilt = 0.0
-    if align_tilt and len(yaws) >= 6:
-        y = np.array(yaws)
-        basis = np.column_stack([np.cos(y), np.sin(y)])
-        coef = np.linalg.lstsq(basis, ldy_arr - ldy_arr.mean(), rcond=None)[0]
-        ldy_arr = ldy_arr - basis @ coef
-        tilt = float(np.hypot(*coef))
-        # the same tilt taken out of the image: shift every column by its fitted offset
-        yaw_col = 2 * np.pi * (np.arange(tw) + 0.5) / tw
-        off = (coef[0] * np.cos(yaw_col) + coef[1] * np.sin(yaw_col)).astype(np.float32)
-        mx, my = np.meshgrid(np.arange(tw, dtype=np.float32), np.arange(th, dtype=np.float32))
-        al = cv2.remap(al, mx, my + off[None, :], cv2.INTER_LINEAR)
-        both = _covered(truth, al, black_level)
+    hz = (truth.shape[0] - 1) / 2.0 if horizon is None else float(horizon)
+    # The whole-image correlation can be pulled off by the uncovered borders (seen: 12 px
+    # on a 1280x720 sweep), so the tiles refine it: the offsets' constant part (and, with
+    # align_tilt, their once-per-turn part, the axis tilt) is the global rotation, taken
+    # out and measured again until it stops changing. What remains is the local error.
+    coef = np.zeros(2)
+    for _ in range(4):
+        al = _aligned(wrapped, truth.shape, dx, dy, coef, hz)
+        both, ldx, ldy, yaws = _tiles(al, truth, tile, valid_frac, black_level)
+        if len(ldx) < 3:
+            break
+        ldy_arr = np.array(ldy)
+        step_x = float(np.median(ldx))
+        if align_tilt and len(yaws) >= 6:
+            y = np.array(yaws)
+            basis = np.column_stack([np.ones_like(y), np.cos(y), np.sin(y)])
+            fit = np.linalg.lstsq(basis, ldy_arr, rcond=None)[0]
+            step_y, step_t = float(fit[0]), fit[1:]
+        else:
+            step_y, step_t = float(np.median(ldy_arr)), np.zeros(2)
+        dx, dy, coef = dx + step_x, dy + step_y, coef + step_t
+        if max(abs(step_x), abs(step_y), float(np.abs(step_t).max())) < 0.02:
+            break
+    al = _aligned(wrapped, truth.shape, dx, dy, coef, hz)
+    both, ldx, ldy, _ = _tiles(al, truth, tile, valid_frac, black_level)
     diff = truth.astype(np.float32)[both] - al.astype(np.float32)[both]
     mse = float((diff**2).mean()) if diff.size else float("inf")
     psnr = 10 * np.log10(255.0**2 / max(mse, 1e-9))
@@ -163,9 +194,62 @@ def score_panorama(
         scale=scale,
         offset=(dx, dy),
         local_dx=np.array(ldx),
-        local_dy=ldy_arr,
+        local_dy=np.array(ldy),
         psnr_db=float(psnr),
         wrap_dx=float(wdx),
         wrap_dy=float(wdy),
-        tilt_px=tilt,
+        tilt_px=float(np.hypot(*coef)),
     )
+
+
+def _aligned(wrapped, shape, dx, dy, coef, horizon):
+    """Ours (three turns side by side) shifted back by (dx, dy) onto one turn of the truth,
+    then turned back by the axis tilt ``coef`` (see :func:`_untilt`)."""
+    th, tw = shape[:2]
+    m3 = np.float32([[1, 0, -dx - tw], [0, 1, -dy]])
+    al = cv2.warpAffine(wrapped, m3, (tw, th), flags=cv2.INTER_LINEAR)
+    return al if not np.any(coef) else _untilt(al, coef, horizon)
+
+
+def _tiles(al, truth, tile, valid_frac, black_level):
+    """Coverage of both, and the offsets (and yaws) of the column tiles of ``al``."""
+    tw = truth.shape[1]
+    both = _covered(truth, al, black_level)
+    ta, tb = _grey(truth), _grey(al)
+    ldx, ldy, yaws = [], [], []
+    for x0 in range(0, tw - tile + 1, tile):
+        sl = slice(x0, x0 + tile)
+        if both[:, sl].mean() < valid_frac * 0.9:
+            continue
+        rows = np.flatnonzero(both[:, sl].all(axis=1))
+        if len(rows) < 32:
+            continue
+        r = slice(rows[0], rows[-1] + 1)
+        ddx, ddy = _shift(ta[r, sl], tb[r, sl])
+        ldx.append(ddx)
+        ldy.append(ddy)
+        yaws.append(2 * np.pi * (x0 + tile / 2) / tw)
+    return both, ldx, ldy, yaws
+
+
+def _untilt(al: np.ndarray, coef: np.ndarray, horizon: float) -> np.ndarray:
+    """Resample a 360° cylinder (its column x at yaw 2 pi x / W, radius W / 2 pi) through
+    the small rotation of the sphere that offsets its rows by ``coef[0] cos(yaw) + coef[1]
+    sin(yaw)`` pixels at the horizon row."""
+    th, tw = al.shape[:2]
+    f = tw / (2 * np.pi)
+    wx, wz = -coef[0] / f, coef[1] / f  # (w x d)_y = wz sin(yaw) - wx cos(yaw)
+    k = np.array([[0.0, -wz, 0.0], [wz, 0.0, -wx], [0.0, wx, 0.0]])
+    th_ = float(np.hypot(wx, wz))
+    r = (
+        np.eye(3) + k
+        if th_ < 1e-12
+        else (np.eye(3) + np.sin(th_) / th_ * k + (1 - np.cos(th_)) / th_**2 * (k @ k))
+    )
+    yaw = 2 * np.pi * np.arange(tw) / tw
+    v = (np.arange(th) - horizon) / f
+    d = np.stack(np.broadcast_arrays(np.sin(yaw)[None], v[:, None], np.cos(yaw)[None]), -1)
+    e = d @ r.T
+    mx = (np.mod(np.arctan2(e[..., 0], e[..., 2]), 2 * np.pi) * f).astype(np.float32)
+    my = (horizon + f * e[..., 1] / np.hypot(e[..., 0], e[..., 2])).astype(np.float32)
+    return cv2.remap(al, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
