@@ -4,11 +4,15 @@
 2. accumulated transforms and exposure (eq. 19);
 3. head-tail closure and the cone (§3.3, eq. 21-29) — or a partial panorama;
 4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4);
-5. the bundle, written atomically.
+5. the bundle, written atomically;
+6. the build report (``report.html``, issue 7): a separate step whose failure is logged,
+   never the build's.
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
 import time
 from collections import deque
@@ -37,6 +41,9 @@ from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
 from dmpano.motion.pair import prepare, refine_motion, residual
 from dmpano.motion.result import FrameMotion
+from dmpano.report import ReportConfig
+
+log = logging.getLogger(__name__)
 
 #: widest span (degrees) a pan that never closed the circle may be given
 MAX_OPEN_SPAN_DEG = 330.0
@@ -48,6 +55,7 @@ class BuildConfig:
 
     motion: MotionConfig = field(default_factory=MotionConfig)
     mosaic: MosaicConfig = field(default_factory=MosaicConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
     jpeg_quality: int = 92
 
 
@@ -62,10 +70,62 @@ class BuildResult:
     mosaic: np.ndarray
     seconds: dict
     config: BuildConfig
+    peak_mb: dict = field(default_factory=dict)  #: stage -> peak resident memory (MB)
 
     @property
     def wraps(self) -> bool:
         return self.geometry.wraps
+
+
+class PeakMemory:
+    """Peak resident memory of this process per stage, in MB.
+
+    On Linux the kernel's high-water mark ``VmHWM`` (``/proc/self/status``) is reset
+    between stages by writing ``5`` to ``/proc/self/clear_refs``, so each stage gets its
+    own peak. Elsewhere (or when the reset is refused) ``resource.getrusage``'s
+    ``ru_maxrss`` is used: the peak since the process started, so a stage's figure is
+    then an upper bound that includes the stages before it.
+    """
+
+    def __init__(self) -> None:
+        self.stages: dict[str, float] = {}
+        self.resettable = self._reset()
+
+    @staticmethod
+    def _reset() -> bool:
+        try:
+            with open("/proc/self/clear_refs", "w") as f:
+                f.write("5")
+            return True
+        except OSError:
+            return False
+
+    @staticmethod
+    def peak_mb() -> float | None:
+        """The current high-water mark in MB (None when the platform gives none)."""
+        try:
+            with open("/proc/self/status") as f:
+                for line in f:
+                    if line.startswith("VmHWM:"):
+                        return int(line.split()[1]) / 1024.0
+        except (OSError, ValueError, IndexError):
+            pass
+        try:
+            import resource
+            import sys
+
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+            return peak / 1024.0**2 if sys.platform == "darwin" else peak / 1024.0
+        except (ImportError, OSError):
+            return None
+
+    def done(self, stage: str) -> None:
+        """Record ``stage``'s peak and start the next stage's."""
+        peak = self.peak_mb()
+        if peak is not None:
+            self.stages[stage] = peak
+        if self.resettable:
+            self._reset()
 
 
 class _Tee:
@@ -99,6 +159,7 @@ def run_pipeline(
     """
     tick = progress or (lambda stage, n, total: None)
     seconds: dict[str, float] = {}
+    memory = PeakMemory()
     w, h = source.width, source.height
     cx, cy = image_centre(w, h)
     t0 = time.perf_counter()
@@ -132,6 +193,7 @@ def run_pipeline(
         motions.append(FrameMotion(index=fm.index, result=fm.result))  # drop the frame
         tick("motion", 1, total)
     seconds["motion"] = time.perf_counter() - t0
+    memory.done("motion")
     _check_input(motions, w)
 
     # 2. accumulated transforms and exposure (eq. 19)
@@ -201,6 +263,7 @@ def run_pipeline(
         focal_source = "length of the closed turn"
     geo.extra["focal_source"] = focal_source
     seconds["closure"] = time.perf_counter() - t1
+    memory.done("closure")
 
     # 4. the mosaic pass (frames read again)
     t2 = time.perf_counter()
@@ -209,6 +272,7 @@ def run_pipeline(
         again, geo, config.mosaic, progress=lambda n: tick("mosaic", n, total)
     )
     seconds["mosaic"] = time.perf_counter() - t2
+    memory.done("mosaic")
     result = BuildResult(
         source=source.info(),
         motions=motions,
@@ -217,6 +281,7 @@ def run_pipeline(
         mosaic=mosaic,
         seconds=seconds,
         config=config,
+        peak_mb=memory.stages,
     )
     if debug_dir is not None:
         debug_images(result, Path(debug_dir) / "2_mosaic")
@@ -304,15 +369,23 @@ def build(
     debug = None if debug_dir is None else make_folder(Path(debug_dir), "--debug")
     with source, writer:
         result = run_pipeline(source, config, progress, debug_dir=debug)
-        write_result(writer, result)
+        write_result(writer, result, read_frame=lambda index: source.read_frame(index).image)
     return Bundle.open(output)
 
 
-def write_result(writer, result: BuildResult) -> None:
-    """Write the images and the manifest of a build into an open BundleWriter."""
+def write_result(writer, result: BuildResult, read_frame: Callable | None = None) -> None:
+    """Write the images, the manifest and the report of a build into an open BundleWriter.
+
+    Parameters
+    ----------
+    read_frame : callable(index) -> ndarray, optional
+        Reads an input frame again, for the report's pair images (see
+        :func:`write_report_step`); without it the report shows no frames.
+    """
     from dmpano.bundle import cylinder_to_equirect, write_jpeg_with_xmp
 
-    t = time.perf_counter()
+    memory = PeakMemory()
+    t_write = time.perf_counter()
     geo = result.geometry
     q = result.config.jpeg_quality
     writer.write_image("panorama.jpg", result.panorama, quality=q)
@@ -379,14 +452,68 @@ def write_result(writer, result: BuildResult) -> None:
         "build": {
             "dmpano_version": __version__,
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "seconds_per_stage": {**result.seconds, "write": time.perf_counter() - t},
+            "seconds_per_stage": {**result.seconds, "write": time.perf_counter() - t_write},
             "config": {
                 "motion": result.config.motion.to_dict(),
                 "mosaic": result.config.mosaic.to_dict(),
             },
         },
     }
+    memory.done("write")
+    manifest["build"]["peak_rss_mb_per_stage"] = {**result.peak_mb, **memory.stages}
     writer.write_json("manifest.json", manifest)
+
+    # 6. the build report: its own step, after the bundle is complete (see write_report_step)
+    t_report = time.perf_counter()
+    if write_report_step(writer.path, result.config.report, read_frame):
+        memory.done("report")
+        build = manifest["build"]
+        build["seconds_per_stage"]["report"] = time.perf_counter() - t_report
+        build["peak_rss_mb_per_stage"].update(memory.stages)
+        writer.write_json("manifest.json", manifest)
+
+
+def write_report_step(folder: Path, config: ReportConfig, read_frame: Callable | None) -> bool:
+    """Write ``report.html`` into a bundle whose manifest is written; never raises
+    (Ctrl-C aside).
+
+    A report is a view of the build, not part of it: when it fails, the error is logged
+    (logger ``dmpano.pipeline``, level ERROR: printed on stderr unless logging is set up
+    otherwise), a one-paragraph ``report.html`` says what failed, and the bundle is
+    written and valid all the same. ``dmpano report BUNDLE`` tries again.
+
+    Returns
+    -------
+    bool
+        Whether the report was written.
+    """
+    from dmpano.report import REPORT_NAME, write_report
+
+    try:
+        write_report(folder, config, read_frame)
+        return True
+    except Exception as exc:
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        log.error(
+            "the build report failed (%s: %s); the bundle is complete without it; "
+            "run `dmpano report BUNDLE` to try again",
+            type(exc).__name__,
+            message,
+        )
+        from html import escape
+
+        from dmpano.io import atomic_write_text
+
+        with contextlib.suppress(Exception):  # the log above already says it all
+            atomic_write_text(
+                Path(folder) / REPORT_NAME,
+                '<!DOCTYPE html><html><head><meta charset="utf-8"><title>dmpano report'
+                '</title></head><body><h1>dmpano build report</h1><p id="report-error">'
+                f"The report could not be made: {escape(type(exc).__name__)}: "
+                f"{escape(message)}. The bundle is complete; run <code>dmpano report"
+                "</code> on it to try again.</p></body></html>\n",
+            )
+        return False
 
 
 def _num(x: float) -> float | None:
