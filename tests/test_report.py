@@ -439,3 +439,26 @@ def test_data_block_needs_no_images():
     levels = [p["level"] for p in d["problems"]]
     assert levels == ["error", "warning", "info"]  # failure, large residuals, correction
     assert "at frames 2, 4" in d["problems"][1]["detail"]
+
+
+def test_peak_memory_per_stage_is_reset_between_stages():
+    """A stage that allocates 160 MB and frees it, then a stage that allocates nothing: with
+    the reset the second stage's peak excludes the first's allocation; without it (what
+    run_pipeline does when called on its own) it is the peak so far."""
+    from dmpano.pipeline import PeakMemory
+
+    if PeakMemory.peak_mb() is None:
+        pytest.skip("no peak memory on this platform")
+    for reset in (True, False):
+        mem = PeakMemory(reset=reset)
+        if reset and not mem.resettable:
+            pytest.skip("/proc/self/clear_refs cannot be written here")
+        big = np.ones(20_000_000)  # 160 MB, every page touched
+        del big  # freed within its stage: the peak stays
+        mem.done("big")
+        mem.done("small")
+        big_mb, small_mb = mem.stages["big"], mem.stages["small"]
+        if reset:
+            assert small_mb < big_mb - 120, mem.stages
+        else:
+            assert small_mb >= big_mb, mem.stages

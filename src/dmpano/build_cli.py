@@ -211,6 +211,8 @@ def summary_stats(
     outputs.append(bundle_path / pano["mosaic"]["image"])
     if pano["equirect"] is not None:
         outputs.append(bundle_path / pano["equirect"]["image"])
+    if (bundle_path / "report.html").is_file():
+        outputs.append(bundle_path / "report.html")
     if debug_dir is not None:
         outputs.append(Path(debug_dir))
     return {

@@ -80,16 +80,20 @@ class BuildResult:
 class PeakMemory:
     """Peak resident memory of this process per stage, in MB.
 
-    On Linux the kernel's high-water mark ``VmHWM`` (``/proc/self/status``) is reset
-    between stages by writing ``5`` to ``/proc/self/clear_refs``, so each stage gets its
-    own peak. Elsewhere (or when the reset is refused) ``resource.getrusage``'s
-    ``ru_maxrss`` is used: the peak since the process started, so a stage's figure is
-    then an upper bound that includes the stages before it.
+    On Linux the kernel's high-water mark ``VmHWM`` (``/proc/self/status``) is read at the
+    end of each stage; with ``reset`` it is also reset between stages by writing ``5`` to
+    ``/proc/self/clear_refs``, so each stage gets its own peak. Elsewhere (or when the reset
+    is refused) ``resource.getrusage``'s ``ru_maxrss`` is used. Without a reset a stage's
+    figure is the peak so far (an upper bound that includes the stages before it).
+
+    The reset also resets the process's ``ru_maxrss`` (what ``/usr/bin/time`` and
+    ``getrusage`` report), so only :func:`build` asks for it; :func:`run_pipeline` called
+    on its own (benchmarks measuring the whole process) leaves the counters alone.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, reset: bool = False) -> None:
         self.stages: dict[str, float] = {}
-        self.resettable = self._reset()
+        self.resettable = reset and self._reset()
 
     @staticmethod
     def _reset() -> bool:
@@ -146,6 +150,7 @@ def run_pipeline(
     config: BuildConfig = BuildConfig(),
     progress: Callable[[str, int, int | None], None] | None = None,
     debug_dir: Path | None = None,
+    memory: PeakMemory | None = None,
 ) -> BuildResult:
     """Run stages 1-4 on an opened frame source (see :func:`dmpano.io.open_frames`).
 
@@ -156,10 +161,12 @@ def run_pipeline(
         Where numbered per-stage debug images go: the motion stage's per-pair images in
         ``debug_dir / "1_motion"`` (see :mod:`dmpano.motion.debug`), the mosaic stage's in
         ``debug_dir / "2_mosaic"`` (see :func:`debug_images`).
+    memory : PeakMemory, optional
+        Records the peak memory of each stage (default: one that resets nothing).
     """
     tick = progress or (lambda stage, n, total: None)
     seconds: dict[str, float] = {}
-    memory = PeakMemory()
+    memory = memory if memory is not None else PeakMemory()
     w, h = source.width, source.height
     cx, cy = image_centre(w, h)
     t0 = time.perf_counter()
@@ -368,12 +375,20 @@ def build(
     source = open_frames(input_path, start=start, stop=stop, step=step)
     debug = None if debug_dir is None else make_folder(Path(debug_dir), "--debug")
     with source, writer:
-        result = run_pipeline(source, config, progress, debug_dir=debug)
-        write_result(writer, result, read_frame=lambda index: source.read_frame(index).image)
+        memory = PeakMemory(reset=True)  # per-stage peaks (see PeakMemory)
+        result = run_pipeline(source, config, progress, debug_dir=debug, memory=memory)
+        write_result(
+            writer, result, read_frame=lambda index: source.read_frame(index).image, memory=memory
+        )
     return Bundle.open(output)
 
 
-def write_result(writer, result: BuildResult, read_frame: Callable | None = None) -> None:
+def write_result(
+    writer,
+    result: BuildResult,
+    read_frame: Callable | None = None,
+    memory: PeakMemory | None = None,
+) -> None:
     """Write the images, the manifest and the report of a build into an open BundleWriter.
 
     Parameters
@@ -381,10 +396,12 @@ def write_result(writer, result: BuildResult, read_frame: Callable | None = None
     read_frame : callable(index) -> ndarray, optional
         Reads an input frame again, for the report's pair images (see
         :func:`write_report_step`); without it the report shows no frames.
+    memory : PeakMemory, optional
+        Records the peak memory of the write and report steps (as in :func:`run_pipeline`).
     """
     from dmpano.bundle import cylinder_to_equirect, write_jpeg_with_xmp
 
-    memory = PeakMemory()
+    memory = memory if memory is not None else PeakMemory()
     t_write = time.perf_counter()
     geo = result.geometry
     q = result.config.jpeg_quality

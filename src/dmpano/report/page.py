@@ -94,9 +94,12 @@ def _pair_block(
         out.append(f'<p class="muted">images not available: {escape(fig["missing"])}</p>')
     else:
         before = escape(fig.get("before", ""))
+        after = "the build's motion"
+        if entry["status"] not in ("ok", "first"):
+            after = "the stored identity (not registered)"
         out.append(
             f'<div class="muted">difference before: {before}, mean '
-            f"{_fmt(fig.get('residual_before'), 2)}; after: the build's motion, mean "
+            f"{_fmt(fig.get('residual_before'), 2)}; after: {after}, mean "
             f"{_fmt(fig.get('residual_after'), 2)} grey levels"
             + (
                 f"; {fig['inliers']} of {fig['blocks']} blocks kept"
