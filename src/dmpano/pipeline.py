@@ -473,6 +473,7 @@ def write_result(
             "config": {
                 "motion": result.config.motion.to_dict(),
                 "mosaic": result.config.mosaic.to_dict(),
+                "report": result.config.report.to_dict(),
             },
         },
     }
