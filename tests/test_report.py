@@ -161,6 +161,17 @@ def test_report_shows_what_the_manifest_holds(built):
     assert page.by_id["closure-before"] == f"{closure['residual_before_px']:.2f}"
     assert page.by_id["closure-after"] == f"{closure['residual_after_px']:.2f}"
     assert "closure-pair" in text
+    # the shown frames and the closing frame are outlined where they lie in the panorama
+    marks = {m["index"]: m for m in data["panorama_marks"]}
+    assert sorted(marks) == sorted([*data["worst"], closure["frame"]])
+    assert marks[closure["frame"]]["kind"] == "closure"
+    bundle = Bundle.open(path)
+    for i in data["worst"]:
+        t = bundle.position(i)
+        centre = bundle.frame_to_panorama(t, np.array([[95.5, 71.5]]))[0]
+        assert marks[i]["kind"] == "worst"
+        assert marks[i]["centre"] == pytest.approx(centre.tolist(), abs=1e-6)
+    assert "panorama-marks" in page.by_id
     # the re-computed head-tail match is the build's (same frames, same matcher)
     idx = json.loads((path / "report" / "index.json").read_text())
     assert idx["closure"]["match_residual_sad"] == pytest.approx(closure["residual_sad"], abs=0.05)
@@ -301,6 +312,8 @@ def test_poor_build_shows_failures_corrections_zooms_objects(built, tmp_path, ca
     assert data["worst"] == worst
     assert sorted(page.pairs) == sorted({*worst, 20, 21, 22, 40, 41})
     assert "frames-note" not in page.by_id  # the source video is there: every pair has images
+    kinds = {m["index"]: m["kind"] for m in data["panorama_marks"]}
+    assert kinds[20] == kinds[22] == "failed" and kinds[40] == kinds[41] == "corrected"
     # failed pairs are gaps in the plotted series (not a stopped camera)
     assert svg_vertices(text, "tu") == len(m["frames"]) - 1 - 4
     for i in (20, 21, 22, 35):

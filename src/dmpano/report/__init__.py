@@ -125,7 +125,12 @@ def write_report(
     Path
         The page written.
     """
-    from dmpano.report.figures import Thumbnails, motion_plot_svg, output_thumbnails
+    from dmpano.report.figures import (
+        Thumbnails,
+        frame_outlines,
+        motion_plot_svg,
+        output_thumbnails,
+    )
     from dmpano.report.page import render
 
     root = Path(bundle_dir)
@@ -145,6 +150,7 @@ def write_report(
             "Rebuild, or run `dmpano report BUNDLE --source VIDEO` with the input."
         )
     data["frames_available"] = not missing
+    data["panorama_marks"] = frame_outlines(root, manifest, data["chosen"])
     page = render(
         root,
         manifest,
@@ -152,7 +158,7 @@ def write_report(
         motion_plot_svg(data),
         figs,
         closure,
-        output_thumbnails(root, manifest, config),
+        output_thumbnails(root, manifest, config, data["panorama_marks"]),
         note,
     )
     return atomic_write_text(root / REPORT_NAME, page)

@@ -237,9 +237,96 @@ class Thumbnails:
             atomic_write_text(self.dir / _INDEX, text)
 
 
-def output_thumbnails(root: Path, manifest: dict, config: ReportConfig) -> list[dict]:
+#: outline colours (BGR) of the frames marked on the panorama, by why they were chosen
+MARK_COLOURS = {
+    "failed": (40, 40, 198),
+    "corrected": (0, 108, 239),
+    "worst": (0, 190, 255),
+    "closure": (168, 95, 31),
+}
+
+
+def frame_outlines(root: Path, manifest: dict, chosen: list[dict]) -> list[dict]:
+    """Where the chosen frames (and the closing frame) lie in the panorama.
+
+    Returns
+    -------
+    list of dict
+        ``index``, ``kind`` (a key of :data:`MARK_COLOURS`), ``centre`` (panorama pixel
+        of the frame's centre) and ``outline`` (panorama pixels of the frame's border,
+        (K, 2) as lists). Empty when the bundle's geometry cannot be read.
+    """
+    from dmpano.bundle import Bundle
+    from dmpano.geometry import image_centre
+
+    try:
+        bundle = Bundle(Path(root), manifest)
+        w, h = manifest["source"]["width"], manifest["source"]["height"]
+        k = 12
+        xs, ys = np.linspace(0, w - 1, k), np.linspace(0, h - 1, k)
+        border = np.concatenate(
+            [
+                np.column_stack([xs, np.zeros(k)]),
+                np.column_stack([np.full(k, w - 1.0), ys]),
+                np.column_stack([xs[::-1], np.full(k, h - 1.0)]),
+                np.column_stack([np.zeros(k), ys[::-1]]),
+            ]
+        )
+        marks = []
+        for c in chosen:
+            why = " ".join(c["why"])
+            kind = next(k for k in ("failed", "corrected", "worst") if k in why)
+            marks.append((c["position"], c["index"], kind))
+        e = manifest["panorama"]["closure"]["frame"]
+        if e is not None:
+            pos = [int(f["index"]) for f in manifest["frames"]].index(int(e))
+            marks.append((pos, int(e), "closure"))
+        out = []
+        for t, index, kind in marks:
+            centre = bundle.frame_to_panorama(t, np.array([image_centre(w, h)]))[0]
+            outline = bundle.frame_to_panorama(t, border)
+            out.append(
+                {
+                    "index": int(index),
+                    "kind": kind,
+                    "centre": [float(v) for v in centre],
+                    "outline": [[float(a), float(b)] for a, b in outline],
+                }
+            )
+        return out
+    except Exception:  # a geometry this version cannot read: the thumbnail stays unmarked
+        return []
+
+
+def _draw_outlines(img: np.ndarray, outlines: list[dict], scale: float, width: int) -> None:
+    """Draw the outlines (panorama pixels) on the thumbnail ``img`` (``scale`` of it),
+    split where they cross the seam of a wrapping panorama (``width`` px)."""
+    for o in outlines:
+        pts = np.array(o["outline"]) * scale
+        colour = MARK_COLOURS[o["kind"]]
+        jumps = np.flatnonzero(np.abs(np.diff(pts[:, 0])) > 0.5 * width * scale) + 1
+        for run in np.split(pts, jumps):
+            if len(run) > 1:
+                cv2.polylines(img, [np.round(run).astype(np.int32)], False, colour, 1, cv2.LINE_AA)
+        cx, cy = (np.array(o["centre"]) * scale).round().astype(int)
+        cv2.putText(
+            img,
+            str(o["index"]),
+            (int(cx) - 8, int(cy)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
+
+
+def output_thumbnails(
+    root: Path, manifest: dict, config: ReportConfig, outlines: list[dict] | None = None
+) -> list[dict]:
     """``title``, ``jpeg`` (bytes) or ``missing`` for the bundle's images: the conic mosaic,
-    the panorama, the dynamic mosaic and every zoom level (when present)."""
+    the panorama (with ``outlines`` drawn, see :func:`frame_outlines`), the dynamic mosaic
+    and every zoom level (when present)."""
     pano = manifest["panorama"]
     items = [
         ("conic mosaic (§3.2)", pano["mosaic"]["image"], config.mosaic_width),
@@ -266,9 +353,10 @@ def output_thumbnails(root: Path, manifest: dict, config: ReportConfig) -> list[
         if img is None:
             out.append({"title": title, "file": name, "missing": "file missing or unreadable"})
             continue
-        ok, buf = cv2.imencode(
-            ".jpg", resize_to_width(img, width), [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality]
-        )
+        small = resize_to_width(img, width)
+        if name == pano["image"] and outlines:
+            _draw_outlines(small, outlines, small.shape[1] / img.shape[1], img.shape[1])
+        ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality])
         out.append({"title": title, "file": name, "jpeg": buf.tobytes() if ok else b""})
     return out
 

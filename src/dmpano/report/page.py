@@ -278,6 +278,12 @@ def render(
             if "missing" in o
             else f'<div class="wide">{_img(o["jpeg"], o["title"])}</div>'
         )
+        if o["file"] == pano["image"] and data.get("panorama_marks"):
+            body += (
+                '<p class="muted" id="panorama-marks">Outlined, with their frame numbers: '
+                "the frames shown above — failed (red), corrected (orange), worst residual "
+                "(yellow) — and the closing frame (blue).</p>"
+            )
         h.append(
             f'<h3>{escape(o["title"])} <span class="muted">{escape(o["file"])}</span></h3>{body}'
         )
