@@ -22,7 +22,7 @@ from dmpano.io import atomic_write_text, imwrite
 from dmpano.mosaic.closure import match_histogram
 from dmpano.motion import MotionConfig, register_pair
 from dmpano.motion.debug import diff_image, draw_block_vectors, initial_motion, to_bgr
-from dmpano.motion.pair import prepare, residual
+from dmpano.motion.pair import Prepared, prepare, residual
 from dmpano.report.config import ReportConfig
 from dmpano.report.data import SERIES
 
@@ -54,11 +54,12 @@ def _motion_config(manifest: dict) -> MotionConfig:
         return MotionConfig()
 
 
-def _mad(ref: np.ndarray, cur: np.ndarray, m: np.ndarray | None) -> float | None:
-    """Mean absolute grey difference over the overlap after ``m`` (current -> reference)."""
+def _mad(ref: Prepared, cur: Prepared, m: np.ndarray | None) -> float | None:
+    """Mean absolute grey difference over the overlap after ``m`` (current -> reference),
+    as the motion stage measures ``residual_sad``."""
     if m is None:
         return None
-    mad, _, _ = residual(prepare(ref), prepare(cur), m)
+    mad, _, _ = residual(ref, cur, m)
     return float(mad) if np.isfinite(mad) else None
 
 
@@ -97,7 +98,8 @@ def pair_images(
         ``blocks`` and ``inliers`` of the re-registration.
     """
     h, w = ref.shape[:2]
-    again = register_pair(ref, cur, config)
+    pref, pcur = prepare(ref, config), prepare(cur, config)
+    again = register_pair(pref, pcur, config)
     if before_is_rejected:
         before = again.to_prev if again.ok else None
         label = "the match correction replaced"
@@ -119,8 +121,8 @@ def pair_images(
     weights = (again.diagnostics.get("initial") or {}).get("weights")
     info = {
         "before": label if before is not None else "no initial match",
-        "residual_before": _mad(ref, cur, before),
-        "residual_after": _mad(ref, cur, final),
+        "residual_before": _mad(pref, pcur, before),
+        "residual_after": _mad(pref, pcur, final),
         "blocks": None if weights is None else len(weights),
         "inliers": None if weights is None else int((np.asarray(weights) > 0.05).sum()),
         "reregistered_status": again.status.value,
@@ -180,7 +182,8 @@ class Thumbnails:
         stem = f"pair_{int(entry['index']):05d}"
         paths = self._paths(stem)
         meta = self.index["pairs"].get(str(entry["index"]))
-        if self._have(paths) and meta is not None:
+        made_for = {"status": entry["status"], "corrected": bool(entry.get("corrected"))}
+        if self._have(paths) and meta is not None and meta.get("made_for") == made_for:
             return {"images": paths, **meta}
         if self.frames is None:
             return {"missing": "the source frames are not available"}
@@ -196,7 +199,8 @@ class Thumbnails:
                 before_is_rejected=bool(entry.get("corrected")),
             )
         except Exception as exc:  # one unreadable frame costs its figure, not the report
-            return {"missing": f"cannot read the frames: {' '.join(str(exc).split())}"}
+            return {"missing": f"cannot make its images: {' '.join(str(exc).split())}"}
+        meta["made_for"] = made_for
         self._save(paths, images, config.jpeg_quality)
         self.index["pairs"][str(entry["index"])] = meta
         return {"images": paths, **meta}
@@ -209,7 +213,8 @@ class Thumbnails:
             return None
         paths = self._paths("closure")
         meta = self.index.get("closure")
-        if self._have(paths) and meta is not None:
+        made_for = {"frame": int(e), "first": int(manifest["frames"][0]["index"])}
+        if self._have(paths) and meta is not None and meta.get("made_for") == made_for:
             return {"images": paths, **meta}
         if self.frames is None:
             return {"missing": "the source frames are not available"}
@@ -223,7 +228,8 @@ class Thumbnails:
                 spec, first, match.to_prev, cfg, config.thumb_width, ref_shown=late
             )
         except Exception as exc:
-            return {"missing": f"cannot read the frames: {' '.join(str(exc).split())}"}
+            return {"missing": f"cannot make its images: {' '.join(str(exc).split())}"}
+        meta["made_for"] = made_for
         meta["match_status"] = match.status.value
         meta["match_residual_sad"] = float(match.residual_sad) if match.ok else None
         self._save(paths, images, config.jpeg_quality)
