@@ -418,7 +418,11 @@ def test_size_stays_small_for_a_600_frame_clip(built, tmp_path, texture):
     assert size < 3_000_000, size
 
 
-def test_report_config_checked_and_documented():
+def test_report_config_checked_and_documented(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "nope")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["report", str(tmp_path), "--worst-frames", "-2"]) == 2
+    assert "--worst-frames: expected an integer in [0, 100]" in capsys.readouterr().err
     with pytest.raises(ParameterError, match="worst_frames"):
         ReportConfig(worst_frames=-1)
     with pytest.raises(ParameterError, match="thumb_width"):

@@ -18,8 +18,10 @@ class ReportConfig:
     the head-tail match), next to plots of the motion over all frames.
     """
 
-    thumb_width: int = _f(320, "width (px) of the frame thumbnails of the chosen pairs")
-    mosaic_width: int = _f(1200, "width (px) of the mosaic and panorama thumbnails")
+    thumb_width: int = _f(320, "longest side (px) of the frame thumbnails of the chosen pairs")
+    mosaic_width: int = _f(
+        1200, "most width (px) of the mosaic and panorama thumbnails (height: a quarter)"
+    )
     jpeg_quality: int = _f(75, "JPEG quality of the thumbnails (1-100)")
     worst_frames: int = _f(5, "how many pairs of largest residual are shown with their images")
     max_corrections: int = _f(6, "most corrected pairs shown with their images (all are listed)")

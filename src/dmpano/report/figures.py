@@ -35,12 +35,15 @@ _INDEX = "index.json"
 FrameReader = Callable[[int], np.ndarray]
 
 
-def resize_to_width(img: np.ndarray, width: int) -> np.ndarray:
-    """``img`` scaled to ``width`` (aspect kept; never enlarged)."""
+def resize_to_width(img: np.ndarray, width: int, height: int | None = None) -> np.ndarray:
+    """``img`` scaled to fit ``width`` x ``height`` (default a square; aspect kept, never
+    enlarged), so that a portrait frame costs no more than a landscape one."""
     h, w = img.shape[:2]
-    if w <= width:
+    scale = min(width / w, (width if height is None else height) / h)
+    if scale >= 1.0:
         return img
-    return cv2.resize(img, (width, max(1, round(h * width / w))), interpolation=cv2.INTER_AREA)
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
 
 
 def _motion_config(manifest: dict) -> MotionConfig:
@@ -334,17 +337,14 @@ def output_thumbnails(
     the panorama (with ``outlines`` drawn, see :func:`frame_outlines`), the dynamic mosaic
     and every zoom level (when present)."""
     pano = manifest["panorama"]
+    wide = (config.mosaic_width, config.mosaic_width // 4)  # a tall partial pan stays small
     items = [
-        ("conic mosaic (§3.2)", pano["mosaic"]["image"], config.mosaic_width),
-        (
-            "360° panorama (§3.3)" if pano["wraps"] else "partial panorama",
-            pano["image"],
-            config.mosaic_width,
-        ),
+        ("conic mosaic (§3.2)", pano["mosaic"]["image"], wide),
+        ("360° panorama (§3.3)" if pano["wraps"] else "partial panorama", pano["image"], wide),
     ]
     dyn = (manifest.get("objects") or {}).get("dynamic_mosaic")
     if dyn:
-        items.append(("dynamic mosaic (§4)", dyn, config.mosaic_width))
+        items.append(("dynamic mosaic (§4)", dyn, wide))
     for z in manifest.get("zoom_spots") or []:
         for n, lv in enumerate(z.get("levels") or []):
             if lv.get("image"):
@@ -352,14 +352,14 @@ def output_thumbnails(
                     f"zoom spot {z.get('id')} level {n} (frame {lv.get('frame')}, "
                     f"scale {lv.get('scale', float('nan')):.2f})"
                 )
-                items.append((title, lv["image"], config.thumb_width))
+                items.append((title, lv["image"], (config.thumb_width, config.thumb_width)))
     out = []
-    for title, name, width in items:
+    for title, name, (width, height) in items:
         img = cv2.imread(str(Path(root) / name), cv2.IMREAD_COLOR)
         if img is None:
             out.append({"title": title, "file": name, "missing": "file missing or unreadable"})
             continue
-        small = resize_to_width(img, width)
+        small = resize_to_width(img, width, height)
         if name == pano["image"] and outlines:
             _draw_outlines(small, outlines, small.shape[1] / img.shape[1], img.shape[1])
         ok, buf = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality])
