@@ -8,6 +8,7 @@ stages that fill them exist.
 
 from __future__ import annotations
 
+import base64
 import json
 import logging
 import re
@@ -23,6 +24,7 @@ import pytest
 from dmpano.bundle import Bundle
 from dmpano.cli import main, options_markdown
 from dmpano.errors import ParameterError
+from dmpano.io import open_frames
 from dmpano.pipeline import build
 from dmpano.report import REPORT_NAME, ReportConfig, report_data, write_report
 from dmpano.report.data import SERIES
@@ -180,6 +182,20 @@ def test_report_shows_what_the_manifest_holds(built):
         for kind in ("prev", "cur", "flow", "diff_before", "diff_after"):
             assert (path / "report" / f"pair_{i:05d}_{kind}.jpg").is_file()
     assert len(page.imgs) == 5 * (k + 1) + 2  # pairs, closure, conic mosaic, panorama
+    # ... and they are those frames: the thumbnail of frame i (and of its predecessor) is
+    # the source's frame i scaled down, far from a frame a few steps away
+    source = open_frames(manifest["source"]["path"])
+    for i in data["worst"]:
+        for kind, j in (("cur", i), ("prev", i - 1)):
+            thumb = cv2.imread(str(path / "report" / f"pair_{i:05d}_{kind}.jpg")).astype(float)
+            size = thumb.shape[1::-1]
+            same = cv2.resize(source.read_frame(j).image, size, interpolation=cv2.INTER_AREA)
+            other = cv2.resize(source.read_frame(j - 6).image, size, interpolation=cv2.INTER_AREA)
+            assert np.abs(thumb - same).mean() < 8.0  # JPEG at quality 75
+            assert np.abs(thumb - other).mean() > 2.5 * np.abs(thumb - same).mean()
+    inline = {base64.b64decode(src.split(",", 1)[1]) for src in page.imgs}
+    stored = {p.read_bytes() for p in (path / "report").glob("*.jpg")}
+    assert stored <= inline  # the page inlines the stored thumbnails byte for byte
     # self-contained: every image inline, no script that runs, nothing fetched
     assert all(src.startswith("data:image/jpeg;base64,") for src in page.imgs)
     assert page.scripts == [{"type": "application/json", "id": "dmpano-report-data"}]
