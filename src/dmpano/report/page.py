@@ -153,7 +153,7 @@ def render(
         )
     h.append("</section>")
     ok = sum(f["status"] == "ok" for f in frames)
-    sel = f"start {src.get('start', 0)}, stop {src.get('stop')}, step {src.get('step', 1)}"
+    sel = f"start {src.get('start', 0)}, stop {_fmt(src.get('stop'))}, step {src.get('step', 1)}"
     h.append('<h2>Summary</h2><table id="summary">')
     h.append(
         _rows(
