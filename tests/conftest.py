@@ -29,3 +29,48 @@ def texture() -> np.ndarray:
         pytest.skip("bundled panorama missing")
     small = cv2.resize(img, (2048, 1024), interpolation=cv2.INTER_AREA)
     return np.ascontiguousarray(small[250:850, 400:1200])
+
+
+# ---- small built bundles for the hot-spot and tour tests (issue 6) ----------------------
+
+#: the sweeps behind ``tour_bundles``: name -> (panorama, start yaw of frame 0 in degrees)
+TOUR_SWEEPS = {
+    "hall": ("bundled", 10.0),
+    "hall-turned": ("bundled", 100.0),
+    "ridge": ("puydesancy.jpg", 30.0),
+}
+
+
+@pytest.fixture(scope="session")
+def tour_bundles(tmp_path_factory):
+    """``get(name) -> Path`` of a small 360° bundle built from a synthetic sweep.
+
+    ``hall`` and ``hall-turned`` are the same panorama (examplepano) swept from start yaws
+    90° apart; ``ridge`` is another panorama (puydesancy, skipped when the shared data is
+    absent). Built once per session, on first use; treat them as read-only (copy first).
+    """
+    from dmpano.pipeline import build
+    from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
+
+    root = tmp_path_factory.mktemp("tour_bundles")
+    out: dict[str, Path] = {}
+
+    def get(name: str) -> Path:
+        if name not in out:
+            pano, yaw = TOUR_SWEEPS[name]
+            src = bundled_panorama() if pano == "bundled" else shared_path("panoramas", pano)
+            cfg = SweepConfig(
+                width=192,
+                height=144,
+                focal_px=192.0,
+                pan_speed_deg=2.5,
+                noise_sigma=1.0,
+                start_yaw_deg=yaw,
+                seed=1,
+            )
+            write_sweep(src, root / f"sweep-{name}", cfg, video="none", cylinder=False)
+            build(root / f"sweep-{name}" / "frames", root / name)
+            out[name] = root / name
+        return out[name]
+
+    return get

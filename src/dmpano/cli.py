@@ -39,7 +39,13 @@ from dmpano import __version__
 from dmpano.errors import DmpanoError, ParameterError
 
 #: modules providing ``add_parser(subparsers)`` and ``run(args)``, in ``--help`` order
-STAGE_MODULES: tuple[str, ...] = ("dmpano.synth.cli", "dmpano.motion.cli", "dmpano.build_cli")
+STAGE_MODULES: tuple[str, ...] = (
+    "dmpano.synth.cli",
+    "dmpano.motion.cli",
+    "dmpano.build_cli",
+    "dmpano.bundle.hotspot_cli",
+    "dmpano.bundle.tour_cli",
+)
 
 #: exit code after Ctrl-C (128 + SIGINT, as shells report it)
 EXIT_INTERRUPTED = 130
@@ -315,6 +321,9 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
     text = replace_between_markers(text, "motion-options", options_markdown(MotionConfig))
     mosaic = options_markdown(MosaicConfig, mosaic_option_names())
     text = replace_between_markers(text, "mosaic-options", mosaic)
+    from dmpano.bundle.autolink import AutolinkConfig
+
+    text = replace_between_markers(text, "autolink-options", options_markdown(AutolinkConfig))
     atomic_write_text(doc, text)
 
 
