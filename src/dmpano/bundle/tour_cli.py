@@ -288,7 +288,8 @@ def _remove(args: argparse.Namespace) -> int:
             if h["kind"] == "travel" and h["target"] == args.id:
                 raise ParameterError(
                     f"ID: the hot spot {h['id']!r} of {p['id']!r} travels to {args.id!r}; "
-                    f"remove it first with `dmpano hotspot remove {p['bundle']} {h['id']}`"
+                    "remove it first with `dmpano hotspot remove "
+                    f"{bundle_path(file.parent, p['bundle'])} {h['id']}`"
                 )
     doc["panoramas"] = [p for p in doc["panoramas"] if p["id"] != args.id]
     before = len(doc["links"])
