@@ -33,21 +33,26 @@ def texture() -> np.ndarray:
 
 # ---- small built bundles for the hot-spot and tour tests (issue 6) ----------------------
 
-#: the sweeps behind ``tour_bundles``: name -> (panorama, start yaw of frame 0 in degrees)
+#: the sweeps behind ``tour_bundles``: name -> (panorama, start yaw of frame 0 in degrees,
+#: other SweepConfig fields)
 TOUR_SWEEPS = {
-    "hall": ("bundled", 10.0),
-    "hall-turned": ("bundled", 100.0),
-    "ridge": ("puydesancy.jpg", 30.0),
+    "hall": ("bundled", 10.0, {}),
+    "hall-turned": ("bundled", 100.0, {"focal_px": 240.0}),
+    "ridge": ("puydesancy.jpg", 30.0, {}),
+    "part-a": ("bundled", 10.0, {"pan_deg": 150.0, "overlap_deg": 0.0}),
+    "part-b": ("bundled", 70.0, {"pan_deg": 150.0, "overlap_deg": 0.0}),
 }
 
 
 @pytest.fixture(scope="session")
 def tour_bundles(tmp_path_factory):
-    """``get(name) -> Path`` of a small 360° bundle built from a synthetic sweep.
+    """``get(name) -> Path`` of a small bundle built from a synthetic sweep.
 
-    ``hall`` and ``hall-turned`` are the same panorama (examplepano) swept from start yaws
-    90° apart; ``ridge`` is another panorama (puydesancy, skipped when the shared data is
-    absent). Built once per session, on first use; treat them as read-only (copy first).
+    ``hall`` and ``hall-turned`` are 360° bundles of the same panorama (examplepano) swept
+    from start yaws 90° apart, with focal lengths 192 and 240 px; ``ridge`` is another
+    panorama (puydesancy, skipped when the shared data is absent); ``part-a`` and
+    ``part-b`` are partial (150° pans of examplepano, start yaws 60° apart, the same
+    wobble). Built once per session, on first use; treat them as read-only (copy first).
     """
     from dmpano.pipeline import build
     from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
@@ -57,17 +62,10 @@ def tour_bundles(tmp_path_factory):
 
     def get(name: str) -> Path:
         if name not in out:
-            pano, yaw = TOUR_SWEEPS[name]
+            pano, yaw, extra = TOUR_SWEEPS[name]
             src = bundled_panorama() if pano == "bundled" else shared_path("panoramas", pano)
-            cfg = SweepConfig(
-                width=192,
-                height=144,
-                focal_px=192.0,
-                pan_speed_deg=2.5,
-                noise_sigma=1.0,
-                start_yaw_deg=yaw,
-                seed=1,
-            )
+            fields = {"focal_px": 192.0, "pan_speed_deg": 2.5, "noise_sigma": 1.0} | extra
+            cfg = SweepConfig(width=192, height=144, start_yaw_deg=yaw, seed=1, **fields)
             write_sweep(src, root / f"sweep-{name}", cfg, video="none", cylinder=False)
             build(root / f"sweep-{name}" / "frames", root / name)
             out[name] = root / name

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dmpano.bundle import Bundle
-from dmpano.bundle.autolink import AutolinkConfig, match_bundles
+from dmpano.bundle.autolink import AutolinkConfig, _ratio_matches, bundle_features, match_bundles
 from dmpano.bundle.hotspots import HOTSPOTS_NAME, save_hotspots
 from dmpano.bundle.jsonfile import load_schema
 from dmpano.bundle.tour import (
@@ -34,6 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: the true yaw offset between hall and hall-turned: a world direction seen at yaw y in
 #: hall (panorama x = 0 is the first frame's direction) is at y - 90 in hall-turned
 TRUE_OFFSET = TOUR_SWEEPS["hall-turned"][1] - TOUR_SWEEPS["hall"][1]
+#: the same for the two partial panoramas (yaw = degrees(x / focal_px) from the left edge)
+TRUE_PARTIAL_OFFSET = TOUR_SWEEPS["part-b"][1] - TOUR_SWEEPS["part-a"][1]
 
 
 def run_cli(capsys, *argv) -> tuple[int, str, str]:
@@ -317,6 +319,21 @@ def test_autolink_direction_against_the_truth(tour_bundles, detector):
     assert q.accepted and abs(signed_deg(q.target_yaw_deg - q.yaw_deg - TRUE_OFFSET)) < 1.0
 
 
+def test_autolink_partial_panoramas(tour_bundles):
+    """Two partial pans (no wrap; yaw from the left edge) overlapping by about 150°."""
+    a, b = Bundle.open(tour_bundles("part-a")), Bundle.open(tour_bundles("part-b"))
+    assert not a.wraps and not b.wraps
+    for detector in ("sift", "orb"):
+        p = match_bundles(a, b, AutolinkConfig(detector=detector))
+        err = abs(p.yaw_deg - p.target_yaw_deg - TRUE_PARTIAL_OFFSET)
+        print(f"{detector}: yaw {p.yaw_deg:.2f} -> {p.target_yaw_deg:.2f}, error {err:.3f}°")
+        assert p.accepted and err < 1.5, p.reason
+        # the matched region lies in the overlap of the two pans, seen in both images
+        for yaw, bundle in ((p.yaw_deg, a), (p.target_yaw_deg, b)):
+            span = bundle.manifest["panorama"]["span_deg"]
+            assert 0 <= yaw <= span
+
+
 @pytest.mark.shared
 def test_autolink_refuses_different_places(tour_bundles):
     """examplepano against puydesancy: matches scatter, no link."""
@@ -335,7 +352,7 @@ def test_autolink_uses_the_zoom_levels(tour_bundles, tmp_path):
     b = Bundle.open(dest)
     pano = b.panorama_image()
     h = pano.shape[0]
-    x0, x1, y0, y1 = 400, 560, h // 4, 3 * h // 4
+    x0, x1, y0, y1 = 700, 940, 30, h - 12  # rocks and trees
     level = cv2.resize(pano[y0:y1, x0:x1], None, fx=2, fy=2, interpolation=cv2.INTER_CUBIC)
     (dest / "zoom" / "1").mkdir(parents=True)
     cv2.imwrite(str(dest / "zoom" / "1" / "level_1.jpg"), level, [cv2.IMWRITE_JPEG_QUALITY, 95])
@@ -362,10 +379,19 @@ def test_autolink_uses_the_zoom_levels(tour_bundles, tmp_path):
         }
     ]
     (dest / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
+    # the level's features land where the same points are in its own panorama
+    feats = bundle_features(Bundle.open(dest))
+    assert [f.name for f in feats] == ["panorama", "zoom/1/level_1.jpg"]
+    ia, ib = _ratio_matches(feats[1], feats[0], AutolinkConfig())
+    d = feats[1].dirs[ia] - feats[0].dirs[ib]
+    close = np.hypot(*d.T) < 1.0
+    print(f"zoom level vs own panorama: {close.sum()} of {len(d)} matches within 1°")
+    assert close.sum() >= 30 and close.mean() > 0.7
+    assert np.abs(np.median(d[close], axis=0)).max() < 0.1  # degrees: no shift
     p = match_bundles(tour_bundles("hall"), dest)
     zoom_inliers = p.inliers_by_image.get("panorama ~ zoom/1/level_1.jpg", 0)
     print(p.inliers_by_image, p.reason)
-    assert p.accepted and zoom_inliers >= 20
+    assert p.accepted and zoom_inliers >= 30
     assert _offset_error(p) < 1.0
     without = match_bundles(tour_bundles("hall"), dest, AutolinkConfig(zoom_levels=False))
     assert "panorama ~ zoom/1/level_1.jpg" not in without.inliers_by_image

@@ -207,9 +207,10 @@ def bundle_features(bundle, config: AutolinkConfig = AutolinkConfig()) -> list[I
     """Features of a bundle's panorama and (``config.zoom_levels``) of its zoom levels.
 
     A zoom level's pixel ``(u, v)`` is placed in the panorama through its
-    ``rect_in_panorama`` ``[x0, y0, x1, y1]`` (the level's image spans that rectangle),
-    ``x = x0 + (u + 0.5) (x1 - x0) / width - 0.5``, likewise for y. A level whose image
-    cannot be read is skipped.
+    ``rect_in_panorama`` ``[x0, y0, x1, y1]``, the outer pixel edges of the level's image
+    in panorama pixels (``x1`` may exceed a 360° panorama's width across its seam):
+    ``x = x0 + (u + 0.5) (x1 - x0) / width``, likewise for y. A level whose image cannot
+    be read is skipped.
 
     Parameters
     ----------
@@ -240,8 +241,8 @@ def bundle_features(bundle, config: AutolinkConfig = AutolinkConfig()) -> list[I
         if not len(uv):
             continue
         sx, sy = img.shape[1] / w, img.shape[0] / h  # in case the file is not w x h
-        px = x0 + (uv[:, 0] / sx + 0.5) * (x1 - x0) / w - 0.5
-        py = y0 + (uv[:, 1] / sy + 0.5) * (y1 - y0) / h - 0.5
+        px = x0 + (uv[:, 0] / sx + 0.5) * (x1 - x0) / w
+        py = y0 + (uv[:, 1] / sy + 0.5) * (y1 - y0) / h
         dirs = np.column_stack([x_to_yaw(pano, px), y_to_pitch(pano, py)])
         out.append(ImageFeatures(name, dirs.reshape(-1, 2), des))
     return out

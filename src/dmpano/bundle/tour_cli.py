@@ -289,7 +289,7 @@ def _remove(args: argparse.Namespace) -> int:
                 raise ParameterError(
                     f"ID: the hot spot {h['id']!r} of {p['id']!r} travels to {args.id!r}; "
                     "remove it first with `dmpano hotspot remove "
-                    f"{bundle_path(file.parent, p['bundle'])} {h['id']}`"
+                    f"{bundle_path(file.parent, p['bundle']).resolve()} {h['id']}`"
                 )
     doc["panoramas"] = [p for p in doc["panoramas"] if p["id"] != args.id]
     before = len(doc["links"])
