@@ -56,7 +56,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     where.add_argument("--at", metavar="X,Y", help="position in panorama pixels")
     where.add_argument("--yaw", metavar="DEG", type=float, help="direction (see docs/tours.md)")
     add.add_argument(
-        "--pitch", metavar="DEG", type=float, default=0.0, help="with --yaw: up (default 0)"
+        "--pitch", metavar="DEG", type=float, help="with --yaw: degrees up (default 0)"
     )
     add.add_argument("--id", metavar="ID", help="id (default: from the title, or the kind)")
     add.add_argument("--title", metavar="TEXT", help="title shown by the viewer (default: id)")
@@ -130,10 +130,13 @@ def _position(args: argparse.Namespace, panorama: dict) -> list[float]:
     from .yaw import pitch_to_y, yaw_to_x
 
     if args.at is not None:
+        if args.pitch is not None:
+            raise ParameterError("--pitch: only with --yaw (--at gives the row itself)")
         return parse_xy(args.at, "--at")
-    if not -90 < args.pitch < 90:
-        raise ParameterError(f"--pitch: expected degrees in (-90, 90), got {args.pitch}")
-    return [float(yaw_to_x(panorama, args.yaw)), float(pitch_to_y(panorama, args.pitch))]
+    pitch = 0.0 if args.pitch is None else args.pitch
+    if not -90 < pitch < 90:
+        raise ParameterError(f"--pitch: expected degrees in (-90, 90), got {pitch}")
+    return [float(yaw_to_x(panorama, args.yaw)), float(pitch_to_y(panorama, pitch))]
 
 
 def _media_entry(args: argparse.Namespace, root: Path) -> tuple[str, str, Path | None]:
@@ -232,7 +235,8 @@ def _add(args: argparse.Namespace) -> int:
         trial, panorama=bundle.manifest["panorama"], root=None, target_ids=target_ids
     )
     if problem is not None:
-        raise ParameterError(f"the new hot spot is invalid: {problem}")
+        hint = "; check --at, or --yaw and --pitch" if ".panorama_xy:" in problem else ""
+        raise ParameterError(f"the new hot spot is invalid: {problem}{hint}")
     copied = None
     if src is not None:
         dest = bundle.path / h["media"]
