@@ -12,7 +12,14 @@ import numpy as np
 import pytest
 
 from dmpano.bundle import Bundle
-from dmpano.bundle.autolink import AutolinkConfig, _ratio_matches, bundle_features, match_bundles
+from dmpano.bundle.autolink import (
+    AutolinkConfig,
+    _ratio_matches,
+    bundle_features,
+    match_bundles,
+    match_features,
+    panorama_features,
+)
 from dmpano.bundle.hotspots import HOTSPOTS_NAME, save_hotspots
 from dmpano.bundle.jsonfile import load_schema
 from dmpano.bundle.tour import (
@@ -332,6 +339,34 @@ def test_autolink_partial_panoramas(tour_bundles):
         for yaw, bundle in ((p.yaw_deg, a), (p.target_yaw_deg, b)):
             span = bundle.manifest["panorama"]["span_deg"]
             assert 0 <= yaw <= span
+
+
+def test_autolink_refuses_a_synthetic_texture(tour_bundles):
+    """hall against a 360° panorama of random blobs (rich texture, another scene)."""
+    rng = np.random.default_rng(5)
+    h, w = 160, 1200
+    tex = np.zeros((h, w, 3), np.uint8)
+    for _ in range(900):
+        c = tuple(int(v) for v in rng.integers(20, 255, 3))
+        centre = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        axes = (int(rng.integers(2, 14)), int(rng.integers(2, 14)))
+        cv2.ellipse(tex, centre, axes, float(rng.uniform(0, 180)), 0, 360, c, -1)
+    tex = cv2.GaussianBlur(tex, (3, 3), 0)
+    pano = {
+        "width": w,
+        "height": h,
+        "wraps": True,
+        "focal_px": w / (2 * np.pi),
+        "horizon_row": 79.5,
+    }
+    hall = Bundle.open(tour_bundles("hall"))
+    for detector in ("sift", "orb"):
+        cfg = AutolinkConfig(detector=detector)
+        fb = [panorama_features(tex, pano, cfg)]
+        assert len(fb[0].dirs) > 500  # plenty of features, just not of this place
+        p = match_features(bundle_features(hall, cfg), fb, wraps_a=True, wraps_b=True, config=cfg)
+        print(f"{detector}: {p.reason}")
+        assert not p.accepted and p.score < cfg.min_score / 2 and p.inliers < cfg.min_inliers
 
 
 @pytest.mark.shared

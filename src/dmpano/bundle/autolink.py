@@ -203,6 +203,26 @@ def _zoom_levels(bundle) -> list[tuple[str, list[float], int, int]]:
     return out
 
 
+def panorama_features(
+    image: np.ndarray, panorama: Mapping, config: AutolinkConfig = AutolinkConfig()
+) -> ImageFeatures:
+    """Features of a panorama image, at their (yaw, pitch).
+
+    Parameters
+    ----------
+    image : ndarray, shape (height, width, 3) or (height, width), uint8
+        The panorama (BGR or grey); black pixels count as uncovered.
+    panorama : mapping
+        Its ``manifest["panorama"]`` section (``width``, ``height``, ``wraps``,
+        ``focal_px``, ``horizon_row``).
+    config : AutolinkConfig
+    """
+    pad = 64 if panorama["wraps"] else 0
+    xy, des = _detect(image, config, wrap_pad=pad)
+    dirs = np.column_stack([x_to_yaw(panorama, xy[:, 0]), y_to_pitch(panorama, xy[:, 1])])
+    return ImageFeatures("panorama", dirs.reshape(-1, 2), des)
+
+
 def bundle_features(bundle, config: AutolinkConfig = AutolinkConfig()) -> list[ImageFeatures]:
     """Features of a bundle's panorama and (``config.zoom_levels``) of its zoom levels.
 
@@ -225,11 +245,7 @@ def bundle_features(bundle, config: AutolinkConfig = AutolinkConfig()) -> list[I
     from dmpano.io.image import imread
 
     pano = bundle.manifest["panorama"]
-    image = bundle.panorama_image()
-    pad = 64 if pano["wraps"] else 0
-    xy, des = _detect(image, config, wrap_pad=pad)
-    dirs = np.column_stack([x_to_yaw(pano, xy[:, 0]), y_to_pitch(pano, xy[:, 1])])
-    out = [ImageFeatures("panorama", dirs.reshape(-1, 2), des)]
+    out = [panorama_features(bundle.panorama_image(), pano, config)]
     if not config.zoom_levels:
         return out
     for name, (x0, y0, x1, y1), w, h in _zoom_levels(bundle):
