@@ -14,6 +14,7 @@ import pytest
 from dmpano.bundle import Bundle
 from dmpano.bundle.autolink import (
     AutolinkConfig,
+    _circular_peak,
     _ratio_matches,
     bundle_features,
     match_bundles,
@@ -34,7 +35,7 @@ from dmpano.bundle.yaw import signed_deg
 from dmpano.cli import main, options_markdown, replace_between_markers
 from dmpano.errors import BundleError
 
-from conftest import TOUR_SWEEPS
+from conftest import TOUR_SWEEPS, shared_path
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -301,6 +302,34 @@ def test_docs_list_every_autolink_option():
 # ---- automatic travel links -------------------------------------------------------------
 
 
+def test_densest_direction():
+    # a partial panorama with a couple of points (narrower than the smoothing kernel)
+    assert abs(_circular_peak(np.array([3.2, 4.1]), wraps=False) - 3.7) < 1.0
+    # around the seam of a 360° panorama
+    peak = _circular_peak(np.array([358.5, 359.5, 0.5, 1.5, 1.0, 200.0]), wraps=True)
+    assert abs(signed_deg(peak - 0.5)) < 1.0
+    spread = np.concatenate([np.linspace(0, 359, 200), np.full(30, 123.4)])
+    assert abs(_circular_peak(spread, wraps=True) - 123.5) < 1.0
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 16, 60])
+def test_match_features_never_fails_on_few_or_random_features(n):
+    """Random descriptors at random directions: a proposal saying no, whatever the count."""
+    from dmpano.bundle.autolink import ImageFeatures
+
+    rng = np.random.default_rng(n)
+
+    def feats(k, wraps):
+        yaw = rng.uniform(0, 360 if wraps else 40, k)
+        dirs = np.column_stack([yaw, rng.uniform(-10, 10, k)])
+        return [ImageFeatures("panorama", dirs, rng.random((k, 128), dtype=np.float32))]
+
+    for wa in (True, False):
+        for wb in (True, False):
+            p = match_features(feats(n, wa), feats(n + 5, wb), wraps_a=wa, wraps_b=wb)
+            assert not p.accepted and 0 <= p.score <= 1 and p.inliers <= p.matches
+
+
 def _offset_error(p) -> float:
     """|measured - true| of the yaw offset between the two views of the matched region."""
     return abs(signed_deg(p.yaw_deg - p.target_yaw_deg - TRUE_OFFSET))
@@ -466,3 +495,36 @@ def test_cli_link_without_yaw_refuses_unrelated_places(tour, tour_bundles, capsy
     code, _, err = run_cli(capsys, "tour", "link", tour, "hall", "ridge")
     assert code == 2 and "found no common region" in err and err.count("\n") == 1, err
     assert (tour / TOUR_NAME).read_bytes() == before
+
+
+@pytest.fixture(scope="module")
+def real_pair(tmp_path_factory):
+    """The two real clips of one viewpoint on two days (winter, sample-cut), built with
+    every third frame: partial panoramas of about 100° and 180°."""
+    from dmpano.pipeline import build
+
+    root = tmp_path_factory.mktemp("real")
+    out = []
+    for name in ("winter.mp4", "sample-cut.mp4"):
+        src = shared_path("videos", name)
+        out.append(build(src, root / Path(name).stem, step=3))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_autolink_real_clips_of_one_viewpoint(real_pair, tour_bundles):
+    """No ground truth here: the link is proposed, both directions of the pair describe the
+    same correspondence (a -> b and b -> a agree within a degree), and neither clip links
+    to another place."""
+    a, b = real_pair
+    for detector in ("sift", "orb"):
+        cfg = AutolinkConfig(detector=detector)
+        p, q = match_bundles(a, b, cfg), match_bundles(b, a, cfg)
+        print(f"{detector}: {p.yaw_deg:.2f} -> {p.target_yaw_deg:.2f} (x{p.scale:.3f}), {p.reason}")
+        assert p.accepted and q.accepted and p.score > 0.5 and q.score > 0.5
+        # a's model predicts where b -> a found its region
+        predicted = p.target_yaw_deg + p.scale * (q.target_yaw_deg - p.yaw_deg)
+        assert abs(predicted - q.yaw_deg) < 1.0, (predicted, q.yaw_deg)
+        for real in (a, b):
+            assert not match_bundles(real, tour_bundles("hall"), cfg).accepted

@@ -282,17 +282,15 @@ def _ratio_matches(
 
 
 def _circular_peak(yaw: np.ndarray, wraps: bool, sigma_deg: float = 5.0) -> float:
-    """The yaw where the points are densest (Gaussian-smoothed 1° histogram)."""
+    """The yaw where the points are densest (Gaussian-smoothed 1° histogram; around the
+    circle when the panorama wraps)."""
+    from scipy.ndimage import gaussian_filter1d
+
     lo, hi = (0.0, 360.0) if wraps else (float(yaw.min()) - 1, float(yaw.max()) + 1)
     bins = max(1, math.ceil(hi - lo))
     hist, edges = np.histogram(yaw, bins=bins, range=(lo, lo + bins))
-    k = np.arange(-3 * sigma_deg, 3 * sigma_deg + 1)
-    kernel = np.exp(-0.5 * (k / sigma_deg) ** 2)
-    if wraps:
-        padded = np.concatenate([hist[-len(k) :], hist, hist[: len(k)]])
-        smooth = np.convolve(padded, kernel, mode="same")[len(k) : -len(k)]
-    else:
-        smooth = np.convolve(hist, kernel, mode="same")
+    mode = "wrap" if wraps else "constant"
+    smooth = gaussian_filter1d(hist.astype(np.float64), sigma_deg, mode=mode)
     return float(edges[int(np.argmax(smooth))] + 0.5)
 
 
@@ -420,6 +418,11 @@ def match_features(
     a_mat[m:, 1], a_mat[m:, 2] = 1.0, da[sel, 1]
     rhs = np.concatenate([yb, db[sel, 1]])
     (c_b, p_off, scale), *_ = np.linalg.lstsq(a_mat, rhs, rcond=None)
+    if not (1 / config.max_scale <= scale <= config.max_scale):
+        # too few or too clustered matches to measure the scale: keep RANSAC's
+        scale = s0
+        c_b = float(np.median(yb - s0 * xa))
+        p_off = float(np.median(db[sel, 1] - s0 * da[sel, 1]))
     c_b = float(wrap_deg(c_b)) if wraps_b else float(c_b)
     p_a = float(np.median(da[sel, 1]))
     inliers = int(mask.sum())
