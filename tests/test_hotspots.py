@@ -46,6 +46,7 @@ def link(hid="kiosk", xy=(10.0, 20.0), **extra) -> dict:
         "kind": "link",
         "panorama_xy": list(xy),
         "title": "T",
+        "description": "",
         "url": "https://a.b",
     } | extra
 
@@ -82,6 +83,7 @@ def test_schema_is_valid_and_docs_copy_identical():
                     "kind": "media",
                     "panorama_xy": [1, 1],
                     "title": "",
+                    "description": "",
                     "media": "../x.mp4",
                     "media_type": "video",
                 }
@@ -95,6 +97,7 @@ def test_schema_is_valid_and_docs_copy_identical():
                     "kind": "media",
                     "panorama_xy": [1, 1],
                     "title": "",
+                    "description": "",
                     "media": "/etc/passwd",
                     "media_type": "audio",
                 }
@@ -108,6 +111,7 @@ def test_schema_is_valid_and_docs_copy_identical():
                     "kind": "media",
                     "panorama_xy": [1, 1],
                     "title": "",
+                    "description": "",
                     "media": "javascript:x",
                     "media_type": "audio",
                 }
@@ -121,6 +125,7 @@ def test_schema_is_valid_and_docs_copy_identical():
                     "kind": "media",
                     "panorama_xy": [1, 1],
                     "title": "",
+                    "description": "",
                     "media": "media/a.mp3",
                 }
             ],
@@ -133,6 +138,7 @@ def test_schema_is_valid_and_docs_copy_identical():
                     "kind": "travel",
                     "panorama_xy": [1, 1],
                     "title": "",
+                    "description": "",
                     "target": "nowhere",
                 }
             ],
@@ -146,6 +152,7 @@ def test_schema_is_valid_and_docs_copy_identical():
                     "kind": "travel",
                     "panorama_xy": [1, 1],
                     "title": "",
+                    "description": "",
                     "target": "yard",
                     "target_yaw_deg": 360,
                 }
@@ -171,6 +178,7 @@ def test_valid_documents_pass(tmp_path):
                 "kind": "media",
                 "panorama_xy": [999.5, 0],
                 "title": "",
+                "description": "",
                 "media": "media/a.mp3",
                 "media_type": "audio",
             },
@@ -179,6 +187,7 @@ def test_valid_documents_pass(tmp_path):
                 "kind": "media",
                 "panorama_xy": [3, 4],
                 "title": "",
+                "description": "",
                 "media": "https://x.org/v.webm",
                 "media_type": "video",
             },
@@ -187,6 +196,7 @@ def test_valid_documents_pass(tmp_path):
                 "kind": "travel",
                 "panorama_xy": [1, 1],
                 "title": "",
+                "description": "",
                 "target": "yard",
                 "target_yaw_deg": 12.5,
             },

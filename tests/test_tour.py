@@ -98,8 +98,8 @@ def _doc(**changes) -> dict:
         "start": "hall",
         "map": {"image": "map.png", "width": 80, "height": 60},
         "panoramas": [
-            {"id": "hall", "bundle": "b/hall", "title": "", "map_xy": [10, 20]},
-            {"id": "yard", "bundle": "/abs/yard", "title": "", "map_xy": None},
+            {"id": "hall", "bundle": "b/hall", "title": "", "description": "", "map_xy": [10, 20]},
+            {"id": "yard", "bundle": "/abs/yard", "title": "", "description": "", "map_xy": None},
         ],
         "links": [
             {
@@ -247,6 +247,15 @@ def test_cli_bad_input_is_one_line_and_changes_nothing(tour, two, tmp_path, caps
     assert (tour / TOUR_NAME).read_bytes() == before
 
 
+def test_cli_map_too_small_for_a_position_changes_nothing(tour, tmp_path, capsys):
+    before = (tour / TOUR_NAME).read_bytes(), (tour / "map.png").read_bytes()
+    small = write_map(tmp_path / "small.png", 8, 6)  # hall sits at (10, 20)
+    code, _, err = run_cli(capsys, "tour", "map", tour, small)
+    assert code == 2 and "$.panoramas[0].map_xy: [10.0, 20.0] is outside the 8x6 map" in err
+    assert err.count("\n") == 1
+    assert ((tour / TOUR_NAME).read_bytes(), (tour / "map.png").read_bytes()) == before
+
+
 def test_corrupt_or_missing_tour(tour, tmp_path, capsys):
     (tour / TOUR_NAME).write_text('{"format": "dmpano-tour",', encoding="utf-8")
     for action in (["list"], ["add", tmp_path / "x"], ["remove", "hall"], ["autolink"]):
@@ -260,7 +269,16 @@ def test_corrupt_or_missing_tour(tour, tmp_path, capsys):
 def test_load_tour_opens_every_bundle_and_checks_travel_hotspots(tour, two):
     save_hotspots(
         two[1],
-        [{"id": "back", "kind": "travel", "panorama_xy": [5, 5], "title": "", "target": "gone"}],
+        [
+            {
+                "id": "back",
+                "kind": "travel",
+                "panorama_xy": [5, 5],
+                "title": "",
+                "description": "",
+                "target": "gone",
+            }
+        ],
     )
     with pytest.raises(BundleError) as info:
         load_tour(tour)
@@ -269,7 +287,16 @@ def test_load_tour_opens_every_bundle_and_checks_travel_hotspots(tour, two):
     assert "\n" not in msg
     save_hotspots(
         two[1],
-        [{"id": "back", "kind": "travel", "panorama_xy": [5, 5], "title": "", "target": "hall"}],
+        [
+            {
+                "id": "back",
+                "kind": "travel",
+                "panorama_xy": [5, 5],
+                "title": "",
+                "description": "",
+                "target": "hall",
+            }
+        ],
     )
     assert load_tour(tour)["panoramas"][1]["_hotspots"][0]["target"] == "hall"
     # removing hall now would leave that hot spot dangling: refused

@@ -241,7 +241,7 @@ def _map(args: argparse.Namespace) -> int:
     from dmpano.io import atomic_path
     from dmpano.io.image import imread
 
-    from .tour import read_tour, save_tour
+    from .tour import read_tour, save_tour, tour_problem
 
     file, doc = read_tour(args.tour)
     src = Path(args.image)
@@ -253,11 +253,17 @@ def _map(args: argparse.Namespace) -> int:
         rel = src.resolve().relative_to(root.resolve()).as_posix()
     except ValueError:
         rel = None
-    if rel is None or relative_path_problem(rel) is not None:
+    copy = rel is None or relative_path_problem(rel) is not None
+    if copy:
         rel = "map" + src.suffix.lower()
+    doc["map"] = {"image": rel, "width": int(img.shape[1]), "height": int(img.shape[0])}
+    # refuse (e.g. a panorama's map_xy outside the new map) before replacing any file
+    problem = tour_problem(doc, root=None)
+    if problem is not None:
+        raise ParameterError(f"IMAGE: the tour would be invalid with this map: {problem}")
+    if copy:
         with atomic_path(root / rel) as tmp:
             shutil.copyfile(src, tmp)
-    doc["map"] = {"image": rel, "width": int(img.shape[1]), "height": int(img.shape[0])}
     save_tour(file, doc)
     _say(args, f"map {rel} ({img.shape[1]}x{img.shape[0]}) set in {file}")
     return 0
