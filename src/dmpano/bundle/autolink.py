@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from dmpano.config import param as _f
-from dmpano.errors import check_param
+from dmpano.errors import DmpanoError, check_param
 
 from .yaw import signed_deg, wrap_deg, x_to_yaw, y_to_pitch
 
@@ -251,7 +251,7 @@ def bundle_features(bundle, config: AutolinkConfig = AutolinkConfig()) -> list[I
     for name, (x0, y0, x1, y1), w, h in _zoom_levels(bundle):
         try:
             img = imread(bundle.path / name)
-        except Exception:  # a missing or unreadable level only loses its matches
+        except DmpanoError:  # a missing or unreadable level only loses its matches
             continue
         uv, des = _detect(img, config)
         if not len(uv):
