@@ -482,6 +482,22 @@ def test_cli_errors_on_missing_bundle_and_corrupt_file(bundle, tmp_path, capsys)
     assert code == 2 and "$.hotspots[1].media" in err and "'..'" in err, err
 
 
+def test_cli_yaw_on_a_partial_panorama(tour_bundles, tmp_path, capsys):
+    """A partial panorama: yaw is degrees(x / focal_px) from the left edge; a yaw past its
+    right edge is refused."""
+    dest = tmp_path / "part"
+    shutil.copytree(tour_bundles("part-a"), dest)
+    pano = Bundle.open(dest).manifest["panorama"]
+    assert not pano["wraps"]
+    assert main(["hotspot", "add", str(dest), "--url", "https://a.b", "--yaw", "30", "-q"]) == 0
+    (h,) = load_hotspots(dest)
+    assert h["panorama_xy"][0] == pytest.approx(math.radians(30) * pano["focal_px"])
+    assert h["panorama_xy"][1] == pytest.approx(pano["horizon_row"])
+    too_far = f"{pano['span_deg'] + 5:.1f}"
+    code, _, err = run_cli(capsys, "hotspot", "add", dest, "--url", "https://a.b", "--yaw", too_far)
+    assert code == 2 and "is outside the panorama" in err and "--yaw" in err, err
+
+
 def test_cli_remove_unknown_id(bundle, capsys):
     code, _, err = run_cli(capsys, "hotspot", "remove", bundle, "ghost")
     assert code == 2 and "no hot spot 'ghost'" in err and err.count("\n") == 1

@@ -196,6 +196,7 @@ def test_cli_round_trip(tour, two, capsys):
     assert (tour / "map.png").is_file()
     loaded = load_tour(tour)
     assert tour_document(loaded) == doc
+    assert tour_document(load_tour(tour / TOUR_NAME)) == doc
     assert loaded["_dir"] == tour.resolve()
     assert [p["_bundle_path"] for p in loaded["panoramas"]] == [two[0].resolve(), two[1].resolve()]
     assert all(
