@@ -44,6 +44,8 @@ STAGE_MODULES: tuple[str, ...] = (
     "dmpano.motion.cli",
     "dmpano.build_cli",
     "dmpano.report.cli",
+    "dmpano.bundle.hotspot_cli",
+    "dmpano.bundle.tour_cli",
 )
 
 #: exit code after Ctrl-C (128 + SIGINT, as shells report it)
@@ -320,9 +322,11 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
     text = replace_between_markers(text, "motion-options", options_markdown(MotionConfig))
     mosaic = options_markdown(MosaicConfig, mosaic_option_names())
     text = replace_between_markers(text, "mosaic-options", mosaic)
+    from dmpano.bundle.autolink import AutolinkConfig
     from dmpano.report import ReportConfig
 
     text = replace_between_markers(text, "report-options", options_markdown(ReportConfig))
+    text = replace_between_markers(text, "autolink-options", options_markdown(AutolinkConfig))
     atomic_write_text(doc, text)
 
 
