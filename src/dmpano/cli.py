@@ -39,7 +39,12 @@ from dmpano import __version__
 from dmpano.errors import DmpanoError, ParameterError
 
 #: modules providing ``add_parser(subparsers)`` and ``run(args)``, in ``--help`` order
-STAGE_MODULES: tuple[str, ...] = ("dmpano.synth.cli", "dmpano.motion.cli", "dmpano.build_cli")
+STAGE_MODULES: tuple[str, ...] = (
+    "dmpano.synth.cli",
+    "dmpano.motion.cli",
+    "dmpano.build_cli",
+    "dmpano.view.cli",
+)
 
 #: exit code after Ctrl-C (128 + SIGINT, as shells report it)
 EXIT_INTERRUPTED = 130

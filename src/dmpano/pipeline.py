@@ -308,6 +308,16 @@ def build(
     return Bundle.open(output)
 
 
+def _write_tiles(writer, result: BuildResult, horizon: float) -> dict:
+    """The viewer's tile pyramid of the panorama (§6; see dmpano.multires.tiles)."""
+    from dmpano.multires.tiles import write_tiles
+
+    geo = result.geometry
+    return write_tiles(
+        writer.path, result.panorama, focal_px=geo.focal, horizon_row=horizon, wraps=geo.wraps
+    )
+
+
 def write_result(writer, result: BuildResult) -> None:
     """Write the images and the manifest of a build into an open BundleWriter."""
     from dmpano.bundle import cylinder_to_equirect, write_jpeg_with_xmp
@@ -324,6 +334,7 @@ def write_result(writer, result: BuildResult) -> None:
         img, gpano = cylinder_to_equirect(result.panorama, geo.focal, horizon)
         write_jpeg_with_xmp(writer.path / "panorama_equirect.jpg", img, gpano, quality=q)
         equirect = {"image": "panorama_equirect.jpg", **gpano}
+    tiles = _write_tiles(writer, result, horizon)
     motion_doc = motion_to_json(result.motions, result.source)
     frames = []
     for t, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
@@ -366,6 +377,7 @@ def write_result(writer, result: BuildResult) -> None:
                 "origin": list(geo.mosaic_origin),
             },
             "equirect": equirect,
+            "tiles": tiles,
             "closure": {
                 "frame": None if closure is None else int(result.motions[closure.frame].index),
                 "residual_sad": None if closure is None else closure.residual_sad,

@@ -1,0 +1,209 @@
+"""Test bundles and tours for the viewer tests: built from small synthetic sweeps, with
+the parts later stages fill (objects, zoom spots) fabricated in the manifest, and authored
+hot spots, media and a map added as files."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import wave
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dmpano.pipeline import build
+from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
+
+HOSTILE = '<img src=x onerror="window.__pwned=1">'
+LINK_URL = "https://example.org/dmpano-test"
+
+
+def build_bundle(work: Path, name: str, seed: int = 1) -> Path:
+    """A small 360° bundle from a synthetic sweep (about 1200 x 160 panorama)."""
+    sweep = work / f"sweep-{name}"
+    cfg = SweepConfig(width=192, height=144, focal_px=192.0, pan_speed_deg=2.5, seed=seed)
+    write_sweep(bundled_panorama(), sweep, cfg)
+    out = work / name
+    build(sweep / "sweep.mp4", out)
+    return out
+
+
+def _write_manifest(bundle: Path, manifest: dict) -> None:
+    (bundle / "manifest.json").write_text(json.dumps(manifest, indent=1), encoding="utf-8")
+
+
+def add_objects(bundle: Path, n_frames: int = 12) -> list[dict]:
+    """Fabricate one moving object: an RGBA disc sprite moving right along the horizon."""
+    m = json.loads((bundle / "manifest.json").read_text())
+    pano = m["panorama"]
+    w, h = pano["width"], pano["height"]
+    index = [f["index"] for f in m["frames"]]
+    frames = []
+    size = 24
+    yy, xx = np.mgrid[0:size, 0:size]
+    inside = (xx - size / 2 + 0.5) ** 2 + (yy - size / 2 + 0.5) ** 2 <= (size / 2) ** 2
+    for k in range(n_frames):
+        idx = index[k * 3]
+        img = np.zeros((size, size, 4), np.uint8)
+        img[..., 0], img[..., 1], img[..., 2] = 30, 30 + 18 * k, 240  # BGR: red to orange
+        img[..., 3] = inside * 255
+        rel = f"objects/1/{idx:05d}.png"
+        (bundle / rel).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(bundle / rel), img)
+        cx, cy = 0.1 * w + k * 0.02 * w, pano["horizon_row"]
+        frames.append(
+            {
+                "index": idx,
+                "contour": [[10, 10], [30, 10], [30, 30]],
+                "bbox": [10, 10, 34, 34],
+                "sprite": rel,
+                "sprite_origin": [10, 10],
+                "panorama_xy": [cx, cy],
+                "panorama_bbox": [cx - 12, cy - 12, cx + 12, cy + 12],
+            }
+        )
+    m["objects"] = {"tracks": [{"id": 1, "frames": frames}], "dynamic_mosaic": None}
+    _write_manifest(bundle, m)
+    assert h > 0
+    return frames
+
+
+def add_zoom_spot(bundle: Path) -> dict:
+    """Fabricate one zoom spot with two levels cut from an upsampled panorama region."""
+    m = json.loads((bundle / "manifest.json").read_text())
+    pano = cv2.imread(str(bundle / "panorama.jpg"))
+    w, h = m["panorama"]["width"], m["panorama"]["height"]
+    x0, x1 = round(0.5 * w), round(0.5 * w) + 80
+    hr = round(m["panorama"]["horizon_row"])
+    y0, y1 = max(0, hr - 30), hr + 30
+    levels = []
+    parent = [x0, y0, x1, y1]
+    for i, scale in enumerate((2.0, 4.0), start=1):
+        rect = [x0, y0, x1, y1]
+        crop = pano[y0:y1, x0:x1]
+        big = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+        cv2.putText(big, f"L{i}", (8, 40), cv2.FONT_HERSHEY_SIMPLEX, 1.2, (0, 255, 255), 3)
+        rel = f"zoom/1/level_{i}.jpg"
+        (bundle / rel).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(bundle / rel), big)
+        levels.append(
+            {
+                "frame": m["frames"][i]["index"],
+                "scale": scale,
+                "image": rel,
+                "width": big.shape[1],
+                "height": big.shape[0],
+                "rect_in_parent": parent if i == 1 else [0, 0, big.shape[1] / 2, big.shape[0] / 2],
+                "rect_in_panorama": rect,
+            }
+        )
+    spot = {"id": 1, "first": 1, "last": 2, "panorama_rect": [x0, y0, x1, y1], "levels": levels}
+    m["zoom_spots"] = [spot]
+    _write_manifest(bundle, m)
+    assert w > x1 and h > y1
+    return spot
+
+
+def write_tone(path: Path, seconds: float = 3.0, rate: int = 8000) -> None:
+    """A quiet 440 Hz WAV (what the media hot spot plays)."""
+    t = np.arange(int(seconds * rate)) / rate
+    data = (0.2 * 32767 * np.sin(2 * math.pi * 440 * t)).astype("<i2")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with wave.open(str(path), "wb") as f:
+        f.setnchannels(1)
+        f.setsampwidth(2)
+        f.setframerate(rate)
+        f.writeframes(data.tobytes())
+
+
+def add_hotspots(bundle: Path, hotspots: list[dict]) -> None:
+    doc = {"format": "dmpano-hotspots", "version": 1, "hotspots": hotspots}
+    (bundle / "hotspots.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+
+
+def make_tour(work: Path) -> Path:
+    """A two-panorama tour: hall (objects, zoom spot, link/media/travel hot spots, a hostile
+    title) and yard, a map, links both ways."""
+    tour = work / "tour"
+    (tour / "bundles").mkdir(parents=True)
+    hall = build_bundle(work, "hall-src", seed=1)
+    shutil.copytree(hall, tour / "bundles" / "hall")
+    shutil.copytree(hall, tour / "bundles" / "yard")  # same images: the test needs two ids
+    hall = tour / "bundles" / "hall"
+    add_objects(hall)
+    add_zoom_spot(hall)
+    m = json.loads((hall / "manifest.json").read_text())
+    w, hr = m["panorama"]["width"], m["panorama"]["horizon_row"]
+    write_tone(hall / "media" / "tone.wav")
+    add_hotspots(
+        hall,
+        [
+            {
+                "id": "kiosk",
+                "kind": "link",
+                "panorama_xy": [0.30 * w, hr],
+                "title": HOSTILE,
+                "description": "<b>not bold</b>",
+                "url": LINK_URL,
+            },
+            {
+                "id": "bad-link",
+                "kind": "link",
+                "panorama_xy": [0.32 * w, hr],
+                "title": "js",
+                "url": "javascript:alert(1)",
+            },
+            {
+                "id": "radio",
+                "kind": "media",
+                "panorama_xy": [0.36 * w, hr],
+                "title": "radio",
+                "media": "media/tone.wav",
+                "media_type": "audio",
+            },
+            {
+                "id": "to-yard",
+                "kind": "travel",
+                "panorama_xy": [0.42 * w, hr],
+                "title": "yard",
+                "target": "yard",
+                "target_yaw_deg": 90.0,
+            },
+        ],
+    )
+    mp = np.full((300, 400, 3), 200, np.uint8)
+    cv2.rectangle(mp, (40, 40), (360, 260), (90, 90, 90), 3)
+    cv2.imwrite(str(tour / "map.png"), mp)
+    doc = {
+        "format": "dmpano-tour",
+        "version": 1,
+        "title": HOSTILE,
+        "start": "hall",
+        "map": {"image": "map.png", "width": 400, "height": 300},
+        "panoramas": [
+            {"id": "hall", "bundle": "bundles/hall", "title": HOSTILE, "map_xy": [100, 150]},
+            {"id": "yard", "bundle": "bundles/yard", "title": "Yard", "map_xy": [300, 150]},
+        ],
+        "links": [
+            {
+                "from": "hall",
+                "to": "yard",
+                "yaw_deg": 200.0,
+                "target_yaw_deg": None,
+                "auto": False,
+                "score": None,
+            },
+            {
+                "from": "yard",
+                "to": "hall",
+                "yaw_deg": 20.0,
+                "target_yaw_deg": None,
+                "auto": False,
+                "score": None,
+            },
+        ],
+    }
+    (tour / "tour.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    return tour

@@ -1,0 +1,211 @@
+// Dynamic hot spots (§4 of the paper): the moving objects' sprites play over the
+// background along their tracks. Each sprite is an imageLayer marker stretched over its
+// recorded panorama_bbox for the frame shown; play / pause, a time slider (input frame
+// numbers) and a speed choice drive the clock; clicking a sprite makes the view follow it.
+
+import type { Viewer } from '@photo-sphere-viewer/core';
+import type { MarkersPlugin } from '@photo-sphere-viewer/markers-plugin';
+
+import { type Manifest, type Rect, type TrackFrame, bundleFile, panoToSpherical, rectCorners } from './model';
+
+interface Track {
+  id: number;
+  frames: TrackFrame[];
+}
+
+export interface SpriteState {
+  id: number;
+  index: number;
+  panorama_bbox: Rect;
+  panorama_xy: [number, number];
+  sprite: string;
+}
+
+export class Dynamic {
+  private bundle = '';
+  private manifest: Manifest | null = null;
+  private tracks: Track[] = [];
+  private t = 0;
+  private tMin = 0;
+  private tMax = 0;
+  private fps = 30;
+  private speed = 1;
+  private playing = false;
+  private last = 0;
+  private shown = new Map<number, TrackFrame>();
+  private followed: number | null = null;
+  private readonly slider: HTMLInputElement;
+  private readonly playBtn: HTMLButtonElement;
+  private readonly label: HTMLSpanElement;
+  private readonly speedSel: HTMLSelectElement;
+
+  constructor(
+    private readonly viewer: Viewer,
+    private readonly markers: MarkersPlugin,
+    private readonly bar: HTMLElement,
+    private readonly log: (e: Record<string, unknown>) => void,
+  ) {
+    this.playBtn = document.createElement('button');
+    this.playBtn.className = 'dmp-play';
+    this.playBtn.addEventListener('click', () => (this.playing ? this.pause() : this.play()));
+    this.slider = document.createElement('input');
+    this.slider.type = 'range';
+    this.slider.className = 'dmp-time';
+    this.slider.addEventListener('input', () => this.setTime(Number(this.slider.value)));
+    this.speedSel = document.createElement('select');
+    this.speedSel.className = 'dmp-speed';
+    for (const s of [0.25, 0.5, 1, 2, 4]) {
+      const o = document.createElement('option');
+      o.value = String(s);
+      o.textContent = `${s}×`;
+      if (s === 1) o.selected = true;
+      this.speedSel.append(o);
+    }
+    this.speedSel.addEventListener('change', () => (this.speed = Number(this.speedSel.value)));
+    this.label = document.createElement('span');
+    this.label.className = 'dmp-frame';
+    bar.replaceChildren(this.playBtn, this.slider, this.speedSel, this.label);
+    requestAnimationFrame((now) => this.tick(now));
+  }
+
+  setPanorama(bundle: string, manifest: Manifest): void {
+    for (const id of this.shown.keys()) this.markers.removeMarker(`sprite:${id}`, false);
+    this.shown.clear();
+    this.followed = null;
+    this.bundle = bundle;
+    this.manifest = manifest;
+    this.fps = manifest.source?.fps > 0 ? manifest.source.fps : 30;
+    this.tracks = (manifest.objects?.tracks ?? [])
+      .filter((tr) => Array.isArray(tr.frames) && tr.frames.length > 0)
+      .map((tr) => ({ id: tr.id, frames: [...tr.frames].sort((a, b) => a.index - b.index) }));
+    const idx = this.tracks.flatMap((tr) => tr.frames.map((f) => f.index));
+    this.bar.hidden = idx.length === 0;
+    this.tMin = idx.length ? Math.min(...idx) : 0;
+    this.tMax = idx.length ? Math.max(...idx) : 0;
+    this.slider.min = String(this.tMin);
+    this.slider.max = String(this.tMax);
+    this.slider.step = '1';
+    this.pause();
+    this.setTime(this.tMin);
+    this.markers.renderMarkers();
+  }
+
+  play(): void {
+    if (!this.tracks.length) return;
+    this.playing = true;
+    this.playBtn.textContent = '❚❚';
+    this.playBtn.title = 'Pause';
+  }
+
+  pause(): void {
+    this.playing = false;
+    this.playBtn.textContent = '▶';
+    this.playBtn.title = 'Play';
+  }
+
+  isPlaying(): boolean {
+    return this.playing;
+  }
+
+  time(): number {
+    return this.t;
+  }
+
+  range(): [number, number] {
+    return [this.tMin, this.tMax];
+  }
+
+  setSpeed(s: number): void {
+    this.speed = s;
+    this.speedSel.value = String(s);
+  }
+
+  follow(id: number): void {
+    this.followed = id;
+    this.log({ type: 'follow', id });
+    this.aim();
+  }
+
+  followedId(): number | null {
+    return this.followed;
+  }
+
+  private tick(now: number): void {
+    const dt = this.last ? Math.min(0.25, (now - this.last) / 1000) : 0;
+    this.last = now;
+    if (this.playing && this.tracks.length) {
+      let t = this.t + dt * this.fps * this.speed;
+      if (t > this.tMax) t = this.tMin + (t - this.tMax) % Math.max(1, this.tMax - this.tMin);
+      this.setTime(t);
+    }
+    requestAnimationFrame((n) => this.tick(n));
+  }
+
+  /** Show every track at input frame ``t`` (its latest frame at or before t). */
+  setTime(t: number): void {
+    const m = this.manifest;
+    if (!m) return;
+    this.t = Math.min(this.tMax, Math.max(this.tMin, t));
+    this.slider.value = String(Math.floor(this.t));
+    this.label.textContent = `frame ${Math.floor(this.t)}`;
+    let changed = false;
+    for (const tr of this.tracks) {
+      const first = tr.frames[0].index;
+      const lastIdx = tr.frames[tr.frames.length - 1].index;
+      let f: TrackFrame | null = null;
+      if (this.t >= first && this.t <= lastIdx) {
+        for (const fr of tr.frames) {
+          if (fr.index <= this.t) f = fr;
+          else break;
+        }
+      }
+      const key = `sprite:${tr.id}`;
+      const cur = this.shown.get(tr.id);
+      const url = f ? bundleFile(this.bundle, f.sprite) : null;
+      if (!f || !url) {
+        if (cur) {
+          this.markers.removeMarker(key, false);
+          this.shown.delete(tr.id);
+          changed = true;
+        }
+        continue;
+      }
+      if (cur === f) continue;
+      const cfg = {
+        id: key,
+        imageLayer: url,
+        position: rectCorners(m, f.panorama_bbox),
+        zIndex: 5,
+        tooltip: { content: `object ${Number(tr.id)}`, position: 'top center' },
+        data: { kind: 'sprite', track: tr.id },
+      };
+      if (cur) this.markers.updateMarker(cfg, false);
+      else this.markers.addMarker(cfg, false);
+      this.shown.set(tr.id, f);
+      changed = true;
+    }
+    if (changed) {
+      this.markers.renderMarkers();
+      this.aim();
+    }
+  }
+
+  private aim(): void {
+    if (this.followed === null || !this.manifest) return;
+    const f = this.shown.get(this.followed);
+    if (!f) return;
+    const [x, y] = f.panorama_xy;
+    this.viewer.rotate(panoToSpherical(this.manifest, x, y));
+  }
+
+  /** The sprites on screen now (the test hook). */
+  positions(): SpriteState[] {
+    return [...this.shown.entries()].map(([id, f]) => ({
+      id,
+      index: f.index,
+      panorama_bbox: f.panorama_bbox,
+      panorama_xy: f.panorama_xy,
+      sprite: f.sprite,
+    }));
+  }
+}

@@ -1,0 +1,362 @@
+// dmpano viewer: a bundle or a tour of bundles on Photo Sphere Viewer (§6 of the paper).
+// Reads /site.json (written by dmpano.view.site), each panorama's manifest.json, and shows
+// the tiled panorama with its zoom spots (multi-resolution), moving objects (dynamic) and
+// authored hot spots, linked as a virtual tour with a map and a gallery.
+
+import { Viewer, events as psvEvents } from '@photo-sphere-viewer/core';
+import { EquirectangularTilesAdapter } from '@photo-sphere-viewer/equirectangular-tiles-adapter';
+import { GalleryPlugin } from '@photo-sphere-viewer/gallery-plugin';
+import { MapPlugin } from '@photo-sphere-viewer/map-plugin';
+import { MarkersPlugin, type MarkerConfig } from '@photo-sphere-viewer/markers-plugin';
+import {
+  VirtualTourPlugin,
+  type VirtualTourNode,
+} from '@photo-sphere-viewer/virtual-tour-plugin';
+import { VisibleRangePlugin } from '@photo-sphere-viewer/visible-range-plugin';
+
+import '@photo-sphere-viewer/core/index.css';
+import '@photo-sphere-viewer/markers-plugin/index.css';
+import '@photo-sphere-viewer/virtual-tour-plugin/index.css';
+import '@photo-sphere-viewer/map-plugin/index.css';
+import '@photo-sphere-viewer/gallery-plugin/index.css';
+import './style.css';
+
+import { Dynamic } from './dynamic';
+import {
+  type Hotspot,
+  type Manifest,
+  type SiteDoc,
+  type SitePanorama,
+  bundleFile,
+  escapeHtml,
+  fromPsvYaw,
+  isHttpUrl,
+  panoToSpherical,
+  psvYaw,
+} from './model';
+import { ZoomSpots } from './zoom';
+
+interface Loaded {
+  site: SitePanorama;
+  manifest: Manifest;
+}
+
+const DEG = Math.PI / 180;
+const t0 = performance.now();
+const eventLog: Record<string, unknown>[] = [];
+const errors: string[] = [];
+
+function log(e: Record<string, unknown>): void {
+  eventLog.push({ t: performance.now(), ...e });
+}
+
+async function fetchJson<T>(url: string): Promise<T> {
+  const r = await fetch(url);
+  if (!r.ok) throw new Error(`${url}: HTTP ${r.status}`);
+  return (await r.json()) as T;
+}
+
+/** PSV's multi-level tile panorama of a bundle (see dmpano.multires.tiles). */
+function tilePanorama(p: Loaded): unknown {
+  const t = p.manifest.panorama.tiles;
+  if (!t) throw new Error(`panorama ${p.site.id} has no tiles`);
+  const base = p.site.bundle + t.base_url + '/';
+  return {
+    baseUrl: base + t.base.image,
+    basePanoData: {
+      fullWidth: t.base.full_width,
+      fullHeight: t.base.full_height,
+      croppedWidth: t.base.cropped_width,
+      croppedHeight: t.base.cropped_height,
+      croppedX: t.base.cropped_x,
+      croppedY: t.base.cropped_y,
+    },
+    levels: t.levels.map((l) => ({ width: l.width, cols: l.cols, rows: l.rows })),
+    tileUrl: (col: number, row: number, level: number) => {
+      const l = t.levels[level];
+      if (!l) return null;
+      const inside =
+        col >= l.col_range[0] && col < l.col_range[1] && row >= l.row_range[0] && row < l.row_range[1];
+      if (!inside) return null;
+      return (
+        base +
+        t.tile_pattern
+          .replace('{level}', String(level))
+          .replace('{row}', String(row))
+          .replace('{col}', String(col))
+      );
+    },
+  };
+}
+
+/** Widest vertical field of view (degrees) that stays inside the panorama's latitudes. */
+function fovLimit(p: Loaded): number {
+  const [lo, hi] = p.manifest.panorama.tiles!.pitch_range_deg;
+  return Math.max(5, Math.min(80, (hi - lo) * 0.97));
+}
+
+function hotspotMarker(p: Loaded, h: Hotspot): MarkerConfig | null {
+  const [x, y] = h.panorama_xy;
+  const pos = panoToSpherical(p.manifest, x, y);
+  const title = escapeHtml(h.title ?? h.id);
+  const desc = h.description ? `<br><small>${escapeHtml(h.description)}</small>` : '';
+  return {
+    id: `hotspot:${h.id}`,
+    position: pos,
+    html: `<div class="dmp-hotspot dmp-hotspot-${h.kind}"></div>`,
+    size: { width: 26, height: 26 },
+    anchor: 'center center',
+    tooltip: { content: title + desc, position: 'top center' },
+    data: { kind: 'hotspot', hotspot: h },
+  };
+}
+
+function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
+  const container = document.getElementById('viewer')!;
+  const titleEl = document.getElementById('title')!;
+  titleEl.textContent = site.title ?? '';
+  document.title = site.title ? `${site.title} — dmpano` : 'dmpano';
+  const ids = site.panoramas.map((p) => p.id);
+  const hasMap = !!site.map && site.panoramas.some((p) => p.map_xy);
+  const nodes: VirtualTourNode[] = site.panoramas.map((sp) => {
+    const p = loaded.get(sp.id)!;
+    const links = site.links
+      .filter((l) => l.from === sp.id && ids.includes(l.to))
+      .map((l) => ({
+        nodeId: l.to,
+        position: { yaw: psvYaw(l.yaw_deg * DEG), pitch: 0 },
+        data: { targetYawDeg: l.target_yaw_deg ?? null },
+      }));
+    const markers = (sp.hotspots ?? [])
+      .map((h) => hotspotMarker(p, h))
+      .filter((m): m is MarkerConfig => m !== null);
+    const t = p.manifest.panorama.tiles!;
+    return {
+      id: sp.id,
+      panorama: tilePanorama(p),
+      name: escapeHtml(sp.title ?? sp.id),
+      caption: escapeHtml(sp.title ?? sp.id),
+      thumbnail: sp.bundle + t.base_url + '/' + t.base.image,
+      links,
+      markers,
+      map: hasMap && sp.map_xy ? { x: sp.map_xy[0], y: sp.map_xy[1] } : false,
+    } as VirtualTourNode;
+  });
+  const start = loaded.get(site.start) ?? loaded.get(ids[0])!;
+  const plugins: unknown[] = [
+    [VisibleRangePlugin, {}],
+    [MarkersPlugin, { clickEventOnMarker: false }],
+  ];
+  if (hasMap) {
+    plugins.push([
+      MapPlugin,
+      {
+        size: '220px',
+        position: 'bottom left',
+        static: true,
+        spotStyle: { size: 14, color: '#ffffff', borderColor: '#1e78e6', borderSize: 3 },
+      },
+    ]);
+  }
+  if (site.panoramas.length > 1) plugins.push([GalleryPlugin, { visibleOnLoad: false }]);
+  plugins.push([
+    VirtualTourPlugin,
+    {
+      nodes,
+      startNodeId: start.site.id,
+      renderMode: '3d',
+      preload: false,
+      transitionOptions: { showLoader: true, speed: 800, effect: 'fade', rotation: true },
+      map: hasMap
+        ? { imageUrl: site.map!.image, size: { width: site.map!.width, height: site.map!.height } }
+        : undefined,
+    },
+  ]);
+  const navbar = ['zoom', 'move', ...(site.panoramas.length > 1 ? ['gallery'] : []), 'caption', 'fullscreen'];
+  const viewer = new Viewer({
+    container,
+    adapter: [EquirectangularTilesAdapter, { showErrorTile: false, baseBlur: false }],
+    plugins: plugins as never,
+    navbar,
+    keyboard: 'always',
+    mousewheelCtrlKey: false,
+    touchmoveTwoFingers: false,
+    defaultZoomLvl: 0,
+    defaultYaw: psvYaw(0),
+    minFov: 4,
+    maxFov: fovLimit(start),
+    loadingTxt: 'Loading…',
+  });
+  const markers = viewer.getPlugin(MarkersPlugin) as MarkersPlugin;
+  const tour = viewer.getPlugin(VirtualTourPlugin) as VirtualTourPlugin;
+  const range = viewer.getPlugin(VisibleRangePlugin) as VisibleRangePlugin;
+  const map = hasMap ? (viewer.getPlugin(MapPlugin) as MapPlugin) : null;
+  const zoom = new ZoomSpots(viewer, markers);
+  const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log);
+  const media = new MediaPanel(document.getElementById('media')!, log);
+  let current: Loaded = start;
+  let firstViewMs: number | null = null;
+  let pendingYaw: number | null = null;
+
+  /** Field limits and the per-panorama layers of the panorama now shown. */
+  function enter(p: Loaded): void {
+    current = p;
+    const t = p.manifest.panorama.tiles!;
+    const [lo, hi] = t.pitch_range_deg;
+    // the view never shows above or below the cylinder (no black poles)
+    const maxFov = fovLimit(p);
+    if (Math.abs((viewer.config.maxFov ?? 0) - maxFov) > 1e-6) {
+      viewer.setOption('maxFov', maxFov);
+      // re-apply the zoom so that the new limit takes effect at once
+      const z = viewer.getZoomLevel();
+      viewer.zoom(z > 50 ? z - 0.01 : z + 0.01);
+      viewer.zoom(z);
+    }
+    // a small margin: the cylinder's outermost rows are often only partly filled
+    const margin = (hi - lo) * 0.01;
+    range.setVerticalRange([(lo + margin) * DEG, (hi - margin) * DEG]);
+    if (t.yaw_range_deg) {
+      range.setHorizontalRange([psvYaw(t.yaw_range_deg[0] * DEG), psvYaw(t.yaw_range_deg[1] * DEG)]);
+    } else {
+      range.setHorizontalRange(null);
+    }
+    zoom.setPanorama(p.site.bundle, p.manifest);
+    dynamic.setPanorama(p.site.bundle, p.manifest);
+    if (pendingYaw !== null) {
+      viewer.rotate({ yaw: psvYaw(pendingYaw * DEG), pitch: 0 });
+      pendingYaw = null;
+    } else if (t.yaw_range_deg) {
+      const mid = (t.yaw_range_deg[0] + t.yaw_range_deg[1]) / 2;
+      viewer.rotate({ yaw: psvYaw(mid * DEG), pitch: 0 });
+    }
+    map?.setActiveHotspot(null);
+    log({ type: 'panorama', id: p.site.id });
+  }
+
+  viewer.addEventListener(psvEvents.ReadyEvent.type, () => {
+    requestAnimationFrame(() => {
+      firstViewMs = performance.now() - t0;
+    });
+  }, { once: true });
+
+  tour.addEventListener('node-changed', (e) => {
+    const id = (e as unknown as { node: VirtualTourNode }).node.id;
+    const p = loaded.get(id);
+    if (p) enter(p);
+  });
+
+  markers.addEventListener('select-marker', (e) => {
+    const m = (e as unknown as { marker: { id: string; data?: Record<string, unknown> } }).marker;
+    const data = m.data ?? {};
+    if (data.kind === 'hotspot') activate(data.hotspot as Hotspot);
+    else if (data.kind === 'zoom') zoom.open(data.spot as number);
+    else if (data.kind === 'sprite') dynamic.follow(data.track as number);
+  });
+
+  function activate(h: Hotspot): void {
+    if (h.kind === 'link') {
+      if (!isHttpUrl(h.url)) return;
+      log({ type: 'link', id: h.id, url: h.url });
+      window.open(h.url, '_blank', 'noopener,noreferrer');
+    } else if (h.kind === 'media') {
+      const src = isHttpUrl(h.media) ? h.media : bundleFile(current.site.bundle, h.media);
+      if (!src) return;
+      media.show(h, src);
+    } else if (h.kind === 'travel') {
+      if (!h.target || !loaded.has(h.target)) return;
+      log({ type: 'travel', id: h.id, target: h.target });
+      pendingYaw = typeof h.target_yaw_deg === 'number' ? h.target_yaw_deg : null;
+      void tour.setCurrentNode(h.target);
+    }
+  }
+
+  // the test hook (and a small console API): viewer state in the bundle's conventions
+  const hook = {
+    get ready() {
+      return firstViewMs !== null;
+    },
+    get firstViewMs() {
+      return firstViewMs;
+    },
+    errors,
+    events: eventLog,
+    viewer,
+    current: () => current.site.id,
+    yawDeg: () => (fromPsvYaw(viewer.getPosition().yaw) / DEG),
+    pitchDeg: () => viewer.getPosition().pitch / DEG,
+    zoom: () => viewer.getZoomLevel(),
+    vFovDeg: () => viewer.state.vFov,
+    rotateTo: (yawDeg: number, pitchDeg = 0) => viewer.rotate({ yaw: psvYaw(yawDeg * DEG), pitch: pitchDeg * DEG }),
+    mapCenter: () => (map ? ((map as unknown as { config: { center?: { x: number; y: number } } }).config.center ?? null) : null),
+    /** page pixel of a panorama pixel of the current bundle (null when not in view) */
+    screenOfPano: (x: number, y: number) => {
+      const s = panoToSpherical(current.manifest, x, y);
+      const v = viewer.dataHelper.sphericalCoordsToViewerCoords(s);
+      const r = container.getBoundingClientRect();
+      return v ? { x: r.left + v.x, y: r.top + v.y } : null;
+    },
+    dynamic,
+    zoomSpots: zoom,
+    media,
+    goto: (id: string) => tour.setCurrentNode(id),
+  };
+  (window as unknown as { dmpano: unknown }).dmpano = hook;
+}
+
+/** The media hot spot's player: an <audio> or <video> element in a closable panel. */
+class MediaPanel {
+  element: HTMLMediaElement | null = null;
+  constructor(
+    private readonly panel: HTMLElement,
+    private readonly log: (e: Record<string, unknown>) => void,
+  ) {}
+
+  show(h: Hotspot, src: string): void {
+    this.close();
+    const title = document.createElement('div');
+    title.className = 'dmp-media-title';
+    title.textContent = h.title ?? h.id;
+    const close = document.createElement('button');
+    close.textContent = '×';
+    close.title = 'Close';
+    close.addEventListener('click', () => this.close());
+    const el = document.createElement(h.media_type === 'video' ? 'video' : 'audio');
+    el.controls = true;
+    el.src = src;
+    el.addEventListener('playing', () => this.log({ type: 'media-playing', id: h.id }));
+    this.panel.replaceChildren(close, title, el);
+    this.panel.hidden = false;
+    this.element = el;
+    this.log({ type: 'media', id: h.id, src });
+    el.play().catch((err) => this.log({ type: 'media-error', id: h.id, error: String(err) }));
+  }
+
+  close(): void {
+    this.element?.pause();
+    this.element = null;
+    this.panel.replaceChildren();
+    this.panel.hidden = true;
+  }
+}
+
+async function boot(): Promise<void> {
+  window.addEventListener('error', (e) => errors.push(String(e.message)));
+  try {
+    const site = await fetchJson<SiteDoc>('site.json');
+    const loaded = new Map<string, Loaded>();
+    await Promise.all(
+      site.panoramas.map(async (sp) => {
+        const manifest = await fetchJson<Manifest>(sp.bundle + 'manifest.json');
+        loaded.set(sp.id, { site: sp, manifest });
+      }),
+    );
+    main(site, loaded);
+  } catch (err) {
+    errors.push(String(err));
+    const el = document.getElementById('title')!;
+    el.textContent = `Cannot show this site: ${String(err)}`;
+    throw err;
+  }
+}
+
+void boot();

@@ -1,0 +1,192 @@
+// Types of site.json and of the parts of a bundle manifest the viewer reads, and the
+// mapping from panorama pixels to the viewer's spherical coordinates.
+//
+// Panorama pixels (x, y): origin at the centre of the top-left pixel, x right, y down.
+// Bundle yaw: a 360° panorama's column x looks at 2π(x + 0.5)/W; a partial one's at
+// (x + 0.5)/focal_px from its left edge. Row y is at latitude -atan((y - horizon)/focal)
+// (up positive). The tile spheres (dmpano.multires.tiles) use the same yaw origin; Photo
+// Sphere Viewer puts texture column u·width at yaw 2πu + π, hence PSV yaw = bundle yaw + π.
+
+export type Rect = [number, number, number, number];
+export type XY = [number, number];
+
+export interface TileLevel {
+  width: number;
+  cols: number;
+  rows: number;
+  tile_size: number;
+  col_range: [number, number];
+  row_range: [number, number];
+}
+
+export interface Tiles {
+  base_url: string;
+  tile_pattern: string;
+  pitch_range_deg: [number, number];
+  yaw_range_deg: [number, number] | null;
+  base: {
+    image: string;
+    full_width: number;
+    full_height: number;
+    cropped_x: number;
+    cropped_y: number;
+    cropped_width: number;
+    cropped_height: number;
+  };
+  levels: TileLevel[];
+}
+
+export interface TrackFrame {
+  index: number;
+  sprite: string;
+  panorama_xy: XY;
+  panorama_bbox: Rect;
+}
+
+export interface ZoomLevel {
+  frame: number;
+  scale: number;
+  image: string;
+  width: number;
+  height: number;
+  rect_in_panorama: Rect;
+}
+
+export interface ZoomSpot {
+  id: number;
+  panorama_rect: Rect;
+  levels: ZoomLevel[];
+}
+
+export interface Manifest {
+  source: { fps: number };
+  frames: { index: number }[];
+  panorama: {
+    width: number;
+    height: number;
+    wraps: boolean;
+    span_deg: number;
+    focal_px: number;
+    horizon_row: number;
+    tiles: Tiles | null;
+  };
+  objects: { tracks: { id: number; frames: TrackFrame[] }[] };
+  zoom_spots: ZoomSpot[];
+}
+
+export interface Hotspot {
+  id: string;
+  kind: 'link' | 'media' | 'travel';
+  panorama_xy: XY;
+  title?: string;
+  description?: string;
+  url?: string;
+  media?: string;
+  media_type?: 'audio' | 'video';
+  target?: string;
+  target_yaw_deg?: number;
+}
+
+export interface SitePanorama {
+  id: string;
+  bundle: string;
+  title?: string;
+  map_xy?: XY | null;
+  hotspots: Hotspot[];
+}
+
+export interface SiteDoc {
+  title?: string;
+  start: string;
+  map: { image: string; width: number; height: number } | null;
+  panoramas: SitePanorama[];
+  links: {
+    from: string;
+    to: string;
+    yaw_deg: number;
+    target_yaw_deg?: number | null;
+  }[];
+}
+
+export interface Spherical {
+  yaw: number;
+  pitch: number;
+}
+
+const TWO_PI = 2 * Math.PI;
+
+export function wrapAngle(a: number): number {
+  return ((a % TWO_PI) + TWO_PI) % TWO_PI;
+}
+
+/** Bundle yaw (radians) of panorama column x. */
+export function bundleYaw(m: Manifest, x: number): number {
+  const p = m.panorama;
+  return p.wraps ? (TWO_PI * (x + 0.5)) / p.width : (x + 0.5) / p.focal_px;
+}
+
+/** Viewer (PSV) yaw of a bundle yaw. */
+export function psvYaw(bundleYawRad: number): number {
+  return wrapAngle(bundleYawRad + Math.PI);
+}
+
+/** Bundle yaw (radians, [0, 2π)) of a viewer yaw. */
+export function fromPsvYaw(yaw: number): number {
+  return wrapAngle(yaw - Math.PI);
+}
+
+/** Viewer coordinates of panorama pixel (x, y). */
+export function panoToSpherical(m: Manifest, x: number, y: number): Spherical {
+  const p = m.panorama;
+  return {
+    yaw: psvYaw(bundleYaw(m, x)),
+    pitch: -Math.atan((y - p.horizon_row) / p.focal_px),
+  };
+}
+
+/** Panorama pixel of viewer coordinates (the inverse of panoToSpherical). */
+export function sphericalToPano(m: Manifest, s: Spherical): XY {
+  const p = m.panorama;
+  const b = fromPsvYaw(s.yaw);
+  const x = p.wraps ? (b * p.width) / TWO_PI - 0.5 : b * p.focal_px - 0.5;
+  return [x, p.horizon_row - p.focal_px * Math.tan(s.pitch)];
+}
+
+/** The four corners of a panorama rectangle, clockwise from top-left (imageLayer order). */
+export function rectCorners(m: Manifest, r: Rect): [Spherical, Spherical, Spherical, Spherical] {
+  const [x0, y0, x1, y1] = r;
+  return [
+    panoToSpherical(m, x0, y0),
+    panoToSpherical(m, x1, y0),
+    panoToSpherical(m, x1, y1),
+    panoToSpherical(m, x0, y1),
+  ];
+}
+
+/** Text as HTML (PSV renders names, captions and tooltips as HTML). */
+export function escapeHtml(s: unknown): string {
+  return String(s ?? '').replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
+}
+
+/** Whether a URL is an absolute http(s) URL (nothing else is ever opened). */
+export function isHttpUrl(u: unknown): u is string {
+  if (typeof u !== 'string') return false;
+  try {
+    const url = new URL(u);
+    return (url.protocol === 'http:' || url.protocol === 'https:') && url.host !== '';
+  } catch {
+    return false;
+  }
+}
+
+/** A bundle-relative file path (no '..', not absolute), as a URL under the bundle. */
+export function bundleFile(bundle: string, rel: unknown): string | null {
+  if (typeof rel !== 'string' || rel === '' || rel.includes('\\') || rel.startsWith('/')) {
+    return null;
+  }
+  const parts = rel.split('/');
+  if (parts.some((p) => p === '' || p === '.' || p === '..') || /^[a-z][a-z0-9+.-]*:/i.test(rel)) {
+    return null;
+  }
+  return bundle + parts.map(encodeURIComponent).join('/');
+}

@@ -1,0 +1,159 @@
+// Zooming hot spots (§5 of the paper: multi-resolution): each zoom spot is outlined on the
+// panorama; clicking it, or zooming in with the view's centre inside it, lays its levels
+// over the panorama in place (imageLayer markers at rect_in_panorama), level by level:
+// level i appears once the screen asks for more detail than level i-1 (or the panorama,
+// for level 0) holds.
+
+import type { Viewer } from '@photo-sphere-viewer/core';
+import { events as psvEvents } from '@photo-sphere-viewer/core';
+import type { MarkersPlugin } from '@photo-sphere-viewer/markers-plugin';
+
+import { type Manifest, type ZoomSpot, bundleFile, panoToSpherical, rectCorners, sphericalToPano } from './model';
+
+export interface ShownLevel {
+  spot: number;
+  level: number;
+  naturalWidth: number;
+  naturalHeight: number;
+  rectWidth: number;
+}
+
+export class ZoomSpots {
+  private bundle = '';
+  private manifest: Manifest | null = null;
+  private spots: ZoomSpot[] = [];
+  private opened: number | null = null;
+  private shown = new Map<string, ShownLevel>();
+  private loading = new Set<string>();
+  private generation = 0;
+
+  constructor(
+    private readonly viewer: Viewer,
+    private readonly markers: MarkersPlugin,
+  ) {
+    const refresh = () => this.update();
+    viewer.addEventListener(psvEvents.ZoomUpdatedEvent.type, refresh);
+    viewer.addEventListener(psvEvents.PositionUpdatedEvent.type, refresh);
+  }
+
+  setPanorama(bundle: string, manifest: Manifest): void {
+    this.generation += 1;
+    for (const key of this.shown.keys()) this.markers.removeMarker(key, false);
+    for (const s of this.spots) this.markers.removeMarker(`zoom:${s.id}`, false);
+    this.shown.clear();
+    this.loading.clear();
+    this.opened = null;
+    this.bundle = bundle;
+    this.manifest = manifest;
+    this.spots = (manifest.zoom_spots ?? []).filter((s) => Array.isArray(s.levels) && s.levels.length > 0);
+    for (const s of this.spots) {
+      const maxScale = Math.max(...s.levels.map((l) => l.scale));
+      this.markers.addMarker(
+        {
+          id: `zoom:${s.id}`,
+          polygon: rectCorners(manifest, s.panorama_rect),
+          svgStyle: { fill: 'rgba(255, 200, 0, 0.12)', stroke: 'rgba(255, 200, 0, 0.9)', strokeWidth: '2px' },
+          tooltip: { content: `Zoom ×${maxScale.toFixed(1)}`, position: 'top center' },
+          data: { kind: 'zoom', spot: s.id },
+        },
+        false,
+      );
+    }
+    this.markers.renderMarkers();
+  }
+
+  /** Centre and zoom the view on a spot; its levels then follow (see update). */
+  open(id: number): void {
+    const s = this.spots.find((z) => z.id === id);
+    if (!s || !this.manifest) return;
+    this.opened = id;
+    const [x0, y0, x1, y1] = s.panorama_rect;
+    const c = panoToSpherical(this.manifest, (x0 + x1) / 2, (y0 + y1) / 2);
+    const top = panoToSpherical(this.manifest, (x0 + x1) / 2, y0);
+    const bottom = panoToSpherical(this.manifest, (x0 + x1) / 2, y1);
+    const fovDeg = (Math.abs(top.pitch - bottom.pitch) * 180) / Math.PI * 1.15;
+    const zoom = this.viewer.dataHelper.fovToZoomLevel(fovDeg);
+    void this.viewer.animate({ yaw: c.yaw, pitch: c.pitch, zoom, speed: 600 }).then(() => this.update());
+    this.update();
+  }
+
+  /** How many times finer than the panorama the screen samples the view now. */
+  neededScale(): number {
+    if (!this.manifest) return 0;
+    const vFov = (this.viewer.state.vFov * Math.PI) / 180;
+    const pxPerRad = this.viewer.state.size.height / vFov;
+    return pxPerRad / this.manifest.panorama.focal_px;
+  }
+
+  update(): void {
+    const m = this.manifest;
+    if (!m) return;
+    const [cx, cy] = sphericalToPano(m, this.viewer.getPosition());
+    const need = this.neededScale();
+    for (const s of this.spots) {
+      const [x0, y0, x1, y1] = s.panorama_rect;
+      const w = m.panorama.width;
+      const xs = m.panorama.wraps ? [cx, cx - w, cx + w] : [cx];
+      const inside = xs.some((x) => x >= x0 && x <= x1) && cy >= y0 && cy <= y1;
+      if (!inside && this.opened === s.id) this.opened = null;
+      const active = inside && (this.opened === s.id || need > 1);
+      let prevScale = 1;
+      s.levels.forEach((lv, i) => {
+        const key = `zoomlvl:${s.id}:${i}`;
+        const want = active && (this.opened === s.id || need > prevScale);
+        prevScale = lv.scale;
+        if (want) this.show(s, i, key);
+        else if (this.shown.has(key) || this.loading.has(key)) this.hide(key);
+      });
+    }
+  }
+
+  private show(s: ZoomSpot, i: number, key: string): void {
+    if (this.shown.has(key) || this.loading.has(key) || !this.manifest) return;
+    // level by level: level i waits until level i-1 is on screen
+    if (i > 0 && !this.shown.has(`zoomlvl:${s.id}:${i - 1}`)) return;
+    const lv = s.levels[i];
+    const url = bundleFile(this.bundle, lv.image);
+    if (!url) return;
+    const manifest = this.manifest;
+    const gen = this.generation;
+    this.loading.add(key);
+    const img = new Image();
+    img.onload = () => {
+      if (gen !== this.generation || !this.loading.has(key)) return;
+      this.loading.delete(key);
+      this.markers.addMarker({
+        id: key,
+        imageLayer: url,
+        position: rectCorners(manifest, lv.rect_in_panorama),
+        zIndex: 10 + i,
+        data: { kind: 'zoom-level', spot: s.id, level: i },
+      });
+      const r = lv.rect_in_panorama;
+      this.shown.set(key, {
+        spot: s.id,
+        level: i,
+        naturalWidth: img.naturalWidth,
+        naturalHeight: img.naturalHeight,
+        rectWidth: r[2] - r[0],
+      });
+      this.update(); // the next level may be wanted already
+    };
+    img.onerror = () => this.loading.delete(key);
+    img.src = url;
+  }
+
+  private hide(key: string): void {
+    this.loading.delete(key);
+    if (this.shown.delete(key)) this.markers.removeMarker(key);
+  }
+
+  /** The levels on screen now (the test hook). */
+  shownLevels(): ShownLevel[] {
+    return [...this.shown.values()];
+  }
+
+  spotIds(): number[] {
+    return this.spots.map((s) => s.id);
+  }
+}
