@@ -1,6 +1,8 @@
 # dmpano developer tasks. The two to know: `make demo` and `make test`.
 #
 #   make setup      editable install with the dev tools (pytest, ruff, pre-commit ...)
+#                   and the browser viewer (make viewer)
+#   make viewer     build the browser viewer into viewer/dist/ (npm ci + esbuild)
 #   make demo       render the bundled synthetic sweep, estimate its motion, score it
 #   make test       every test, slow ones included
 #   make test-fast  the tests not marked slow
@@ -15,15 +17,24 @@ DEMO := demo_out
 # written by `make setup`; demo and bench reinstall only when pyproject.toml changes
 SETUP_STAMP := build/.setup-stamp
 
-.PHONY: setup demo test test-fast lint format bench docs clean
+.PHONY: setup viewer demo test test-fast lint format bench docs clean
 
-# later: the viewer build goes here too
 setup:
 	$(PYTHON) -m pip install -e '.[dev]'
+	$(MAKE) viewer
 	@mkdir -p $(dir $(SETUP_STAMP)) && touch $(SETUP_STAMP)
 
-$(SETUP_STAMP): pyproject.toml
+$(SETUP_STAMP): pyproject.toml viewer/package-lock.json
 	$(MAKE) setup
+
+# the browser viewer (`dmpano view` / `dmpano export` serve viewer/dist/); without npm the
+# viewer is not built and its browser tests skip with that reason
+viewer:
+	@if command -v npm >/dev/null 2>&1; then \
+		cd viewer && npm ci --no-audit --no-fund && npm run build; \
+	else \
+		echo "npm not found: the viewer (viewer/dist/) is not built"; \
+	fi
 
 demo: $(SETUP_STAMP)
 	$(DMPANO) synth bundled -o $(DEMO)/sweep --force --quiet
@@ -51,7 +62,7 @@ bench: demo
 	$(PYTHON) bench/motion.py
 
 clean:
-	rm -rf $(DEMO) build .pytest_cache .ruff_cache
+	rm -rf $(DEMO) build .pytest_cache .ruff_cache viewer/dist
 
 # refresh the generated option tables in docs/cli.md (tests/test_cli.py checks them)
 docs:

@@ -207,3 +207,30 @@ def make_tour(work: Path) -> Path:
     }
     (tour / "tour.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
     return tour
+
+
+def big_bundle(src: Path, out: Path, width: int = 12000) -> Path:
+    """A copy of bundle ``src`` whose panorama is replaced by a ``width``-pixel cylinder cut
+    from the bundled equirectangular image (for the time to first view), with its tiles."""
+    from dmpano.multires.tiles import write_tiles
+    from dmpano.synth import bundled_panorama
+
+    eq = cv2.imread(str(bundled_panorama()))
+    h_eq = eq.shape[0]
+    band = eq[int(0.36 * h_eq) : int(0.64 * h_eq)]
+    height = round(width * band.shape[0] / eq.shape[1])
+    pano = cv2.resize(band, (width, height), interpolation=cv2.INTER_CUBIC)
+    focal = width / (2 * math.pi)
+    horizon = (height - 1) / 2
+    shutil.copytree(src, out)
+    shutil.rmtree(out / "tiles", ignore_errors=True)
+    cv2.imwrite(str(out / "panorama.jpg"), pano, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    m = json.loads((out / "manifest.json").read_text())
+    p = m["panorama"]
+    p.update(width=width, height=height, focal_px=focal, horizon_row=horizon, equirect=None)
+    p["cone"].update(width=width, height=height, focal_px=focal)
+    p["tiles"] = write_tiles(out, pano, focal_px=focal, horizon_row=horizon, wraps=True)
+    m["objects"] = {"tracks": []}
+    m["zoom_spots"] = []
+    _write_manifest(out, m)
+    return out

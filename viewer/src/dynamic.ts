@@ -6,6 +6,8 @@
 import type { Viewer } from '@photo-sphere-viewer/core';
 import type { MarkersPlugin } from '@photo-sphere-viewer/markers-plugin';
 
+import { removeMarker } from './model';
+
 import { type Manifest, type Rect, type TrackFrame, bundleFile, panoToSpherical, rectCorners } from './model';
 
 interface Track {
@@ -69,7 +71,7 @@ export class Dynamic {
   }
 
   setPanorama(bundle: string, manifest: Manifest): void {
-    for (const id of this.shown.keys()) this.markers.removeMarker(`sprite:${id}`, false);
+    for (const id of this.shown.keys()) removeMarker(this.markers, `sprite:${id}`, false);
     this.shown.clear();
     this.followed = null;
     this.bundle = bundle;
@@ -164,7 +166,7 @@ export class Dynamic {
       const url = f ? bundleFile(this.bundle, f.sprite) : null;
       if (!f || !url) {
         if (cur) {
-          this.markers.removeMarker(key, false);
+          removeMarker(this.markers, key, false);
           this.shown.delete(tr.id);
           changed = true;
         }
@@ -179,8 +181,10 @@ export class Dynamic {
         tooltip: { content: `object ${Number(tr.id)}`, position: 'top center' },
         data: { kind: 'sprite', track: tr.id },
       };
-      if (cur) this.markers.updateMarker(cfg, false);
-      else this.markers.addMarker(cfg, false);
+      // re-created rather than updated: an updated 3D marker keeps the bounding sphere of
+      // its first position, and three.js then culls it once that place leaves the view
+      if (cur) removeMarker(this.markers, key, false);
+      this.markers.addMarker(cfg, false);
       this.shown.set(tr.id, f);
       changed = true;
     }

@@ -166,7 +166,17 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       startNodeId: start.site.id,
       renderMode: '3d',
       preload: false,
-      transitionOptions: { showLoader: true, speed: 800, effect: 'fade', rotation: true },
+      // a tour link's target_yaw_deg sets the view on arrival
+      transitionOptions: (_to: VirtualTourNode, _from?: VirtualTourNode, link?: { data?: { targetYawDeg?: number | null } }) => {
+        const yaw = link?.data?.targetYawDeg;
+        return {
+          showLoader: true,
+          speed: 800,
+          effect: 'fade',
+          rotation: true,
+          ...(typeof yaw === 'number' ? { rotateTo: { yaw: psvYaw(yaw * DEG), pitch: 0 } } : {}),
+        };
+      },
       map: hasMap
         ? { imageUrl: site.map!.image, size: { width: site.map!.width, height: site.map!.height } }
         : undefined,
@@ -196,7 +206,12 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const media = new MediaPanel(document.getElementById('media')!, log);
   let current: Loaded = start;
   let firstViewMs: number | null = null;
-  let pendingYaw: number | null = null;
+
+  /** Whether the view's yaw is inside a partial panorama's span (bundle degrees). */
+  function inYawRange(r: [number, number]): boolean {
+    const y = fromPsvYaw(viewer.getPosition().yaw) / DEG;
+    return y >= r[0] && y <= r[1];
+  }
 
   /** Field limits and the per-panorama layers of the panorama now shown. */
   function enter(p: Loaded): void {
@@ -222,10 +237,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     }
     zoom.setPanorama(p.site.bundle, p.manifest);
     dynamic.setPanorama(p.site.bundle, p.manifest);
-    if (pendingYaw !== null) {
-      viewer.rotate({ yaw: psvYaw(pendingYaw * DEG), pitch: 0 });
-      pendingYaw = null;
-    } else if (t.yaw_range_deg) {
+    if (t.yaw_range_deg && viewer.getPlugin(VisibleRangePlugin) && !inYawRange(t.yaw_range_deg)) {
       const mid = (t.yaw_range_deg[0] + t.yaw_range_deg[1]) / 2;
       viewer.rotate({ yaw: psvYaw(mid * DEG), pitch: 0 });
     }
@@ -265,8 +277,8 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     } else if (h.kind === 'travel') {
       if (!h.target || !loaded.has(h.target)) return;
       log({ type: 'travel', id: h.id, target: h.target });
-      pendingYaw = typeof h.target_yaw_deg === 'number' ? h.target_yaw_deg : null;
-      void tour.setCurrentNode(h.target);
+      const yaw = typeof h.target_yaw_deg === 'number' ? h.target_yaw_deg : null;
+      void tour.setCurrentNode(h.target, yaw === null ? {} : { rotateTo: { yaw: psvYaw(yaw * DEG), pitch: 0 } });
     }
   }
 

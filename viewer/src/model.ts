@@ -190,3 +190,12 @@ export function bundleFile(bundle: string, rel: unknown): string | null {
   }
   return bundle + parts.map(encodeURIComponent).join('/');
 }
+
+/** Remove a marker if it still exists (the virtual tour clears all markers on a move). */
+export function removeMarker(
+  markers: { getMarkers(): { id: string }[]; removeMarker(id: string, render?: boolean): void },
+  id: string,
+  render = true,
+): void {
+  if (markers.getMarkers().some((m) => m.id === id)) markers.removeMarker(id, render);
+}

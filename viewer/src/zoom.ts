@@ -8,6 +8,8 @@ import type { Viewer } from '@photo-sphere-viewer/core';
 import { events as psvEvents } from '@photo-sphere-viewer/core';
 import type { MarkersPlugin } from '@photo-sphere-viewer/markers-plugin';
 
+import { removeMarker } from './model';
+
 import { type Manifest, type ZoomSpot, bundleFile, panoToSpherical, rectCorners, sphericalToPano } from './model';
 
 export interface ShownLevel {
@@ -38,8 +40,8 @@ export class ZoomSpots {
 
   setPanorama(bundle: string, manifest: Manifest): void {
     this.generation += 1;
-    for (const key of this.shown.keys()) this.markers.removeMarker(key, false);
-    for (const s of this.spots) this.markers.removeMarker(`zoom:${s.id}`, false);
+    for (const key of this.shown.keys()) removeMarker(this.markers, key, false);
+    for (const s of this.spots) removeMarker(this.markers, `zoom:${s.id}`, false);
     this.shown.clear();
     this.loading.clear();
     this.opened = null;
@@ -145,7 +147,7 @@ export class ZoomSpots {
 
   private hide(key: string): void {
     this.loading.delete(key);
-    if (this.shown.delete(key)) this.markers.removeMarker(key);
+    if (this.shown.delete(key)) removeMarker(this.markers, key);
   }
 
   /** The levels on screen now (the test hook). */

@@ -141,6 +141,20 @@ def latitude_range(height: int, focal_px: float, horizon_row: float) -> tuple[fl
     return bottom, top
 
 
+def filled_rows(panorama: np.ndarray, min_fill: float = 0.98) -> tuple[int, int]:
+    """First and last rows of ``panorama`` whose pixels are at least ``min_fill`` non-black.
+
+    The cylinder's outermost rows are often only partly covered by the sweep (the camera's
+    tilt wobbles); the viewer keeps the view inside the filled band. Falls back to the
+    whole height when no row is that full.
+    """
+    filled = (panorama.max(axis=2) > 8).mean(axis=1) >= min_fill
+    rows = np.flatnonzero(filled)
+    if rows.size == 0:
+        return 0, panorama.shape[0] - 1
+    return int(rows[0]), int(rows[-1])
+
+
 def _rows_of(lat_range, sphere_height):
     """Sphere rows (edges, may be fractional) of a latitude range: (v_top, v_bottom)."""
     bottom, top = lat_range
@@ -190,7 +204,9 @@ def write_tiles(
     -------
     dict
         The manifest's ``panorama.tiles`` (see docs/bundle.md): ``base_url``,
-        ``tile_pattern``, ``pitch_range_deg``, ``yaw_range_deg`` (null when wrapping),
+        ``tile_pattern``, ``pitch_range_deg`` (the latitudes of the filled rows, see
+        :func:`filled_rows`: the view is kept inside them), ``yaw_range_deg`` (null when
+        wrapping),
         ``base`` (``image``, ``full_width``, ``full_height``, ``cropped_x``, ``cropped_y``,
         ``cropped_width``, ``cropped_height``) and ``levels`` (coarsest first: ``width``,
         ``cols``, ``rows``, ``tile_size``, ``col_range``, ``row_range`` — half-open ranges
@@ -247,10 +263,15 @@ def write_tiles(
     x1 = cols_of(bw)
     base = _Sampler(panorama, focal_px, horizon_row, wraps, bw).sample(0, x1, y0, y1)
     _encode(root / "base.jpg", base, quality)
+    r_top, r_bot = filled_rows(panorama)
+    view_lat = (
+        -math.atan((r_bot + 0.5 - horizon_row) / focal_px),
+        math.atan((horizon_row - (r_top - 0.5)) / focal_px),
+    )
     return {
         "base_url": TILES_DIR,
         "tile_pattern": TILE_PATTERN,
-        "pitch_range_deg": [math.degrees(lat[0]), math.degrees(lat[1])],
+        "pitch_range_deg": [math.degrees(view_lat[0]), math.degrees(view_lat[1])],
         "yaw_range_deg": None if wraps else [0.0, math.degrees(span)],
         "base": {
             "image": "base.jpg",

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import mimetypes
+import os
 import re
 import tempfile
 import urllib.parse
@@ -303,7 +304,8 @@ def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
     source : str or Path
         A bundle folder (``manifest.json`` inside), a tour folder or a ``tour.json``.
     dist : str or Path, optional
-        The built viewer (default: ``viewer/dist`` of the source tree).
+        The built viewer (default: ``$DMPANO_VIEWER_DIST``, else ``viewer/dist`` of the
+        source tree).
 
     Raises
     ------
@@ -311,7 +313,9 @@ def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
         The source is neither, a bundle does not open, or the viewer is not built.
     """
     src = Path(source)
-    dist = Path(dist) if dist is not None else DEFAULT_DIST
+    if dist is None:
+        dist = os.environ.get("DMPANO_VIEWER_DIST") or DEFAULT_DIST
+    dist = Path(dist)
     if not (dist / "index.html").is_file():
         raise InputError(
             f"the viewer is not built ({dist / 'index.html'} missing); run `make setup`"

@@ -1,0 +1,337 @@
+"""The viewer's Python side: the tile pyramid, the site tree, the server's refusals, the
+static export and the two commands (no browser here; see test_viewer_browser.py)."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from dmpano.bundle import Bundle
+from dmpano.errors import OutputError
+from dmpano.multires.tiles import plan_levels, write_tiles
+from dmpano.view.export import export_site
+from dmpano.view.server import make_server
+from dmpano.view.site import assemble, slug
+
+from viewer_fixtures import add_hotspots, build_bundle, write_tone
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def smooth_cylinder(w: int, h: int) -> np.ndarray:
+    """A smooth, periodic-in-x BGR test image (bilinear sampling is near exact on it)."""
+    x = np.arange(w)[None, :]
+    y = np.arange(h)[:, None]
+    b = 128 + 90 * np.sin(2 * np.pi * 3 * (x + 0.5) / w) + 0 * y
+    g = 128 + 90 * np.cos(np.pi * (y + 0.5) / h) + 0 * x
+    r = 128 + 60 * np.sin(2 * np.pi * (x + 0.5) / w) * np.cos(np.pi * (y + 0.5) / h)
+    return np.clip(np.dstack([b, g, r]), 0, 255).astype(np.uint8)
+
+
+def expected_at(pano, focal, horizon, wraps, level_width, xe, ye):
+    """The cylinder pixel a sphere pixel of a level shows (the module's formulas)."""
+    w = pano.shape[1]
+    yaw = 2 * math.pi * (xe + 0.5) / level_width
+    x = yaw * (w / (2 * math.pi) if wraps else focal) - 0.5
+    lat = math.pi / 2 - math.pi * (ye + 0.5) / (level_width / 2)
+    y = horizon - focal * math.tan(lat)
+    return x, y
+
+
+def test_levels_are_powers_of_two_up_to_the_full_width():
+    levels = plan_levels(20000)
+    widths = [lv["width"] for lv in levels]
+    assert widths == sorted(widths) and widths[-1] >= 20000 and widths[-1] < 20000 + 64
+    for lv in levels:
+        assert lv["cols"] & (lv["cols"] - 1) == 0 and lv["rows"] * 2 == lv["cols"]
+        assert lv["cols"] <= 64 and lv["width"] == lv["cols"] * lv["tile_size"]
+
+
+@pytest.mark.parametrize("wraps", [True, False])
+def test_tiles_show_the_cylinder(tmp_path, wraps):
+    w, h = 4096, 300
+    focal = w / (2 * math.pi) if wraps else 700.0
+    horizon = 140.0
+    pano = smooth_cylinder(w, h)
+    pano[:3] = 0  # a partly filled top: the view's range stops below it
+    doc = write_tiles(tmp_path, pano, focal_px=focal, horizon_row=horizon, wraps=wraps)
+    root = tmp_path / doc["base_url"]
+    written = {p.relative_to(root).as_posix() for p in root.rglob("*.jpg")}
+    expect = {"base.jpg"}
+    for k, lv in enumerate(doc["levels"]):
+        (c0, c1), (r0, r1) = lv["col_range"], lv["row_range"]
+        assert 0 < r1 - r0 <= lv["rows"]
+        if wraps:
+            assert (c0, c1) == (0, lv["cols"])
+        else:
+            span = w / focal
+            assert c1 == math.ceil(span / (2 * math.pi) * lv["width"] / lv["tile_size"])
+        expect |= {
+            doc["tile_pattern"].format(level=k, row=r, col=c)
+            for r in range(r0, r1)
+            for c in range(c0, c1)
+        }
+    assert written == expect
+    top = doc["levels"][-1]
+    assert top["row_range"][1] - top["row_range"][0] < top["rows"]  # the band only
+    # the top level's pixels are the cylinder's, at the sphere's yaw and latitude
+    k = len(doc["levels"]) - 1
+    lv = doc["levels"][k]
+    t = lv["tile_size"]
+    rng = np.random.default_rng(0)
+    errs = []
+    for _ in range(1000):
+        xe = rng.uniform(0, lv["col_range"][1] * t - 1)
+        ye = rng.uniform(lv["row_range"][0] * t, lv["row_range"][1] * t - 1)
+        x, y = expected_at(pano, focal, horizon, wraps, lv["width"], int(xe), int(ye))
+        if not (10 <= x < w - 10 and 10 <= y < h - 10):
+            continue
+        tile = cv2.imread(str(root / f"{k}/{int(ye) // t}_{int(xe) // t}.jpg"))
+        assert tile.shape[:2] == (t, t)
+        got = tile[int(ye) % t, int(xe) % t].astype(float)
+        want = cv2.getRectSubPix(pano, (1, 1), (x, y))[0, 0].astype(float)
+        errs.append(np.abs(got - want).mean())
+    assert len(errs) > 100 and np.mean(errs) < 4.0, np.mean(errs)
+    base = cv2.imread(str(root / "base.jpg"))
+    b = doc["base"]
+    assert base.shape[:2] == (b["cropped_height"], b["cropped_width"])
+    assert b["full_height"] * 2 == b["full_width"] and b["cropped_y"] > 0
+    lo, hi = doc["pitch_range_deg"]
+    assert hi == pytest.approx(math.degrees(math.atan((horizon - 2.5) / focal)))
+    assert lo == pytest.approx(-math.degrees(math.atan((h - 0.5 - horizon) / focal)))
+    if wraps:
+        assert doc["yaw_range_deg"] is None
+    else:
+        assert doc["yaw_range_deg"] == pytest.approx([0, math.degrees(w / focal)])
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory) -> Path:
+    return build_bundle(tmp_path_factory.mktemp("site"), "Hall 1")
+
+
+@pytest.fixture
+def dist(tmp_path) -> Path:
+    d = tmp_path / "dist"
+    d.mkdir()
+    (d / "index.html").write_text("<!doctype html><title>t</title>")
+    (d / "app.js").write_text("console.log(1)")
+    return d
+
+
+def test_the_build_writes_the_tiles(bundle):
+    b = Bundle.open(bundle)  # the schema accepts panorama.tiles
+    tiles = b.manifest["panorama"]["tiles"]
+    assert tiles["levels"] and (bundle / tiles["base_url"] / "base.jpg").is_file()
+    lv = tiles["levels"][-1]
+    assert lv["width"] >= b.manifest["panorama"]["width"]
+
+
+def test_slug():
+    assert slug("Hall 1") == "hall-1"
+    assert slug("../..") == "panorama"
+    assert slug("A_b-C") == "a_b-c"
+
+
+def test_site_json_of_a_single_bundle(bundle, dist):
+    site = assemble(bundle, dist)
+    try:
+        doc = json.loads(site.site_json)
+        assert doc["start"] == "hall-1" and doc["map"] is None and doc["links"] == []
+        assert doc["panoramas"][0]["bundle"] == "p/hall-1/"
+        assert doc["panoramas"][0]["hotspots"] == []
+    finally:
+        site.close()
+
+
+def test_only_usable_hotspots_reach_the_site(tmp_path, bundle, dist):
+    b = tmp_path / "b"
+    shutil.copytree(bundle, b)
+    write_tone(b / "media" / "a.wav")
+    add_hotspots(
+        b,
+        [
+            {"id": "ok", "kind": "link", "panorama_xy": [1, 2], "url": "https://x.org/"},
+            {"id": "js", "kind": "link", "panorama_xy": [1, 2], "url": "javascript:alert(1)"},
+            {"id": "ftp", "kind": "link", "panorama_xy": [1, 2], "url": "ftp://x.org/"},
+            {"id": "m", "kind": "media", "panorama_xy": [1, 2], "media": "media/a.wav"},
+            {"id": "up", "kind": "media", "panorama_xy": [1, 2], "media": "../secret.mp4"},
+            {"id": "abs", "kind": "media", "panorama_xy": [1, 2], "media": "/etc/passwd"},
+            {"id": "t", "kind": "travel", "panorama_xy": [1, 2], "target": "b"},
+        ],
+    )
+    site = assemble(b, dist)
+    try:
+        got = [h["id"] for h in json.loads(site.site_json)["panoramas"][0]["hotspots"]]
+        assert got == ["ok", "m", "t"]
+    finally:
+        site.close()
+
+
+class _Server:
+    def __init__(self, site):
+        self.site = site
+        self.server = make_server(site)
+        self.port = self.server.server_address[1]
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def get(self, raw_path: str, method: str = "GET"):
+        conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=10)
+        conn.putrequest(method, raw_path, skip_host=False, skip_accept_encoding=True)
+        conn.endheaders()
+        r = conn.getresponse()
+        body = r.read()
+        conn.close()
+        return r.status, body, r
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+        self.site.close()
+
+
+def test_the_server_serves_the_site_and_nothing_else(tmp_path, bundle, dist):
+    b = tmp_path / "b"
+    shutil.copytree(bundle, b)
+    secret = tmp_path / "secret.txt"
+    secret.write_text("secret")
+    os.symlink(secret, b / "link.txt")  # a link out of the bundle is not followed
+    srv = _Server(assemble(b, dist))
+    try:
+        assert srv.get("/")[0] == 200 and srv.get("/")[1].startswith(b"<!doctype")
+        status, body, r = srv.get("/site.json")
+        assert status == 200 and json.loads(body)["start"] == "b"
+        assert r.getheader("Content-Type").startswith("application/json")
+        assert "default-src 'self'" in r.getheader("Content-Security-Policy")
+        status, body, _ = srv.get("/p/b/manifest.json")
+        assert status == 200 and json.loads(body)["format"] == "dmpano-bundle"
+        assert srv.get("/p/b/tiles/panorama/base.jpg")[0] == 200
+        assert srv.get("/app.js")[0] == 200
+        assert srv.get("/app.js", "HEAD")[0] == 200
+        refused = [
+            "/../secret.txt",
+            "/p/b/../../secret.txt",
+            "/p/b/%2e%2e/%2e%2e/secret.txt",
+            "/%2e%2e/%2e%2e/etc/passwd",
+            "/p/b/%2E%2E%2F%2E%2E%2Fsecret.txt",
+            "/p/b/..%5c..%5csecret.txt",
+            "//etc/passwd",
+            "/p/b//etc/passwd",
+            "/p/b/%2Fetc%2Fpasswd",
+            "/etc/passwd",
+            str(secret),
+            "/p/b/link.txt",
+            "/p/nope/manifest.json",
+            "/map/x.png",
+            "/p/b/./manifest.json",
+            "/p/b/%00",
+            "/p/b/%ff",
+            "/p/b/",
+            "/p",
+            "http://127.0.0.1/etc/passwd",
+        ]
+        for raw in refused:
+            status, body, _ = srv.get(raw)
+            assert status == 404, raw
+            assert b"secret" not in body and b"root:" not in body, raw
+        assert srv.get("/", "POST")[0] == 501
+    finally:
+        srv.close()
+
+
+def test_export_writes_the_served_tree_atomically(tmp_path, bundle, dist, monkeypatch):
+    site = assemble(bundle, dist)
+    try:
+        out = export_site(site, tmp_path / "site")
+        files = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+        urls = {url.lstrip("/") for url, _ in site.files()}
+        assert files == urls
+        assert {"index.html", "app.js", "site.json", "p/hall-1/manifest.json"} <= files
+        assert json.loads((out / "site.json").read_bytes()) == site.site_doc
+        with pytest.raises(OutputError, match="exists"):
+            export_site(site, out)
+        # a failure midway leaves the old export as it was and no temporary folder
+        (out / "marker").write_text("old")
+
+        def broken():
+            yield "/index.html", dist / "index.html"
+            raise OSError("disk full")
+
+        monkeypatch.setattr(site, "files", broken)
+        with pytest.raises(OSError, match="disk full"):
+            export_site(site, out, force=True)
+        assert (out / "marker").read_text() == "old"
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+        monkeypatch.undo()
+        export_site(site, out, force=True)
+        assert not (out / "marker").exists() and (out / "site.json").is_file()
+    finally:
+        site.close()
+
+
+def test_a_bundle_without_tiles_gets_them_for_the_session(tmp_path, bundle, dist):
+    b = tmp_path / "old"
+    shutil.copytree(bundle, b)
+    shutil.rmtree(b / "tiles")
+    m = json.loads((b / "manifest.json").read_text())
+    del m["panorama"]["tiles"]
+    (b / "manifest.json").write_text(json.dumps(m))
+    site = assemble(b, dist)
+    try:
+        served = json.loads(site.resolve("/p/old/manifest.json").read_text())
+        tiles = served["panorama"]["tiles"]
+        assert isinstance(site.resolve(f"/p/old/{tiles['base_url']}/base.jpg"), Path)
+        assert not (b / "tiles").exists()  # the bundle itself is untouched
+    finally:
+        site.close()
+
+
+def test_the_commands(tmp_path, bundle, dist):
+    env = {**os.environ, "DMPANO_VIEWER_DIST": str(dist), "PYTHONPATH": str(ROOT / "src")}
+    out = tmp_path / "site"
+    r = subprocess.run(
+        [sys.executable, "-m", "dmpano", "export", str(bundle), "-o", str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert (out / "p" / "hall-1" / "manifest.json").is_file()
+    r = subprocess.run(
+        [sys.executable, "-m", "dmpano", "export", str(tmp_path), "-o", str(tmp_path / "x")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode != 0 and "neither a bundle" in r.stderr
+    p = subprocess.Popen(
+        [sys.executable, "-m", "dmpano", "view", str(bundle), "--port", "0"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = p.stdout.readline()
+        assert "http://127.0.0.1:" in line, line
+        port = int(line.split("http://127.0.0.1:")[1].split("/")[0])
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        conn.request("GET", "/site.json")
+        assert json.loads(conn.getresponse().read())["start"] == "hall-1"
+        conn.close()
+    finally:
+        p.terminate()
+        p.communicate(timeout=20)

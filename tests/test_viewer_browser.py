@@ -1,0 +1,401 @@
+"""The viewer in a real browser (Debian's Chromium driven by Playwright), against a tour built
+from small synthetic sweeps (see viewer_fixtures.py).
+
+Skipped, with the reason, when Chromium, the ``playwright`` package or the built viewer
+(``viewer/dist``, made by ``make setup``) is missing. Assertions go through the page's
+``window.dmpano`` test hook (viewer state in the bundle's conventions) and its events;
+screenshots land in the test's tmp folder (and a few in $DMPANO_SHOTS when set).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from dmpano.view.site import DEFAULT_DIST, assemble
+
+from viewer_fixtures import HOSTILE, LINK_URL, make_tour
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def _skip(reason: str):
+    # CI sets DMPANO_REQUIRE_BROWSER: there a missing browser or viewer is an install bug
+    if os.environ.get("DMPANO_REQUIRE_BROWSER"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+def _chromium() -> str:
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None:
+        _skip("chromium is not installed (apt-get install -y chromium)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def tour(tmp_path_factory) -> Path:
+    return make_tour(tmp_path_factory.mktemp("viewer"))
+
+
+@pytest.fixture(scope="session")
+def browser():
+    exe = _chromium()
+    try:
+        from playwright import sync_api
+    except ImportError:
+        _skip("playwright is not installed (pip install -e '.[dev]')")
+    if not (DEFAULT_DIST / "index.html").is_file():
+        _skip(f"the viewer is not built ({DEFAULT_DIST}); run `make setup`")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+class Served:
+    """A site served on 127.0.0.1 in a thread."""
+
+    def __init__(self, source):
+        from dmpano.view.server import make_server
+
+        self.site = assemble(source)
+        self.server = make_server(self.site)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+        self.site.close()
+
+
+@pytest.fixture(scope="session")
+def served(tour):
+    s = Served(tour)
+    yield s
+    s.close()
+
+
+def wait_for(page, expr: str, timeout: float = 20.0):
+    """Poll a JS expression until truthy (the page's CSP forbids Playwright's own eval-based
+    waiting); returns its value."""
+    end = time.monotonic() + timeout
+    while True:
+        value = page.evaluate(expr)
+        if value:
+            return value
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {expr}")
+        time.sleep(0.05)
+
+
+class Page:
+    """A fresh page on the site with its console errors collected."""
+
+    def __init__(self, browser, url, tmp_path, width=1000, height=600):
+        self.context = browser.new_context(viewport={"width": width, "height": height})
+        self.page = self.context.new_page()
+        self.errors: list[str] = []
+        self.page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+        self.page.on("pageerror", lambda e: self.errors.append(f"pageerror: {e}"))
+        self.tmp = tmp_path
+        self.page.goto(url)
+        wait_for(self.page, "!!(window.dmpano && window.dmpano.ready)")
+
+    def js(self, expr: str):
+        return self.page.evaluate(expr)
+
+    def shot(self, name: str) -> np.ndarray:
+        path = self.tmp / f"{name}.png"
+        data = self.page.screenshot(path=str(path))
+        shots = os.environ.get("DMPANO_SHOTS")
+        if shots:
+            Path(shots).mkdir(parents=True, exist_ok=True)
+            shutil.copy(path, Path(shots) / path.name)
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+    def settle(self, seconds: float = 0.4):
+        time.sleep(seconds)
+
+    def click_pano(self, x: float, y: float):
+        pos = self.js(f"dmpano.screenOfPano({x}, {y})")
+        size = self.page.viewport_size
+        assert pos is not None, "the point is not in view"
+        assert 0 <= pos["x"] < size["width"] and 0 <= pos["y"] < size["height"], pos
+        self.page.mouse.click(pos["x"], pos["y"])
+
+    def close(self):
+        self.context.close()
+
+
+@pytest.fixture
+def page(browser, served, tmp_path):
+    p = Page(browser, served.url, tmp_path)
+    yield p
+    p.close()
+
+
+def manifest(tour: Path, name: str = "hall") -> dict:
+    return json.loads((tour / "bundles" / name / "manifest.json").read_text())
+
+
+def yaw_diff(a: float, b: float) -> float:
+    """Signed a - b in (-180, 180]."""
+    return (a - b + 180) % 360 - 180
+
+
+def test_page_loads_without_console_errors(page):
+    page.settle(1.0)
+    img = page.shot("loaded")
+    assert page.errors == []
+    assert page.js("dmpano.errors") == []
+    assert page.js("dmpano.current()") == "hall"
+    # the panorama is drawn: the middle of the view is not black
+    h, w = img.shape[:2]
+    assert img[h // 3 : 2 * h // 3, w // 3 : 2 * w // 3].mean() > 40
+
+
+def test_view_stays_inside_the_cylinder(page, tour):
+    m = manifest(tour)
+    lo, hi = m["panorama"]["tiles"]["pitch_range_deg"]
+    assert page.js("dmpano.vFovDeg()") <= hi - lo
+    # pitching far up is clamped so that the top of the view stays inside the band
+    page.js("dmpano.rotateTo(0, 80)")
+    page.settle()
+    top = page.js("dmpano.pitchDeg()") + page.js("dmpano.vFovDeg()") / 2
+    assert top <= hi + 0.01
+
+
+def test_drag_changes_the_yaw(page):
+    y0 = page.js("dmpano.yawDeg()")
+    page.page.mouse.move(700, 300)
+    page.page.mouse.down()
+    for x in range(700, 399, -20):
+        page.page.mouse.move(x, 300)
+    page.page.mouse.up()
+    page.settle(0.8)
+    y1 = page.js("dmpano.yawDeg()")
+    # dragging the image to the left turns the view to the right (larger yaw)
+    assert yaw_diff(y1, y0) > 10
+
+
+def test_panning_past_360_wraps(page):
+    page.js("dmpano.rotateTo(340)")
+    page.settle()
+    yaws = [page.js("dmpano.yawDeg()")]
+    for _ in range(3):
+        page.page.mouse.move(700, 300)
+        page.page.mouse.down()
+        for x in range(700, 399, -30):
+            page.page.mouse.move(x, 300)
+        page.page.mouse.up()
+        page.settle(0.6)
+        yaws.append(page.js("dmpano.yawDeg()"))
+    steps = [yaw_diff(b, a) for a, b in itertools.pairwise(yaws)]
+    assert all(s > 5 for s in steps), yaws
+    assert sum(steps) > 20 + 0.5, yaws  # went through yaw 0 ...
+    assert all(0 <= y < 360 for y in yaws) and yaws[-1] < 180, yaws  # ... and wrapped
+    page.js("dmpano.rotateTo(0)")
+    page.settle(0.8)
+    img = page.shot("seam_yaw0")
+    h, w = img.shape[:2]
+    # the seam is at the centre: no black column there
+    band = img[h // 3 : 2 * h // 3, w // 2 - 3 : w // 2 + 3]
+    assert band.mean() > 40
+
+
+def test_zoom_spot_click_shows_higher_resolution_levels(page, tour):
+    spot = manifest(tour)["zoom_spots"][0]
+    x0, y0, x1, y1 = spot["panorama_rect"]
+    w = manifest(tour)["panorama"]["width"]
+    # the view's centre just left of the spot, the spot in view
+    page.js(f"dmpano.rotateTo({360 * x0 / w - 8})")
+    page.settle()
+    assert page.js("dmpano.zoomSpots.shownLevels()") == []
+    page.shot("zoom_before")
+    page.click_pano((x0 + x1) / 2, (y0 + y1) / 2)
+    levels = wait_for(
+        page.page, "dmpano.zoomSpots.shownLevels().length >= 2 && dmpano.zoomSpots.shownLevels()"
+    )
+    page.settle(0.8)
+    page.shot("zoom_after")
+    by_level = {lv["level"]: lv for lv in levels}
+    for i, lv in enumerate(spot["levels"]):
+        got = by_level[i]
+        assert got["spot"] == spot["id"]
+        assert got["naturalWidth"] == lv["width"]
+        # more pixels than the panorama has over the same rectangle
+        assert got["naturalWidth"] > 1.5 * got["rectWidth"]
+    # the view went to the spot
+    assert page.js("dmpano.zoom()") > 10
+    # zooming back out removes the levels
+    page.js("dmpano.viewer.zoom(0)")
+    page.js("dmpano.rotateTo(0)")
+    wait_for(page.page, "dmpano.zoomSpots.shownLevels().length === 0")
+
+
+def test_sprites_play_along_the_manifest_tracks(page, tour):
+    frames = manifest(tour)["objects"]["tracks"][0]["frames"]
+    assert page.js("dmpano.dynamic.range()") == [frames[0]["index"], frames[-1]["index"]]
+    for k in (0, 4, 9):
+        f = frames[k]
+        t = f["index"] + 1 if k + 1 < len(frames) else f["index"]
+        page.js(f"dmpano.dynamic.setTime({t})")
+        pos = page.js("dmpano.dynamic.positions()")
+        assert len(pos) == 1 and pos[0]["id"] == 1
+        assert pos[0]["index"] == f["index"]
+        assert pos[0]["panorama_bbox"] == pytest.approx(f["panorama_bbox"])
+    # on screen: the sprite (a red disc) is drawn at its panorama position
+    f = frames[9]
+    page.js(f"dmpano.dynamic.setTime({f['index']})")
+    cx, cy = f["panorama_xy"]
+    w = manifest(tour)["panorama"]["width"]
+    page.js(f"dmpano.rotateTo({360 * (cx + 0.5) / w})")
+    page.settle(0.8)
+    img = page.shot("sprite")
+    pt = page.js(f"dmpano.screenOfPano({cx}, {cy})")
+    b, g, r = img[round(pt["y"]), round(pt["x"])].astype(int)
+    assert r > 180 and g < 220 and b < 90, (b, g, r)
+    # playing advances the clock and moves the sprite
+    page.js(f"dmpano.dynamic.setTime({frames[0]['index']})")
+    x_before = page.js("dmpano.dynamic.positions()[0].panorama_xy[0]")
+    page.js("dmpano.dynamic.setSpeed(1); dmpano.dynamic.play()")
+    page.settle(0.8)
+    page.js("dmpano.dynamic.pause()")
+    assert page.js("dmpano.dynamic.time()") > frames[0]["index"] + 5
+    assert page.js("dmpano.dynamic.positions()[0].panorama_xy[0]") > x_before
+    # clicking the sprite follows it
+    f = frames[5]
+    page.js(f"dmpano.dynamic.setTime({f['index']})")
+    page.js(f"dmpano.rotateTo({360 * (f['panorama_xy'][0] + 0.5) / w + 8})")
+    page.settle(0.8)
+    page.click_pano(*f["panorama_xy"])
+    wait_for(page.page, "dmpano.dynamic.followedId() === 1")
+    g = frames[8]
+    page.js(f"dmpano.dynamic.setTime({g['index']})")
+    page.settle(0.5)
+    want = 360 * (g["panorama_xy"][0] + 0.5) / w
+    assert abs(yaw_diff(page.js("dmpano.yawDeg()"), want)) < 0.5
+
+
+def _hotspot(tour, hid):
+    doc = json.loads((tour / "bundles" / "hall" / "hotspots.json").read_text())
+    return next(h for h in doc["hotspots"] if h["id"] == hid)
+
+
+def _face(page, tour, h):
+    w = manifest(tour)["panorama"]["width"]
+    page.js(f"dmpano.rotateTo({360 * (h['panorama_xy'][0] + 0.5) / w})")
+    page.settle(0.8)
+
+
+def test_link_hotspot_opens_its_url(page, tour):
+    h = _hotspot(tour, "kiosk")
+    page.context.route(
+        "https://example.org/**",
+        lambda route: route.fulfill(status=200, content_type="text/plain", body="ok"),
+    )
+    _face(page, tour, h)
+    with page.context.expect_page() as popup:
+        page.click_pano(*h["panorama_xy"])
+    assert popup.value.url == LINK_URL
+    assert page.js("dmpano.events.filter(e => e.type === 'link').map(e => e.url)") == [LINK_URL]
+    # the javascript: link was dropped before it reached the page
+    site = json.loads(
+        page.js("JSON.stringify(dmpano.viewer.getPlugin('markers').getMarkers().map(m => m.id))")
+    )
+    assert "hotspot:kiosk" in site and "hotspot:bad-link" not in site
+
+
+def test_media_hotspot_plays(page, tour):
+    h = _hotspot(tour, "radio")
+    _face(page, tour, h)
+    page.click_pano(*h["panorama_xy"])
+    wait_for(
+        page.page,
+        "dmpano.media.element && !dmpano.media.element.paused && "
+        "dmpano.media.element.currentTime > 0.2",
+    )
+    assert page.js("dmpano.media.element.tagName") == "AUDIO"
+    assert page.js("dmpano.media.element.src").endswith("/p/hall/media/tone.wav")
+    page.shot("media")
+
+
+def test_travel_hotspot_switches_panorama_and_map(page, tour):
+    h = _hotspot(tour, "to-yard")
+    assert page.js("dmpano.mapCenter()") == {"x": 100, "y": 150}
+    _face(page, tour, h)
+    page.click_pano(*h["panorama_xy"])
+    wait_for(page.page, "dmpano.current() === 'yard'")
+    page.settle(1.5)
+    page.shot("travel_yard")
+    assert page.js("dmpano.mapCenter()") == {"x": 300, "y": 150}
+    assert abs(yaw_diff(page.js("dmpano.yawDeg()"), h["target_yaw_deg"])) < 1.0
+    # yard has no objects: the playback bar is hidden, hall's sprite is gone
+    assert page.js("dmpano.dynamic.positions()") == []
+    assert page.js("document.getElementById('dynamic').hidden") is True
+    assert page.errors == []
+
+
+def test_hostile_title_stays_text(page, tour):
+    page.settle(0.5)
+    assert page.js("window.__pwned") is None
+    assert page.js("document.getElementById('title').textContent") == HOSTILE
+    assert page.js("document.querySelectorAll('img[src=\"x\"]').length") == 0
+    caption = page.js("document.querySelector('.psv-caption-content').textContent")
+    assert HOSTILE in caption
+    # the hot spot's tooltip shows the title as text too
+    _face(page, tour, _hotspot(tour, "kiosk"))
+    page.js("dmpano.viewer.getPlugin('markers').showMarkerTooltip('hotspot:kiosk')")
+    page.settle(0.3)
+    tip = page.js("document.querySelector('.psv-tooltip-content').textContent")
+    assert HOSTILE in tip and "<b>not bold</b>" in tip
+    assert page.js("document.querySelectorAll('.psv-tooltip-content b').length") == 0
+    page.shot("hostile")
+
+
+def test_time_to_first_view_of_a_12000_pixel_panorama(browser, tour, tmp_path):
+    """Not a timing assertion: prints the time to the first view (target < 1.5 s)."""
+    from viewer_fixtures import big_bundle
+
+    bundle = big_bundle(tour / "bundles" / "yard", tmp_path / "big", width=12000)
+    served = Served(bundle)
+    try:
+        times = []
+        for _ in range(3):
+            p = Page(browser, served.url, tmp_path, width=1280, height=720)
+            times.append(p.js("dmpano.firstViewMs"))
+            assert p.errors == []
+            doc = json.loads((bundle / "manifest.json").read_text())
+            levels = doc["panorama"]["tiles"]["levels"]
+            p.settle(1.5)
+            p.shot("big_12000")
+            p.close()
+        print(
+            f"\ntime to first view, 12000 px panorama ({len(levels)} tile levels): "
+            + ", ".join(f"{t:.0f} ms" for t in times)
+        )
+        assert all(math.isfinite(t) and t > 0 for t in times)
+    finally:
+        served.close()
