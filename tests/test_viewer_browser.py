@@ -200,6 +200,21 @@ def test_drag_changes_the_yaw(page):
     assert yaw_diff(y1, y0) > 10
 
 
+def test_arrow_keys_turn_the_view(page):
+    y0 = page.js("dmpano.yawDeg()")
+    page.page.mouse.click(500, 200)  # focus the viewer (a click on the panorama)
+    page.page.keyboard.down("ArrowRight")
+    time.sleep(0.6)
+    page.page.keyboard.up("ArrowRight")
+    page.settle(0.5)
+    assert yaw_diff(page.js("dmpano.yawDeg()"), y0) > 3
+    z0 = page.js("dmpano.zoom()")
+    page.page.mouse.move(500, 250)
+    page.page.mouse.wheel(0, -400)
+    page.settle(0.6)
+    assert page.js("dmpano.zoom()") > z0 + 3  # the wheel zooms in
+
+
 def test_panning_past_360_wraps(page):
     page.js("dmpano.rotateTo(340)")
     page.settle()
@@ -399,3 +414,47 @@ def test_time_to_first_view_of_a_12000_pixel_panorama(browser, tour, tmp_path):
         assert all(math.isfinite(t) and t > 0 for t in times)
     finally:
         served.close()
+
+
+def test_gallery_lists_the_tour(page):
+    names = page.js(
+        "[...document.querySelectorAll('.psv-gallery-item')].map(e => e.dataset.psvGalleryItem)"
+    )
+    assert sorted(names) == ["hall", "yard"]
+
+
+@pytest.fixture(scope="module")
+def partial(tmp_path_factory):
+    from viewer_fixtures import build_bundle
+
+    b = build_bundle(tmp_path_factory.mktemp("partial"), "pan", seed=3, pan_deg=120.0)
+    s = Served(b)
+    yield b, s
+    s.close()
+
+
+def test_a_partial_panorama_is_bounded_to_its_span(browser, partial, tmp_path):
+    bundle, served = partial
+    m = json.loads((bundle / "manifest.json").read_text())
+    assert not m["panorama"]["wraps"]
+    span = m["panorama"]["tiles"]["yaw_range_deg"][1]
+    p = Page(browser, served.url, tmp_path)
+    try:
+        assert p.errors == []
+        assert abs(p.js("dmpano.yawDeg()") - span / 2) < 1.0  # opens at the middle
+        hfov = p.js("dmpano.viewer.dataHelper.vFovToHFov(dmpano.vFovDeg())")
+        for direction in (1, -1):
+            for _ in range(4):
+                p.page.mouse.move(500, 300)
+                p.page.mouse.down()
+                for x in range(500, 500 + direction * 400, direction * 40):
+                    p.page.mouse.move(x, 300)
+                p.page.mouse.up()
+                p.settle(0.5)
+                yaw = p.js("dmpano.yawDeg()")
+                # the view's edges stay inside [0, span]
+                assert hfov / 2 - 0.5 <= yaw <= span - hfov / 2 + 0.5, (yaw, span, hfov)
+            p.shot(f"partial_{'left' if direction > 0 else 'right'}")
+        assert p.errors == []
+    finally:
+        p.close()

@@ -20,10 +20,12 @@ HOSTILE = '<img src=x onerror="window.__pwned=1">'
 LINK_URL = "https://example.org/dmpano-test"
 
 
-def build_bundle(work: Path, name: str, seed: int = 1) -> Path:
-    """A small 360° bundle from a synthetic sweep (about 1200 x 160 panorama)."""
+def build_bundle(work: Path, name: str, seed: int = 1, pan_deg: float | None = None) -> Path:
+    """A small bundle from a synthetic sweep: 360° (about 1200 x 160 panorama), or an open
+    pan of ``pan_deg`` degrees."""
     sweep = work / f"sweep-{name}"
-    cfg = SweepConfig(width=192, height=144, focal_px=192.0, pan_speed_deg=2.5, seed=seed)
+    extra = {} if pan_deg is None else {"pan_deg": pan_deg, "overlap_deg": 0.0}
+    cfg = SweepConfig(width=192, height=144, focal_px=192.0, pan_speed_deg=2.5, seed=seed, **extra)
     write_sweep(bundled_panorama(), sweep, cfg)
     out = work / name
     build(sweep / "sweep.mp4", out)

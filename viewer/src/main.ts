@@ -143,6 +143,9 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     } as VirtualTourNode;
   });
   const start = loaded.get(site.start) ?? loaded.get(ids[0])!;
+  // whether the move to the panorama being entered set its view (travel target_yaw_deg)
+  let arrivalYawSet = false;
+
   const plugins: unknown[] = [
     [VisibleRangePlugin, {}],
     [MarkersPlugin, { clickEventOnMarker: false }],
@@ -169,6 +172,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       // a tour link's target_yaw_deg sets the view on arrival
       transitionOptions: (_to: VirtualTourNode, _from?: VirtualTourNode, link?: { data?: { targetYawDeg?: number | null } }) => {
         const yaw = link?.data?.targetYawDeg;
+        arrivalYawSet = typeof yaw === 'number';
         return {
           showLoader: true,
           speed: 800,
@@ -206,7 +210,6 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const media = new MediaPanel(document.getElementById('media')!, log);
   let current: Loaded = start;
   let firstViewMs: number | null = null;
-
   /** Whether the view's yaw is inside a partial panorama's span (bundle degrees). */
   function inYawRange(r: [number, number]): boolean {
     const y = fromPsvYaw(viewer.getPosition().yaw) / DEG;
@@ -237,10 +240,11 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     }
     zoom.setPanorama(p.site.bundle, p.manifest);
     dynamic.setPanorama(p.site.bundle, p.manifest);
-    if (t.yaw_range_deg && viewer.getPlugin(VisibleRangePlugin) && !inYawRange(t.yaw_range_deg)) {
+    if (t.yaw_range_deg && (!arrivalYawSet || !inYawRange(t.yaw_range_deg))) {
       const mid = (t.yaw_range_deg[0] + t.yaw_range_deg[1]) / 2;
       viewer.rotate({ yaw: psvYaw(mid * DEG), pitch: 0 });
     }
+    arrivalYawSet = false;
     map?.setActiveHotspot(null);
     log({ type: 'panorama', id: p.site.id });
   }
@@ -278,6 +282,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       if (!h.target || !loaded.has(h.target)) return;
       log({ type: 'travel', id: h.id, target: h.target });
       const yaw = typeof h.target_yaw_deg === 'number' ? h.target_yaw_deg : null;
+      arrivalYawSet = yaw !== null;
       void tour.setCurrentNode(h.target, yaw === null ? {} : { rotateTo: { yaw: psvYaw(yaw * DEG), pitch: 0 } });
     }
   }
