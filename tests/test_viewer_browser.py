@@ -300,6 +300,17 @@ def test_sprites_play_along_the_manifest_tracks(page, tour):
     page.js("dmpano.dynamic.pause()")
     assert page.js("dmpano.dynamic.time()") > frames[0]["index"] + 5
     assert page.js("dmpano.dynamic.positions()[0].panorama_xy[0]") > x_before
+    # the controls: play / pause button, time slider, speed
+    pg = page.page
+    pg.click(".dmp-play")
+    assert page.js("dmpano.dynamic.isPlaying()") is True
+    pg.click(".dmp-play")
+    assert page.js("dmpano.dynamic.isPlaying()") is False
+    pg.locator(".dmp-time").fill(str(frames[6]["index"]))
+    assert page.js("dmpano.dynamic.time()") == frames[6]["index"]
+    assert page.js("dmpano.dynamic.positions()[0].index") == frames[6]["index"]
+    pg.select_option(".dmp-speed", "2")
+    assert page.js("dmpano.dynamic.getSpeed()") == 2
     # clicking the sprite follows it
     f = frames[5]
     page.js(f"dmpano.dynamic.setTime({f['index']})")
@@ -397,19 +408,28 @@ def test_time_to_first_view_of_a_12000_pixel_panorama(browser, tour, tmp_path):
     bundle = big_bundle(tour / "bundles" / "yard", tmp_path / "big", width=12000)
     served = Served(bundle)
     try:
-        times = []
+        times, sharp = [], []
+        doc = json.loads((bundle / "manifest.json").read_text())
+        levels = doc["panorama"]["tiles"]["levels"]
         for _ in range(3):
             p = Page(browser, served.url, tmp_path, width=1280, height=720)
             times.append(p.js("dmpano.firstViewMs"))
             assert p.errors == []
-            doc = json.loads((bundle / "manifest.json").read_text())
-            levels = doc["panorama"]["tiles"]["levels"]
             p.settle(1.5)
+            # when the last tile of the view had arrived (resource timing, ms from navigation)
+            sharp.append(
+                p.js(
+                    "Math.max(...performance.getEntriesByType('resource')"
+                    ".filter(e => e.name.includes('/tiles/')).map(e => e.responseEnd))"
+                )
+            )
             p.shot("big_12000")
             p.close()
         print(
             f"\ntime to first view, 12000 px panorama ({len(levels)} tile levels): "
             + ", ".join(f"{t:.0f} ms" for t in times)
+            + "; view's tiles all loaded at "
+            + ", ".join(f"{t:.0f} ms" for t in sharp)
         )
         assert all(math.isfinite(t) and t > 0 for t in times)
     finally:

@@ -117,6 +117,10 @@ export class Dynamic {
     return [this.tMin, this.tMax];
   }
 
+  getSpeed(): number {
+    return this.speed;
+  }
+
   setSpeed(s: number): void {
     this.speed = s;
     this.speedSel.value = String(s);
