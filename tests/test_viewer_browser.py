@@ -270,6 +270,21 @@ def test_zoom_spot_click_shows_higher_resolution_levels(page, tour):
     wait_for(page.page, "dmpano.zoomSpots.shownLevels().length === 0")
 
 
+def test_centring_the_view_on_a_zoom_spot_shows_its_levels(page, tour):
+    m = manifest(tour)
+    spot = m["zoom_spots"][0]
+    x0, _, x1, _ = spot["panorama_rect"]
+    # the screen samples this small panorama more finely than it holds, at any zoom:
+    # with the view's centre inside the spot, every level is wanted
+    assert page.js("dmpano.zoomSpots.neededScale()") > max(lv["scale"] for lv in spot["levels"])
+    assert page.js("dmpano.zoomSpots.shownLevels()") == []
+    page.js(f"dmpano.rotateTo({360 * ((x0 + x1) / 2 + 0.5) / m['panorama']['width']})")
+    levels = wait_for(
+        page.page, "dmpano.zoomSpots.shownLevels().length >= 2 && dmpano.zoomSpots.shownLevels()"
+    )
+    assert sorted(lv["level"] for lv in levels) == [0, 1]
+
+
 def test_sprites_play_along_the_manifest_tracks(page, tour):
     frames = manifest(tour)["objects"]["tracks"][0]["frames"]
     assert page.js("dmpano.dynamic.range()") == [frames[0]["index"], frames[-1]["index"]]

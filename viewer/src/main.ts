@@ -60,7 +60,13 @@ async function fetchJson<T>(url: string): Promise<T> {
 function tilePanorama(p: Loaded): unknown {
   const t = p.manifest.panorama.tiles;
   if (!t) throw new Error(`panorama ${p.site.id} has no tiles`);
-  const base = p.site.bundle + t.base_url + '/';
+  // untrusted bundles: the tile folder and pattern must stay inside the bundle
+  const pattern = /^[A-Za-z0-9_{}.\/-]+$/.test(t.tile_pattern) && !t.tile_pattern.includes('..');
+  const baseUrl = bundleFile(p.site.bundle, t.base_url);
+  if (!pattern || !baseUrl || !bundleFile(p.site.bundle, t.base.image)) {
+    throw new Error(`panorama ${p.site.id}: unusable tile layout`);
+  }
+  const base = baseUrl + '/';
   return {
     baseUrl: base + t.base.image,
     basePanoData: {
