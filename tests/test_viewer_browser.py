@@ -416,6 +416,7 @@ def test_hostile_title_stays_text(page, tour):
     page.shot("hostile")
 
 
+@pytest.mark.slow
 def test_time_to_first_view_of_a_12000_pixel_panorama(browser, tour, tmp_path):
     """Not a timing assertion: prints the time to the first view (target < 1.5 s)."""
     from viewer_fixtures import big_bundle
@@ -493,3 +494,25 @@ def test_a_partial_panorama_is_bounded_to_its_span(browser, partial, tmp_path):
         assert p.errors == []
     finally:
         p.close()
+
+
+def test_a_tour_link_travels_and_sets_the_arrival_yaw(page, tour):
+    doc = json.loads((tour / "tour.json").read_text())
+    link = next(lk for lk in doc["links"] if lk["from"] == "hall")
+    # the link's arrow points where the tour says the other panorama is
+    arrows = page.js(
+        "dmpano.viewer.getPlugin('virtual-tour').getCurrentNode().links"
+        ".map(l => ({to: l.nodeId, yaw: l.position.yaw}))"
+    )
+    assert [a["to"] for a in arrows] == ["yard"]
+    assert abs(yaw_diff(math.degrees(arrows[0]["yaw"]) - 180, link["yaw_deg"])) < 1e-6
+    # what a click on the arrow does (the plugin's own handler): follow the link
+    page.js(
+        "(() => { const t = dmpano.viewer.getPlugin('virtual-tour');"
+        " t.setCurrentNode('yard', null, t.getCurrentNode().links[0]); })()"
+    )
+    wait_for(page.page, "dmpano.current() === 'yard'")
+    page.settle(1.0)
+    assert abs(yaw_diff(page.js("dmpano.yawDeg()"), link["target_yaw_deg"])) < 1.0
+    assert page.js("dmpano.mapCenter()") == {"x": 300, "y": 150}
+    assert page.errors == []

@@ -193,7 +193,7 @@ def make_tour(work: Path) -> Path:
                 "from": "hall",
                 "to": "yard",
                 "yaw_deg": 200.0,
-                "target_yaw_deg": None,
+                "target_yaw_deg": 45.0,
                 "auto": False,
                 "score": None,
             },

@@ -142,7 +142,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       panorama: tilePanorama(p),
       name: escapeHtml(sp.title ?? sp.id),
       caption: escapeHtml(sp.title ?? sp.id),
-      thumbnail: sp.bundle + t.base_url + '/' + t.base.image,
+      thumbnail: bundleFile(sp.bundle, `${t.base_url}/${t.base.image}`) ?? undefined,
       links,
       markers,
       map: hasMap && sp.map_xy ? { x: sp.map_xy[0], y: sp.map_xy[1] } : false,
@@ -178,7 +178,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       // a tour link's target_yaw_deg sets the view on arrival
       transitionOptions: (_to: VirtualTourNode, _from?: VirtualTourNode, link?: { data?: { targetYawDeg?: number | null } }) => {
         const yaw = link?.data?.targetYawDeg;
-        arrivalYawSet = typeof yaw === 'number';
+        if (typeof yaw === 'number') arrivalYawSet = true;
         return {
           showLoader: true,
           speed: 800,
