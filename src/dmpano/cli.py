@@ -46,6 +46,7 @@ STAGE_MODULES: tuple[str, ...] = (
     "dmpano.report.cli",
     "dmpano.bundle.hotspot_cli",
     "dmpano.bundle.tour_cli",
+    "dmpano.view.cli",
 )
 
 #: exit code after Ctrl-C (128 + SIGINT, as shells report it)

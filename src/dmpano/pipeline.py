@@ -384,6 +384,16 @@ def build(
     return Bundle.open(output)
 
 
+def _write_tiles(writer, result: BuildResult, horizon: float) -> dict:
+    """The viewer's tile pyramid of the panorama (§6; see dmpano.multires.tiles)."""
+    from dmpano.multires.tiles import write_tiles
+
+    geo = result.geometry
+    return write_tiles(
+        writer.path, result.panorama, focal_px=geo.focal, horizon_row=horizon, wraps=geo.wraps
+    )
+
+
 def write_result(
     writer,
     result: BuildResult,
@@ -415,6 +425,7 @@ def write_result(
         img, gpano = cylinder_to_equirect(result.panorama, geo.focal, horizon)
         write_jpeg_with_xmp(writer.path / "panorama_equirect.jpg", img, gpano, quality=q)
         equirect = {"image": "panorama_equirect.jpg", **gpano}
+    tiles = _write_tiles(writer, result, horizon)
     motion_doc = motion_to_json(result.motions, result.source)
     frames = []
     for k, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
@@ -457,6 +468,7 @@ def write_result(
                 "origin": list(geo.mosaic_origin),
             },
             "equirect": equirect,
+            "tiles": tiles,
             "closure": {
                 "frame": None if closure is None else int(result.motions[closure.frame].index),
                 "residual_sad": None if closure is None else closure.residual_sad,
