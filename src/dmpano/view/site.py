@@ -17,14 +17,17 @@ path, so the server and the export share one definition of the tree.
 from __future__ import annotations
 
 import json
+import math
 import mimetypes
 import os
 import re
+import sys
 import tempfile
 import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
+from dmpano.bundle.jsonfile import is_http_url
 from dmpano.bundle.jsonfile import slug as _slug
 from dmpano.errors import BundleError, InputError
 
@@ -37,6 +40,48 @@ _FILE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]*$")
 def slug(name: str) -> str:
     """A panorama id from a folder name (``"Main Hall"`` -> ``main-hall``)."""
     return _slug(name, fallback="panorama")
+
+
+def _site_hotspots(bundle: Path, ids: list[str]) -> list[dict]:
+    """A bundle's authored hot spots for the site: all of them when the file validates
+    (:func:`dmpano.bundle.hotspots.load_hotspots`); otherwise a warning naming the first
+    problem, and only the usable entries (an untrusted bundle is still viewable, without
+    what could be unsafe: non-http(s) links, media outside the bundle)."""
+    from dmpano.bundle.hotspots import load_hotspots
+
+    try:
+        return load_hotspots(bundle, target_ids=ids)
+    except BundleError as exc:
+        print(f"dmpano: warning: {exc}; showing only its usable hot spots", file=sys.stderr)
+    try:
+        doc = json.loads((bundle / "hotspots.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return []
+    items = doc.get("hotspots") if isinstance(doc, dict) else None
+    out = []
+    for h in items if isinstance(items, list) else []:
+        if not isinstance(h, dict) or not _point(h.get("panorama_xy")):
+            continue
+        kind = h.get("kind")
+        if kind == "link" and not is_http_url(h.get("url")):
+            continue
+        if kind == "media" and not (
+            is_http_url(h.get("media")) or _inner_file(h.get("media")) is not None
+        ):
+            continue
+        if kind == "travel" and h.get("target") not in ids:
+            continue
+        if kind in ("link", "media", "travel"):
+            out.append(h)
+    return out
+
+
+def _point(v) -> bool:
+    return (
+        isinstance(v, list)
+        and len(v) == 2
+        and all(isinstance(a, int | float) and math.isfinite(a) for a in v)
+    )
 
 
 def _inner_file(rel: object) -> PurePosixPath | None:
@@ -233,8 +278,6 @@ def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
             f"{src} is neither a bundle folder (with manifest.json) nor a tour "
             "(a folder with tour.json, or that file)"
         )
-    from dmpano.bundle.hotspots import load_hotspots
-
     if tour_path is None:
         pid = slug(src.resolve().name)
         tour = {
@@ -265,7 +308,7 @@ def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
             bpath = bpath if bpath.is_absolute() else base / bpath
             pano = Panorama(entry["id"], bpath)
             _ensure_tiles(pano, Path(tmp.name))
-            hotspots = load_hotspots(bpath, target_ids=ids)
+            hotspots = _site_hotspots(bpath, ids)
             site.panoramas[pano.id] = pano
             doc["panoramas"].append(
                 {
