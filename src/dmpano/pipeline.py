@@ -37,7 +37,7 @@ from dmpano.mosaic.build import MosaicGeometry, build_panorama, plan_geometry
 from dmpano.mosaic.closure import ClosureSearch
 from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
-from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder
+from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder, stack_band_info
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
 from dmpano.motion.pair import prepare, refine_motion, residual
 from dmpano.motion.result import FrameMotion
@@ -232,21 +232,31 @@ def run_pipeline(
         closing = None
         if closure is not None:
             closing = replace(closure, m_e1=to_cylindrical(closure.m_e1, focal, w, h))
-        cyl_links = [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m in links]
+        cyl_links = [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m, _ in links]
         chain = solve_chain(cyl, cyl_links, w, h)
         geo = plan_geometry(chain, cyl, gains, closing, w, h, config.mosaic, closure_gain, focal)
         if abs(geo.focal - focal) < 1e-4 * focal:
             break
         focal = geo.focal
     if config.mosaic.rectify == "rotations":
-        model = build_rotation_model(
-            to_prev,
-            links,
+        # where each band fit had its information: the rotations undo its keystone
+        pair_info = stack_band_info(
+            [m.result.diagnostics.get("band_info") if m.result.ok else None for m in motions],
+            w,
+            h,
+        )
+        link_info = stack_band_info([info for *_, info in links], w, h) if links else None
+        sim_links = [(i, j, m) for i, j, m, _ in links]
+
+        def rotation_model(closing_frame, m_e1, f):
+            return build_rotation_model(
+                to_prev, sim_links, closing_frame, m_e1, f, w, h, pair_info, link_info
+            )
+
+        model = rotation_model(
             None if closure is None else closure.frame,
             None if closure is None else closure.m_e1,
             geo.focal,
-            w,
-            h,
         )
         cylinder = plan_cylinder(model, wraps=closure is not None)
         span = math.degrees(cylinder.width / model.focal)
@@ -255,7 +265,7 @@ def run_pipeline(
             focal0 = model.focal
             for _ in range(8):
                 f_new = model.focal * span / MAX_OPEN_SPAN_DEG
-                model = build_rotation_model(to_prev, links, None, None, f_new, w, h)
+                model = rotation_model(None, None, f_new)
                 cylinder = plan_cylinder(model, wraps=False)
                 span = math.degrees(cylinder.width / model.focal)
                 if span <= MAX_OPEN_SPAN_DEG + 5.0:
@@ -306,10 +316,13 @@ def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
         if abs(pan - pan_j) >= reach:
             if abs(pan - pan_j) > reach + 0.15 * frame.width:
                 return None
-            m, mad = refine_motion(prep_j, frame, np.linalg.inv(p_j) @ p_t, config.motion)
+            info: dict = {}
+            m, mad = refine_motion(
+                prep_j, frame, np.linalg.inv(p_j) @ p_t, config.motion, info_out=info
+            )
             if not np.isfinite(mad) or not np.all(np.isfinite(m)):
                 return None
-            return (pos, j, m)
+            return (pos, j, m, info)
     return None
 
 

@@ -62,7 +62,13 @@ def log_so3(r: np.ndarray) -> np.ndarray:
     return f[..., None] * v
 
 
-def pair_rotations(m_pix: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
+def pair_rotations(
+    m_pix: np.ndarray,
+    focal: float,
+    width: int,
+    height: int,
+    info: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """The camera rotations of similarities (current -> previous pixels), shape
     (..., 3, 3) -> (..., 3, 3): each maps current-camera rays to previous-camera rays.
 
@@ -92,7 +98,108 @@ def pair_rotations(m_pix: np.ndarray, focal: float, width: int, height: int) -> 
     d = np.sign(np.linalg.det(u @ vt))
     fix = np.ones((*d.shape, 3))
     fix[..., 2] = d
-    return (u * fix[..., None, :]) @ vt
+    r = (u * fix[..., None, :]) @ vt
+    if info is None:
+        return r
+    return _undo_band_projection(r, m, focal, width, height, *info)
+
+
+def stack_band_info(
+    infos: list[dict | None], width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Band information of many pairs as arrays for :func:`pair_rotations`: ``points``
+    (N, P, 2) and ``weights`` (N, P, 2, 2). A pair without it (not registered, or not
+    refined) gets P evenly spread points of equal weight: the plain Procrustes reading."""
+    sizes = {len(i["points"]) for i in infos if i}
+    n_pts = sizes.pop() if len(sizes) == 1 else 16
+    half = 0.5 * BAND_FRAC * width
+    rows = (np.arange(n_pts // 2) + 0.5) / (n_pts // 2) * height - height / 2.0
+    even = np.array([[x, y] for y in rows for x in (-half / 2, half / 2)])
+    pts = np.empty((len(infos), n_pts, 2))
+    wts = np.empty((len(infos), n_pts, 2, 2))
+    for k, info in enumerate(infos):
+        if info and len(info["points"]) == n_pts:
+            pts[k], wts[k] = info["points"], info["weights"]
+        else:
+            pts[k], wts[k] = even, np.eye(2)
+    return pts, wts
+
+
+def _project(r: np.ndarray, p: np.ndarray, focal: float, c: np.ndarray) -> np.ndarray:
+    """Current pixels p (N, P, 2) through rotations r (N, 3, 3) into previous pixels."""
+    rays = np.concatenate([p - c, np.full((*p.shape[:-1], 1), focal)], axis=-1)
+    q = rays @ np.swapaxes(r, -1, -2)
+    return c + focal * q[..., :2] / q[..., 2:3]
+
+
+def _band_fit(t: np.ndarray, p: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Similarities (N, 3, 3) fitted to p -> t (N, P, 2) with 2 x 2 weights w (N, P, 2, 2)."""
+    x, y = p[..., 0], p[..., 1]
+    one, zero = np.ones_like(x), np.zeros_like(x)
+    # rows of x' = a x + b y + tx and y' = -b x + a y + ty in (a, b, tx, ty)
+    a = np.stack(
+        [np.stack([x, y, one, zero], -1), np.stack([y, -x, zero, one], -1)], axis=-2
+    )  # (N, P, 2, 4)
+    aw = np.swapaxes(a, -1, -2) @ w  # (N, P, 4, 2)
+    lhs = (aw @ a).sum(axis=1)
+    rhs = (aw @ t[..., None]).sum(axis=1)[..., 0]
+    th = np.linalg.solve(lhs, rhs[..., None])[..., 0]
+    out = np.zeros((*th.shape[:-1], 3, 3))
+    out[..., 0, 0] = out[..., 1, 1] = th[..., 0]
+    out[..., 0, 1], out[..., 1, 0] = th[..., 1], -th[..., 1]
+    out[..., 0, 2], out[..., 1, 2] = th[..., 2], th[..., 3]
+    out[..., 2, 2] = 1.0
+    return out
+
+
+def _undo_band_projection(
+    r0: np.ndarray,
+    m: np.ndarray,
+    focal: float,
+    width: int,
+    height: int,
+    points: np.ndarray,
+    weights: np.ndarray,
+    iterations: int = 4,
+) -> np.ndarray:
+    """The rotations whose homographies, fitted by a similarity with the band's own
+    weights (:func:`dmpano.motion.refine.band_information`), give the measured similarity.
+
+    The band fit is a weighted projection of the camera's homography onto similarities;
+    a rotation read off the similarity as if every row of the band weighed the same (the
+    band's Procrustes fit ``r0``) keeps the keystone of where the texture was (measured
+    on a 1280 x 720 pan at 3° a frame: 1e-3 rad of roll a pair, always the same sign).
+    Gauss-Newton on the rotation's three angles, batched over the pairs.
+
+    Parameters
+    ----------
+    r0 : (N, 3, 3) starting rotations; m : (N, 3, 3) the similarities (pixels)
+    points : (N, P, 2) centred level-0 coordinates; weights : (N, P, 2, 2)
+    """
+    c = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+    p = points + c
+    tr = np.trace(weights, axis1=-2, axis2=-1).mean(axis=-1)
+    w = weights + (1e-3 * tr + 1e-12)[:, None, None, None] * np.eye(2)  # well-posed
+    ph = np.concatenate([p, np.ones((*p.shape[:-1], 1))], axis=-1)
+    target = (ph @ np.swapaxes(m, -1, -2))[..., :2]  # the similarity at the points
+
+    def resid(r: np.ndarray) -> np.ndarray:
+        s = _band_fit(_project(r, p, focal, c), p, w)
+        return ((ph @ np.swapaxes(s, -1, -2))[..., :2] - target).reshape(len(r), -1)
+
+    r = r0.copy()
+    eps = 1e-6
+    for _ in range(iterations):
+        e0 = resid(r)
+        jac = np.stack(
+            [(resid(exp_so3(eps * np.eye(3)[k]) @ r) - e0) / eps for k in range(3)], axis=-1
+        )
+        jtj = np.swapaxes(jac, -1, -2) @ jac + 1e-12 * np.eye(3)
+        step = -np.linalg.solve(jtj, (np.swapaxes(jac, -1, -2) @ e0[..., None]))[..., 0]
+        r = exp_so3(step) @ r
+        if np.abs(step).max() < 1e-10:
+            break
+    return r
 
 
 def pair_rotation(m_pix: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
@@ -100,9 +207,15 @@ def pair_rotation(m_pix: np.ndarray, focal: float, width: int, height: int) -> n
     return pair_rotations(np.asarray(m_pix)[None], focal, width, height)[0]
 
 
-def chain_rotations(pairs: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
+def chain_rotations(
+    pairs: np.ndarray,
+    focal: float,
+    width: int,
+    height: int,
+    info: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """``W_t`` by chaining the pairs' rotations (``W_0`` the identity), shape (N, 3, 3)."""
-    r = pair_rotations(pairs, focal, width, height)
+    r = pair_rotations(pairs, focal, width, height, info)
     out = np.empty((len(pairs), 3, 3))
     out[0] = np.eye(3)
     for t in range(1, len(pairs)):
@@ -230,6 +343,8 @@ def build_rotation_model(
     focal: float,
     width: int,
     height: int,
+    pair_info: tuple[np.ndarray, np.ndarray] | None = None,
+    link_info: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> RotationModel:
     """Rotations from the pair motions, long links and the closure; the focal length is the
     one that closes the turn (golden-section search about ``focal``) when there is one.
@@ -242,12 +357,16 @@ def build_rotation_model(
         Pixel similarities frame i -> frame j.
     m_e1 : ndarray (3, 3) or None
         Pixel similarity frame 0 -> frame E.
+    pair_info, link_info : (points (N, P, 2), weights (N, P, 2, 2)), optional
+        Where each pair's (each link's) band fit had its information
+        (:func:`dmpano.motion.refine.band_information`); see :func:`pair_rotations`.
     """
     if closure_frame is not None:
         e = closure_frame
 
         def err(f: float) -> float:
-            w = chain_rotations(pairs[: e + 1], f, width, height)
+            sub = None if pair_info is None else (pair_info[0][: e + 1], pair_info[1][: e + 1])
+            w = chain_rotations(pairs[: e + 1], f, width, height, sub)
             # M_E1 maps frame 0 pixels to frame E pixels: R maps camera-0 rays to camera E
             return loop_error(w, pair_rotation(m_e1, f, width, height), e)
 
@@ -265,11 +384,15 @@ def build_rotation_model(
                 b = lo + g * (hi - lo)
                 fb = err(b)
         focal = 0.5 * (lo + hi)
-    w = chain_rotations(pairs, focal, width, height)
-    r_pairs = pair_rotations(pairs, focal, width, height)
+    r_pairs = pair_rotations(pairs, focal, width, height, pair_info)
+    w = np.empty_like(r_pairs)
+    w[0] = np.eye(3)
+    for t in range(1, len(pairs)):
+        w[t] = w[t - 1] @ r_pairs[t]
     edges = [(t, t - 1, r_pairs[t]) for t in range(1, len(pairs))]
     if links:
-        r_links = pair_rotations(np.array([m for _, _, m in links]), focal, width, height)
+        ms = np.array([m for _, _, m in links])
+        r_links = pair_rotations(ms, focal, width, height, link_info)
         edges += [(i, j, r) for (i, j, _), r in zip(links, r_links, strict=True)]
     if closure_frame is not None:
         # W_0 = W_E R_E0: the closure is an edge from frame 0 to frame E

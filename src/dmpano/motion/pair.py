@@ -283,7 +283,11 @@ def register_pair(
         prior = np.zeros((4, 4))
         flip = np.array([-1.0, 1.0])
         prior[:2, :2] = fit.info[:2, :2] * np.outer(flip, flip) * config.direct_prior
-        m_pix = _direct(ref, cur, m_pix, inliers | (~textured & keep), grid, unit, config, prior)
+        band_info: dict = {}
+        good = inliers | (~textured & keep)
+        m_pix = _direct(ref, cur, m_pix, good, grid, unit, config, prior, band_info)
+        if band_info:
+            diag["band_info"] = band_info
     mad, overlap, gain = residual(ref, cur, m_pix)
     if overlap < config.min_overlap_frac:
         return _identity_result(
@@ -321,6 +325,7 @@ def _direct(
     unit: float,
     config: MotionConfig,
     prior: np.ndarray | None = None,
+    info_out: dict | None = None,
 ) -> np.ndarray:
     """Direct refinement on ``direct_levels`` levels, coarse to fine, ending at ``direct_level``.
 
@@ -335,7 +340,7 @@ def _direct(
         blockmask, (grid.nx * side, grid.ny * side), interpolation=cv2.INTER_NEAREST
     )
     prior = prior if config.direct_prior > 0 else None
-    return _refine_levels(ref, cur, m_pix, top, config, full, prior)[0]
+    return _refine_levels(ref, cur, m_pix, top, config, full, prior, info_out)[0]
 
 
 def _refine_levels(
@@ -346,11 +351,13 @@ def _refine_levels(
     config: MotionConfig,
     mask: np.ndarray | None = None,
     prior: np.ndarray | None = None,
+    info_out: dict | None = None,
 ) -> tuple[np.ndarray, float]:
     """The direct refinement from level ``top`` down to ``direct_level``.
 
     ``mask`` (level-0 size, float32) weights the reference's pixels; it is resized per
-    level. Returns the refined level-0 motion and the last band residual (grey levels).
+    level. Returns the refined level-0 motion and the last band residual (grey levels);
+    ``info_out`` gets the finest level's :func:`~dmpano.motion.refine.band_information`.
     """
     mad = float("nan")
     for lv in range(top, config.direct_level - 1, -1):
@@ -366,6 +373,7 @@ def _refine_levels(
             config.direct_iters,
             config.direct_rho_min,
             prior,
+            info_out if lv == config.direct_level else None,
         )
         if np.all(np.isfinite(m_new)):
             m_pix = m_new
@@ -373,7 +381,11 @@ def _refine_levels(
 
 
 def refine_motion(
-    ref: Prepared, cur: Prepared, m_pix: np.ndarray, config: MotionConfig = MotionConfig()
+    ref: Prepared,
+    cur: Prepared,
+    m_pix: np.ndarray,
+    config: MotionConfig = MotionConfig(),
+    info_out: dict | None = None,
 ) -> tuple[np.ndarray, float]:
     """Refine a predicted motion (current -> reference, pixels) by the direct centre-band
     refinement alone, with no block matching: for pairs whose motion is already known to a
@@ -385,4 +397,4 @@ def refine_motion(
         The refined motion and the band's mean absolute residual (grey levels).
     """
     top = min(config.direct_level + config.direct_levels, len(ref.pyr) - 1)
-    return _refine_levels(ref, cur, m_pix, top, config)
+    return _refine_levels(ref, cur, m_pix, top, config, info_out=info_out)

@@ -100,6 +100,55 @@ def band_model(grey: np.ndarray, level: int, band_frac: float, sigma_frac: float
     )
 
 
+#: rows and columns of the cells that summarise where a band's information lies
+INFO_CELLS = (8, 2)
+
+
+def band_information(model: BandModel, wgt: np.ndarray) -> dict:
+    """Where the refinement's information lay on the band: per cell of an
+    :data:`INFO_CELLS` grid, the centroid of the weighted gradient energy and the 2 x 2
+    structure tensor ``sum w g g^T`` (level-0 units).
+
+    A similarity cannot follow a rotation's keystone across the band, so the similarity
+    the band gives is the rotation's homography projected onto similarities *with these
+    weights* (textured ground pulls it one way, sky not at all); the mosaic's rotation
+    model undoes that projection (:func:`dmpano.mosaic.rotations.pair_rotations`).
+
+    Parameters
+    ----------
+    model : BandModel
+    wgt : ndarray, shape (N,), float32
+        The final per-pixel weights of the fit.
+
+    Returns
+    -------
+    dict
+        ``points`` (P, 2) float64 centred level-0 coordinates, ``weights`` (P, 2, 2).
+    """
+    h = model.weight.shape[0]
+    uu, vv = _band_grid(h, model.x0, model.x1, model.cx, model.cy)
+    gx = model.jac[:, 2]
+    gy = model.jac[:, 3]
+    ny, nx = INFO_CELLS
+    row = np.minimum((np.arange(h) * ny) // h, ny - 1)
+    col = (np.arange(model.x0, model.x1) >= model.cx).astype(np.int64)
+    cell = (row[:, None] * nx + col[None, :]).reshape(-1)
+    w = wgt.astype(np.float64)
+    e = w * (gx * gx + gy * gy)
+    n = ny * nx
+    tot = np.bincount(cell, e, n) + 1e-12
+    u = np.bincount(cell, e * uu.reshape(-1), n) / tot
+    v = np.bincount(cell, e * vv.reshape(-1), n) / tot
+    t = np.empty((n, 2, 2))
+    t[:, 0, 0] = np.bincount(cell, w * gx * gx, n)
+    t[:, 0, 1] = t[:, 1, 0] = np.bincount(cell, w * gx * gy, n)
+    t[:, 1, 1] = np.bincount(cell, w * gy * gy, n)
+    s = model.scale
+    # level pixels -> level-0 pixels: coordinates / s; a level-0 displacement d moves the
+    # level image by s d, so the tensor scales by s^2
+    return {"points": np.stack([u, v], axis=1) / s, "weights": t * s * s}
+
+
 def refine_direct(
     model: BandModel,
     ref: np.ndarray,
@@ -108,6 +157,7 @@ def refine_direct(
     iters: int,
     rho_min: float = 5.0,
     prior: np.ndarray | None = None,
+    info_out: dict | None = None,
 ) -> tuple[np.ndarray, float]:
     """Refine a level-0 pixel motion (current -> reference) on one level.
 
@@ -131,6 +181,9 @@ def refine_direct(
         block fit's. The band then only moves the motion along directions it determines
         better than the blocks did (a band of sky and water leaves rotation and scale to
         the blocks); without it the band alone decides.
+    info_out : dict, optional
+        Filled with where the band's information lay (see :func:`band_information`):
+        ``points`` (P, 2) and ``weights`` (P, 2, 2), level-0 centred coordinates.
 
     Returns
     -------
@@ -184,6 +237,8 @@ def refine_direct(
         jw = model.jac * wgt[:, None]
         # intensity information in the prior's units: residual variance of the fit
         var = max(float((wgt * err * err).sum() / max(wgt.sum(), 1e-9)), 1e-6)
+        if info_out is not None:
+            info_out.update(band_information(model, wgt))
         hess = (jw.T @ model.jac).astype(np.float64) / var + pri
         grad = (jw.T @ err).astype(np.float64) / var - pri @ acc
         try:
