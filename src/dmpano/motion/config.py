@@ -66,7 +66,11 @@ class MotionConfig:
     direct_refine: bool = _f(
         True, "final direct intensity refinement of the similarity over the centre band"
     )
-    direct_iters: int = _f(6, "most Gauss-Newton iterations of the direct refinement")
+    direct_iters: int = _f(
+        20,
+        "most Gauss-Newton iterations of the direct refinement (it stops once a step "
+        "moves the band by under 0.005 px: 3-6 at 384x288, more for the larger steps of HD)",
+    )
     direct_band_frac: float = _f(
         0.0625, "width of the band used by the direct refinement, as a fraction of the width"
     )
