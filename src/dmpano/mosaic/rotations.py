@@ -364,9 +364,23 @@ def build_rotation_model(
     if closure_frame is not None:
         e = closure_frame
 
+        # the band correction hardly depends on the focal length: computed once, at the
+        # starting one, it is held while the search moves f (a fraction of the cost)
+        corr = None
+        if pair_info is not None:
+            sub = (pair_info[0][: e + 1], pair_info[1][: e + 1])
+            plain = pair_rotations(pairs[: e + 1], focal, width, height)
+            fixed = pair_rotations(pairs[: e + 1], focal, width, height, sub)
+            corr = fixed @ np.swapaxes(plain, 1, 2)
+
         def err(f: float) -> float:
-            sub = None if pair_info is None else (pair_info[0][: e + 1], pair_info[1][: e + 1])
-            w = chain_rotations(pairs[: e + 1], f, width, height, sub)
+            r = pair_rotations(pairs[: e + 1], f, width, height)
+            if corr is not None:
+                r = corr @ r
+            w = np.empty_like(r)
+            w[0] = np.eye(3)
+            for t in range(1, len(r)):
+                w[t] = w[t - 1] @ r[t]
             # M_E1 maps frame 0 pixels to frame E pixels: R maps camera-0 rays to camera E
             return loop_error(w, pair_rotation(m_e1, f, width, height), e)
 
