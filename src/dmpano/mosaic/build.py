@@ -568,10 +568,12 @@ class MosaicBuilder:
 
 
 def _normalise(acc: np.ndarray, wsum: np.ndarray) -> np.ndarray:
-    out = np.zeros(acc.shape, np.uint8)
-    cover = wsum > 1e-6
-    out[cover] = np.clip(acc[cover] / wsum[cover][:, None] + 0.5, 0, 255).astype(np.uint8)
-    return out
+    """Weighted sums (H, W, 3) float32 over weights (H, W) -> uint8 image, 0 where unseen."""
+    # 1 / w where seen and 0 elsewhere: one multiply, no boolean gather and scatter
+    inv = np.divide(1.0, wsum, out=np.zeros_like(wsum), where=wsum > 1e-6)
+    img = acc * inv[..., None]
+    img += 0.5
+    return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
 
 def build_panorama(

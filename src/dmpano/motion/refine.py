@@ -213,6 +213,7 @@ def refine_direct(
         tr = np.array([1.0, 1.0, 1.0 / s, 1.0 / s])  # level-0 -> level units per parameter
         pri[:4, :4] = prior * np.outer(tr, tr)
     acc = np.zeros(5)  # increments applied so far: the departure from the starting motion
+    last_wgt = None
     for _ in range(iters):
         warped = cv2.warpAffine(
             ref,
@@ -237,8 +238,7 @@ def refine_direct(
         jw = model.jac * wgt[:, None]
         # intensity information in the prior's units: residual variance of the fit
         var = max(float((wgt * err * err).sum() / max(wgt.sum(), 1e-9)), 1e-6)
-        if info_out is not None:
-            info_out.update(band_information(model, wgt))
+        last_wgt = wgt
         hess = (jw.T @ model.jac).astype(np.float64) / var + pri
         grad = (jw.T @ err).astype(np.float64) / var - pri @ acc
         try:
@@ -252,4 +252,6 @@ def refine_direct(
         m = m @ cent_inv @ affine_inverse(d) @ cent
         if max(abs(dp[2]), abs(dp[3]), reach * abs(dp[0]), reach * abs(dp[1])) < STEP_PX:
             break
+    if info_out is not None and last_wgt is not None:
+        info_out.update(band_information(model, last_wgt))
     return affine_inverse(sc) @ m @ sc, mad
