@@ -331,3 +331,21 @@ def test_docs_list_every_mosaic_option():
     assert replace_between_markers(doc, "mosaic-options", table) == doc, (
         "docs/cli.md: the mosaic options table is out of date; run `make docs`"
     )
+
+
+def test_a_folder_of_stills_taken_while_turning(tmp_path, sweeps):
+    """Stills 15° apart (72% overlap) instead of a video: the turn still closes (at
+    192x144, 20° steps leave too few of its 24 blocks in the overlap)."""
+    frames = sorted((sweeps["closing"].parent / "frames").glob("*.png"))
+    stills = tmp_path / "stills"
+    stills.mkdir()
+    for k, f in enumerate(frames[::6]):  # 2.5° a frame: every 6th is 15° on
+        (stills / f"IMG_{k + 1:04d}.png").write_bytes(f.read_bytes())
+    out = tmp_path / "bundle"
+    proc = dmpano("build", stills, "-o", out, "--quiet", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    m = Bundle.open(out).manifest
+    assert len(m["frames"]) == len(frames[::6])
+    assert all(f["status"] == "ok" for f in m["frames"][1:]), [f["reason"] for f in m["frames"]]
+    assert m["panorama"]["wraps"] is True
+    assert abs(m["panorama"]["focal_px"] / 192.0 - 1) < 0.01

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from dmpano.geometry import Similarity
@@ -72,7 +74,33 @@ def _register(
         typical = float(np.median(residuals))
         if guess.ok and guess.residual_sad <= config.correction_sad_ratio * typical:
             return guess
-    return register_pair(prev, cur, config)
+    result = register_pair(prev, cur, config)
+    if result.status is PairStatus.NO_OVERLAP:
+        # a step beyond the coarsest level's search window (stills taken while turning):
+        # the whole frames' phase correlation gives the start the window could not reach
+        guess = _global_shift(prev, cur)
+        if guess is not None:
+            alt = register_pair(prev, cur, config, init=guess)
+            if alt.ok:
+                return replace(alt, diagnostics=alt.diagnostics | {"start": "phase correlation"})
+    return result
+
+
+def _global_shift(prev: Prepared, cur: Prepared, min_response: float = 0.05):
+    """The translation current -> previous by phase correlation of the two frames at the
+    finest pyramid level under 200 px wide, as a Similarity; None when the peak is weak."""
+    lv = 0
+    while lv + 1 < len(prev.pyr) and prev.pyr[lv].shape[1] > 200:
+        lv += 1
+    a = prev.pyr[lv].astype(np.float32)
+    b = cur.pyr[lv].astype(np.float32)
+    win = cv2.createHanningWindow(a.shape[::-1], cv2.CV_32F)
+    (dx, dy), response = cv2.phaseCorrelate(a, b, win)
+    if not response >= min_response:
+        return None
+    k = 2.0**lv
+    # b(x) ~ a(x - d): a current pixel x was at x - d in the previous frame
+    return Similarity(tu=-dx * k, tv=-dy * k)
 
 
 def estimate_motion(
