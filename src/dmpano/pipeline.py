@@ -2,8 +2,11 @@
 
 1. inter-frame motion (§2, §3.1), streaming, while looking for the closing frame;
 2. accumulated transforms and exposure (eq. 19);
+   2b. zoom segments (§5): zoomed frames read at base scale and kept out of the mosaic;
 3. head-tail closure and the cone (§3.3, eq. 21-29) — or a partial panorama;
-4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4);
+   3b. zooming hot spots (§5): representative levels and their rectangles;
+4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4), which also
+   keeps the levels' frames;
 5. the bundle, written atomically.
 """
 
@@ -37,6 +40,19 @@ from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
 from dmpano.motion.pair import prepare, refine_motion, residual
 from dmpano.motion.result import FrameMotion
+from dmpano.multires import MultiresConfig
+from dmpano.multires.zoom import (
+    ZoomSpot,
+    find_zoom_spans,
+    frame_scales,
+    in_panorama,
+    measure_levels,
+    place_levels,
+    plan_zoom_spots,
+    rebase_links,
+    rebase_motions,
+    zoom_spots_to_json,
+)
 
 #: widest span (degrees) a pan that never closed the circle may be given
 MAX_OPEN_SPAN_DEG = 330.0
@@ -48,6 +64,7 @@ class BuildConfig:
 
     motion: MotionConfig = field(default_factory=MotionConfig)
     mosaic: MosaicConfig = field(default_factory=MosaicConfig)
+    multires: MultiresConfig = field(default_factory=MultiresConfig)
     jpeg_quality: int = 92
 
 
@@ -62,6 +79,11 @@ class BuildResult:
     mosaic: np.ndarray
     seconds: dict
     config: BuildConfig
+    #: zooming hot spots (§5) and the images of their levels (frame position -> BGR frame)
+    zoom_spots: list[ZoomSpot] = field(default_factory=list)
+    zoom_images: dict = field(default_factory=dict)
+    #: (N,) bool, the frames that entered the panorama (zoomed ones did not)
+    in_panorama: np.ndarray | None = None
 
     @property
     def wraps(self) -> bool:
@@ -141,7 +163,18 @@ def run_pipeline(
     to_prev = fill_failed(to_prev, ok, w, h)
     gains = np.array([m.result.gain if m.result.ok else 1.0 for m in motions])
     gains = accumulate_gains(gains) if config.mosaic.gain_compensation else np.ones(len(motions))
-    focal = estimate_focal(to_prev, ok, w, h)
+
+    # 2b. zoom segments (§5), from the accumulated scale factor: the rest of the pipeline
+    # sees every zoomed frame as its camera at base scale, and the mosaic leaves it out
+    registered = to_prev
+    spans, keep = [], np.ones(len(motions), bool)
+    if config.multires.zoom_spots:
+        f_guess = estimate_focal(to_prev, ok, w, h)
+        spans = find_zoom_spans(to_prev, ok, w, h, config.multires, f_guess)
+        keep = in_panorama(spans, len(motions), config.multires)
+        to_prev = rebase_motions(to_prev, frame_scales(spans, len(motions)), w, h)
+        links = rebase_links(links, keep)
+    focal = estimate_focal(to_prev, ok & keep, w, h)
     focal_source = "pan-induced scale of the pairs"
 
     # 3. head-tail closure (§3.3)
@@ -200,15 +233,32 @@ def run_pipeline(
     if geo.wraps:
         focal_source = "length of the closed turn"
     geo.extra["focal_source"] = focal_source
+    geo.excluded = None if keep.all() else ~keep
     seconds["closure"] = time.perf_counter() - t1
+
+    # 3b. zooming hot spots (§5): levels about level_ratio apart, placed in the panorama
+    t_zoom = time.perf_counter()
+    spots = plan_zoom_spots(spans, registered, w, h, config.multires)
+    wanted = {lv.pos for spot in spots for lv in spot.levels}
+    zoom_images: dict[int, np.ndarray] = {}
+    seconds["zoom"] = time.perf_counter() - t_zoom
 
     # 4. the mosaic pass (frames read again)
     t2 = time.perf_counter()
     again = open_frames(source.path, start=source.start, stop=source.stop, step=source.step)
     mosaic, _, panorama = build_panorama(
-        again, geo, config.mosaic, progress=lambda n: tick("mosaic", n, total)
+        _keep_frames(again, wanted, zoom_images),
+        geo,
+        config.mosaic,
+        progress=lambda n: tick("mosaic", n, total),
     )
     seconds["mosaic"] = time.perf_counter() - t2
+    if spots:  # the levels' images are read: each level measured against the previous
+        t_zoom = time.perf_counter()
+        measure_levels(spots, zoom_images, config.motion)
+        pano_width = geo.panorama_size[0] if geo.wraps else None
+        place_levels(spots, geo.frame_to_panorama, w, h, pano_width)
+        seconds["zoom"] += time.perf_counter() - t_zoom
     result = BuildResult(
         source=source.info(),
         motions=motions,
@@ -217,10 +267,21 @@ def run_pipeline(
         mosaic=mosaic,
         seconds=seconds,
         config=config,
+        zoom_spots=spots,
+        zoom_images=zoom_images,
+        in_panorama=keep,
     )
     if debug_dir is not None:
         debug_images(result, Path(debug_dir) / "2_mosaic")
     return result
+
+
+def _keep_frames(frames, wanted: set[int], store: dict):
+    """Pass frames through, keeping the images of positions ``wanted`` in ``store``."""
+    for t, frame in enumerate(frames):
+        if t in wanted:
+            store[t] = getattr(frame, "image", frame).copy()
+        yield frame
 
 
 def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
@@ -325,12 +386,13 @@ def write_result(writer, result: BuildResult) -> None:
         write_jpeg_with_xmp(writer.path / "panorama_equirect.jpg", img, gpano, quality=q)
         equirect = {"image": "panorama_equirect.jpg", **gpano}
     motion_doc = motion_to_json(result.motions, result.source)
+    zoom_spots = _write_zoom_spots(writer, result)
     frames = []
     for t, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
         entry["to_mosaic"] = [[float(x) for x in row] for row in p]
         if geo.rotations is not None:
             entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[t]]
-        entry["in_panorama"] = True
+        entry["in_panorama"] = True if result.in_panorama is None else bool(result.in_panorama[t])
         frames.append(entry)
     projection = {"kind": "cone" if geo.cone is not None else "mosaic"}
     if geo.cylinder is not None:
@@ -374,7 +436,7 @@ def write_result(writer, result: BuildResult) -> None:
             },
         },
         "objects": {"tracks": []},
-        "zoom_spots": [],
+        "zoom_spots": zoom_spots,
         "hotspots": [],
         "build": {
             "dmpano_version": __version__,
@@ -383,10 +445,27 @@ def write_result(writer, result: BuildResult) -> None:
             "config": {
                 "motion": result.config.motion.to_dict(),
                 "mosaic": result.config.mosaic.to_dict(),
+                "multires": result.config.multires.to_dict(),
             },
         },
     }
     writer.write_json("manifest.json", manifest)
+
+
+def _write_zoom_spots(writer, result: BuildResult) -> list:
+    """The levels' images, ``zoom/<spot>/level_<k>.jpg`` at full resolution, and the
+    manifest's ``zoom_spots`` (§5)."""
+    images = []
+    for spot in result.zoom_spots:
+        names = []
+        for k, lv in enumerate(spot.levels):
+            img = result.zoom_images[lv.pos]
+            name = f"zoom/{spot.id}/level_{k}.jpg"
+            writer.write_image(name, img, quality=result.config.jpeg_quality)
+            names.append((name, img.shape[1], img.shape[0]))
+        images.append(names)
+    index = [m.index for m in result.motions]
+    return zoom_spots_to_json(result.zoom_spots, index, images)
 
 
 def _num(x: float) -> float | None:

@@ -193,6 +193,25 @@ def _semantic_problem(doc: Mapping) -> tuple[list, str] | None:
     e = pano["closure"]["frame"]
     if e is not None and not any(fr["index"] == e for fr in frames):
         return ["panorama", "closure", "frame"], f"{e} is not the index of any frame"
+    return _zoom_spots_problem(doc["zoom_spots"], {fr["index"] for fr in frames})
+
+
+def _zoom_spots_problem(spots: list, indices: set) -> tuple[list, str] | None:
+    """Zoom spots (§5): unique ids, ``first <= last``, every level a frame of the segment."""
+    ids = set()
+    for i, spot in enumerate(spots):
+        if spot["id"] in ids:
+            return ["zoom_spots", i, "id"], f"{spot['id']} is not unique"
+        ids.add(spot["id"])
+        if spot["first"] > spot["last"]:
+            return ["zoom_spots", i, "last"], f"{spot['last']} is before first {spot['first']}"
+        for k, level in enumerate(spot["levels"]):
+            f = level["frame"]
+            if f not in indices or not spot["first"] <= f <= spot["last"]:
+                return (
+                    ["zoom_spots", i, "levels", k, "frame"],
+                    f"{f} is not a frame of the segment {spot['first']}..{spot['last']}",
+                )
     return None
 
 

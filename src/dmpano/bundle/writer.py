@@ -92,6 +92,9 @@ def check_referenced_files(root: Path, manifest: dict) -> str | None:
     ]
     if pano["equirect"] is not None:
         refs.append((("panorama", "equirect", "image"), pano["equirect"]["image"]))
+    for i, spot in enumerate(manifest.get("zoom_spots") or []):
+        for k, level in enumerate(spot["levels"]):
+            refs.append((("zoom_spots", i, "levels", k, "image"), level["image"]))
     for where, name in refs:
         if not (root / name).is_file():
             return f"{json_path(where)} names {name}, which does not exist"

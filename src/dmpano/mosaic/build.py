@@ -62,6 +62,8 @@ class MosaicGeometry:
     extra: dict = field(default_factory=dict)
     rotations: object = None  #: RotationModel when the panorama is rectified by rotations
     cylinder: object = None  #: its CylinderProjection
+    #: (N,) bool, frames kept out of the mosaic and the median (zoomed frames, §5), or None
+    excluded: np.ndarray | None = None
 
     @property
     def wraps(self) -> bool:
@@ -433,6 +435,8 @@ class MosaicBuilder:
     def _plan_band_users(self) -> dict[int, int]:
         last: dict[int, int] = {}
         for t in range(len(self.geo.to_mosaic)):
+            if self._skip(t):
+                continue
             for lo, hi, _ in self.view.ranges(t):
                 for b, (b0, b1) in enumerate(self._bands):
                     if b0 <= hi and b1 - 1 >= lo:
@@ -488,8 +492,14 @@ class MosaicBuilder:
         self.background[:, b0:b1][filled] = med[filled].astype(np.uint8)
         self._filled[:, b0:b1] |= filled
 
+    def _skip(self, t: int) -> bool:
+        return self.geo.excluded is not None and bool(self.geo.excluded[t])
+
     def add(self, t: int, image: np.ndarray) -> None:
-        """Paste frame t's strip and add its samples to the median."""
+        """Paste frame t's strip and add its samples to the median (nothing for an
+        excluded frame)."""
+        if self._skip(t):
+            return
         self._paste_strip(t, image)
         if self.geo.rotations is not None:
             self._paste_strip_cylinder(t, image)

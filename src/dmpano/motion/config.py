@@ -83,6 +83,16 @@ class MotionConfig:
     direct_rho_min: float = _f(
         5.0, "floor (grey levels) of the robust scale of the refinement's pixel re-weighting"
     )
+    # --- zooming (§5, Fig. 8) ---
+    rezoom: bool = _f(
+        True,
+        "re-zooming (§5, Fig. 8): a pair that zooms, or fails, is matched again after warping "
+        "by its scale (predicted from the previous pair while a zoom goes on)",
+    )
+    rezoom_min_scale: float = _f(
+        1.02, "a pair whose scale s (or 1 / s) exceeds this counts as zooming (re-zooming)"
+    )
+    rezoom_cycles: int = _f(2, "warp-and-rematch cycles of one re-zooming match")
     # --- when a pair cannot be registered ---
     min_gradient: float = _f(
         2.0, "frames whose strongest block has a smaller mean gradient are low-texture"
@@ -122,6 +132,13 @@ class MotionConfig:
             "an integer >= 0",
             self.match_finest_level,
         )
+        check_param(
+            self.rezoom_min_scale > 1.0,
+            "rezoom_min_scale",
+            "a number > 1",
+            self.rezoom_min_scale,
+        )
+        check_param(self.rezoom_cycles >= 1, "rezoom_cycles", "an integer >= 1", self.rezoom_cycles)
         check_param(self.direct_levels >= 1, "direct_levels", "an integer >= 1", self.direct_levels)
         check_param(
             self.correction_window >= 1,

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -61,18 +63,47 @@ def correct(
     return result
 
 
+def _zooming(theta: Similarity, config: MotionConfig) -> bool:
+    return abs(math.log(theta.s)) > math.log(config.rezoom_min_scale)
+
+
+def _rezoom(prev: Prepared, cur: Prepared, start: Similarity, config: MotionConfig, why: str):
+    """Re-zooming (§5, Fig. 8): warp the current frame by ``start`` (its scale above all),
+    re-match and fit, ``rezoom_cycles`` times. Blocks of two frames a scale step of 1.1
+    apart do not match as they are, so a full search alone under-estimates the scale or
+    finds no motion at all; each warp brings the blocks' scales closer."""
+    alt = register_pair(prev, cur, replace(config, refine_cycles=config.rezoom_cycles), init=start)
+    return replace(alt, diagnostics=alt.diagnostics | {"rezoom": why})
+
+
 def _register(
     prev: Prepared, cur: Prepared, history: deque, residuals: deque, config: MotionConfig
 ) -> PairResult:
     """Register a pair, from the previous motion when ``predict`` is on; a result that looks
     doubtful (not registered, or a residual well above the recent ones) is redone with the
-    full search of §2.2, so an abrupt change of motion costs one more registration."""
-    if config.predict and history and residuals:
-        guess = register_pair(prev, cur, config, init=history[-1])
-        typical = float(np.median(residuals))
+    full search of §2.2, so an abrupt change of motion costs one more registration.
+
+    With ``rezoom`` (§5): while a zoom goes on (the previous pair zoomed) the pair starts
+    from the previous motion by re-zooming; a full-search result that zooms, or that
+    failed to find an overlap, is re-zoomed from itself (or from no motion). A pan that
+    does not zoom takes none of these paths."""
+    typical = float(np.median(residuals)) if residuals else float("inf")
+    if config.rezoom and history and _zooming(history[-1], config):
+        guess = _rezoom(prev, cur, history[-1], config, "predicted")
         if guess.ok and guess.residual_sad <= config.correction_sad_ratio * typical:
             return guess
-    return register_pair(prev, cur, config)
+    if config.predict and history and residuals:
+        guess = register_pair(prev, cur, config, init=history[-1])
+        if guess.ok and guess.residual_sad <= config.correction_sad_ratio * typical:
+            return guess
+    result = register_pair(prev, cur, config)
+    if config.rezoom and (
+        result.status is PairStatus.NO_OVERLAP or (result.ok and _zooming(result.theta, config))
+    ):
+        alt = _rezoom(prev, cur, result.theta, config, "from the full search")
+        if alt.ok and (not result.ok or alt.residual_sad < result.residual_sad):
+            return alt
+    return result
 
 
 def estimate_motion(

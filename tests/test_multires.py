@@ -1,0 +1,293 @@
+"""Multi-resolution (§5): zoom segments, re-zooming, levels and their rectangles, scored
+against synthetic sweeps whose zooms are known exactly (``truth.json``)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from dmpano.bundle import Bundle, BundleWriter
+from dmpano.bundle.writer import check_referenced_files
+from dmpano.errors import ParameterError
+from dmpano.geometry import Similarity
+from dmpano.io import open_frames
+from dmpano.mosaic.score import score_panorama
+from dmpano.motion import MotionConfig
+from dmpano.motion.sequence import estimate_motion
+from dmpano.multires import MultiresConfig
+from dmpano.multires.zoom import _outline, choose_levels, find_zoom_spans, in_panorama
+from dmpano.pipeline import BuildConfig, run_pipeline, write_result
+from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
+from dmpano.synth.camera import relative_homography
+from dmpano.synth.cylinder import true_cylinder_coords
+from dmpano.synth.truth import load_truth
+
+SMALL = dict(width=192, height=144, focal_px=192.0, seed=1)
+CASES = {
+    "nozoom": (),
+    "zoom2.5": ((0.5, 2.5),),
+    "two-zooms": ((0.3, 1.6), (0.7, 2.2)),
+}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    sweeps, out = {}, {}
+
+    def get(name, config=None, small=SMALL):
+        config = config or BuildConfig()
+        where = (name, tuple(sorted(small.items())))
+        if where not in sweeps:
+            d = tmp_path_factory.mktemp("zoom") / name
+            write_sweep(bundled_panorama(), d, SweepConfig(**small, zoom_segments=CASES[name]))
+            sweeps[where] = d
+        d = sweeps[where]
+        if (where, config) not in out:
+            res = run_pipeline(open_frames(d / "frames"), config)
+            out[(where, config)] = (d, load_truth(d), res)
+        return out[(where, config)]
+
+    return get
+
+
+# ---- segments -------------------------------------------------------------------------
+
+
+def _zoom_motions(scales, pan=6.0, w=192, h=144, noise=0.0, seed=0):
+    """Pixel motions of a pan (``pan`` px a frame) that stops while the frames' scales
+    follow ``scales`` (per frame, relative to frame 0)."""
+    rng = np.random.default_rng(seed)
+    to_prev = [np.eye(3)]
+    for t in range(1, len(scales)):
+        s = scales[t] / scales[t - 1] * math.exp(noise * rng.standard_normal())
+        tu = pan if scales[t] == scales[t - 1] == 1.0 else 0.0
+        to_prev.append(Similarity(tu=tu, s=s).pixel_matrix(w, h))
+    return np.array(to_prev), np.ones(len(scales), bool)
+
+
+def _ramp(peak, n=10, hold=10):
+    r = [math.exp(math.log(peak) * 0.5 * (1 - math.cos(math.pi * j / n))) for j in range(n + 1)]
+    return r[1:] + [peak] * (hold - 1) + r[-2::-1]
+
+
+def test_no_segment_without_zoom():
+    """A pan with 0.1 % scale noise a frame (about the engine's) has no zoom."""
+    to_prev, ok = _zoom_motions([1.0] * 200, noise=0.001)
+    assert find_zoom_spans(to_prev, ok, 192, 144) == []
+
+
+def test_segments_of_a_zoom_in_and_out():
+    scales = [1.0] * 40 + _ramp(2.0) + [1.0] * 40 + _ramp(1.3, n=6, hold=3) + [1.0] * 30
+    to_prev, ok = _zoom_motions(scales, noise=0.001)
+    spans = find_zoom_spans(to_prev, ok, 192, 144)
+    assert [(sp.first, sp.last) for sp in spans] == [(39, 68), (108, 122)]
+    assert abs(spans[0].zoom / 2.0 - 1) < 0.02 and abs(spans[1].zoom / 1.3 - 1) < 0.02
+    keep = in_panorama(spans, len(scales), MultiresConfig())
+    assert keep[39] and keep[68] and not keep[41:67].any()
+    assert keep[69:109].all() and not keep[110:121].any()
+
+
+def test_a_zoom_that_never_returns_holds_to_the_end():
+    """A zoom-out at the end of the video (DAVIS soapbox) is one segment up to the last
+    frame; its widest frame is the last, and the levels run back to the zoomed start."""
+    n = 60
+    scales = [1.0] * 20 + [1.5 ** (-j / n) for j in range(1, n + 1)] + [1 / 1.5] * 10
+    to_prev, ok = _zoom_motions(scales)
+    (sp,) = find_zoom_spans(to_prev, ok, 192, 144)
+    assert (sp.first, sp.last) == (19, len(scales) - 1)
+    assert sp.widest > 70 and sp.peak == 19
+    levels = choose_levels(sp, MultiresConfig())
+    assert levels[0] == sp.widest and levels[-1] == 19 and len(levels) == 2
+
+
+def test_small_zooms_are_not_segments():
+    scales = [1.0] * 40 + _ramp(1.1, n=5, hold=2) + [1.0] * 40
+    to_prev, ok = _zoom_motions(scales)
+    assert find_zoom_spans(to_prev, ok, 192, 144) == []
+    assert len(find_zoom_spans(to_prev, ok, 192, 144, MultiresConfig(min_zoom=1.05))) == 1
+
+
+def test_config_is_validated():
+    with pytest.raises(ParameterError, match="level_ratio"):
+        MultiresConfig(level_ratio=1.0)
+
+
+# ---- re-zooming (Fig. 8) ----------------------------------------------------------------
+
+
+def test_rezooming_registers_scale_steps_up_to_1_15(built):
+    """The ramp of a 2.5x zoom has steps of 1.09-1.14 a frame: the full search alone finds
+    no motion there (the blocks' scales differ too much); with re-zooming every step is
+    right to 0.3 %."""
+    d, truth, _ = built("zoom2.5")
+    (seg,) = truth.zoom_segments
+    # from two pan frames before the zoom, as in the video
+    a = seg.first - 2
+    frames = list(open_frames(d / "frames", start=a, stop=seg.last + 1))
+    steps = truth.focal[a + 1 : seg.last + 1] / truth.focal[a : seg.last]
+    for rezoom in (True, False):
+        ms = list(estimate_motion(frames, MotionConfig(rezoom=rezoom)))
+        est = np.array([m.result.theta.s for m in ms[1:]])
+        ok = np.array([m.result.ok for m in ms[1:]])
+        err = np.abs(est / steps - 1)
+        big = steps > 1.08
+        assert big.sum() >= 6
+        if rezoom:
+            assert ok.all() and err.max() < 0.003, err.max()
+        else:
+            assert (~ok[big] | (err[big] > 0.01)).sum() >= 3
+
+
+def test_rezooming_leaves_a_pan_alone(built):
+    """Without zoom no pair takes the re-zooming path."""
+    d, _, _ = built("nozoom")
+    ms = list(estimate_motion(open_frames(d / "frames", stop=40)))
+    assert all(m.result.ok for m in ms[1:])
+    assert not any("rezoom" in m.result.diagnostics for m in ms)
+
+
+# ---- the pipeline -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["nozoom", "zoom2.5", "two-zooms"])
+def test_every_segment_is_found(built, name):
+    _, truth, res = built(name)
+    found = [(s.span.first, s.span.last) for s in res.zoom_spots]
+    true = [(z.first, z.last) for z in truth.zoom_segments]
+    assert len(found) == len(true), (found, true)
+    for (a, b), (ta, tb) in zip(found, true, strict=True):
+        assert abs(a - ta) <= 1 and abs(b - tb) <= 1, (found, true)
+    keep = res.in_panorama
+    for z in truth.zoom_segments:  # zoomed frames stay out of the panorama
+        assert not keep[z.first + 2 : z.last - 1].any()
+    assert keep.sum() >= len(keep) - sum(z.last - z.first for z in truth.zoom_segments)
+
+
+@pytest.mark.parametrize("name", ["zoom2.5", "two-zooms"])
+def test_level_scales(built, name):
+    """Levels from base scale to the peak, about 1.5x apart, each within 0.5 % of the truth."""
+    _, truth, res = built(name)
+    for spot, z in zip(res.zoom_spots, truth.zoom_segments, strict=True):
+        scales = []
+        for lv in spot.levels:
+            true = truth.focal[lv.pos] / truth.focal[z.first]
+            assert abs(lv.scale / true - 1) < 0.005, (lv.pos, lv.scale, true)
+            scales.append(true)
+        assert scales[0] == pytest.approx(1.0)
+        assert scales[-1] == pytest.approx(z.peak_scale, rel=0.005)
+        ratios = np.array(scales[1:]) / np.array(scales[:-1])
+        assert np.all(ratios[:-1] > 1.4) and np.all(ratios[:-1] < 1.6), scales
+        assert np.all(ratios > 1.04), scales
+        assert len(spot.levels) == 2 + math.floor(math.log(z.peak_scale / 1.05) / math.log(1.5))
+
+
+def _true_rect(pts):
+    return np.array([*pts.min(axis=0), *pts.max(axis=0)])
+
+
+@pytest.mark.parametrize("name", ["zoom2.5", "two-zooms"])
+def test_level_rectangles(built, name):
+    """Each level's rectangle in the previous level's image, and in the panorama, within
+    2 px of the true camera's (the panorama's placed through the segment's base frame:
+    the panorama is the true cylinder up to an offset, measured at that frame)."""
+    _, truth, res = built(name)
+    w, h = truth.width, truth.height
+    outline = _outline(w, h)
+    pano_w = res.geometry.panorama_size[0]
+    for spot in res.zoom_spots:
+        base = spot.span.first
+        ours = res.geometry.frame_to_panorama(base, outline)
+        true = true_cylinder_coords(truth, base, outline)
+        shift = true - ours
+        shift[:, 0] = np.mod(shift[:, 0] + pano_w / 2, pano_w) - pano_w / 2
+        offset = shift.mean(axis=0)
+        for k, lv in enumerate(spot.levels):
+            t = lv.pos
+            tr = _true_rect(true_cylinder_coords(truth, t, outline)) - np.tile(offset, 2)
+            got = np.array(lv.rect_in_panorama)
+            dx = np.round((tr[0] - got[0]) / pano_w) * pano_w
+            err = np.abs(got + np.array([dx, 0, dx, 0]) - tr).max()
+            assert err < 2.0, (name, k, got, tr)
+            if k == 0:
+                assert lv.rect_in_parent == lv.rect_in_panorama
+                continue
+            p = spot.levels[k - 1].pos
+            hom = relative_homography(truth.K[t], truth.R[t], truth.K[p], truth.R[p])
+            ph = np.column_stack([outline, np.ones(len(outline))]) @ hom.T
+            tp = _true_rect(ph[:, :2] / ph[:, 2:])
+            assert np.abs(np.array(lv.rect_in_parent) - tp).max() < 2.0, (k, lv, tp)
+
+
+def test_background_is_not_distorted_by_zooming(built):
+    """The panorama of a sweep with a 2.5x zoom scores within 1 dB of the same sweep without
+    zoom against the true cylinder; built with the zoom frames pasted in, it does not."""
+    _, _, plain = built("nozoom")
+    d, _, zoomed = built("zoom2.5")
+    cyl = cv2.imread(str(d / "cylinder.png"))
+    ref = score_panorama(plain.panorama, cyl)
+    ours = score_panorama(zoomed.panorama, cyl)
+    print(f"no zoom: {ref.summary()}\nzoom 2.5: {ours.summary()}")
+    assert ours.psnr_db >= ref.psnr_db - 1.0
+    assert abs(ours.scale - 1) < 0.005 and ours.spread <= 2.0
+    assert abs(zoomed.geometry.focal / plain.geometry.focal - 1) < 0.002
+
+
+def test_bundle_zoom_spots(built, tmp_path):
+    """zoom/<spot>/level_<k>.jpg at full resolution and the manifest's zoom_spots in the
+    agreed format; the frames of the zoom are marked out of the panorama."""
+    _, truth, res = built("zoom2.5")
+    out = tmp_path / "bundle"
+    with BundleWriter(out) as writer:
+        write_result(writer, res)
+    b = Bundle.open(out)
+    (spot,) = b.manifest["zoom_spots"]
+    z = truth.zoom_segments[0]
+    assert (spot["id"], spot["first"], spot["last"]) == (1, z.first, z.last)
+    assert spot["panorama_rect"] == spot["levels"][0]["rect_in_panorama"]
+    for k, lv in enumerate(spot["levels"]):
+        assert lv["image"] == f"zoom/1/level_{k}.jpg"
+        img = cv2.imread(str(out / lv["image"]))
+        assert img.shape == (lv["height"], lv["width"], 3) == (truth.height, truth.width, 3)
+        src = cv2.imread(str(truth.frame_path(lv["frame"])))
+        other = cv2.imread(str(truth.frame_path(lv["frame"] + 2)))
+        mad = np.abs(img.astype(float) - src).mean()
+        assert mad < 4.0 and mad < np.abs(img.astype(float) - other).mean()  # that frame
+        assert set(lv) == {
+            "frame",
+            "scale",
+            "image",
+            "width",
+            "height",
+            "rect_in_parent",
+            "rect_in_panorama",
+        }
+    frames = b.manifest["frames"]
+    assert not frames[z.first + 5]["in_panorama"] and frames[z.first]["in_panorama"]
+    # a level image that goes missing is named
+    doc = json.loads((out / "manifest.json").read_text())
+    (out / "zoom/1/level_1.jpg").unlink()
+    msg = check_referenced_files(out, doc)
+    assert msg is not None and "zoom_spots[0].levels[1].image" in msg and "level_1.jpg" in msg
+
+
+def test_zoom_spots_can_be_switched_off(built):
+    _, _, res = built("zoom2.5", BuildConfig(multires=MultiresConfig(zoom_spots=False)))
+    assert res.zoom_spots == [] and res.in_panorama.all()
+
+
+@pytest.mark.slow
+def test_full_size_zoom_sweep(built):
+    """384 x 288, f = 384, a 2.5x zoom: segment, scales and the background as above."""
+    full = dict(width=384, height=288, focal_px=384.0, seed=2)
+    _, truth, res = built("zoom2.5", BuildConfig(), full)
+    (spot,) = res.zoom_spots
+    (z,) = truth.zoom_segments
+    assert abs(spot.span.first - z.first) <= 1 and abs(spot.span.last - z.last) <= 1
+    for lv in spot.levels:
+        true = truth.focal[lv.pos] / truth.focal[z.first]
+        assert abs(lv.scale / true - 1) < 0.005
+    assert len(spot.levels) == 4
