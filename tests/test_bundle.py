@@ -171,7 +171,19 @@ def test_valid_manifests_pass(tilted):
     doc = make_manifest(tilted)
     doc["future_key"] = {"x": 1}  # readers ignore unknown keys (versioning policy)
     doc["frames"][0]["reason"] = ""
-    doc["zoom_spots"].append({"frame": 1, "anything": [1, 2]})
+    first, last = doc["frames"][0]["index"], doc["frames"][-1]["index"]
+    level = {"scale": 1.0, "image": "zoom/1/level_0.jpg", "width": 4, "height": 3}
+    level |= {"rect_in_parent": [0, 0, 4, 3], "rect_in_panorama": [0, 0, 4, 3]}
+    doc["zoom_spots"].append(
+        {
+            "id": 1,
+            "first": first,
+            "last": last,
+            "panorama_rect": [0, 0, 4, 3],
+            "levels": [level | {"frame": first}, level | {"frame": last, "scale": 1.5}],
+            "anything": [1, 2],
+        }
+    )
     validate_manifest(doc)
 
 

@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import cv2
 import numpy as np
 import pytest
 
-from dmpano.bundle import Bundle, BundleWriter
+from dmpano.bundle import Bundle, BundleWriter, validate_manifest
 from dmpano.bundle.writer import check_referenced_files
-from dmpano.errors import ParameterError
+from dmpano.errors import BundleError, ParameterError
 from dmpano.geometry import Similarity
 from dmpano.io import open_frames
 from dmpano.mosaic.score import score_panorama
@@ -267,6 +268,16 @@ def test_bundle_zoom_spots(built, tmp_path):
         }
     frames = b.manifest["frames"]
     assert not frames[z.first + 5]["in_panorama"] and frames[z.first]["in_panorama"]
+    # the manifest's rules: a level outside its segment, a rectangle of 3 numbers
+    for path, value, words in (
+        (("levels", 1, "frame"), z.last + 1, "$.zoom_spots[0].levels[1].frame"),
+        (("levels", 0, "rect_in_parent"), [0, 0, 1], "$.zoom_spots[0].levels[0].rect_in_parent"),
+    ):
+        bad = json.loads((out / "manifest.json").read_text())
+        spot_doc = bad["zoom_spots"][0]
+        spot_doc[path[0]][path[1]][path[2]] = value
+        with pytest.raises(BundleError, match=re.escape(words)):
+            validate_manifest(bad)
     # a level image that goes missing is named
     doc = json.loads((out / "manifest.json").read_text())
     (out / "zoom/1/level_1.jpg").unlink()

@@ -25,6 +25,7 @@ from dmpano.errors import ParameterError
 #: namespace prefixes of the generated options (``args.motion_block_size`` ...)
 MOTION_PREFIX = "motion_"
 MOSAIC_PREFIX = "mosaic_"
+MULTIRES_PREFIX = "multires_"
 
 #: the stages that report progress, in order
 STAGES = ("motion", "mosaic")
@@ -117,6 +118,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_config_options(
         mosaic, MosaicConfig, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
     )
+    from dmpano.multires import MultiresConfig
+
+    multires = parser.add_argument_group(
+        "multi-resolution parameters",
+        "zoom segments and zooming hot spots (§5); see dmpano.multires.MultiresConfig",
+    )
+    add_config_options(multires, MultiresConfig, prefix=MULTIRES_PREFIX)
     return parser
 
 
@@ -135,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
     """
     from dmpano.mosaic.config import MosaicConfig
     from dmpano.motion import MotionConfig
+    from dmpano.multires import MultiresConfig
     from dmpano.pipeline import BuildConfig, build
 
     console = Console(stderr=True, quiet=args.quiet)
@@ -143,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         mosaic=config_from_args(
             MosaicConfig, args, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
         ),
+        multires=config_from_args(MultiresConfig, args, prefix=MULTIRES_PREFIX),
     )
     bars = StageProgress(console, disable=args.quiet or not console.is_terminal)
     t0 = time.perf_counter()

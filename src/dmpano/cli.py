@@ -315,6 +315,9 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
     text = replace_between_markers(text, "motion-options", options_markdown(MotionConfig))
     mosaic = options_markdown(MosaicConfig, mosaic_option_names())
     text = replace_between_markers(text, "mosaic-options", mosaic)
+    from dmpano.multires import MultiresConfig
+
+    text = replace_between_markers(text, "multires-options", options_markdown(MultiresConfig))
     atomic_write_text(doc, text)
 
 
