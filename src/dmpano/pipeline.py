@@ -169,8 +169,8 @@ def run_pipeline(
     registered = to_prev
     spans, keep = [], np.ones(len(motions), bool)
     if config.multires.zoom_spots:
-        f_guess = estimate_focal(to_prev, ok, w, h)
-        spans = find_zoom_spans(to_prev, ok, w, h, config.multires, f_guess)
+        # (no focal length yet: the pan's own scale goes with the pairs' bias, see there)
+        spans = find_zoom_spans(to_prev, ok, w, h, config.multires)
         keep = in_panorama(spans, len(motions), config.multires)
         to_prev = rebase_motions(to_prev, frame_scales(spans, len(motions)), w, h)
         links = rebase_links(links, keep)

@@ -25,7 +25,7 @@ class MultiresConfig:
     smooth: int = _f(5, "frames in the moving average of the per-frame log scale")
     min_zoom: float = _f(1.15, "least total zoom (widest to narrowest frame) of a segment")
     max_hold: int = _f(
-        90, "most frames a zoom may hold still between two ramps and stay one segment"
+        30, "most frames a zoom may hold still between two ramps and stay one segment"
     )
     base_tolerance: float = _f(
         1.02, "frames of a segment within this scale of its base frame stay in the panorama"

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from dmpano.geometry import Similarity, apply_homography, centring
@@ -32,25 +33,35 @@ class ZoomSpan:
     Attributes
     ----------
     first, last : int
-        ``first`` is the last frame at the base scale before the zoom starts; ``last`` the
-        last frame of the segment (back at base scale, or the last zoomed frame).
+        For a zoom that comes back, ``first`` is the last frame at the base scale before
+        the zoom starts and ``last`` the first one back at it. A zoom that does not come
+        back holds from the start of the video, or until its end: the base scale is then
+        that of the longer pan, before or after it.
     log_scale : ndarray, shape (last - first + 1,), float64
-        Log of each frame's accumulated scale relative to frame ``first`` (0 at ``first``).
+        Log of each frame's accumulated scale relative to the base frame.
+    base : int
+        The frame at base scale (``first``, or ``last`` when the pan after the zoom is the
+        longer one).
     """
 
     first: int
     last: int
     log_scale: np.ndarray = field(repr=False)
+    base: int = -1
+
+    def __post_init__(self) -> None:
+        if self.base < 0:
+            object.__setattr__(self, "base", self.first)
 
     def scale(self, t: int) -> float:
-        """Accumulated scale of frame ``t`` relative to the base (frame ``first``)."""
+        """Accumulated scale of frame ``t`` relative to the base frame."""
         return float(math.exp(self.log_scale[t - self.first]))
 
     @property
     def widest(self) -> int:
-        """The frame of the smallest scale: ``first`` unless the segment zooms out."""
+        """The frame of the smallest scale: the base frame unless the zoom goes wider."""
         if self.log_scale.min() > -0.05:
-            return self.first
+            return self.base
         return self.first + int(np.argmin(self.log_scale))
 
     @property
@@ -115,8 +126,10 @@ def find_zoom_spans(
     A pair zooms when the moving average (``smooth`` frames) of the log scale exceeds
     ``log(min_rate)``; runs of zooming pairs are trimmed to the pairs that zoom by that
     much themselves, and two runs are one segment when the zoom holds in between (fewer
-    than ``max_hold`` frames, the scale still away from the base). A zoom that has not
-    come back (by half of ``min_zoom``) holds until the next zoom, or the video ends. A
+    than ``max_hold`` frames, the scale still away from the base; or a pause of no more
+    than ``smooth`` frames). A zoom that has not come back (by half of ``min_zoom``) takes
+    the scale of the longer pan, before or after it, as its base and holds over the other
+    (up to the previous or the next zoom, or the video's start or end). A
     segment must zoom by ``min_zoom`` in all. The scales' bias (the median over the pairs
     that do not zoom) is taken off first.
 
@@ -155,32 +168,38 @@ def find_zoom_spans(
     cum = np.cumsum(z)  # log accumulated scale, frame t relative to frame 0
     away = 0.5 * math.log(config.min_zoom)
     spans: list[ZoomSpan] = []
+    prev_end = 0  # end of the previous zoom (the pan frames since are at one scale)
     i = 0
     while i < len(runs):
         a, b = runs[i]
-        base = cum[a - 1]
-        # one segment while the zoom holds between the ramps
+        # one segment while the zoom holds between the ramps (or pauses for a moment)
         while i + 1 < len(runs):
             na, nb = runs[i + 1]
-            gap = cum[b:na] - base
-            if na - b - 1 > config.max_hold or np.abs(gap).min() < away:
+            gap = cum[b:na] - cum[a - 1]
+            short = na - b - 1 <= config.smooth
+            if not short and (na - b - 1 > config.max_hold or np.abs(gap).min() < away):
                 break
             b = nb
             i += 1
         i += 1
-        # a zoom that has not come back holds until the next zoom (or the video ends)
-        last = b
-        if abs(cum[b] - base) > away:
-            nxt = [ra for ra, _ in runs if ra > b]
-            last = nxt[0] - 1 if nxt else n - 1
-        first = a - 1
-        log_scale = cum[first : last + 1] - base
-        if last == b:
+        next_start = runs[i][0] if i < len(runs) else n
+        first, last, base = a - 1, b, a - 1
+        returned = abs(cum[b] - cum[a - 1]) <= away
+        if not returned:
+            # a zoom that does not come back: the base scale is that of the longer pan,
+            # before or after it; the other side's frames hold the zoom
+            if next_start - b > a - prev_end:
+                first, base = prev_end, b
+            else:
+                last = next_start - 1
+        prev_end = b
+        log_scale = cum[first : last + 1] - cum[base]
+        if returned:
             # back at base scale: what is left is the pairs' drift, spread along the segment
             log_scale = log_scale - np.linspace(0.0, log_scale[-1], len(log_scale))
         if np.ptp(log_scale) < math.log(config.min_zoom):
             continue
-        spans.append(ZoomSpan(first=first, last=last, log_scale=log_scale))
+        spans.append(ZoomSpan(first=first, last=last, log_scale=log_scale, base=base))
     return spans
 
 
@@ -360,7 +379,10 @@ def plan_zoom_spots(
                 levels.append(ZoomLevel(t, sp.scale(t), np.eye(3)))
                 continue
             p = levels[-1].pos
-            levels.append(ZoomLevel(t, sp.scale(t), np.linalg.inv(chain[p]) @ chain[t]))
+            # the chain's motion, with the segment's scale (the pairs' bias taken off)
+            th = Similarity.from_pixel_matrix(np.linalg.inv(chain[p]) @ chain[t], width, height)
+            th = replace(th, s=sp.scale(t) / sp.scale(p))
+            levels.append(ZoomLevel(t, sp.scale(t), th.pixel_matrix(width, height)))
         spots.append(ZoomSpot(id=len(spots) + 1, span=sp, levels=levels))
     return spots
 
@@ -377,8 +399,6 @@ def measure_levels(spots: list[ZoomSpot], images: dict, config) -> None:
         Frame position -> the level's image (H, W, 3) uint8 BGR.
     config : MotionConfig
     """
-    from dataclasses import replace
-
     from dmpano.motion.pair import prepare, register_pair
 
     cfg = replace(config, refine_cycles=config.rezoom_cycles)
@@ -388,12 +408,20 @@ def measure_levels(spots: list[ZoomSpot], images: dict, config) -> None:
             w, h = prepared[lv.pos].width, prepared[lv.pos].height
             init = Similarity.from_pixel_matrix(lv.to_parent, w, h)
             res = register_pair(prepared[parent.pos], prepared[lv.pos], cfg, init=init)
+            if not res.ok:
+                # only the parent's pixels that the level's image covers can match (the
+                # level may be a frame of the pan far from its parent)
+                inside = cv2.warpAffine(np.ones((h, w), np.uint8), lv.to_parent[:2], (w, h))
+                exclude = cv2.erode(inside, np.ones((9, 9), np.uint8)) == 0
+                res = register_pair(
+                    prepared[parent.pos], prepared[lv.pos], cfg, init=init, exclude=exclude
+                )
             # a measurement far from the chain is a mismatch, not a correction
             if res.ok and abs(math.log(res.theta.s / init.s)) < 0.05:
                 lv.to_parent = res.to_prev
                 lv.measured = True
         for parent, lv in zip(spot.levels, spot.levels[1:], strict=False):
-            w, h = images[lv.pos].shape[1], images[lv.pos].shape[0]
+            h, w = images[lv.pos].shape[:2]
             lv.scale = parent.scale * Similarity.from_pixel_matrix(lv.to_parent, w, h).s
 
 
