@@ -1,0 +1,100 @@
+"""Multi-resolution (§5) on real zooms: DAVIS ``dance-twirl`` (a quick zoom-out of about
+1.3x over frames 10-20) and ``soapbox`` (a pan with a gradual zoom-out over frames 30-99;
+reversed, a zoom-in). An independent check (ORB features, RANSAC similarities chained
+pair by pair) measures 1.28x for dance-twirl over frames 0-20 and 1.85x for soapbox over
+frames 30-95."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from dmpano.io import open_frames
+from dmpano.mosaic.accumulate import fill_failed
+from dmpano.motion import MotionConfig, estimate_motion
+from dmpano.multires import MultiresConfig
+from dmpano.multires.zoom import find_zoom_spans, measure_levels, plan_zoom_spots
+from dmpano.pipeline import build
+
+from conftest import shared_path
+
+pytestmark = [pytest.mark.shared, pytest.mark.slow]
+
+
+def _spots(images):
+    """The zoom stage on its own: motion, segments, levels measured on the images."""
+    h, w = images[0].shape[:2]
+    ms = list(estimate_motion(images, MotionConfig()))
+    ok = np.array([m.result.ok for m in ms])
+    to_prev = fill_failed(np.array([m.result.to_prev for m in ms]), ok, w, h)
+    spans = find_zoom_spans(to_prev, ok, w, h, MultiresConfig())
+    spots = plan_zoom_spots(spans, to_prev, w, h)
+    wanted = {lv.pos: images[lv.pos] for s in spots for lv in s.levels}
+    measure_levels(spots, wanted, MotionConfig())
+    return spots
+
+
+def _ratios(spot):
+    s = np.array([lv.scale for lv in spot.levels])
+    return s[1:] / s[:-1]
+
+
+def test_dance_twirl_bundle(tmp_path):
+    """The zoom-out is one spot: level 0 the wide frame after it (base scale, where the
+    longer pan is), level 1 the frame before it, about 1.3x; their images in the bundle."""
+    src = shared_path("davis", "JPEGImages", "dance-twirl")
+    b = build(src, tmp_path / "b")
+    spot = b.manifest["zoom_spots"][0]
+    print(json.dumps(spot, indent=1))
+    assert spot["first"] <= 10 and 19 <= spot["last"] <= 22
+    lv0, lv1 = spot["levels"][0], spot["levels"][-1]
+    assert 19 <= lv0["frame"] <= 22 and lv0["scale"] == pytest.approx(1.0)
+    assert lv1["frame"] <= 10 and 1.2 <= lv1["scale"] <= 1.4
+    assert len(spot["levels"]) == 2  # 1.3x: no level between
+    for lv in spot["levels"]:
+        img = cv2.imread(str(tmp_path / "b" / lv["image"]))
+        assert img.shape == (480, 854, 3)
+    # the narrow frame is the middle of the wide one, shifted by the pan (rightwards)
+    x0, y0, x1, y1 = lv1["rect_in_parent"]
+    assert (x1 - x0) == pytest.approx(854 / lv1["scale"], rel=0.02)
+    assert (y1 - y0) == pytest.approx(480 / lv1["scale"], rel=0.02)
+    assert x0 > 100 and 0 < y0 < 120
+    frames = b.manifest["frames"]
+    assert not any(f["in_panorama"] for f in frames[:10])
+    assert all(f["in_panorama"] for f in frames[22:80])
+
+
+@pytest.fixture(scope="module")
+def soapbox():
+    src = shared_path("davis", "JPEGImages", "soapbox")
+    return [f.image for f in open_frames(src)]
+
+
+def test_soapbox_zoom_out(soapbox):
+    """The zoom-out runs to the end: level 0 is the widest, last frame; the levels climb
+    back towards the zoom's start about 1.5x apart."""
+    spots = _spots(soapbox)
+    spot = max(spots, key=lambda s: s.span.zoom)
+    print([(lv.pos, round(lv.scale, 3), lv.measured) for lv in spot.levels], spot.span)
+    n = len(soapbox)
+    assert spot.span.last == n - 1 and 30 <= spot.span.first <= 60
+    assert 1.4 <= spot.span.zoom <= 2.6
+    assert spot.levels[0].pos >= n - 5 and 30 <= spot.levels[-1].pos <= 60
+    r = _ratios(spot)
+    assert len(spot.levels) >= 3
+    assert np.all(np.abs(r[:-1] / 1.5 - 1) < 0.1) and r[-1] > 1.04, r
+
+
+def test_soapbox_reversed_is_a_zoom_in(soapbox):
+    spots = _spots(soapbox[::-1])
+    spot = max(spots, key=lambda s: s.span.zoom)
+    print([(lv.pos, round(lv.scale, 3), lv.measured) for lv in spot.levels], spot.span)
+    assert spot.span.first == 0 and spot.levels[0].pos <= 5
+    assert 1.4 <= spot.span.zoom <= 2.6
+    pos = [lv.pos for lv in spot.levels]
+    assert pos == sorted(pos)  # a zoom-in: the levels follow the video
+    r = _ratios(spot)
+    assert np.all(np.abs(r[:-1] / 1.5 - 1) < 0.1) and r[-1] > 1.04, r
