@@ -373,7 +373,7 @@ def write_result(writer, result: BuildResult) -> None:
     """Write the images and the manifest of a build into an open BundleWriter."""
     from dmpano.bundle import cylinder_to_equirect, write_jpeg_with_xmp
 
-    t = time.perf_counter()
+    t_write = time.perf_counter()
     geo = result.geometry
     q = result.config.jpeg_quality
     writer.write_image("panorama.jpg", result.panorama, quality=q)
@@ -441,7 +441,7 @@ def write_result(writer, result: BuildResult) -> None:
         "build": {
             "dmpano_version": __version__,
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "seconds_per_stage": {**result.seconds, "write": time.perf_counter() - t},
+            "seconds_per_stage": {**result.seconds, "write": time.perf_counter() - t_write},
             "config": {
                 "motion": result.config.motion.to_dict(),
                 "mosaic": result.config.mosaic.to_dict(),
