@@ -268,6 +268,15 @@ def test_bundle_zoom_spots(built, tmp_path):
         }
     frames = b.manifest["frames"]
     assert not frames[z.first + 5]["in_panorama"] and frames[z.first]["in_panorama"]
+    # a zoomed frame maps into the panorama as its camera at base scale, magnified: the
+    # peak level's own placement agrees with its rectangle (found through the levels)
+    peak = spot["levels"][-1]
+    assert frames[peak["frame"]]["zoom_scale"] == pytest.approx(peak["scale"], rel=0.005)
+    xy = b.frame_to_panorama(peak["frame"], _outline(truth.width, truth.height))
+    box = np.array([*xy.min(axis=0), *xy.max(axis=0)])
+    assert np.abs(box - peak["rect_in_panorama"]).max() < 1.5, (box, peak["rect_in_panorama"])
+    back = b.panorama_to_frame(peak["frame"], xy)
+    assert np.abs(back - _outline(truth.width, truth.height)).max() < 1e-6
     # the manifest's rules: a level outside its segment, a rectangle of 3 numbers
     for path, value, words in (
         (("levels", 1, "frame"), z.last + 1, "$.zoom_spots[0].levels[1].frame"),

@@ -234,6 +234,7 @@ def run_pipeline(
         focal_source = "length of the closed turn"
     geo.extra["focal_source"] = focal_source
     geo.excluded = None if keep.all() else ~keep
+    geo.zoom = frame_scales(spans, len(motions)) if spans else None
     seconds["closure"] = time.perf_counter() - t1
 
     # 3b. zooming hot spots (§5): levels about level_ratio apart, placed in the panorama
@@ -389,6 +390,17 @@ def write_result(writer, result: BuildResult) -> None:
     zoom_spots = _write_zoom_spots(writer, result)
     frames = []
     for t, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
+        zoom = 1.0 if geo.zoom is None else float(geo.zoom[t])
+        if zoom != 1.0:  # a frame of a zoom: placed as its camera at base scale (§5)
+            entry["zoom_scale"] = zoom
+            c = np.asarray(image_centre(geo.width, geo.height))
+            p = p @ np.array(
+                [
+                    [1 / zoom, 0, c[0] * (1 - 1 / zoom)],
+                    [0, 1 / zoom, c[1] * (1 - 1 / zoom)],
+                    [0, 0, 1],
+                ]
+            )
         entry["to_mosaic"] = [[float(x) for x in row] for row in p]
         if geo.rotations is not None:
             entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[t]]

@@ -270,10 +270,12 @@ class Bundle:
         if proj.get("kind") != "rotations":
             return None
         src = self._manifest["source"]
-        rot = np.asarray(self._manifest["frames"][t]["rotation"], dtype=np.float64)
+        frame = self._manifest["frames"][t]
+        rot = np.asarray(frame["rotation"], dtype=np.float64)
         model = RotationModel(
             v=rot[None],
-            focal=float(proj["focal_px"]),
+            # a frame of a zoom (§5) is its camera at base scale, magnified
+            focal=float(proj["focal_px"]) * float(frame.get("zoom_scale", 1.0)),
             width=int(src["width"]),
             height=int(src["height"]),
         )

@@ -64,6 +64,9 @@ class MosaicGeometry:
     cylinder: object = None  #: its CylinderProjection
     #: (N,) bool, frames kept out of the mosaic and the median (zoomed frames, §5), or None
     excluded: np.ndarray | None = None
+    #: (N,) magnification of each frame relative to the base scale (§5), or None (all 1):
+    #: ``to_mosaic`` and ``rotations`` place a frame read at base scale
+    zoom: np.ndarray | None = None
 
     @property
     def wraps(self) -> bool:
@@ -109,6 +112,9 @@ class MosaicGeometry:
 
     def frame_to_panorama(self, t: int, xy: np.ndarray) -> np.ndarray:
         """Frame-t pixels (N, 2) -> panorama pixels (N, 2)."""
+        if self.zoom is not None and self.zoom[t] != 1.0:
+            c = np.asarray(image_centre(self.width, self.height))
+            xy = c + (np.asarray(xy, dtype=np.float64) - c) / self.zoom[t]
         if self.rotations is not None:
             return self.cylinder.to_panorama(self.rotations.frame_to_dirs(t, np.asarray(xy)))
         return self.mosaic_to_panorama(apply_homography(self.to_mosaic[t], np.asarray(xy)))

@@ -433,25 +433,24 @@ def place_levels(
     pano_width: int | None = None,
 ) -> None:
     """The levels' rectangles: in the previous level's image through ``to_parent``, and in
-    the panorama through level 0, read at base scale (its magnification divided out) and
-    placed as its frame is, ``frame_to_panorama``. Updates the levels in place.
+    the panorama through level 0, placed as its frame is, ``frame_to_panorama``. Updates
+    the levels in place.
 
     Parameters
     ----------
     frame_to_panorama : callable(t, xy (N, 2)) -> (N, 2)
-        Base-scale frame-t pixels -> panorama pixels (``MosaicGeometry.frame_to_panorama``
-        of the rebased motions).
+        Frame-t pixels -> panorama pixels (``MosaicGeometry.frame_to_panorama``, which
+        reads a zoomed frame as its camera at base scale, magnified).
     pano_width : int, optional
         The width of a 360° panorama (rectangles across its seam are unwrapped).
     """
     outline = _outline(width, height)
     for spot in spots:
         root = spot.levels[0]
-        unzoom = np.linalg.inv(_scaling(root.scale, width, height))
         to_root = np.eye(3)
         for k, lv in enumerate(spot.levels):
             to_root = to_root @ lv.to_parent
-            xy = apply_homography(unzoom @ to_root, outline)
+            xy = apply_homography(to_root, outline)
             lv.rect_in_panorama = _bbox(
                 _unwrap_columns(frame_to_panorama(root.pos, xy), pano_width)
             )
