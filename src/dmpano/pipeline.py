@@ -51,6 +51,7 @@ from dmpano.multires.zoom import (
     plan_zoom_spots,
     rebase_links,
     rebase_motions,
+    unzoom_matrix,
     zoom_spots_to_json,
 )
 
@@ -393,14 +394,7 @@ def write_result(writer, result: BuildResult) -> None:
         zoom = 1.0 if geo.zoom is None else float(geo.zoom[t])
         if zoom != 1.0:  # a frame of a zoom: placed as its camera at base scale (§5)
             entry["zoom_scale"] = zoom
-            c = np.asarray(image_centre(geo.width, geo.height))
-            p = p @ np.array(
-                [
-                    [1 / zoom, 0, c[0] * (1 - 1 / zoom)],
-                    [0, 1 / zoom, c[1] * (1 - 1 / zoom)],
-                    [0, 0, 1],
-                ]
-            )
+            p = p @ unzoom_matrix(zoom, geo.width, geo.height)
         entry["to_mosaic"] = [[float(x) for x in row] for row in p]
         if geo.rotations is not None:
             entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[t]]

@@ -112,7 +112,7 @@ class MosaicGeometry:
 
     def frame_to_panorama(self, t: int, xy: np.ndarray) -> np.ndarray:
         """Frame-t pixels (N, 2) -> panorama pixels (N, 2)."""
-        if self.zoom is not None and self.zoom[t] != 1.0:
+        if self.zoom is not None and self.zoom[t] != 1.0:  # read at base scale (§5)
             c = np.asarray(image_centre(self.width, self.height))
             xy = c + (np.asarray(xy, dtype=np.float64) - c) / self.zoom[t]
         if self.rotations is not None:

@@ -227,6 +227,11 @@ def _scaling(s: float, width: int, height: int) -> np.ndarray:
     return np.linalg.inv(c) @ np.diag([s, s, 1.0]) @ c
 
 
+def unzoom_matrix(s: float, width: int, height: int) -> np.ndarray:
+    """3x3: pixels of a frame magnified ``s`` times -> the same frame at base scale."""
+    return np.linalg.inv(_scaling(s, width, height))
+
+
 def rebase_motions(to_prev: np.ndarray, scales: np.ndarray, width: int, height: int) -> np.ndarray:
     """Pair motions between the frames read at base scale (``Z_{t-1}^-1 M_t Z_t``, with
     ``Z_t`` the magnification of frame t): scale ~ 1, translations in base-scale pixels.
