@@ -32,6 +32,7 @@ CASES = {
     "nozoom": (),
     "zoom2.5": ((0.5, 2.5),),
     "two-zooms": ((0.3, 1.6), (0.7, 2.2)),
+    "zoom-out": ((0.5, 0.6),),
 }
 
 
@@ -154,7 +155,7 @@ def test_rezooming_leaves_a_pan_alone(built):
 # ---- the pipeline -----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["nozoom", "zoom2.5", "two-zooms"])
+@pytest.mark.parametrize("name", ["nozoom", "zoom2.5", "two-zooms", "zoom-out"])
 def test_every_segment_is_found(built, name):
     _, truth, res = built(name)
     found = [(s.span.first, s.span.last) for s in res.zoom_spots]
@@ -186,11 +187,25 @@ def test_level_scales(built, name):
         assert len(spot.levels) == 2 + math.floor(math.log(z.peak_scale / 1.05) / math.log(1.5))
 
 
+def test_zoom_out_levels(built):
+    """A zoom out to 0.6x and back: level 0 is the widest frame (0.6x the panorama's
+    scale), then 0.9x, then the base frame itself, each within 0.5 % of the truth."""
+    _, truth, res = built("zoom-out")
+    (spot,) = res.zoom_spots
+    (z,) = truth.zoom_segments
+    true = [truth.focal[lv.pos] / truth.focal[z.first] for lv in spot.levels]
+    got = [lv.scale for lv in spot.levels]
+    assert np.allclose(got, true, rtol=0.005), (got, true)
+    assert true[0] == pytest.approx(0.6) and true[-1] == pytest.approx(1.0)
+    assert z.hold[0] <= spot.levels[0].pos <= z.hold[1]
+    assert len(spot.levels) == 3 and true[1] == pytest.approx(0.9, abs=0.03)
+
+
 def _true_rect(pts):
     return np.array([*pts.min(axis=0), *pts.max(axis=0)])
 
 
-@pytest.mark.parametrize("name", ["zoom2.5", "two-zooms"])
+@pytest.mark.parametrize("name", ["zoom2.5", "two-zooms", "zoom-out"])
 def test_level_rectangles(built, name):
     """Each level's rectangle in the previous level's image, and in the panorama, within
     2 px of the true camera's (the panorama's placed through the segment's base frame:
@@ -200,7 +215,7 @@ def test_level_rectangles(built, name):
     outline = _outline(w, h)
     pano_w = res.geometry.panorama_size[0]
     for spot in res.zoom_spots:
-        base = spot.span.first
+        base = spot.span.base
         ours = res.geometry.frame_to_panorama(base, outline)
         true = true_cylinder_coords(truth, base, outline)
         shift = true - ours
