@@ -33,6 +33,7 @@ CASES = {
     "zoom2.5": ((0.5, 2.5),),
     "two-zooms": ((0.3, 1.6), (0.7, 2.2)),
     "zoom-out": ((0.5, 0.6),),
+    "at-the-seam": ((0.92, 2.0),),  # where the turn closes: the rectangles cross the seam
 }
 
 
@@ -205,7 +206,7 @@ def _true_rect(pts):
     return np.array([*pts.min(axis=0), *pts.max(axis=0)])
 
 
-@pytest.mark.parametrize("name", ["zoom2.5", "two-zooms", "zoom-out"])
+@pytest.mark.parametrize("name", ["zoom2.5", "two-zooms", "zoom-out", "at-the-seam"])
 def test_level_rectangles(built, name):
     """Each level's rectangle in the previous level's image, and in the panorama, within
     2 px of the true camera's (the panorama's placed through the segment's base frame:
@@ -217,13 +218,14 @@ def test_level_rectangles(built, name):
     for spot in res.zoom_spots:
         base = spot.span.base
         ours = res.geometry.frame_to_panorama(base, outline)
-        true = true_cylinder_coords(truth, base, outline)
+        true = true_cylinder_coords(truth, base, outline, wrap=False)
         shift = true - ours
         shift[:, 0] = np.mod(shift[:, 0] + pano_w / 2, pano_w) - pano_w / 2
         offset = shift.mean(axis=0)
         for k, lv in enumerate(spot.levels):
             t = lv.pos
-            tr = _true_rect(true_cylinder_coords(truth, t, outline)) - np.tile(offset, 2)
+            tr = _true_rect(true_cylinder_coords(truth, t, outline, wrap=False))
+            tr = tr - np.tile(offset, 2)
             got = np.array(lv.rect_in_panorama)
             dx = np.round((tr[0] - got[0]) / pano_w) * pano_w
             err = np.abs(got + np.array([dx, 0, dx, 0]) - tr).max()

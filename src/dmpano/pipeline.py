@@ -186,6 +186,10 @@ def run_pipeline(
         # frame 0 seen through frame E: mean(frame 0) / mean(frame E) over the overlap
         _, _, ratio = residual(prepare(closure.image), first, closure.m_e1)
         closure_gain = 1.0 / (ratio * gains[closure.frame])
+    if closure is not None and spans:  # frames 0 and E read at base scale, as the chain (§5)
+        zs = frame_scales(spans, len(motions))
+        m_e1 = unzoom_matrix(zs[closure.frame], w, h) @ closure.m_e1
+        closure = replace(closure, m_e1=m_e1 @ np.linalg.inv(unzoom_matrix(zs[0], w, h)))
     # the chain is accumulated on the cylinder (see to_cylindrical), whose focal length the
     # closure measures: a few rounds settle both
     if focal is None:
