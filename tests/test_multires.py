@@ -107,6 +107,26 @@ def test_a_zoom_that_never_returns_holds_to_the_end():
     assert levels[0] == sp.widest and levels[-1] == 19 and len(levels) == 2
 
 
+def test_the_longer_pan_sets_the_base_scale():
+    """A zoom-out after 10 frames, then a long pan (DAVIS dance-twirl): the base scale is
+    the long pan's, and the frames before the zoom hold the zoom (level 1, 1.3x)."""
+    scales = [1.0] * 10 + [1.3 ** (-j / 10) for j in range(1, 11)] + [1 / 1.3] * 60
+    to_prev, ok = _zoom_motions([s * 1.3 for s in scales])
+    (sp,) = find_zoom_spans(to_prev, ok, 192, 144)
+    assert (sp.first, sp.last, sp.base) == (0, 19, 19)
+    assert sp.scale(0) == pytest.approx(1.3, rel=1e-3) and sp.widest == 19
+    assert choose_levels(sp, MultiresConfig()) == [19, 9]  # the peak frame nearest the zoom
+    keep = in_panorama([sp], len(scales), MultiresConfig())
+    assert not keep[:18].any() and keep[19:].all()
+
+
+def test_degenerate_inputs():
+    to_prev, ok = _zoom_motions([1.0, 1.2])
+    assert find_zoom_spans(to_prev, ok, 192, 144) == []
+    to_prev, ok = _zoom_motions([1.0] * 20 + _ramp(2.0) + [1.0] * 20)
+    assert find_zoom_spans(to_prev, np.zeros(len(ok), bool), 192, 144) == []
+
+
 def test_small_zooms_are_not_segments():
     scales = [1.0] * 40 + _ramp(1.1, n=5, hold=2) + [1.0] * 40
     to_prev, ok = _zoom_motions(scales)

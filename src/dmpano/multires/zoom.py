@@ -263,7 +263,8 @@ def choose_levels(span: ZoomSpan, config: MultiresConfig) -> list[int]:
     ``level_ratio`` times apart in scale, and the peak (Fig. 9c).
 
     The levels are taken between the widest frame and the peak, each as the frame whose
-    scale is nearest its target, the earliest of the peak's frames for the last.
+    scale is nearest its target; for the last, of the frames at the peak scale the one
+    nearest the widest frame in time (the fewest pairs between them).
     """
     lo, hi = span.widest, span.peak
     step = 1 if hi >= lo else -1
