@@ -210,7 +210,8 @@ def summary_stats(
         failed), ``wraps``, ``span_deg``, ``closing_frame`` (input frame number or None),
         ``residual_before_px``, ``residual_after_px`` (None when unknown),
         ``panorama_size`` ((width, height)), ``focal_px``, ``focal_assumed``,
-        ``seconds`` (stage -> seconds), ``total_seconds``, ``frames_per_second``,
+        ``zoom_spots`` ((first, last, [level scales]) per spot), ``seconds`` (stage ->
+        seconds), ``total_seconds``, ``frames_per_second``,
         ``outputs`` (paths written: the bundle folder, its files, the debug folder).
     """
     frames = manifest["frames"]
@@ -221,6 +222,8 @@ def summary_stats(
     outputs.append(bundle_path / pano["mosaic"]["image"])
     if pano["equirect"] is not None:
         outputs.append(bundle_path / pano["equirect"]["image"])
+    if manifest["zoom_spots"]:
+        outputs.append(bundle_path / "zoom")
     if debug_dir is not None:
         outputs.append(Path(debug_dir))
     return {
@@ -236,6 +239,10 @@ def summary_stats(
         "panorama_size": (int(pano["width"]), int(pano["height"])),
         "focal_px": float(pano["focal_px"]),
         "focal_assumed": bool(pano["focal_assumed"]),
+        "zoom_spots": [
+            (z["first"], z["last"], [lv["scale"] for lv in z["levels"]])
+            for z in manifest["zoom_spots"]
+        ],
         "seconds": dict(manifest["build"]["seconds_per_stage"]),
         "total_seconds": elapsed,
         "frames_per_second": len(frames) / elapsed if elapsed > 0 else math.nan,
@@ -268,6 +275,11 @@ def summary_table(stats: dict) -> Table:
     if stats["focal_assumed"]:
         focal += " (not measured by a closure)"
     table.add_row("equivalent focal length", focal)
+    spots = [
+        f"frames {a}-{b}, levels " + " ".join(f"x{s:.2f}" for s in scales)
+        for a, b, scales in stats.get("zoom_spots", [])
+    ]
+    table.add_row("zoom spots", "\n".join(spots) or "none")
     for stage, seconds in stats["seconds"].items():
         table.add_row(f"time: {stage}", f"{seconds:.2f} s")
     table.add_row("time: total", f"{stats['total_seconds']:.2f} s")
