@@ -46,7 +46,7 @@ class ZoomSpan:
 
     first: int
     last: int
-    log_scale: np.ndarray = field(repr=False)
+    log_scale: np.ndarray = field(repr=False, compare=False)
     base: int = -1
 
     def __post_init__(self) -> None:
