@@ -50,3 +50,88 @@ def test_cone_maps_round_trip():
     assert np.allclose(cone.mosaic_to_panorama(cone.panorama_to_mosaic(lr)), lr, atol=1e-6)
     flat = ConeGeometry.from_segments((0, 0), (0, 288), (2400, 5), (2401, 290))
     assert np.allclose(flat.mosaic_to_panorama(flat.panorama_to_mosaic(lr)), lr, atol=1e-6)
+
+
+def _band_similarity(h: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Least-squares similarity (pixels) of a homography over the central band."""
+    from dmpano.geometry import BAND_FRAC
+
+    cx = (width - 1) / 2.0
+    half = 0.5 * BAND_FRAC * width
+    xs, ys = np.meshgrid(np.linspace(cx - half, cx + half, 5), np.linspace(0, height - 1, 25))
+    p = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], axis=1)
+    q = p @ h.T
+    q = q[:, :2] / q[:, 2:]
+    # x' = a x + b y + tx, y' = -b x + a y + ty
+    rows = np.zeros((2 * len(p), 4))
+    rows[0::2] = np.column_stack([p[:, 0], p[:, 1], np.ones(len(p)), np.zeros(len(p))])
+    rows[1::2] = np.column_stack([p[:, 1], -p[:, 0], np.zeros(len(p)), np.ones(len(p))])
+    a, b, tx, ty = np.linalg.lstsq(rows, q.ravel(), rcond=None)[0]
+    return np.array([[a, b, tx], [-b, a, ty], [0.0, 0.0, 1.0]])
+
+
+def test_pair_rotations_recover_the_camera_rotation_from_band_similarities():
+    from dmpano.mosaic.rotations import log_so3, pair_rotation, pair_rotations
+    from dmpano.synth.camera import intrinsics, rotation_matrix
+
+    w, h, f = 384, 288, 384.0
+    k = intrinsics(f, w, h)
+    truths, sims = [], []
+    for yaw, pitch, roll in [(2.0, 0.5, -0.4), (-1.5, 1.2, 0.8), (25.0, 1.0, 1.5), (0, 0, 0)]:
+        # camera t relative to camera t-1: current rays -> previous rays
+        r = rotation_matrix(*np.radians([yaw, pitch, roll])).T
+        hom = k @ r @ np.linalg.inv(k)
+        truths.append(r)
+        sims.append(_band_similarity(hom / hom[2, 2], w, h))
+    got = pair_rotations(np.array(sims), f, w, h)
+    for r_true, r_est, m in zip(truths, got, sims, strict=True):
+        err = np.degrees(np.linalg.norm(log_so3(r_est @ r_true.T)))
+        assert err < 0.01, err  # a hundredth of a degree, even 25 degrees apart
+        assert np.allclose(pair_rotation(m, f, w, h), r_est)
+        assert np.allclose(r_est @ r_est.T, np.eye(3), atol=1e-12)
+
+
+def test_so3_maps_are_inverse_and_batched():
+    from dmpano.mosaic.rotations import exp_so3, log_so3
+
+    rng = np.random.default_rng(0)
+    v = rng.normal(0, 0.5, (20, 3))
+    v[0] = 0.0
+    v[1] = [1e-13, 0, 0]
+    r = exp_so3(v)
+    assert r.shape == (20, 3, 3)
+    assert np.allclose(log_so3(r), v, atol=1e-12)
+    assert np.allclose(r @ np.swapaxes(r, 1, 2), np.eye(3), atol=1e-12)
+    assert np.allclose(exp_so3(v[5]), r[5])
+
+
+def test_score_panorama_removes_a_global_rotation_and_finds_a_step():
+    import cv2
+
+    from dmpano.mosaic.score import _untilt, score_panorama
+    from dmpano.synth import bundled_panorama
+    from dmpano.synth.cylinder import render_cylinder
+
+    truth = render_cylinder(bundled_panorama(), 240.0, 260)  # 1508 px around
+    tw = truth.shape[1]
+    # ours: the truth turned (a tilted axis of 3 px amplitude), shifted 7.3 columns and
+    # 2.6 rows down, with black borders where nothing was seen
+    ours = _untilt(truth, np.array([2.0, -2.2]), (truth.shape[0] - 1) / 2.0)
+    ours = cv2.warpAffine(
+        np.concatenate([ours] * 3, axis=1), np.float32([[1, 0, 7.3 - tw], [0, 1, 2.6]]), (tw, 260)
+    )
+    ours[:12] = 0
+    ours[-20:] = 0
+    good = score_panorama(ours, truth)
+    assert good.spread < 0.1, good.summary()
+    # two bilinear resamplings of a textured image, not the alignment, bound the PSNR
+    assert good.psnr_db > 28.0, good.summary()
+    assert abs(good.tilt_px - np.hypot(2.0, 2.2)) < 0.1, good.summary()
+    assert np.allclose(good.offset, (7.3, 2.6), atol=0.05), good.offset
+    assert abs(good.wrap_dx) < 0.1 and abs(good.wrap_dy) < 0.1, good.summary()
+    # a 3-row step in the middle of the turn shows as the spread and costs PSNR
+    bad = ours.copy()
+    bad[:, tw // 3 : 2 * tw // 3] = np.roll(bad[:, tw // 3 : 2 * tw // 3], 3, axis=0)
+    worse = score_panorama(bad, truth)
+    assert worse.spread > 2.0, worse.summary()
+    assert worse.psnr_db < good.psnr_db - 3.0, worse.summary()

@@ -224,6 +224,8 @@ def summary_stats(
         outputs.append(bundle_path / pano["equirect"]["image"])
     if manifest["zoom_spots"]:
         outputs.append(bundle_path / "zoom")
+    if (bundle_path / "report.html").is_file():
+        outputs.append(bundle_path / "report.html")
     if debug_dir is not None:
         outputs.append(Path(debug_dir))
     return {

@@ -39,7 +39,15 @@ from dmpano import __version__
 from dmpano.errors import DmpanoError, ParameterError
 
 #: modules providing ``add_parser(subparsers)`` and ``run(args)``, in ``--help`` order
-STAGE_MODULES: tuple[str, ...] = ("dmpano.synth.cli", "dmpano.motion.cli", "dmpano.build_cli")
+STAGE_MODULES: tuple[str, ...] = (
+    "dmpano.synth.cli",
+    "dmpano.motion.cli",
+    "dmpano.build_cli",
+    "dmpano.report.cli",
+    "dmpano.bundle.hotspot_cli",
+    "dmpano.bundle.tour_cli",
+    "dmpano.view.cli",
+)
 
 #: exit code after Ctrl-C (128 + SIGINT, as shells report it)
 EXIT_INTERRUPTED = 130
@@ -318,6 +326,11 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
     from dmpano.multires import MultiresConfig
 
     text = replace_between_markers(text, "multires-options", options_markdown(MultiresConfig))
+    from dmpano.bundle.autolink import AutolinkConfig
+    from dmpano.report import ReportConfig
+
+    text = replace_between_markers(text, "report-options", options_markdown(ReportConfig))
+    text = replace_between_markers(text, "autolink-options", options_markdown(AutolinkConfig))
     atomic_write_text(doc, text)
 
 

@@ -250,12 +250,10 @@ def rebase_motions(to_prev: np.ndarray, scales: np.ndarray, width: int, height: 
     return out
 
 
-def rebase_links(
-    links: list[tuple[int, int, np.ndarray]], keep: np.ndarray
-) -> list[tuple[int, int, np.ndarray]]:
-    """The long links whose both ends enter the panorama (a link into a zoom was
-    registered at the wrong scale)."""
-    return [(i, j, m) for i, j, m in links if keep[i] and keep[j]]
+def rebase_links(links: list[tuple], keep: np.ndarray) -> list[tuple]:
+    """The long links ``(i, j, m_pix, ...)`` whose both ends enter the panorama (a link
+    into a zoom was registered at the wrong scale)."""
+    return [link for link in links if keep[link[0]] and keep[link[1]]]
 
 
 def choose_levels(span: ZoomSpan, config: MultiresConfig) -> list[int]:
