@@ -260,15 +260,24 @@ def test_level_rectangles(built, name):
             assert np.abs(np.array(lv.rect_in_parent) - tp).max() < 2.0, (k, lv, tp)
 
 
-def test_background_is_not_distorted_by_zooming(built):
-    """The panorama of a sweep with a 2.5x zoom scores within 1 dB of the same sweep without
-    zoom against the true cylinder; built with the zoom frames pasted in, it does not."""
-    _, _, plain = built("nozoom")
-    d, _, zoomed = built("zoom2.5")
+def test_background_is_not_distorted_by_zooming(built, tmp_path):
+    """The panorama of a sweep with a 2.5x zoom scores within 1 dB of the same sweep with
+    its zoomed frames cut out (the pan stops during the zoom: what is left is that sweep
+    without zoom, along the same camera path) against the true cylinder; the focal length
+    and the geometry agree too."""
+    d, truth, zoomed = built("zoom2.5")
+    (z,) = truth.zoom_segments
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    for i, f in enumerate(sorted((d / "frames").glob("*.png"))):
+        if not z.first < i < z.last:
+            (cut / f.name).symlink_to(f)
+    plain = run_pipeline(open_frames(cut))
+    assert plain.zoom_spots == []
     cyl = cv2.imread(str(d / "cylinder.png"))
     ref = score_panorama(plain.panorama, cyl)
     ours = score_panorama(zoomed.panorama, cyl)
-    print(f"no zoom: {ref.summary()}\nzoom 2.5: {ours.summary()}")
+    print(f"zoom frames cut: {ref.summary()}\nzoom 2.5: {ours.summary()}")
     assert ours.psnr_db >= ref.psnr_db - 1.0
     assert abs(ours.scale - 1) < 0.005 and ours.spread <= 2.0
     assert abs(zoomed.geometry.focal / plain.geometry.focal - 1) < 0.002

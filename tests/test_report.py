@@ -210,7 +210,7 @@ def test_time_and_memory_per_stage(built):
     manifest = Bundle.open(path).manifest
     build_ = manifest["build"]
     secs, mem = build_["seconds_per_stage"], build_["peak_rss_mb_per_stage"]
-    stages = ["motion", "closure", "mosaic", "write", "report"]
+    stages = ["motion", "closure", "mosaic", "zoom", "write", "report"]
     assert list(secs) == stages and list(mem) == stages
     # the stages' times add up to no more than the build took (each is a part of it)
     assert sum(secs.values()) <= wall

@@ -278,8 +278,14 @@ def run_pipeline(
         focal = geo.focal
     if config.mosaic.rectify == "rotations":
         # where each band fit had its information: the rotations undo its keystone
+        # (a zoomed pair's band lies in the zoomed frames: read it as a plain similarity)
+        zs = frame_scales(spans, len(motions))
+        zoomed = (zs != 1.0) | (np.roll(zs, 1) != 1.0)
         pair_info = stack_band_info(
-            [m.result.diagnostics.get("band_info") if m.result.ok else None for m in motions],
+            [
+                m.result.diagnostics.get("band_info") if m.result.ok and not z else None
+                for m, z in zip(motions, zoomed, strict=True)
+            ],
             w,
             h,
         )
@@ -327,7 +333,7 @@ def run_pipeline(
     spots = plan_zoom_spots(spans, registered, w, h, config.multires)
     wanted = {lv.pos for spot in spots for lv in spot.levels}
     zoom_images: dict[int, np.ndarray] = {}
-    seconds["zoom"] = time.perf_counter() - t_zoom
+    zoom_seconds = time.perf_counter() - t_zoom
 
     # 4. the mosaic pass (frames read again)
     t2 = time.perf_counter()
@@ -341,12 +347,13 @@ def run_pipeline(
         )
     seconds["mosaic"] = time.perf_counter() - t2
     memory.done("mosaic")
+    t_zoom = time.perf_counter()
     if spots:  # the levels' images are read: each level measured against the previous
-        t_zoom = time.perf_counter()
         measure_levels(spots, zoom_images, config.motion)
         pano_width = geo.panorama_size[0] if geo.wraps else None
         place_levels(spots, geo.frame_to_panorama, w, h, pano_width)
-        seconds["zoom"] += time.perf_counter() - t_zoom
+    seconds["zoom"] = zoom_seconds + time.perf_counter() - t_zoom
+    memory.done("zoom")
     result = BuildResult(
         source=source.info(),
         motions=motions,
