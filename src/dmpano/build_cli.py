@@ -25,6 +25,7 @@ from dmpano.errors import ParameterError
 #: namespace prefixes of the generated options (``args.motion_block_size`` ...)
 MOTION_PREFIX = "motion_"
 MOSAIC_PREFIX = "mosaic_"
+MULTIRES_PREFIX = "multires_"
 
 #: the stages that report progress, in order
 STAGES = ("motion", "mosaic")
@@ -117,6 +118,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_config_options(
         mosaic, MosaicConfig, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
     )
+    from dmpano.multires import MultiresConfig
+
+    multires = parser.add_argument_group(
+        "multi-resolution parameters",
+        "zoom segments and zooming hot spots (§5); see dmpano.multires.MultiresConfig",
+    )
+    add_config_options(multires, MultiresConfig, prefix=MULTIRES_PREFIX)
     return parser
 
 
@@ -135,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
     """
     from dmpano.mosaic.config import MosaicConfig
     from dmpano.motion import MotionConfig
+    from dmpano.multires import MultiresConfig
     from dmpano.pipeline import BuildConfig, build
 
     console = Console(stderr=True, quiet=args.quiet)
@@ -143,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         mosaic=config_from_args(
             MosaicConfig, args, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
         ),
+        multires=config_from_args(MultiresConfig, args, prefix=MULTIRES_PREFIX),
     )
     bars = StageProgress(console, disable=args.quiet or not console.is_terminal)
     t0 = time.perf_counter()
@@ -200,7 +210,8 @@ def summary_stats(
         failed), ``wraps``, ``span_deg``, ``closing_frame`` (input frame number or None),
         ``residual_before_px``, ``residual_after_px`` (None when unknown),
         ``panorama_size`` ((width, height)), ``focal_px``, ``focal_assumed``,
-        ``seconds`` (stage -> seconds), ``total_seconds``, ``frames_per_second``,
+        ``zoom_spots`` ((first, last, [level scales]) per spot), ``seconds`` (stage ->
+        seconds), ``total_seconds``, ``frames_per_second``,
         ``outputs`` (paths written: the bundle folder, its files, the debug folder).
     """
     frames = manifest["frames"]
@@ -211,6 +222,8 @@ def summary_stats(
     outputs.append(bundle_path / pano["mosaic"]["image"])
     if pano["equirect"] is not None:
         outputs.append(bundle_path / pano["equirect"]["image"])
+    if manifest["zoom_spots"]:
+        outputs.append(bundle_path / "zoom")
     if (bundle_path / "report.html").is_file():
         outputs.append(bundle_path / "report.html")
     if debug_dir is not None:
@@ -228,6 +241,10 @@ def summary_stats(
         "panorama_size": (int(pano["width"]), int(pano["height"])),
         "focal_px": float(pano["focal_px"]),
         "focal_assumed": bool(pano["focal_assumed"]),
+        "zoom_spots": [
+            (z["first"], z["last"], [lv["scale"] for lv in z["levels"]])
+            for z in manifest["zoom_spots"]
+        ],
         "seconds": dict(manifest["build"]["seconds_per_stage"]),
         "total_seconds": elapsed,
         "frames_per_second": len(frames) / elapsed if elapsed > 0 else math.nan,
@@ -260,6 +277,11 @@ def summary_table(stats: dict) -> Table:
     if stats["focal_assumed"]:
         focal += " (not measured by a closure)"
     table.add_row("equivalent focal length", focal)
+    spots = [
+        f"frames {a}-{b}, levels " + " ".join(f"x{s:.2f}" for s in scales)
+        for a, b, scales in stats.get("zoom_spots", [])
+    ]
+    table.add_row("zoom spots", "\n".join(spots) or "none")
     for stage, seconds in stats["seconds"].items():
         table.add_row(f"time: {stage}", f"{seconds:.2f} s")
     table.add_row("time: total", f"{stats['total_seconds']:.2f} s")

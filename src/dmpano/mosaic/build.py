@@ -62,6 +62,11 @@ class MosaicGeometry:
     extra: dict = field(default_factory=dict)
     rotations: object = None  #: RotationModel when the panorama is rectified by rotations
     cylinder: object = None  #: its CylinderProjection
+    #: (N,) bool, frames kept out of the mosaic and the median (zoomed frames, §5), or None
+    excluded: np.ndarray | None = None
+    #: (N,) magnification of each frame relative to the base scale (§5), or None (all 1):
+    #: ``to_mosaic`` and ``rotations`` place a frame read at base scale
+    zoom: np.ndarray | None = None
 
     @property
     def wraps(self) -> bool:
@@ -107,6 +112,9 @@ class MosaicGeometry:
 
     def frame_to_panorama(self, t: int, xy: np.ndarray) -> np.ndarray:
         """Frame-t pixels (N, 2) -> panorama pixels (N, 2)."""
+        if self.zoom is not None and self.zoom[t] != 1.0:  # read at base scale (§5)
+            c = np.asarray(image_centre(self.width, self.height))
+            xy = c + (np.asarray(xy, dtype=np.float64) - c) / self.zoom[t]
         if self.rotations is not None:
             return self.cylinder.to_panorama(self.rotations.frame_to_dirs(t, np.asarray(xy)))
         return self.mosaic_to_panorama(apply_homography(self.to_mosaic[t], np.asarray(xy)))
@@ -448,6 +456,8 @@ class MosaicBuilder:
     def _plan_band_users(self) -> dict[int, int]:
         last: dict[int, int] = {}
         for t in range(len(self.geo.to_mosaic)):
+            if self._skip(t):
+                continue
             for lo, hi, _ in self.view.ranges(t):
                 for b, (b0, b1) in enumerate(self._bands):
                     if b0 <= hi and b1 - 1 >= lo:
@@ -503,8 +513,14 @@ class MosaicBuilder:
         self.background[:, b0:b1][filled] = med[filled].astype(np.uint8)
         self._filled[:, b0:b1] |= filled
 
+    def _skip(self, t: int) -> bool:
+        return self.geo.excluded is not None and bool(self.geo.excluded[t])
+
     def add(self, t: int, image: np.ndarray) -> None:
-        """Paste frame t's strip and add its samples to the median."""
+        """Paste frame t's strip and add its samples to the median (nothing for an
+        excluded frame)."""
+        if self._skip(t):
+            return
         self._paste_strip(t, image)
         if self.geo.rotations is not None:
             self._paste_strip_cylinder(t, image)
