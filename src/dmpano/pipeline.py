@@ -239,8 +239,12 @@ def run_pipeline(
     registered = to_prev
     spans, keep = [], np.ones(len(motions), bool)
     if config.multires.zoom_spots:
-        # (no focal length yet: the pan's own scale goes with the pairs' bias, see there)
-        spans = find_zoom_spans(to_prev, ok, w, h, config.multires)
+        # the pan's own scale (cos of the step's angle) is divided out with a first focal
+        # length: a large step (stills taken while turning) shrinks the similarity by a few
+        # per cent a pair, which would read as one long zoom
+        spans = find_zoom_spans(
+            to_prev, ok, w, h, config.multires, focal=estimate_focal(to_prev, ok, w, h)
+        )
         keep = in_panorama(spans, len(motions), config.multires)
         to_prev = rebase_motions(to_prev, frame_scales(spans, len(motions)), w, h)
         links = rebase_links(links, keep)
