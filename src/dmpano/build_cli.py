@@ -64,6 +64,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     argparse.ArgumentParser
         The ``build`` parser.
     """
+    from dmpano.dynamic import ObjectsConfig
     from dmpano.mosaic.config import MosaicConfig
     from dmpano.motion import MotionConfig
 
@@ -117,7 +118,32 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_config_options(
         mosaic, MosaicConfig, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
     )
+    objects = parser.add_argument_group(
+        "moving-object parameters",
+        "detection, contours, sprites and the dynamic mosaic (§4; --no-objects skips the "
+        "stage); see dmpano.dynamic.ObjectsConfig",
+    )
+    add_config_options(
+        objects, ObjectsConfig, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
+    )
     return parser
+
+
+#: namespace prefix of the ObjectsConfig options
+OBJECTS_PREFIX = "objects_"
+
+
+def objects_option_names() -> dict[str, str]:
+    """Option spellings of the ObjectsConfig fields: ``--objects`` / ``--no-objects`` for
+    ``enabled``, ``--objects-NAME`` for the others (several names, such as ``max_iter``,
+    are also motion options)."""
+    from dmpano.dynamic import ObjectsConfig
+
+    names = {
+        f.name: "--objects-" + f.name.replace("_", "-") for f in dataclasses.fields(ObjectsConfig)
+    }
+    names["enabled"] = "--objects"
+    return names
 
 
 def run(args: argparse.Namespace) -> int:
@@ -133,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
     int
         0 (a partial panorama included); errors are raised as DmpanoError.
     """
+    from dmpano.dynamic import ObjectsConfig
     from dmpano.mosaic.config import MosaicConfig
     from dmpano.motion import MotionConfig
     from dmpano.pipeline import BuildConfig, build
@@ -142,6 +169,9 @@ def run(args: argparse.Namespace) -> int:
         motion=config_from_args(MotionConfig, args, prefix=MOTION_PREFIX),
         mosaic=config_from_args(
             MosaicConfig, args, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
+        ),
+        objects=config_from_args(
+            ObjectsConfig, args, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
         ),
     )
     bars = StageProgress(console, disable=args.quiet or not console.is_terminal)

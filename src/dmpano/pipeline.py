@@ -1,9 +1,11 @@
 """``dmpano build``: the pipeline of the paper, top to bottom.
 
 1. inter-frame motion (§2, §3.1), streaming, while looking for the closing frame;
+1b. moving objects (§4): detected, outlined and cut out; their pairs registered again;
 2. accumulated transforms and exposure (eq. 19);
 3. head-tail closure and the cone (§3.3, eq. 21-29) — or a partial panorama;
-4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4);
+4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4), which
+   ignores the moving objects; their tracks and the dynamic mosaic (§4, Fig. 7c);
 5. the bundle, written atomically.
 """
 
@@ -20,6 +22,7 @@ import cv2
 import numpy as np
 
 from dmpano import __version__
+from dmpano.dynamic.config import ObjectsConfig
 from dmpano.errors import InputError
 from dmpano.geometry import apply_homography, image_centre
 from dmpano.io import make_folder, open_frames, require_frames
@@ -48,6 +51,7 @@ class BuildConfig:
 
     motion: MotionConfig = field(default_factory=MotionConfig)
     mosaic: MosaicConfig = field(default_factory=MosaicConfig)
+    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     jpeg_quality: int = 92
 
 
@@ -62,6 +66,8 @@ class BuildResult:
     mosaic: np.ndarray
     seconds: dict
     config: BuildConfig
+    objects: object = None  #: dmpano.dynamic.ObjectsResult of stage 1b (None when off)
+    dynamic_mosaic: np.ndarray | None = None  #: the panorama with the objects pasted
 
     @property
     def wraps(self) -> bool:
@@ -133,6 +139,15 @@ def run_pipeline(
         tick("motion", 1, total)
     seconds["motion"] = time.perf_counter() - t0
     _check_input(motions, w)
+
+    # 1b. moving objects (§4): the frames read again in a window, the objects found, and
+    # every pair with objects registered again without them (register -> detect -> mask
+    # -> re-register), before the transforms are accumulated
+    objects = None
+    if config.objects.enabled:
+        t_obj = time.perf_counter()
+        objects, motions = _moving_objects(source, motions, config, tick)
+        seconds["objects"] = time.perf_counter() - t_obj
 
     # 2. accumulated transforms and exposure (eq. 19)
     t1 = time.perf_counter()
@@ -206,9 +221,18 @@ def run_pipeline(
     t2 = time.perf_counter()
     again = open_frames(source.path, start=source.start, stop=source.stop, step=source.step)
     mosaic, _, panorama = build_panorama(
-        again, geo, config.mosaic, progress=lambda n: tick("mosaic", n, total)
+        again,
+        geo,
+        config.mosaic,
+        progress=lambda n: tick("mosaic", n, total),
+        exclude=None if objects is None else objects.mask,  # the median ignores movers
     )
     seconds["mosaic"] = time.perf_counter() - t2
+    dynamic = None
+    if objects is not None:  # §4 step (4): the objects located in the panorama, tracked
+        t3 = time.perf_counter()
+        dynamic = _track_objects(objects, geo, panorama, config.objects)
+        seconds["objects"] += time.perf_counter() - t3
     result = BuildResult(
         source=source.info(),
         motions=motions,
@@ -217,10 +241,43 @@ def run_pipeline(
         mosaic=mosaic,
         seconds=seconds,
         config=config,
+        objects=objects,
+        dynamic_mosaic=dynamic,
     )
     if debug_dir is not None:
         debug_images(result, Path(debug_dir) / "2_mosaic")
     return result
+
+
+def _moving_objects(source, motions: list, config: BuildConfig, tick):
+    """Stage 1b: the moving objects, and the motions with their pairs re-registered."""
+    from dmpano.dynamic import find_objects
+
+    w, h = source.width, source.height
+    to_prev = np.array([m.result.to_prev for m in motions])
+    ok = np.array([m.result.ok for m in motions])
+    focal = estimate_focal(to_prev, ok, w, h)
+    if focal is None:
+        focal = w / (2.0 * math.tan(math.radians(config.mosaic.assumed_hfov_deg) / 2.0))
+    with open_frames(source.path, start=source.start, stop=source.stop, step=source.step) as fr:
+        return find_objects(
+            fr,
+            motions,
+            focal,
+            config.objects,
+            config.motion,
+            progress=lambda n: tick("objects", n, len(motions)),
+        )
+
+
+def _track_objects(objects, geo: MosaicGeometry, panorama: np.ndarray, config: ObjectsConfig):
+    """The objects in panorama coordinates, linked into tracks; the dynamic mosaic (Fig. 7c),
+    or None when no track was found."""
+    from dmpano.dynamic import dynamic_mosaic, link_tracks, locate
+
+    locate(objects, geo)
+    link_tracks(objects, geo, config)
+    return dynamic_mosaic(panorama, objects, geo, config) if objects.tracks else None
 
 
 def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
@@ -324,6 +381,11 @@ def write_result(writer, result: BuildResult) -> None:
         img, gpano = cylinder_to_equirect(result.panorama, geo.focal, horizon)
         write_jpeg_with_xmp(writer.path / "panorama_equirect.jpg", img, gpano, quality=q)
         equirect = {"image": "panorama_equirect.jpg", **gpano}
+    objects_doc = {"tracks": [], "dynamic_mosaic": None}
+    if result.objects is not None:
+        from dmpano.dynamic import write_objects
+
+        objects_doc = write_objects(writer, result.objects, result.dynamic_mosaic, q)
     motion_doc = motion_to_json(result.motions, result.source)
     frames = []
     for t, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
@@ -373,7 +435,7 @@ def write_result(writer, result: BuildResult) -> None:
                 "residual_after_px": _num(geo.residual_after),
             },
         },
-        "objects": {"tracks": []},
+        "objects": objects_doc,
         "zoom_spots": [],
         "hotspots": [],
         "build": {
@@ -383,6 +445,7 @@ def write_result(writer, result: BuildResult) -> None:
             "config": {
                 "motion": result.config.motion.to_dict(),
                 "mosaic": result.config.mosaic.to_dict(),
+                "objects": result.config.objects.to_dict(),
             },
         },
     }

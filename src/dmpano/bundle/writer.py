@@ -83,7 +83,8 @@ def _inner_path(root: Path, name: object) -> Path:
 
 
 def check_referenced_files(root: Path, manifest: dict) -> str | None:
-    """The first image the manifest names that is not a file under ``root``, as
+    """The first image the manifest names (panorama images, object sprites, the dynamic
+    mosaic) that is not a file under ``root``, as
     ``"<json path> names <file>, which does not exist"``; None when all exist."""
     pano = manifest["panorama"]
     refs = [
@@ -92,6 +93,12 @@ def check_referenced_files(root: Path, manifest: dict) -> str | None:
     ]
     if pano["equirect"] is not None:
         refs.append((("panorama", "equirect", "image"), pano["equirect"]["image"]))
+    objects = manifest.get("objects") or {}
+    if objects.get("dynamic_mosaic") is not None:
+        refs.append((("objects", "dynamic_mosaic"), objects["dynamic_mosaic"]))
+    for i, track in enumerate(objects.get("tracks", [])):
+        for j, entry in enumerate(track["frames"]):
+            refs.append((("objects", "tracks", i, "frames", j, "sprite"), entry["sprite"]))
     for where, name in refs:
         if not (root / name).is_file():
             return f"{json_path(where)} names {name}, which does not exist"

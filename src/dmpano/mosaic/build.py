@@ -445,13 +445,17 @@ class MosaicBuilder:
             self._band_cache[key] = self.view.band_data(*self._bands[b], turn)
         return self._band_cache[key]
 
-    def _contribute(self, t: int, image: np.ndarray) -> None:
+    def _contribute(self, t: int, image: np.ndarray, exclude: np.ndarray | None = None) -> None:
         gain = float(self.geo.gains[t])
+        if exclude is not None:
+            exclude = exclude.astype(np.uint8)
         for lo, hi, turn in self.view.ranges(t):
             for b, (b0, b1) in enumerate(self._bands):
                 if not (b0 <= hi and b1 - 1 >= lo):
                     continue
                 mx, my, ok = self.view.frame_map(t, self._band_data(b, turn))
+                if exclude is not None:  # moving objects (§4) do not feed the background
+                    ok &= cv2.remap(exclude, mx, my, cv2.INTER_NEAREST, borderValue=0) == 0
                 if not ok.any():
                     continue
                 sample = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -488,13 +492,16 @@ class MosaicBuilder:
         self.background[:, b0:b1][filled] = med[filled].astype(np.uint8)
         self._filled[:, b0:b1] |= filled
 
-    def add(self, t: int, image: np.ndarray) -> None:
-        """Paste frame t's strip and add its samples to the median."""
+    def add(self, t: int, image: np.ndarray, exclude: np.ndarray | None = None) -> None:
+        """Paste frame t's strip and add its samples to the median.
+
+        ``exclude`` (H, W) bool, optional: frame pixels the median ignores (moving objects).
+        """
         self._paste_strip(t, image)
         if self.geo.rotations is not None:
             self._paste_strip_cylinder(t, image)
         if self._median:
-            self._contribute(t, image)
+            self._contribute(t, image, exclude)
             for b, last in list(self._last_user.items()):
                 # a band is done after its last frame, or once the pan has left it (a
                 # later turn does not reopen it): memory follows the view, not the video
@@ -542,12 +549,20 @@ def _normalise(acc: np.ndarray, wsum: np.ndarray) -> np.ndarray:
 
 
 def build_panorama(
-    frames: Iterable, geo: MosaicGeometry, config: MosaicConfig, progress: Callable | None = None
+    frames: Iterable,
+    geo: MosaicGeometry,
+    config: MosaicConfig,
+    progress: Callable | None = None,
+    exclude: Callable[[int], np.ndarray | None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run the mosaic pass over ``frames`` (in order; ``.image`` or arrays)."""
+    """Run the mosaic pass over ``frames`` (in order; ``.image`` or arrays).
+
+    ``exclude(t)``, optional, gives frame t's pixels (H, W) bool that the median background
+    ignores (the moving objects of §4), or None.
+    """
     builder = MosaicBuilder(geo, config)
     for t, frame in enumerate(frames):
-        builder.add(t, getattr(frame, "image", frame))
+        builder.add(t, getattr(frame, "image", frame), None if exclude is None else exclude(t))
         if progress is not None:
             progress(1)
     return builder.finish()

@@ -373,11 +373,17 @@ def _refine_levels(
 
 
 def refine_motion(
-    ref: Prepared, cur: Prepared, m_pix: np.ndarray, config: MotionConfig = MotionConfig()
+    ref: Prepared,
+    cur: Prepared,
+    m_pix: np.ndarray,
+    config: MotionConfig = MotionConfig(),
+    exclude: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Refine a predicted motion (current -> reference, pixels) by the direct centre-band
     refinement alone, with no block matching: for pairs whose motion is already known to a
     pixel or two (long-range links of the mosaic), so it starts one level higher.
+
+    ``exclude`` (H, W) bool, optional: reference pixels to ignore (moving objects).
 
     Returns
     -------
@@ -385,4 +391,5 @@ def refine_motion(
         The refined motion and the band's mean absolute residual (grey levels).
     """
     top = min(config.direct_level + config.direct_levels, len(ref.pyr) - 1)
-    return _refine_levels(ref, cur, m_pix, top, config)
+    mask = None if exclude is None else (~np.asarray(exclude, bool)).astype(np.float32)
+    return _refine_levels(ref, cur, m_pix, top, config, mask)

@@ -1,0 +1,238 @@
+"""Moving-object detection, step (1) of §4: the three-frame difference after motion
+compensation, region grouping, thresholding, morphology, one mask per object.
+
+Motion compensation uses the pair motions of the motion stage. A similarity is exact
+only near the image centre (the strips are all the mosaic needs); a frame difference
+needs the whole frame, where a pinhole pan adds a perspective term of several pixels at
+the edges (``f (1 + x**2 / f**2)`` instead of ``f`` per radian). So each pair similarity
+is turned into the rotation homography ``K R K^-1`` that agrees with it at the centre
+(:func:`pair_homography`): exact for a camera that only turns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dmpano.dynamic.config import ObjectsConfig
+from dmpano.geometry import centring
+
+
+def _apply(h: np.ndarray, u: float, v: float) -> np.ndarray:
+    q = h @ np.array([u, v, 1.0])
+    return q[:2] / q[2]
+
+
+def pair_homography(to_prev: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
+    """The rotation homography (pixels, current -> previous) that a pair similarity stands for.
+
+    ``R`` turns the optical axis onto the ray of the similarity's image of the centre,
+    and the similarity's remaining rotation and scale (roll, zoom) are applied about the
+    centre first, so the homography and the similarity agree to first order there.
+
+    Parameters
+    ----------
+    to_prev : ndarray, shape (3, 3)
+        Similarity in pixel coordinates (current -> previous), as ``PairResult.to_prev``.
+    focal : float
+        Focal length (px).
+
+    Returns
+    -------
+    ndarray, shape (3, 3), float64, normalised to ``H[2, 2] = 1``.
+    """
+    c = centring(width, height)
+    ci = np.linalg.inv(c)
+    a = c @ np.asarray(to_prev, np.float64) @ ci
+    t, lin = a[:2, 2], a[:2, :2]
+    d = np.array([t[0], t[1], focal])
+    d /= np.linalg.norm(d)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    sn, cs = np.linalg.norm(axis), d[2]
+    rot = np.eye(3)
+    if sn > 1e-12:
+        k = axis / sn
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        rot = np.eye(3) + sn * kx + (1 - cs) * kx @ kx  # Rodrigues
+    kk = np.diag([focal, focal, 1.0])
+    h0 = kk @ rot @ np.linalg.inv(kk)
+    e = 1e-3
+    j0 = np.column_stack(
+        [
+            (_apply(h0, e, 0) - _apply(h0, -e, 0)) / (2 * e),
+            (_apply(h0, 0, e) - _apply(h0, 0, -e)) / (2 * e),
+        ]
+    )
+    rest = np.eye(3)
+    rest[:2, :2] = np.linalg.solve(j0, lin)
+    h = ci @ h0 @ rest @ c
+    return h / h[2, 2]
+
+
+def warp_to(
+    image: np.ndarray, h: np.ndarray, size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``dst(x) = image(h^-1 x)`` as float32, with the mask (H, W) bool of covered pixels."""
+    out = cv2.warpPerspective(
+        image.astype(np.float32),
+        h,
+        size,
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(-1e4,) * 4,
+    )
+    first = out[..., 0] if out.ndim == 3 else out
+    # the interpolation blends the border value into the last pixels: not covered either
+    valid = cv2.erode((first > -1.0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    return out, valid
+
+
+def difference_image(
+    cur: np.ndarray, others: list[tuple[np.ndarray, np.ndarray, float]]
+) -> np.ndarray:
+    """The three-frame difference (step 1 of §4): how much each pixel of ``cur`` differs
+    from *both* neighbours after motion compensation and exposure gain.
+
+    A pixel that only one neighbour covers (the frame's leading or trailing edge) takes
+    that neighbour's difference.
+
+    Parameters
+    ----------
+    cur : ndarray, shape (H, W, 3) or (H, W), uint8
+    others : list of (image, h, gain)
+        The neighbours: image like ``cur``, ``h`` (3, 3) mapping its pixels to ``cur``'s,
+        ``gain`` multiplying its values to ``cur``'s exposure.
+
+    Returns
+    -------
+    ndarray, shape (H, W), float32
+        Largest absolute channel difference (grey levels), -1 where no neighbour covers.
+    """
+    hh, ww = cur.shape[:2]
+    c = cur.astype(np.float32)
+    diffs = []
+    for img, h, gain in others:
+        warped, valid = warp_to(img, h, (ww, hh))
+        d = np.abs(c - warped * np.float32(gain))
+        if d.ndim == 3:
+            d = d.max(axis=2)
+        diffs.append(np.where(valid, d, -1.0).astype(np.float32))
+    if not diffs:
+        return np.full((hh, ww), -1.0, np.float32)
+    both = np.stack(diffs)
+    covered = both >= 0
+    lo = np.where(covered, both, np.inf).min(axis=0)
+    out = np.where(np.isfinite(lo), lo, -1.0)
+    return out.astype(np.float32)
+
+
+@dataclass
+class Region:
+    """One moving object's mask in one frame, cropped to its bounding box.
+
+    Attributes
+    ----------
+    x0, y0 : int
+        Frame pixel of the crop's top-left pixel.
+    mask : ndarray, shape (h, w), bool
+    """
+
+    x0: int
+    y0: int
+    mask: np.ndarray
+
+    @property
+    def bbox(self) -> tuple[int, int, int, int]:
+        """``(x0, y0, x1, y1)`` inclusive pixel bounds."""
+        h, w = self.mask.shape
+        return self.x0, self.y0, self.x0 + w - 1, self.y0 + h - 1
+
+    @property
+    def area(self) -> int:
+        return int(self.mask.sum())
+
+    def paint(self, out: np.ndarray, value=True) -> None:
+        """Set this region's pixels in a full-frame array."""
+        h, w = self.mask.shape
+        view = out[self.y0 : self.y0 + h, self.x0 : self.x0 + w]
+        view[self.mask] = value
+
+
+def _disc(d: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
+
+
+def fill_holes(binary: np.ndarray) -> np.ndarray:
+    """Fill the holes of a uint8 0/1 mask (everything the border cannot reach)."""
+    h, w = binary.shape
+    pad = np.zeros((h + 2, w + 2), np.uint8)
+    pad[1:-1, 1:-1] = binary
+    seed = np.zeros((h + 4, w + 4), np.uint8)
+    outside = pad.copy()
+    cv2.floodFill(outside, seed, (0, 0), 1)
+    return (binary | (1 - outside[1:-1, 1:-1])).astype(np.uint8)
+
+
+def threshold(diff: np.ndarray, config: ObjectsConfig) -> float:
+    """The moving threshold of a difference image: median plus ``threshold_mads`` robust
+    sigmas of the covered pixels, at least ``threshold_min``."""
+    v = diff[diff >= 0]
+    if v.size == 0:
+        return float("inf")
+    sub = v[:: max(1, v.size // 20000)]
+    med = float(np.median(sub))
+    mad = 1.4826 * float(np.median(np.abs(sub - med)))
+    return max(med + config.threshold_mads * mad, config.threshold_min)
+
+
+def find_regions(diff: np.ndarray, config: ObjectsConfig) -> tuple[list[Region], np.ndarray]:
+    """Regions with large residuals -> one binary mask per moving object (step 1 of §4).
+
+    Region grouping of the smoothed difference, threshold, closing (gaps), hole filling,
+    an opening against specks, large-scale grouping of nearby pieces and the minimum area.
+
+    Parameters
+    ----------
+    diff : ndarray, shape (H, W), float32
+        From :func:`difference_image` (-1 = not covered).
+
+    Returns
+    -------
+    (list of Region, ndarray (H, W) float32)
+        The objects, largest first, and the smoothed difference (for the contour's
+        motion term).
+    """
+    hh, ww = diff.shape
+    d = np.maximum(diff, 0.0)
+    if config.smooth_sigma > 0:
+        d = cv2.GaussianBlur(d, (0, 0), config.smooth_sigma)
+    thr = threshold(diff, config)
+    binary = (d > thr).astype(np.uint8)
+    binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, _disc(config.close_px))
+    binary = fill_holes(binary)
+    binary = cv2.morphologyEx(binary, cv2.MORPH_OPEN, _disc(3))
+    min_area = config.min_area_frac * hh * ww
+    # large-scale grouping: pieces whose dilations touch form one object
+    grouped = binary
+    if config.group_px > 0:
+        grouped = cv2.dilate(binary, _disc(config.group_px))
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(grouped, connectivity=8)
+    regions = []
+    for k in np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1:
+        x, y, w, h = stats[k, :4]
+        crop = (labels[y : y + h, x : x + w] == k) & (binary[y : y + h, x : x + w] > 0)
+        if crop.sum() < min_area:
+            continue
+        # one object: several pieces are joined (closing at the grouping scale)
+        joined = crop.astype(np.uint8)
+        if config.group_px > 1 and cv2.connectedComponents(joined)[0] > 2:
+            pad = config.group_px
+            big = cv2.copyMakeBorder(joined, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+            big = cv2.morphologyEx(big, cv2.MORPH_CLOSE, _disc(config.group_px))
+            joined = fill_holes(big[pad:-pad, pad:-pad]) & (labels[y : y + h, x : x + w] == k)
+        ys, xs = np.nonzero(joined)
+        x0, x1, y0, y1 = xs.min(), xs.max(), ys.min(), ys.max()
+        regions.append(Region(int(x + x0), int(y + y0), joined[y0 : y1 + 1, x0 : x1 + 1] > 0))
+    return regions, d

@@ -1,0 +1,255 @@
+"""The active contour of §4, steps (2)-(3): evenly spaced control points, an energy with
+continuity, curvature and image terms, minimised by dynamic programming (Amini, Weymouth
+& Jain 1990, the paper's ref. [17]).
+
+Each pass lets every control point move to one of ``m = 2 r + 1`` positions along its
+normal (a line search, as in Lai & Chin, ref. [18]) and finds the best combination over
+the whole closed contour exactly: the curvature term couples three consecutive points, so
+the recursion runs over pairs of states, ``m**2`` of them, with the first two points' pair
+held fixed for each of its ``m**2`` values at once (the closing constraint). The
+recursion loops over points; each step is one NumPy operation over all ``m**5`` (start,
+previous, current, next) combinations. The current contour is always a candidate, so the
+energy never increases; passes stop when no point moves.
+
+Energy of the closed contour ``v_0 .. v_{n-1}`` (``d`` the mean spacing when placed)::
+
+    E = sum_i  alpha   (|v_i - v_{i-1}| - d)**2 / d**2                  continuity
+             + beta_i  |v_{i-1} - 2 v_i + v_{i+1}|**2 / d**2            curvature
+             + E_img(v_i)                                               image
+
+``beta_i`` is lowered where the initial outline turns sharply, so corners (a walker's
+armpits, a star's tips) are not rounded off: the parameters follow from the spacing and
+the curvature, as step (2) asks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+def resample_closed(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Evenly spaced points along a closed polygon.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 2), float
+        Polygon vertices (x, y), not repeating the first at the end.
+    spacing : float
+        Wanted arc length between consecutive output points (px).
+
+    Returns
+    -------
+    ndarray, shape (M, 2), float64, ``M = max(3, round(perimeter / spacing))``.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    closed = np.vstack([p, p[:1]])
+    seg = np.hypot(*np.diff(closed, axis=0).T)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    total = arc[-1]
+    n = max(3, round(total / max(spacing, 1e-6)))
+    s = np.linspace(0.0, total, n, endpoint=False)
+    x = np.interp(s, arc, closed[:, 0])
+    y = np.interp(s, arc, closed[:, 1])
+    return np.column_stack([x, y])
+
+
+def turning_angles(points: np.ndarray) -> np.ndarray:
+    """Absolute turning angle (radians, in [0, pi]) of a closed polygon at each vertex."""
+    p = np.asarray(points, dtype=np.float64)
+    a = p - np.roll(p, 1, axis=0)
+    b = np.roll(p, -1, axis=0) - p
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    dot = (a * b).sum(axis=1)
+    return np.abs(np.arctan2(cross, dot))
+
+
+def normals(points: np.ndarray) -> np.ndarray:
+    """Unit normals (N, 2) of a closed polygon (tangent from the two neighbours, turned 90°)."""
+    t = np.roll(points, -1, axis=0) - np.roll(points, 1, axis=0)
+    nrm = np.column_stack([t[:, 1], -t[:, 0]])
+    length = np.hypot(*nrm.T)[:, None]
+    return nrm / np.maximum(length, 1e-9)
+
+
+@dataclass(frozen=True)
+class SnakeParams:
+    """The energy's parameters, fixed when the contour is placed.
+
+    Attributes
+    ----------
+    spacing : float
+        ``d``, the mean control-point spacing (px).
+    alpha : float
+        Continuity weight.
+    beta : ndarray, shape (N,)
+        Curvature weight per control point.
+    radius : int
+        ``r``: candidate offsets ``-r .. r`` px along the normal per pass.
+    """
+
+    spacing: float
+    alpha: float
+    beta: np.ndarray
+    radius: int = 2
+
+    @staticmethod
+    def automatic(
+        points: np.ndarray,
+        spacing: float,
+        alpha: float = 0.5,
+        beta: float = 0.5,
+        corner_angle_deg: float = 35.0,
+        radius: int = 2,
+    ) -> SnakeParams:
+        """Parameters from the spacing and the outline's curvature (step 2 of §4).
+
+        ``beta_i = beta / (1 + (theta_i / theta_c)**2)`` with ``theta_i`` the turning angle
+        at point i (smoothed over its neighbours) and ``theta_c = corner_angle_deg``.
+        """
+        th = turning_angles(points)
+        th = (np.roll(th, 1) + 2.0 * th + np.roll(th, -1)) / 4.0
+        tc = np.radians(corner_angle_deg)
+        return SnakeParams(
+            spacing=float(spacing),
+            alpha=float(alpha),
+            beta=beta / (1.0 + (th / tc) ** 2),
+            radius=int(radius),
+        )
+
+
+def sample(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a float32 (H, W) image at points ``xy`` (..., 2); edges replicate."""
+    shape = xy.shape[:-1]
+    flat = xy.reshape(-1, 1, 2).astype(np.float32)
+    out = cv2.remap(
+        image, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+    return out.reshape(shape).astype(np.float64)
+
+
+def _terms(cand: np.ndarray, emap: np.ndarray, params: SnakeParams):
+    """Unary (n, m), pair (n, m, m) and triple (n, m, m, m) energies of candidate sets.
+
+    ``cand`` (n, m, 2): candidate positions of each point. ``pair[i, p, q]``: continuity
+    between point i-1 at candidate p and point i at q. ``trip[i, p, q, r]``: curvature at
+    point i with i-1 at p, i at q and i+1 at r.
+    """
+    d = params.spacing
+    unary = sample(emap, cand)
+    prev = np.roll(cand, 1, axis=0)
+    nxt = np.roll(cand, -1, axis=0)
+    gap = np.hypot(*(cand[:, None, :, :] - prev[:, :, None, :]).transpose(3, 0, 1, 2))
+    pair = params.alpha * (gap - d) ** 2 / d**2
+    second = prev[:, :, None, None, :] - 2.0 * cand[:, None, :, None, :] + nxt[:, None, None, :, :]
+    trip = params.beta[:, None, None, None] * (second**2).sum(axis=-1) / d**2
+    return unary, pair, trip
+
+
+def contour_energy(points: np.ndarray, emap: np.ndarray, params: SnakeParams) -> float:
+    """Total energy of a closed contour (N, 2) on the image-energy map ``emap`` (H, W)."""
+    unary, pair, trip = _terms(np.asarray(points, np.float64)[:, None, :], emap, params)
+    return float(unary.sum() + pair.sum() + trip.sum())
+
+
+def dp_step(cand: np.ndarray, emap: np.ndarray, params: SnakeParams) -> tuple[np.ndarray, float]:
+    """The exact minimum of the energy over a closed contour's candidate sets.
+
+    Parameters
+    ----------
+    cand : ndarray, shape (n, m, 2)
+        Candidate positions of each of the n >= 3 control points.
+
+    Returns
+    -------
+    (ndarray (n,) int, float)
+        The chosen candidate of every point and the minimum energy.
+    """
+    n, m = cand.shape[:2]
+    unary, pair, trip = _terms(cand, emap, params)
+    ss = np.arange(m * m)
+    a_idx, b_idx = ss // m, ss % m
+    # s: the start pair (x_0, x_1) = (a, b); S[s, p, q]: best with x_{i-1} = p, x_i = q
+    S = np.full((m * m, m, m), np.inf)
+    S[ss, a_idx, b_idx] = unary[0, a_idx] + unary[1, b_idx] + pair[1, a_idx, b_idx]
+    back = np.empty((n, m * m, m, m), np.int8 if m < 128 else np.int32)
+    for i in range(2, n):
+        tot = S[:, :, :, None] + trip[i - 1][None]  # (s, p, q, r)
+        k = tot.argmin(axis=1)
+        back[i] = k
+        S = np.take_along_axis(tot, k[:, None], axis=1)[:, 0] + (pair[i] + unary[i][None])[None]
+    # closing: the curvature at x_{n-1} and x_0, the continuity from x_{n-1} to x_0
+    close = (
+        trip[n - 1][:, :, a_idx].transpose(2, 0, 1)
+        + pair[0][:, a_idx].T[:, None, :]
+        + trip[0][:, a_idx, b_idx].T[:, None, :]
+    )
+    tot = S + close
+    best = int(np.argmin(tot))
+    s, p, q = np.unravel_index(best, tot.shape)
+    x = np.empty(n, np.int64)
+    x[n - 1], x[n - 2] = q, p
+    for i in range(n - 1, 1, -1):
+        x[i - 2] = back[i][s, x[i - 1], x[i]]
+    return x, float(tot.flat[best])
+
+
+@dataclass
+class SnakeResult:
+    """Outcome of :func:`minimise`.
+
+    Attributes
+    ----------
+    points : ndarray, shape (N, 2), float64
+        The final contour (x, y).
+    energies : list of float
+        Energy before the first pass and after every pass (never increasing).
+    iterations : int
+        Passes run.
+    converged : bool
+        The last pass moved no point.
+    """
+
+    points: np.ndarray
+    energies: list
+    iterations: int
+    converged: bool
+
+
+def minimise(
+    points: np.ndarray, emap: np.ndarray, params: SnakeParams, max_iter: int = 40
+) -> SnakeResult:
+    """Move a closed contour to a minimum of the energy by repeated DP passes (step 3).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 2), N >= 3
+        Initial control points (x, y) in ``emap``'s pixels, evenly spaced.
+    emap : ndarray, shape (H, W), float32
+        Image energy (low on the boundary sought).
+    params : SnakeParams
+    max_iter : int
+        Most passes.
+    """
+    p = np.asarray(points, dtype=np.float64).copy()
+    r = params.radius
+    offs = np.arange(-r, r + 1, dtype=np.float64)
+    energies = [contour_energy(p, emap, params)]
+    converged = False
+    it = 0
+    h, w = emap.shape
+    lo, hi = np.array([0.0, 0.0]), np.array([w - 1.0, h - 1.0])
+    while it < max_iter:
+        it += 1
+        cand = p[:, None, :] + offs[None, :, None] * normals(p)[:, None, :]
+        cand = np.clip(cand, lo, hi)
+        cand[:, r] = p  # the current position exactly: the energy cannot rise
+        x, e = dp_step(cand, emap, params)
+        if np.all(x == r) or e >= energies[-1]:
+            converged = True
+            break
+        p = cand[np.arange(len(p)), x]
+        energies.append(e)
+    return SnakeResult(points=p, energies=energies, iterations=it, converged=converged)

@@ -1,0 +1,328 @@
+"""The moving-object stage of ``dmpano build`` (§4), streaming over a window of frames.
+
+One pass over the frames, holding ``2 * frame_gap + 1`` of them: for every frame the
+three-frame difference against its neighbours (:mod:`dmpano.dynamic.detect`), one mask
+per object, its contour (:mod:`dmpano.dynamic.contour`), the sprite cut along it; then
+the pair is registered again with the objects excluded (register -> detect -> mask ->
+re-register). What is kept per object is small: the contour, the mask cropped to its
+box and the sprite as PNG bytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from dmpano.dynamic.config import ObjectsConfig
+from dmpano.dynamic.contour import refine
+from dmpano.dynamic.detect import (
+    Region,
+    difference_image,
+    find_regions,
+    pair_homography,
+    warp_to,
+)
+from dmpano.motion.config import MotionConfig
+from dmpano.motion.pair import prepare, register_pair, to_grey
+from dmpano.motion.result import FrameMotion
+
+
+@dataclass
+class FrameObject:
+    """One object in one frame.
+
+    Attributes
+    ----------
+    t : int
+        Position of the frame in the sequence.
+    index : int
+        Input frame number.
+    contour : ndarray, shape (N, 2), float64
+        Closed polygon in frame pixels (x, y).
+    region : Region
+        The mask the contour encloses, cropped to its box.
+    sprite_png : bytes
+        BGRA PNG of the frame cut along the contour (alpha 255 inside), the crop of
+        ``region``'s box.
+    track : int
+        Track id once linked (0 before).
+    panorama_xy : ndarray (2,) or None
+        Centroid in panorama pixels, once located.
+    panorama_bbox : ndarray (4,) or None
+    """
+
+    t: int
+    index: int
+    contour: np.ndarray
+    region: Region
+    sprite_png: bytes
+    track: int = 0
+    panorama_xy: np.ndarray | None = None
+    panorama_bbox: np.ndarray | None = None
+
+    @property
+    def centroid(self) -> np.ndarray:
+        ys, xs = np.nonzero(self.region.mask)
+        return np.array([xs.mean() + self.region.x0, ys.mean() + self.region.y0])
+
+    @property
+    def bbox(self) -> list[float]:
+        """Bounding box of the contour ``[x0, y0, x1, y1]`` (frame pixels)."""
+        lo, hi = self.contour.min(axis=0), self.contour.max(axis=0)
+        return [float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])]
+
+
+@dataclass
+class ObjectsResult:
+    """What the stage found.
+
+    Attributes
+    ----------
+    width, height : int
+        Frame size.
+    frames : dict of int -> list of FrameObject
+        Objects per frame position (frames without any are absent).
+    reregistered : int
+        Pairs whose motion was replaced by the registration that ignores the objects.
+    tracks : list of list of FrameObject
+        Filled by :func:`dmpano.dynamic.track.link_tracks`.
+    """
+
+    width: int
+    height: int
+    frames: dict = field(default_factory=dict)
+    reregistered: int = 0
+    tracks: list = field(default_factory=list)
+    margin: int = 4
+    focal: float = float("nan")  #: the focal length of the motion compensation (px)
+
+    def mask(self, t: int, margin: int | None = None) -> np.ndarray | None:
+        """Frame t's object pixels (H, W) bool, grown by ``margin`` px; None when none."""
+        objs = self.frames.get(t)
+        if not objs:
+            return None
+        out = np.zeros((self.height, self.width), bool)
+        for o in objs:
+            o.region.paint(out)
+        m = self.margin if margin is None else margin
+        if m > 0:
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))
+            out = cv2.dilate(out.astype(np.uint8), disc) > 0
+        return out
+
+    @property
+    def count(self) -> int:
+        return sum(len(v) for v in self.frames.values())
+
+
+def _sprite(image: np.ndarray, region: Region) -> bytes:
+    x0, y0, x1, y1 = region.bbox
+    crop = image[y0 : y1 + 1, x0 : x1 + 1]
+    if crop.ndim == 2:
+        crop = cv2.cvtColor(crop, cv2.COLOR_GRAY2BGR)
+    alpha = region.mask.astype(np.uint8) * 255
+    ok, buf = cv2.imencode(".png", np.dstack([crop, alpha]))
+    return buf.tobytes() if ok else b""
+
+
+class _Chain:
+    """Homographies and exposure between any two frames from the pair motions."""
+
+    def __init__(self, motions: list, focal: float, width: int, height: int) -> None:
+        self.ok = np.array([m.result.ok for m in motions])
+        self.h = [np.eye(3)] + [
+            pair_homography(m.result.to_prev, focal, width, height) for m in motions[1:]
+        ]
+        self.g = np.array([m.result.gain if m.result.ok else 1.0 for m in motions])
+
+    def usable(self, t: int, s: int) -> bool:
+        lo, hi = min(t, s), max(t, s)
+        return bool(self.ok[lo + 1 : hi + 1].all())
+
+    def to(self, t: int, s: int) -> tuple[np.ndarray, float]:
+        """(homography frame s -> frame t, gain bringing s to t's exposure)."""
+        m = np.eye(3)
+        for u in range(min(t, s) + 1, max(t, s) + 1):
+            m = m @ self.h[u]
+        gain = float(np.prod(self.g[min(t, s) + 1 : max(t, s) + 1]))
+        if s < t:
+            return np.linalg.inv(m), 1.0 / gain
+        return m, gain
+
+
+#: frames the focal length is calibrated on, and the relative focal lengths tried
+_CALIB_FRAMES = 12
+_CALIB_FACTORS = np.geomspace(0.6, 1.6, 15)
+
+
+def calibrate_focal(images: list, motions: list, focal: float) -> float:
+    """The focal length whose rotation homographies best align the whole frames.
+
+    The pan-induced scale the pipeline estimates the focal length from can be off by
+    15 % on small frames, and the perspective term of the motion compensation (largest
+    at the frame edges) depends on it: this picks, among ``focal`` times 0.6 .. 1.6, the
+    one with the smallest mean difference between frames two apart over the first frames.
+    """
+    pairs = [
+        (t, t + 2)
+        for t in range(len(images) - 2)
+        if motions[t + 1].result.ok and motions[t + 2].result.ok
+    ]
+    if not pairs:
+        return focal
+    h, w = images[0].shape[:2]
+    small = [
+        cv2.resize(to_grey(im), (w // 2, h // 2), interpolation=cv2.INTER_AREA) for im in images
+    ]
+    half = np.diag([0.5, 0.5, 1.0])
+    # half-resolution pixels: x_half = (x + 0.5) / 2 - 0.5
+    shift = np.array([[1.0, 0, -0.25], [0, 1.0, -0.25], [0, 0, 1.0]]) @ half
+    best, best_cost = focal, np.inf
+    for k in _CALIB_FACTORS:
+        f = focal * k
+        cost = 0.0
+        for a, b in pairs:
+            hb = pair_homography(motions[a + 1].result.to_prev, f, w, h) @ pair_homography(
+                motions[b].result.to_prev, f, w, h
+            )
+            m = shift @ hb @ np.linalg.inv(shift)
+            warped, valid = warp_to(small[b], m, (w // 2, h // 2))
+            d = np.abs(warped - small[a].astype(np.float32))[valid]
+            cost += float(d.mean()) if d.size else 0.0
+        if cost < best_cost:
+            best, best_cost = f, cost
+    return best
+
+
+def _neighbours(t: int, n: int, k: int, chain: _Chain) -> list[int]:
+    """The frames frame t is compared with: t-k and t+k; near the ends, two on one side."""
+    near = [s for s in (t - k, t + k) if 0 <= s < n and chain.usable(t, s)]
+    if len(near) == 1:
+        far = t + 2 * (near[0] - t)
+        if 0 <= far < n and chain.usable(t, far):
+            near.append(far)
+    return near
+
+
+def find_objects(
+    frames: Iterable,
+    motions: list,
+    focal: float,
+    config: ObjectsConfig = ObjectsConfig(),
+    motion_config: MotionConfig = MotionConfig(),
+    progress: Callable[[int], None] | None = None,
+) -> tuple[ObjectsResult, list]:
+    """Detect, outline and cut out the moving objects of every frame; re-register pairs.
+
+    Parameters
+    ----------
+    frames : iterable of Frame (``.image``) or ndarray (H, W, 3) uint8
+        The frames again, in order (the same as ``motions``).
+    motions : list of FrameMotion
+        The motion stage's result (``to_prev``, ``gain``, ``ok``).
+    focal : float
+        Focal length (px) for the rotation homographies of the motion compensation.
+    config : ObjectsConfig
+    motion_config : MotionConfig
+        For the re-registration.
+
+    Returns
+    -------
+    (ObjectsResult, list of FrameMotion)
+        The objects, and the motions with the re-registered pairs replaced.
+    """
+    motions = list(motions)
+    n = len(motions)
+    k = config.frame_gap
+    window: dict[int, np.ndarray] = {}
+    result: ObjectsResult | None = None
+    chain: _Chain | None = None
+    nxt = 0  # next frame to analyse
+
+    def analyse(t: int) -> None:
+        cur = window[t]
+        others = []
+        for s in _neighbours(t, n, k, chain):
+            h, gain = chain.to(t, s)
+            others.append((window[s], h, gain))
+        if len(others) < 2:
+            return
+        diff = difference_image(cur, others)
+        regions, smooth = find_regions(diff, config)
+        objs = []
+        for reg in regions:
+            got = refine(cur, smooth, reg, config)
+            if got is None:
+                continue
+            contour, final = got
+            if final.area < config.min_area_frac * result.width * result.height:
+                continue
+            objs.append(
+                FrameObject(
+                    t=t,
+                    index=int(motions[t].index),
+                    contour=contour,
+                    region=final,
+                    sprite_png=_sprite(cur, final),
+                )
+            )
+        if objs:
+            result.frames[t] = objs
+
+    def reregister(t: int) -> None:
+        """Pair (t-1, t) again, blocks on either frame's objects excluded."""
+        if t < 1 or not motions[t].result.ok:
+            return
+        if t not in result.frames and t - 1 not in result.frames:
+            return
+        ex = np.zeros((result.height, result.width), bool)
+        prev_mask = result.mask(t - 1)
+        if prev_mask is not None:
+            ex |= prev_mask
+        cur_mask = result.mask(t)
+        if cur_mask is not None:
+            m = motions[t].result.to_prev
+            ex |= cv2.warpAffine(cur_mask.astype(np.uint8), m[:2], ex.shape[::-1]) > 0
+        again = register_pair(
+            prepare(window[t - 1], motion_config),
+            prepare(window[t], motion_config),
+            motion_config,
+            exclude=ex,
+        )
+        if again.ok:
+            motions[t] = FrameMotion(index=motions[t].index, result=again)
+            result.reregistered += 1
+
+    def need(t: int) -> int:
+        return max([t, *_neighbours(t, n, k, chain)])
+
+    for j, frame in enumerate(frames):
+        if j >= n:
+            break
+        image = getattr(frame, "image", frame)
+        if result is None:
+            hh, ww = image.shape[:2]
+            result = ObjectsResult(width=ww, height=hh, margin=config.exclude_margin_px)
+        window[j] = image
+        if j < _CALIB_FRAMES - 1 and j < n - 1:
+            continue  # the first frames calibrate the focal length first
+        if chain is None:
+            first = [window[p] for p in sorted(window)]
+            focal = calibrate_focal(first, motions[: len(first)], focal)
+            result.focal = focal
+            chain = _Chain(motions, focal, ww, hh)
+        while nxt < n and need(nxt) <= j:
+            analyse(nxt)
+            if config.reregister:
+                reregister(nxt)
+            nxt += 1
+            for old in [p for p in window if p < min(nxt - 1 - 2 * k, j - _CALIB_FRAMES)]:
+                del window[old]
+        if progress is not None:
+            progress(1)
+    if result is None:
+        result = ObjectsResult(width=0, height=0)
+    return result, motions

@@ -1,0 +1,140 @@
+"""Tracks, panorama locations and the dynamic mosaic (step 4 of §4, Fig. 7c).
+
+Objects are linked frame to frame by their centroids in panorama coordinates (which do
+not move with the camera): each object continues the nearest track seen within the last
+few frames, if it is close enough, else it starts a new one. Ids count from 1 in the
+order the tracks start.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from dmpano.dynamic.config import ObjectsConfig
+from dmpano.dynamic.stage import FrameObject, ObjectsResult
+
+#: a track may skip this many frames (a missed detection) and continue
+_MAX_SKIP = 3
+
+
+def _unwrap(x: np.ndarray, ref: float, width: float | None) -> np.ndarray:
+    """Panorama columns brought within half a turn of ``ref`` (a wrapping panorama)."""
+    if width is None:
+        return x
+    return ref + np.mod(x - ref + width / 2.0, width) - width / 2.0
+
+
+def locate(result: ObjectsResult, geo) -> None:
+    """Set every object's ``panorama_xy`` (centroid) and ``panorama_bbox`` (its contour).
+
+    ``geo`` is the build's :class:`~dmpano.mosaic.build.MosaicGeometry`; in a wrapping
+    panorama the box is kept contiguous, so it may reach past either edge.
+    """
+    width = geo.panorama_size[0] if geo.wraps else None
+    for t, objs in result.frames.items():
+        for o in objs:
+            c = geo.frame_to_panorama(t, o.centroid[None])[0]
+            pts = geo.frame_to_panorama(t, o.contour)
+            if width is not None:
+                c[0] = np.mod(c[0], width)
+                pts[:, 0] = _unwrap(pts[:, 0], c[0], width)
+            o.panorama_xy = c
+            o.panorama_bbox = np.concatenate([pts.min(axis=0), pts.max(axis=0)])
+
+
+def link_tracks(result: ObjectsResult, geo, config: ObjectsConfig) -> list[list[FrameObject]]:
+    """Link the located objects into tracks with stable ids (sets ``track`` of each).
+
+    Returns
+    -------
+    list of list of FrameObject
+        Tracks of at least ``min_track_frames`` objects, by id (id = position + 1).
+    """
+    width = geo.panorama_size[0] if geo.wraps else None
+    reach = config.track_max_jump_frac * result.width
+    tracks: list[list[FrameObject]] = []
+    for t in sorted(result.frames):
+        objs = result.frames[t]
+        live = [k for k, tr in enumerate(tracks) if 0 < t - tr[-1].t <= _MAX_SKIP]
+        pairs = []
+        for i, o in enumerate(objs):
+            for k in live:
+                last = tracks[k][-1]
+                dx = _unwrap(np.array([o.panorama_xy[0]]), last.panorama_xy[0], width)[0]
+                dist = float(
+                    np.hypot(dx - last.panorama_xy[0], o.panorama_xy[1] - last.panorama_xy[1])
+                )
+                if dist <= reach * (t - last.t):
+                    pairs.append((dist, i, k))
+        taken_o, taken_k = set(), set()
+        for _, i, k in sorted(pairs):
+            if i in taken_o or k in taken_k:
+                continue
+            tracks[k].append(objs[i])
+            taken_o.add(i)
+            taken_k.add(k)
+        for i, o in enumerate(objs):
+            if i not in taken_o:
+                tracks.append([o])
+    kept = [tr for tr in tracks if len(tr) >= config.min_track_frames]
+    for o in (o for objs in result.frames.values() for o in objs):
+        o.track = 0
+    for tid, tr in enumerate(kept, start=1):
+        for o in tr:
+            o.track = tid
+    result.tracks = kept
+    return kept
+
+
+def _paste(canvas: np.ndarray, obj: FrameObject, geo) -> None:
+    """Alpha-blend one sprite into the panorama through a local homography (the sprite is
+    small, so frame -> panorama is close to projective over it)."""
+    sprite = cv2.imdecode(np.frombuffer(obj.sprite_png, np.uint8), cv2.IMREAD_UNCHANGED)
+    if sprite is None or sprite.ndim != 3 or sprite.shape[2] != 4:
+        return
+    sh, sw = sprite.shape[:2]
+    gx, gy = np.meshgrid(np.linspace(0, sw - 1, 4), np.linspace(0, sh - 1, 4))
+    local = np.column_stack([gx.ravel(), gy.ravel()])
+    frame_xy = local + np.array([obj.region.x0, obj.region.y0], np.float64)
+    pano = geo.frame_to_panorama(obj.t, frame_xy)
+    pw, ph = geo.panorama_size
+    if geo.wraps:
+        pano[:, 0] = _unwrap(pano[:, 0], float(obj.panorama_xy[0]), pw)
+    hom, _ = cv2.findHomography(local, pano)
+    if hom is None:
+        return
+    shifts = [0.0]
+    if geo.wraps:
+        shifts = [-pw, 0.0, pw]
+    for sx in shifts:
+        lo = np.floor(pano.min(axis=0) + np.array([sx, 0.0])).astype(int)
+        hi = np.ceil(pano.max(axis=0) + np.array([sx, 0.0])).astype(int) + 1
+        x0, y0 = max(lo[0], 0), max(lo[1], 0)
+        x1, y1 = min(hi[0], pw), min(hi[1], ph)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        move = np.array([[1.0, 0, sx - x0], [0, 1.0, -y0], [0, 0, 1.0]])
+        warped = cv2.warpPerspective(
+            sprite,
+            move @ hom,
+            (x1 - x0, y1 - y0),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(0, 0, 0, 0),
+        )
+        a = warped[..., 3:].astype(np.float32) / 255.0
+        view = canvas[y0:y1, x0:x1].astype(np.float32)
+        canvas[y0:y1, x0:x1] = (view * (1 - a) + warped[..., :3] * a + 0.5).astype(np.uint8)
+
+
+def dynamic_mosaic(panorama: np.ndarray, result: ObjectsResult, geo, config: ObjectsConfig):
+    """The background panorama with every track's object pasted every ``paste_every``
+    frames (Fig. 7c); (H, W, 3) uint8, a copy."""
+    canvas = panorama.copy()
+    for tr in result.tracks:
+        first = tr[0].t
+        for o in tr:
+            if (o.t - first) % config.paste_every == 0:
+                _paste(canvas, o, geo)
+    return canvas
