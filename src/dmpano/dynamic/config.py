@@ -26,6 +26,9 @@ class ObjectsConfig:
         6.0, "a pixel moves when its difference exceeds the median by this many robust sigmas"
     )
     threshold_min: float = _f(12.0, "... and exceeds this many grey levels in any case")
+    region_threshold_frac: float = _f(
+        0.7, "within the regions of large residuals, the threshold is this fraction of it"
+    )
     close_px: int = _f(9, "diameter of the morphological closing that fills gaps (px)")
     group_px: int = _f(
         15, "regions closer than this (px) are grouped into one object (large-scale grouping)"

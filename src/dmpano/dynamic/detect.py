@@ -210,6 +210,12 @@ def find_regions(diff: np.ndarray, config: ObjectsConfig) -> tuple[list[Region],
         d = cv2.GaussianBlur(d, (0, 0), config.smooth_sigma)
     thr = threshold(diff, config)
     binary = (d > thr).astype(np.uint8)
+    if config.region_threshold_frac < 1.0 and binary.any():
+        # "in each region, the difference value is thresholded": around the regions of
+        # large residuals a lower threshold takes in the object's weaker parts
+        near = cv2.dilate(binary, _disc(2 * config.group_px + 1)) > 0
+        low = config.region_threshold_frac * thr
+        binary = ((d > low) & near).astype(np.uint8)
     binary = cv2.morphologyEx(binary, cv2.MORPH_CLOSE, _disc(config.close_px))
     binary = fill_holes(binary)
     binary = cv2.morphologyEx(binary, cv2.MORPH_OPEN, _disc(3))

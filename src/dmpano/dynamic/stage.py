@@ -2,10 +2,12 @@
 
 One pass over the frames, holding ``2 * frame_gap + 1`` of them: for every frame the
 three-frame difference against its neighbours (:mod:`dmpano.dynamic.detect`), one mask
-per object, its contour (:mod:`dmpano.dynamic.contour`), the sprite cut along it; then
-the pair is registered again with the objects excluded (register -> detect -> mask ->
-re-register). What is kept per object is small: the contour, the mask cropped to its
-box and the sprite as PNG bytes.
+per object, its contour (:mod:`dmpano.dynamic.contour`), the sprite cut along it. A
+frame with objects is then registered again to its successor with the objects excluded,
+and analysed once more with that motion (register -> detect -> mask -> re-register ->
+detect): a large mover that pulled the first motion no longer blurs its own difference
+image. What is kept per object is small: the contour, the mask cropped to its box and
+the sprite as PNG bytes.
 """
 
 from __future__ import annotations
@@ -132,11 +134,18 @@ class _Chain:
     """Homographies and exposure between any two frames from the pair motions."""
 
     def __init__(self, motions: list, focal: float, width: int, height: int) -> None:
+        self.focal, self.width, self.height = focal, width, height
         self.ok = np.array([m.result.ok for m in motions])
         self.h = [np.eye(3)] + [
             pair_homography(m.result.to_prev, focal, width, height) for m in motions[1:]
         ]
         self.g = np.array([m.result.gain if m.result.ok else 1.0 for m in motions])
+
+    def update(self, u: int, pair) -> None:
+        """Pair u (u -> u-1) has a new motion (a PairResult)."""
+        self.ok[u] = pair.ok
+        self.h[u] = pair_homography(pair.to_prev, self.focal, self.width, self.height)
+        self.g[u] = pair.gain if pair.ok else 1.0
 
     def usable(self, t: int, s: int) -> bool:
         lo, hi = min(t, s), max(t, s)
@@ -271,30 +280,28 @@ def find_objects(
             )
         if objs:
             result.frames[t] = objs
+        else:
+            result.frames.pop(t, None)
 
-    def reregister(t: int) -> None:
-        """Pair (t-1, t) again, blocks on either frame's objects excluded."""
-        if t < 1 or not motions[t].result.ok:
-            return
-        if t not in result.frames and t - 1 not in result.frames:
-            return
-        ex = np.zeros((result.height, result.width), bool)
-        prev_mask = result.mask(t - 1)
-        if prev_mask is not None:
-            ex |= prev_mask
-        cur_mask = result.mask(t)
-        if cur_mask is not None:
-            m = motions[t].result.to_prev
-            ex |= cv2.warpAffine(cur_mask.astype(np.uint8), m[:2], ex.shape[::-1]) > 0
+    def reregister(t: int) -> bool:
+        """Pair (t, t+1) again, the reference's (frame t's) objects excluded; the chain
+        follows. True when the motion was replaced."""
+        if t + 1 >= n or t not in result.frames or not motions[t + 1].result.ok:
+            return False
+        if t + 1 not in window:
+            return False
         again = register_pair(
-            prepare(window[t - 1], motion_config),
             prepare(window[t], motion_config),
+            prepare(window[t + 1], motion_config),
             motion_config,
-            exclude=ex,
+            exclude=result.mask(t),
         )
-        if again.ok:
-            motions[t] = FrameMotion(index=motions[t].index, result=again)
-            result.reregistered += 1
+        if not again.ok:
+            return False
+        motions[t + 1] = FrameMotion(index=motions[t + 1].index, result=again)
+        chain.update(t + 1, again)
+        result.reregistered += 1
+        return True
 
     def need(t: int) -> int:
         return max([t, *_neighbours(t, n, k, chain)])
@@ -316,8 +323,8 @@ def find_objects(
             chain = _Chain(motions, focal, ww, hh)
         while nxt < n and need(nxt) <= j:
             analyse(nxt)
-            if config.reregister:
-                reregister(nxt)
+            if config.reregister and reregister(nxt):
+                analyse(nxt)  # again, with the motion that ignored the objects
             nxt += 1
             for old in [p for p in window if p < min(nxt - 1 - 2 * k, j - _CALIB_FRAMES)]:
                 del window[old]

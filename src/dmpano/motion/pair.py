@@ -133,6 +133,11 @@ def residual(
     return float(np.abs(b - a).mean()), n / valid.size, gain
 
 
+#: with an exclusion mask, a block is dropped when more than this fraction of it is
+#: excluded (the direct refinement ignores the excluded pixels themselves)
+EXCLUDE_BLOCK_FRAC = 0.5
+
+
 def _identity_result(status: PairStatus, reason: str, **kw) -> PairResult:
     return PairResult(theta=Similarity(), to_prev=np.eye(3), status=status, reason=reason, **kw)
 
@@ -160,7 +165,8 @@ def register_pair(
     init : Similarity, optional
         Initial motion current -> reference (centred coordinates).
     exclude : ndarray, shape (H, W), bool, optional
-        Reference pixels to ignore (moving objects): blocks touching them get no weight.
+        Reference pixels to ignore (moving objects): blocks mostly on them get no weight,
+        and the direct refinement gives the pixels themselves none.
 
     Returns
     -------
@@ -192,7 +198,7 @@ def register_pair(
     if exclude is not None:
         side = int(b * unit)
         ex = exclude[: grid.ny * side, : grid.nx * side].reshape(grid.ny, side, grid.nx, side)
-        keep = ~ex.any(axis=(1, 3)).ravel()
+        keep = ~(ex.mean(axis=(1, 3)) > EXCLUDE_BLOCK_FRAC).ravel()
     cent = centring(w, h)
     cinv = affine_inverse(cent)
     cref = grid.centres() * unit + cent[:2, 2]  # block centres, level-0 centred coordinates
@@ -283,7 +289,9 @@ def register_pair(
         prior = np.zeros((4, 4))
         flip = np.array([-1.0, 1.0])
         prior[:2, :2] = fit.info[:2, :2] * np.outer(flip, flip) * config.direct_prior
-        m_pix = _direct(ref, cur, m_pix, inliers | (~textured & keep), grid, unit, config, prior)
+        m_pix = _direct(
+            ref, cur, m_pix, inliers | (~textured & keep), grid, unit, config, prior, exclude
+        )
     mad, overlap, gain = residual(ref, cur, m_pix)
     if overlap < config.min_overlap_frac:
         return _identity_result(
@@ -321,11 +329,13 @@ def _direct(
     unit: float,
     config: MotionConfig,
     prior: np.ndarray | None = None,
+    exclude: np.ndarray | None = None,
 ) -> np.ndarray:
     """Direct refinement on ``direct_levels`` levels, coarse to fine, ending at ``direct_level``.
 
     ``good`` flags the reference blocks that may pull on the motion (inliers of the robust
-    fit, and untextured ones that carry no signal anyway).
+    fit, and untextured ones that carry no signal anyway); ``exclude`` (H, W) bool, the
+    reference pixels that may not (moving objects).
     """
     top = min(config.direct_level + config.direct_levels - 1, len(ref.pyr) - 1)
     side = int(grid.block * unit)
@@ -334,6 +344,8 @@ def _direct(
     full[: grid.ny * side, : grid.nx * side] = cv2.resize(
         blockmask, (grid.nx * side, grid.ny * side), interpolation=cv2.INTER_NEAREST
     )
+    if exclude is not None:
+        full[exclude] = 0.0
     prior = prior if config.direct_prior > 0 else None
     return _refine_levels(ref, cur, m_pix, top, config, full, prior)[0]
 

@@ -1,0 +1,225 @@
+"""Moving objects (§4): the DP snake, detection against the true sprite masks of synthetic
+sweeps (with estimated motion), the background without movers, and the bundle's tracks."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from dmpano.dynamic import ObjectsConfig, find_objects
+from dmpano.dynamic.snake import SnakeParams, contour_energy, minimise, resample_closed
+from dmpano.io import open_frames
+from dmpano.mosaic.accumulate import estimate_focal
+from dmpano.motion import estimate_motion
+from dmpano.motion.result import FrameMotion
+from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
+
+SHORT = dict(pan_deg=60, overlap_deg=0, pan_speed_deg=1.8, n_sprites=2, seed=1)
+
+
+def _star(n: int = 240) -> tuple[np.ndarray, np.ndarray]:
+    """A non-convex five-armed star: its polygon and its filled 200x200 image."""
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    r = 60 - 25 * (0.5 - 0.5 * np.cos(5 * th))
+    poly = np.column_stack([100 + r * np.cos(th), 100 + r * np.sin(th)])
+    img = np.zeros((200, 200), np.uint8)
+    cv2.fillPoly(img, [np.round(poly * 16).astype(np.int32)], 255, cv2.LINE_AA, 4)
+    return poly, img
+
+
+def _iou(points: np.ndarray, truth: np.ndarray) -> float:
+    m = np.zeros_like(truth)
+    cv2.fillPoly(m, [np.round(points * 16).astype(np.int32)], 255, cv2.LINE_8, 4)
+    a, b = m > 127, truth > 127
+    return float((a & b).sum() / (a | b).sum())
+
+
+def _edge_energy(img: np.ndarray) -> np.ndarray:
+    g = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.0)
+    mag = np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1))
+    return -np.clip(mag / np.percentile(mag, 99.5), 0, 1).astype(np.float32)
+
+
+def test_snake_finds_a_non_convex_outline_from_a_noisy_start():
+    _, img = _star()
+    grown = cv2.dilate(img, np.ones((9, 9), np.uint8)) > 127
+    cs, _ = cv2.findContours(grown.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    start = resample_closed(cs[0][:, 0].astype(float), 3.0)
+    start += np.random.default_rng(0).normal(0, 1.0, start.shape)
+    params = SnakeParams.automatic(start, 3.0)
+    emap = _edge_energy(img)
+    res = minimise(start, emap, params, max_iter=60)
+    assert res.converged and res.iterations < 60
+    assert np.all(np.diff(res.energies) <= 1e-9), res.energies  # never increases
+    assert res.energies[-1] < res.energies[0]
+    assert abs(contour_energy(res.points, emap, params) - res.energies[-1]) < 1e-6
+    before, after = _iou(start, img), _iou(res.points, img)
+    assert before < 0.8 and after > 0.94, (before, after)
+    # the arms' tips and the notches between them are kept (not rounded off)
+    r = np.hypot(*(res.points - 100).T)
+    assert r.max() > 56 and r.min() < 40, (r.min(), r.max())
+
+
+def test_snake_that_starts_on_the_outline_stays():
+    poly, img = _star()
+    start = resample_closed(poly, 3.0)
+    params = SnakeParams.automatic(start, 3.0)
+    res = minimise(start, _edge_energy(img), params)
+    assert res.converged
+    assert np.abs(res.points - start).max() <= 2 * params.radius + 1e-9
+    assert _iou(res.points, img) > 0.95
+
+
+@pytest.fixture(scope="module")
+def sweeps(tmp_path_factory):
+    out = {}
+
+    def get(name, **kw):
+        if name not in out:
+            d = tmp_path_factory.mktemp("dyn") / name
+            write_sweep(bundled_panorama(), d, SweepConfig(**kw), video="none")
+            out[name] = d
+        return out[name]
+
+    return get
+
+
+def _objects(d, config=None):
+    frames = [f.image for f in open_frames(d / "frames")]
+    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames)]
+    h, w = frames[0].shape[:2]
+    to_prev = np.array([m.result.to_prev for m in motions])
+    ok = np.array([m.result.ok for m in motions])
+    focal = estimate_focal(to_prev, ok, w, h) or float(w)
+    res, new = find_objects(frames, motions, focal, config or ObjectsConfig())
+    return frames, res, motions, new
+
+
+def _scores(d, res, n, shape):
+    tp = fp = fn = 0
+    ious, flagged, total = [], 0, 0
+    for t in range(n):
+        path = d / "masks" / f"{t:05d}.png"
+        gt = np.zeros(shape, bool)
+        if path.is_file():
+            gt = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127
+        m = res.mask(t, 0)
+        m = np.zeros(gt.shape, bool) if m is None else m
+        if gt.any():
+            tp += (m & gt).sum()
+            fp += (m & ~gt).sum()
+            fn += (~m & gt).sum()
+            ious.append((m & gt).sum() / (m | gt).sum())
+        else:
+            flagged += m.sum()
+            total += m.size
+    f = 2 * tp / max(2 * tp + fp + fn, 1)
+    return f, float(np.mean(ious)) if ious else float("nan"), flagged / max(total, 1)
+
+
+def test_detection_matches_the_true_sprite_masks(sweeps):
+    """Estimated motion, two walking sprites: pixel F-measure (confusion matrix summed over
+    the frames with objects, as CDnet's tools do) and mean IoU."""
+    d = sweeps("short", **SHORT)
+    frames, res, _, _ = _objects(d)
+    f, miou, flagged = _scores(d, res, len(frames), frames[0].shape[:2])
+    print(f"F {f:.3f}, mean IoU {miou:.3f}, flagged without objects {100 * flagged:.3f} %")
+    assert f >= 0.9 and miou >= 0.8, (f, miou)
+    assert flagged <= 0.001
+    assert res.reregistered > 0
+
+
+def test_no_movers_no_objects(sweeps):
+    d = sweeps("empty", **{**SHORT, "n_sprites": 0})
+    frames, res, motions, new = _objects(d)
+    _, _, flagged = _scores(d, res, len(frames), frames[0].shape[:2])
+    assert flagged <= 0.001, flagged
+    # nothing to exclude: the motions are the motion stage's own
+    assert res.reregistered == 0
+    assert all(a.result is b.result for a, b in zip(motions, new, strict=True))
+
+
+def test_exclusion_mask_keeps_the_default_motion_and_ignores_pixels(sweeps):
+    from dmpano.motion.pair import prepare, refine_motion, register_pair
+
+    d = sweeps("short", **SHORT)
+    frames = [f.image for f in open_frames(d / "frames", stop=3)]
+    a, b = prepare(frames[0]), prepare(frames[1])
+    base = register_pair(a, b)
+    none = np.zeros(frames[0].shape[:2], bool)
+    same = register_pair(a, b, exclude=none)
+    assert np.allclose(base.to_prev, same.to_prev)
+    m0, _ = refine_motion(a, b, base.to_prev)
+    m1, _ = refine_motion(a, b, base.to_prev, exclude=none)
+    assert np.allclose(m0, m1)
+    everything = np.ones_like(none)
+    m2, _ = refine_motion(a, b, base.to_prev, exclude=everything)
+    assert np.allclose(m2, base.to_prev)  # no pixel may pull: the motion stays
+
+
+@pytest.mark.slow
+def test_build_bundle_tracks_and_background(tmp_path):
+    """A full turn with slow sprites: the bundle's tracks follow the agreed format, the
+    sprites exist, and where the sprites passed the background matches the true cylinder
+    better with the object stage than without it."""
+    from dmpano.pipeline import BuildConfig, build
+
+    d = tmp_path / "sweep"
+    write_sweep(
+        bundled_panorama(),
+        d,
+        SweepConfig(pan_speed_deg=2.0, n_sprites=2, seed=1, tilt_deg=1.0, roll_deg=1.0),
+    )
+    on = build(d / "sweep.mp4", tmp_path / "on")
+    off = build(
+        d / "sweep.mp4", tmp_path / "off", BuildConfig(objects=ObjectsConfig(enabled=False))
+    )
+    doc = on.manifest["objects"]
+    assert doc["dynamic_mosaic"] == "dynamic_mosaic.jpg"
+    assert (on.path / "dynamic_mosaic.jpg").is_file()
+    assert off.manifest["objects"] == {"tracks": [], "dynamic_mosaic": None}
+    tracks = doc["tracks"]
+    assert 1 <= len(tracks) <= 6, [len(t["frames"]) for t in tracks]
+    assert [t["id"] for t in tracks] == list(range(1, len(tracks) + 1))
+    long = max(tracks, key=lambda t: len(t["frames"]))
+    assert len(long["frames"]) >= 20
+    for e in long["frames"]:
+        sprite = cv2.imread(str(on.path / e["sprite"]), cv2.IMREAD_UNCHANGED)
+        assert sprite.shape[2] == 4 and sprite[..., 3].max() == 255
+        x0, y0, x1, y1 = e["bbox"]
+        assert x0 <= e["sprite_origin"][0] + 1 and y0 <= e["sprite_origin"][1] + 1
+        t = on.position(e["index"])
+        c = np.array(e["contour"]).mean(axis=0)
+        px = on.frame_to_panorama(t, c[None])[0]
+        assert np.hypot(*(px - np.array(e["panorama_xy"]))) < 0.3 * (x1 - x0 + y1 - y0)
+    # the background where the sprites walked: the panorama pixels their boxes covered
+    cyl = cv2.imread(str(d / "cylinder.png"))
+    errs = {}
+    for name, b in (("on", on), ("off", off)):
+        pano = b.panorama_image()
+        errs[name] = _sprite_region_error(pano, cyl, tracks)
+    print(errs)
+    assert errs["on"] < 0.7 * errs["off"], errs
+
+
+def _sprite_region_error(pano, cyl, tracks):
+    """Mean absolute difference to the true cylinder over the sprites' panorama boxes, after
+    aligning the whole panorama to the truth by phase correlation (same width scale)."""
+    from dmpano.mosaic.score import score_panorama
+
+    s = score_panorama(pano, cyl)
+    tw, th = cyl.shape[1], cyl.shape[0]
+    ours = cv2.resize(pano, (tw, round(pano.shape[0] * s.scale)), interpolation=cv2.INTER_AREA)
+    dx, dy = s.offset
+    wrapped = np.concatenate([ours, ours, ours], axis=1)
+    al = cv2.warpAffine(wrapped, np.float32([[1, 0, -dx - tw], [0, 1, -dy]]), (tw, th))
+    region = np.zeros((th, tw), bool)
+    for tr in tracks:
+        for e in tr["frames"]:
+            x0, y0, x1, y1 = (np.array(e["panorama_bbox"]) * s.scale).tolist()
+            xs = np.arange(int(x0 - dx), int(x1 - dx) + 1) % tw
+            region[max(int(y0 - dy), 0) : max(int(y1 - dy) + 1, 0), xs] = True
+    both = region & (al.max(axis=2) > 0) & (cyl.max(axis=2) > 0)
+    diff = np.abs(al.astype(np.float32) - cyl.astype(np.float32)).max(axis=2)
+    return float(diff[both].mean())
