@@ -3,6 +3,8 @@ sweeps (with estimated motion), the background without movers, and the bundle's 
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -223,3 +225,55 @@ def _sprite_region_error(pano, cyl, tracks):
     both = region & (al.max(axis=2) > 0) & (cyl.max(axis=2) > 0)
     diff = np.abs(al.astype(np.float32) - cyl.astype(np.float32)).max(axis=2)
     return float(diff[both].mean())
+
+
+def _track(tid: int, indices) -> dict:
+    return {
+        "id": tid,
+        "frames": [
+            {
+                "index": i,
+                "contour": [[10.0, 10.0], [20.0, 10.0], [15.0, 20.0]],
+                "bbox": [10.0, 10.0, 20.0, 20.0],
+                "sprite": f"objects/{tid}/{i:05d}.png",
+                "sprite_origin": [10.0, 10.0],
+                "panorama_xy": [15.0 + i, 13.0],
+                "panorama_bbox": [10.0 + i, 10.0, 20.0 + i, 20.0],
+            }
+            for i in indices
+        ],
+    }
+
+
+def test_manifest_objects_section_rules(tmp_path):
+    from dmpano.bundle import BundleWriter
+    from dmpano.bundle.manifest import manifest_problem
+    from dmpano.errors import BundleError
+    from test_bundle import make_manifest
+
+    doc = make_manifest(None)
+    doc["objects"] = {"tracks": [_track(1, [0, 1, 2])], "dynamic_mosaic": "dynamic_mosaic.jpg"}
+    assert manifest_problem(doc) is None
+    bad = json.loads(json.dumps(doc))
+    bad["objects"]["tracks"].append(_track(1, [1]))
+    assert "appears twice" in manifest_problem(bad)
+    bad = json.loads(json.dumps(doc))
+    bad["objects"]["tracks"][0]["frames"][1]["index"] = 7
+    assert "not the index of any frame" in manifest_problem(bad)
+    bad = json.loads(json.dumps(doc))
+    bad["objects"]["tracks"][0]["frames"][0]["contour"] = [[1.0, 2.0]]
+    assert "contour" in manifest_problem(bad)
+    bad = json.loads(json.dumps(doc))
+    bad["objects"]["tracks"][0]["frames"][0]["sprite"] = "../x.png"
+    assert "sprite" in manifest_problem(bad)
+    # a sprite the manifest names must exist
+    img = np.zeros((60, 340, 3), np.uint8)
+    where = r"objects\.tracks\[0\]\.frames\[2\]\.sprite"
+    with pytest.raises(BundleError, match=where), BundleWriter(tmp_path / "b") as w:
+        w.write_image("panorama.jpg", img)
+        w.write_image("mosaic_conic.jpg", img)
+        w.write_image("dynamic_mosaic.jpg", img)
+        for i in (0, 1):
+            w.write_image(f"objects/1/{i:05d}.png", np.zeros((4, 4, 4), np.uint8))
+        w.write_json("manifest.json", doc)
+    assert not (tmp_path / "b").exists()

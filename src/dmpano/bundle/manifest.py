@@ -193,6 +193,25 @@ def _semantic_problem(doc: Mapping) -> tuple[list, str] | None:
     e = pano["closure"]["frame"]
     if e is not None and not any(fr["index"] == e for fr in frames):
         return ["panorama", "closure", "frame"], f"{e} is not the index of any frame"
+    return _objects_problem(doc)
+
+
+def _objects_problem(doc: Mapping) -> tuple[list, str] | None:
+    """Moving objects (§4): unique track ids; entries name existing frames, in order."""
+    indices = {fr["index"] for fr in doc["frames"]}
+    seen: set = set()
+    for i, track in enumerate(doc["objects"]["tracks"]):
+        if track["id"] in seen:
+            return ["objects", "tracks", i, "id"], f"track id {track['id']} appears twice"
+        seen.add(track["id"])
+        last = -1
+        for j, entry in enumerate(track["frames"]):
+            where = ["objects", "tracks", i, "frames", j, "index"]
+            if entry["index"] not in indices:
+                return where, f"{entry['index']} is not the index of any frame"
+            if entry["index"] <= last:
+                return where, f"frame indices of a track must increase, got {entry['index']}"
+            last = entry["index"]
     return None
 
 

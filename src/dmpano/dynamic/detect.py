@@ -115,9 +115,9 @@ def difference_image(
     diffs = []
     for img, h, gain in others:
         warped, valid = warp_to(img, h, (ww, hh))
-        d = np.abs(c - warped * np.float32(gain))
-        if d.ndim == 3:
-            d = d.max(axis=2)
+        d = cv2.absdiff(c, warped * np.float32(gain))
+        if d.ndim == 3:  # the largest channel difference (vivid objects on grey ground)
+            d = cv2.max(cv2.max(d[..., 0], d[..., 1]), d[..., 2])
         diffs.append(np.where(valid, d, -1.0).astype(np.float32))
     if not diffs:
         return np.full((hh, ww), -1.0, np.float32)

@@ -174,12 +174,12 @@ def dp_step(cand: np.ndarray, emap: np.ndarray, params: SnakeParams) -> tuple[np
     # s: the start pair (x_0, x_1) = (a, b); S[s, p, q]: best with x_{i-1} = p, x_i = q
     S = np.full((m * m, m, m), np.inf)
     S[ss, a_idx, b_idx] = unary[0, a_idx] + unary[1, b_idx] + pair[1, a_idx, b_idx]
-    back = np.empty((n, m * m, m, m), np.int8 if m < 128 else np.int32)
+    back = np.empty((n, m * m, m, m), np.intp)
+    step = pair + unary[:, None, :]  # (n, q, r): entering point i at r from q
     for i in range(2, n):
-        tot = S[:, :, :, None] + trip[i - 1][None]  # (s, p, q, r)
-        k = tot.argmin(axis=1)
-        back[i] = k
-        S = np.take_along_axis(tot, k[:, None], axis=1)[:, 0] + (pair[i] + unary[i][None])[None]
+        tot = S[:, :, :, None] + trip[i - 1]  # (s, p, q, r)
+        back[i] = tot.argmin(axis=1)
+        S = tot.min(axis=1) + step[i]
     # closing: the curvature at x_{n-1} and x_0, the continuity from x_{n-1} to x_0
     close = (
         trip[n - 1][:, :, a_idx].transpose(2, 0, 1)
