@@ -162,10 +162,12 @@ def test_exclusion_mask_keeps_the_default_motion_and_ignores_pixels(sweeps):
 
 @pytest.mark.slow
 def test_build_bundle_tracks_and_background(tmp_path):
-    """A full turn with slow sprites: the bundle's tracks follow the agreed format, the
-    sprites exist, and where the sprites passed the background matches the true cylinder
-    better with the object stage than without it."""
-    from dmpano.pipeline import BuildConfig, build
+    """A full turn with slow sprites, through the whole build: the masks match the true
+    ones over the whole sweep, the bundle's tracks follow the agreed format, the sprites
+    exist, and where the sprites passed the background matches the true cylinder better
+    with the object stage than without it."""
+    from dmpano.bundle import Bundle, BundleWriter
+    from dmpano.pipeline import BuildConfig, run_pipeline, write_result
 
     d = tmp_path / "sweep"
     write_sweep(
@@ -173,10 +175,20 @@ def test_build_bundle_tracks_and_background(tmp_path):
         d,
         SweepConfig(pan_speed_deg=2.0, n_sprites=2, seed=1, tilt_deg=1.0, roll_deg=1.0),
     )
-    on = build(d / "sweep.mp4", tmp_path / "on")
-    off = build(
-        d / "sweep.mp4", tmp_path / "off", BuildConfig(objects=ObjectsConfig(enabled=False))
-    )
+    bundles = {}
+    for name, cfg in (
+        ("on", BuildConfig()),
+        ("off", BuildConfig(objects=ObjectsConfig(enabled=False))),
+    ):
+        res = run_pipeline(open_frames(d / "sweep.mp4"), cfg)
+        with BundleWriter(tmp_path / name) as w:
+            write_result(w, res)
+        bundles[name] = Bundle.open(tmp_path / name)
+        if name == "on":
+            f, miou, flagged = _scores(d, res.objects, len(res.motions), (288, 384))
+            print(f"full sweep: F {f:.3f}, mean IoU {miou:.3f}, flagged {100 * flagged:.3f} %")
+            assert f >= 0.9 and miou >= 0.8 and flagged <= 0.001, (f, miou, flagged)
+    on, off = bundles["on"], bundles["off"]
     doc = on.manifest["objects"]
     assert doc["dynamic_mosaic"] == "dynamic_mosaic.jpg"
     assert (on.path / "dynamic_mosaic.jpg").is_file()

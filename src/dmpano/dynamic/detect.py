@@ -95,8 +95,11 @@ def difference_image(
     """The three-frame difference (step 1 of §4): how much each pixel of ``cur`` differs
     from *both* neighbours after motion compensation and exposure gain.
 
-    A pixel that only one neighbour covers (the frame's leading or trailing edge) takes
-    that neighbour's difference.
+    With more than two neighbours (the nearest first), each pixel takes the smaller
+    difference of the first two that cover it: the frame's leading and trailing edges,
+    which one nearest neighbour does not see, are compared with the next one on the
+    other side. A pixel that only one neighbour covers counts as not covered: a
+    two-frame difference flags misregistered texture as readily as a mover.
 
     Parameters
     ----------
@@ -121,11 +124,17 @@ def difference_image(
         diffs.append(np.where(valid, d, -1.0).astype(np.float32))
     if not diffs:
         return np.full((hh, ww), -1.0, np.float32)
-    both = np.stack(diffs)
-    covered = both >= 0
-    lo = np.where(covered, both, np.inf).min(axis=0)
-    out = np.where(np.isfinite(lo), lo, -1.0)
-    return out.astype(np.float32)
+    # the two nearest covering neighbours: (t-k, t+k) where both see the pixel, else the
+    # nearer one and the next covering one
+    out = np.full((hh, ww), -1.0, np.float32)
+    first = np.full((hh, ww), -1.0, np.float32)
+    for d in diffs:
+        seen = d >= 0
+        second = seen & (first >= 0) & (out < 0)
+        out[second] = np.minimum(first[second], d[second])
+        take = seen & (first < 0)
+        first[take] = d[take]
+    return out
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """The moving-object stage of ``dmpano build`` (§4), streaming over a window of frames.
 
-One pass over the frames, holding ``2 * frame_gap + 1`` of them: for every frame the
+One pass over the frames, holding ``4 * frame_gap + 1`` of them: for every frame the
 three-frame difference against its neighbours (:mod:`dmpano.dynamic.detect`), one mask
 per object, its contour (:mod:`dmpano.dynamic.contour`), the sprite cut along it. A
 frame with objects is then registered again to its successor with the objects excluded,
@@ -207,13 +207,10 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
 
 
 def _neighbours(t: int, n: int, k: int, chain: _Chain) -> list[int]:
-    """The frames frame t is compared with: t-k and t+k; near the ends, two on one side."""
-    near = [s for s in (t - k, t + k) if 0 <= s < n and chain.usable(t, s)]
-    if len(near) == 1:
-        far = t + 2 * (near[0] - t)
-        if 0 <= far < n and chain.usable(t, far):
-            near.append(far)
-    return near
+    """The frames frame t is compared with: t-k and t+k, and t-2k and t+2k for the pixels
+    near the frame's edges that only one of the first two sees (and near the sequence's
+    ends)."""
+    return [s for s in (t - k, t + k, t - 2 * k, t + 2 * k) if 0 <= s < n and chain.usable(t, s)]
 
 
 def find_objects(
@@ -326,7 +323,7 @@ def find_objects(
             if config.reregister and reregister(nxt):
                 analyse(nxt)  # again, with the motion that ignored the objects
             nxt += 1
-            for old in [p for p in window if p < min(nxt - 1 - 2 * k, j - _CALIB_FRAMES)]:
+            for old in [p for p in window if p < min(nxt - 1 - 4 * k, j - _CALIB_FRAMES)]:
                 del window[old]
         if progress is not None:
             progress(1)
