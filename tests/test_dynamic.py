@@ -289,3 +289,25 @@ def test_manifest_objects_section_rules(tmp_path):
             w.write_image(f"objects/1/{i:05d}.png", np.zeros((4, 4, 4), np.uint8))
         w.write_json("manifest.json", doc)
     assert not (tmp_path / "b").exists()
+
+
+def test_cli_no_objects_reaches_the_config(monkeypatch, tmp_path):
+    """``dmpano build --no-objects`` (and the ``--objects-*`` options) reach BuildConfig."""
+    import dmpano.pipeline
+    from dmpano.cli import main
+
+    seen = {}
+
+    def fake_build(input_path, output, config, **kw):
+        seen["config"] = config
+        raise KeyboardInterrupt  # stop before any work
+
+    monkeypatch.setattr(dmpano.pipeline, "build", fake_build)
+    for argv, enabled, gap in (
+        (["--no-objects"], False, 1),
+        (["--objects-frame-gap", "2"], True, 2),
+        ([], True, 1),
+    ):
+        main(["build", "in.mp4", "-o", str(tmp_path / "out"), "-q", *argv])
+        cfg = seen.pop("config").objects
+        assert (cfg.enabled, cfg.frame_gap) == (enabled, gap)

@@ -315,6 +315,11 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
     text = replace_between_markers(text, "motion-options", options_markdown(MotionConfig))
     mosaic = options_markdown(MosaicConfig, mosaic_option_names())
     text = replace_between_markers(text, "mosaic-options", mosaic)
+    from dmpano.build_cli import objects_option_names
+    from dmpano.dynamic import ObjectsConfig
+
+    objects = options_markdown(ObjectsConfig, objects_option_names())
+    text = replace_between_markers(text, "objects-options", objects)
     atomic_write_text(doc, text)
 
 
