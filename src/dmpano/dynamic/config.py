@@ -33,7 +33,7 @@ class ObjectsConfig:
     group_px: int = _f(
         15, "regions closer than this (px) are grouped into one object (large-scale grouping)"
     )
-    min_area_frac: float = _f(0.002, "smallest object, as a fraction of the frame area")
+    min_area_frac: float = _f(0.001, "smallest object, as a fraction of the frame area")
     # --- contour, steps (2)-(3) ---
     snake: bool = _f(True, "refine each mask's outline with the active contour (steps 2-3)")
     spacing_frac: float = _f(
