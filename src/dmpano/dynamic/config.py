@@ -26,6 +26,14 @@ class ObjectsConfig:
         6.0, "a pixel moves when its difference exceeds the median by this many robust sigmas"
     )
     threshold_min: float = _f(12.0, "... and exceeds this many grey levels in any case")
+    misregistration_px: float = _f(
+        1.0,
+        "the threshold is at least this many pixels times the local intensity gradient "
+        "(textured ground misregistered or re-coded by a lossy video is not motion)",
+    )
+    border_frac: float = _f(
+        0.05, "the threshold doubles within this fraction of the frame's smaller side of its edges"
+    )
     region_threshold_frac: float = _f(
         0.7, "within the regions of large residuals, the threshold is this fraction of it"
     )
@@ -57,7 +65,7 @@ class ObjectsConfig:
     track_max_jump_frac: float = _f(
         0.25, "a track continues to the nearest object within this fraction of the frame width"
     )
-    min_track_frames: int = _f(3, "shorter tracks are dropped as noise")
+    min_track_frames: int = _f(5, "shorter tracks are dropped as noise")
     paste_every: int = _f(
         10, "the dynamic mosaic pastes each object every this many frames (Fig. 7c)"
     )

@@ -196,7 +196,21 @@ def threshold(diff: np.ndarray, config: ObjectsConfig) -> float:
     return max(med + config.threshold_mads * mad, config.threshold_min)
 
 
-def find_regions(diff: np.ndarray, config: ObjectsConfig) -> tuple[list[Region], np.ndarray]:
+def texture(image: np.ndarray) -> np.ndarray:
+    """Intensity gradient magnitude (grey levels per pixel, largest over the channels) of
+    a lightly smoothed frame, (H, W) float32."""
+    f = cv2.GaussianBlur(image.astype(np.float32), (0, 0), 1.0)
+    gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+    mag = cv2.magnitude(gx.reshape(-1), gy.reshape(-1)).reshape(gx.shape)
+    if mag.ndim == 3:
+        mag = cv2.max(cv2.max(mag[..., 0], mag[..., 1]), mag[..., 2])
+    return mag
+
+
+def find_regions(
+    diff: np.ndarray, config: ObjectsConfig, grad: np.ndarray | None = None
+) -> tuple[list[Region], np.ndarray]:
     """Regions with large residuals -> one binary mask per moving object (step 1 of §4).
 
     Region grouping of the smoothed difference, threshold, closing (gaps), hole filling,
@@ -206,6 +220,9 @@ def find_regions(diff: np.ndarray, config: ObjectsConfig) -> tuple[list[Region],
     ----------
     diff : ndarray, shape (H, W), float32
         From :func:`difference_image` (-1 = not covered).
+    grad : ndarray, shape (H, W), float32, optional
+        The frame's :func:`texture`: the threshold is raised to ``misregistration_px``
+        times it.
 
     Returns
     -------
@@ -218,6 +235,19 @@ def find_regions(diff: np.ndarray, config: ObjectsConfig) -> tuple[list[Region],
     if config.smooth_sigma > 0:
         d = cv2.GaussianBlur(d, (0, 0), config.smooth_sigma)
     thr = threshold(diff, config)
+    if grad is not None and config.misregistration_px > 0:
+        # textured ground misregistered by a fraction of a pixel (or re-coded by a lossy
+        # video) differs by about gradient x misregistration: that is not motion
+        if config.smooth_sigma > 0:
+            grad = cv2.GaussianBlur(grad, (0, 0), config.smooth_sigma)
+        thr = np.maximum(thr, config.misregistration_px * grad)
+    if config.border_frac > 0:
+        # the frame's border: compared with frames further away (a neighbour does not see
+        # it) where the similarity is least exact; a mover there shows inside soon enough
+        b = max(1, round(config.border_frac * min(hh, ww)))
+        edge = np.ones((hh, ww), np.float32)
+        edge[b:-b, b:-b] = 0.0
+        thr = thr * (1.0 + edge)
     binary = (d > thr).astype(np.uint8)
     if config.region_threshold_frac < 1.0 and binary.any():
         # "in each region, the difference value is thresholded": around the regions of

@@ -25,6 +25,7 @@ from dmpano.dynamic.detect import (
     difference_image,
     find_regions,
     pair_homography,
+    texture,
     warp_to,
 )
 from dmpano.motion.config import MotionConfig
@@ -257,7 +258,7 @@ def find_objects(
         if len(others) < 2:
             return
         diff = difference_image(cur, others)
-        regions, smooth = find_regions(diff, config)
+        regions, smooth = find_regions(diff, config, texture(cur))
         objs = []
         for reg in regions:
             got = refine(cur, smooth, reg, config)
