@@ -210,7 +210,7 @@ def test_time_and_memory_per_stage(built):
     manifest = Bundle.open(path).manifest
     build_ = manifest["build"]
     secs, mem = build_["seconds_per_stage"], build_["peak_rss_mb_per_stage"]
-    stages = ["motion", "closure", "mosaic", "write", "report"]
+    stages = ["motion", "objects", "closure", "mosaic", "write", "report"]
     assert list(secs) == stages and list(mem) == stages
     # the stages' times add up to no more than the build took (each is a part of it)
     assert sum(secs.values()) <= wall
@@ -218,7 +218,7 @@ def test_time_and_memory_per_stage(built):
     assert all(30 < mb < 4000 for mb in mem.values()), mem
     _, page = read_page(path)
     shown = {s["stage"]: s for s in page.data["stages"]}
-    for st in ("motion", "closure", "mosaic", "write"):  # the report is written before its own
+    for st in ("motion", "objects", "closure", "mosaic", "write"):  # before the report's own
         assert shown[st]["seconds"] == secs[st] and shown[st]["peak_rss_mb"] == mem[st]
     assert page.data["versions"]["numpy"] == np.__version__
     assert page.data["versions"]["opencv"].startswith(cv2.__version__.split(".")[0])
@@ -297,6 +297,9 @@ def fabricate_poor(bundle: Path) -> dict:
         for i in (5, 6, 7, 12)
     ]
     m["objects"] = {"tracks": [{"id": 3, "frames": track}], "dynamic_mosaic": "dynamic_mosaic.jpg"}
+    (bundle / "objects" / "1").mkdir(parents=True, exist_ok=True)
+    for entry in track:  # a bundle must hold the sprites it names
+        cv2.imwrite(str(bundle / entry["sprite"]), np.zeros((30, 20, 4), np.uint8))
     mf.write_text(json.dumps(m))
     Bundle.open(bundle)  # still a valid bundle
     return m
