@@ -65,6 +65,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     argparse.ArgumentParser
         The ``build`` parser.
     """
+    from dmpano.dynamic import ObjectsConfig
     from dmpano.mosaic.config import MosaicConfig
     from dmpano.motion import MotionConfig
 
@@ -125,7 +126,32 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "zoom segments and zooming hot spots (§5); see dmpano.multires.MultiresConfig",
     )
     add_config_options(multires, MultiresConfig, prefix=MULTIRES_PREFIX)
+    objects = parser.add_argument_group(
+        "moving-object parameters",
+        "detection, contours, sprites and the dynamic mosaic (§4; --no-objects skips the "
+        "stage); see dmpano.dynamic.ObjectsConfig",
+    )
+    add_config_options(
+        objects, ObjectsConfig, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
+    )
     return parser
+
+
+#: namespace prefix of the ObjectsConfig options
+OBJECTS_PREFIX = "objects_"
+
+
+def objects_option_names() -> dict[str, str]:
+    """Option spellings of the ObjectsConfig fields: ``--objects`` / ``--no-objects`` for
+    ``enabled``, ``--objects-NAME`` for the others (several names, such as ``max_iter``,
+    are also motion options)."""
+    from dmpano.dynamic import ObjectsConfig
+
+    names = {
+        f.name: "--objects-" + f.name.replace("_", "-") for f in dataclasses.fields(ObjectsConfig)
+    }
+    names["enabled"] = "--objects"
+    return names
 
 
 def run(args: argparse.Namespace) -> int:
@@ -141,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
     int
         0 (a partial panorama included); errors are raised as DmpanoError.
     """
+    from dmpano.dynamic import ObjectsConfig
     from dmpano.mosaic.config import MosaicConfig
     from dmpano.motion import MotionConfig
     from dmpano.multires import MultiresConfig
@@ -153,6 +180,9 @@ def run(args: argparse.Namespace) -> int:
             MosaicConfig, args, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
         ),
         multires=config_from_args(MultiresConfig, args, prefix=MULTIRES_PREFIX),
+        objects=config_from_args(
+            ObjectsConfig, args, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
+        ),
     )
     bars = StageProgress(console, disable=args.quiet or not console.is_terminal)
     t0 = time.perf_counter()

@@ -326,6 +326,11 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
     from dmpano.multires import MultiresConfig
 
     text = replace_between_markers(text, "multires-options", options_markdown(MultiresConfig))
+    from dmpano.build_cli import objects_option_names
+    from dmpano.dynamic import ObjectsConfig
+
+    objects = options_markdown(ObjectsConfig, objects_option_names())
+    text = replace_between_markers(text, "objects-options", objects)
     from dmpano.bundle.autolink import AutolinkConfig
     from dmpano.report import ReportConfig
 

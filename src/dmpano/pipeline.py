@@ -1,12 +1,14 @@
 """``dmpano build``: the pipeline of the paper, top to bottom.
 
 1. inter-frame motion (§2, §3.1), streaming, while looking for the closing frame;
+1b. moving objects (§4): detected, outlined and cut out; their pairs registered again;
 2. accumulated transforms and exposure (eq. 19);
    2b. zoom segments (§5): zoomed frames read at base scale and kept out of the mosaic;
 3. head-tail closure and the cone (§3.3, eq. 21-29) — or a partial panorama;
    3b. zooming hot spots (§5): representative levels and their rectangles;
-4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4), which also
-   keeps the levels' frames;
+4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4), which
+   ignores the moving objects and keeps the levels' frames; the objects' tracks and the
+   dynamic mosaic (§4, Fig. 7c);
 5. the bundle, written atomically;
 6. the build report (``report.html``, issue 7): a separate step whose failure is logged,
    never the build's.
@@ -27,6 +29,7 @@ import cv2
 import numpy as np
 
 from dmpano import __version__
+from dmpano.dynamic.config import ObjectsConfig
 from dmpano.errors import InputError
 from dmpano.geometry import apply_homography, image_centre
 from dmpano.io import make_folder, open_frames, prefetch, require_frames
@@ -73,6 +76,7 @@ class BuildConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     mosaic: MosaicConfig = field(default_factory=MosaicConfig)
     multires: MultiresConfig = field(default_factory=MultiresConfig)
+    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
     jpeg_quality: int = 92
 
@@ -93,6 +97,8 @@ class BuildResult:
     zoom_images: dict = field(default_factory=dict)
     #: (N,) bool, the frames that entered the panorama (zoomed ones did not)
     in_panorama: np.ndarray | None = None
+    objects: object = None  #: dmpano.dynamic.ObjectsResult of stage 1b (None when off)
+    dynamic_mosaic: np.ndarray | None = None  #: the panorama with the objects pasted
     peak_mb: dict = field(default_factory=dict)  #: stage -> peak resident memory (MB)
 
     @property
@@ -226,6 +232,16 @@ def run_pipeline(
     memory.done("motion")
     _check_input(motions, w)
 
+    # 1b. moving objects (§4): the frames read again in a window, the objects found, and
+    # every pair with objects registered again without them (register -> detect -> mask
+    # -> re-register), before the transforms are accumulated
+    objects = None
+    if config.objects.enabled:
+        t_obj = time.perf_counter()
+        objects, motions = _moving_objects(source, motions, config, tick)
+        seconds["objects"] = time.perf_counter() - t_obj
+        memory.done("objects")
+
     # 2. accumulated transforms and exposure (eq. 19)
     t1 = time.perf_counter()
     to_prev = np.array([m.result.to_prev for m in motions])
@@ -348,6 +364,7 @@ def run_pipeline(
             geo,
             config.mosaic,
             progress=lambda n: tick("mosaic", n, total),
+            exclude=None if objects is None else objects.mask,  # the median ignores movers
         )
     seconds["mosaic"] = time.perf_counter() - t2
     memory.done("mosaic")
@@ -358,6 +375,11 @@ def run_pipeline(
         place_levels(spots, geo.frame_to_panorama, w, h, pano_width)
     seconds["zoom"] = zoom_seconds + time.perf_counter() - t_zoom
     memory.done("zoom")
+    dynamic = None
+    if objects is not None:  # §4 step (4): the objects located in the panorama, tracked
+        t3 = time.perf_counter()
+        dynamic = _track_objects(objects, geo, panorama, config.objects)
+        seconds["objects"] += time.perf_counter() - t3
     result = BuildResult(
         source=source.info(),
         motions=motions,
@@ -369,6 +391,8 @@ def run_pipeline(
         zoom_spots=spots,
         zoom_images=zoom_images,
         in_panorama=keep,
+        objects=objects,
+        dynamic_mosaic=dynamic,
         peak_mb=memory.stages,
     )
     if debug_dir is not None:
@@ -382,6 +406,37 @@ def _keep_frames(frames, wanted: set[int], store: dict):
         if t in wanted:
             store[t] = getattr(frame, "image", frame).copy()
         yield frame
+
+
+def _moving_objects(source, motions: list, config: BuildConfig, tick):
+    """Stage 1b: the moving objects, and the motions with their pairs re-registered."""
+    from dmpano.dynamic import find_objects
+
+    w, h = source.width, source.height
+    to_prev = np.array([m.result.to_prev for m in motions])
+    ok = np.array([m.result.ok for m in motions])
+    focal = estimate_focal(to_prev, ok, w, h)
+    if focal is None:
+        focal = w / (2.0 * math.tan(math.radians(config.mosaic.assumed_hfov_deg) / 2.0))
+    with open_frames(source.path, start=source.start, stop=source.stop, step=source.step) as fr:
+        return find_objects(
+            prefetch(fr),
+            motions,
+            focal,
+            config.objects,
+            config.motion,
+            progress=lambda n: tick("objects", n, len(motions)),
+        )
+
+
+def _track_objects(objects, geo: MosaicGeometry, panorama: np.ndarray, config: ObjectsConfig):
+    """The objects in panorama coordinates, linked into tracks; the dynamic mosaic (Fig. 7c),
+    or None when no track was found."""
+    from dmpano.dynamic import dynamic_mosaic, link_tracks, locate
+
+    locate(objects, geo)
+    link_tracks(objects, geo, config)
+    return dynamic_mosaic(panorama, objects, geo, config) if objects.tracks else None
 
 
 def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
@@ -516,6 +571,11 @@ def write_result(
         img, gpano = cylinder_to_equirect(result.panorama, geo.focal, horizon)
         write_jpeg_with_xmp(writer.path / "panorama_equirect.jpg", img, gpano, quality=q)
         equirect = {"image": "panorama_equirect.jpg", **gpano}
+    objects_doc = {"tracks": [], "dynamic_mosaic": None}
+    if result.objects is not None:
+        from dmpano.dynamic import write_objects
+
+        objects_doc = write_objects(writer, result.objects, result.dynamic_mosaic, q)
     tiles = _write_tiles(writer, result, horizon)
     motion_doc = motion_to_json(result.motions, result.source)
     zoom_spots = _write_zoom_spots(writer, result)
@@ -572,7 +632,7 @@ def write_result(
                 "residual_after_px": _num(geo.residual_after),
             },
         },
-        "objects": {"tracks": []},
+        "objects": objects_doc,
         "zoom_spots": zoom_spots,
         "hotspots": [],
         "build": {
@@ -583,6 +643,7 @@ def write_result(
                 "motion": result.config.motion.to_dict(),
                 "mosaic": result.config.mosaic.to_dict(),
                 "multires": result.config.multires.to_dict(),
+                "objects": result.config.objects.to_dict(),
                 "report": result.config.report.to_dict(),
             },
         },

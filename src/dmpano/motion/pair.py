@@ -133,6 +133,11 @@ def residual(
     return float(np.abs(b - a).mean()), n / valid.size, gain
 
 
+#: with an exclusion mask, a block is dropped when more than this fraction of it is
+#: excluded (the direct refinement ignores the excluded pixels themselves)
+EXCLUDE_BLOCK_FRAC = 0.5
+
+
 def _identity_result(status: PairStatus, reason: str, **kw) -> PairResult:
     return PairResult(theta=Similarity(), to_prev=np.eye(3), status=status, reason=reason, **kw)
 
@@ -160,7 +165,8 @@ def register_pair(
     init : Similarity, optional
         Initial motion current -> reference (centred coordinates).
     exclude : ndarray, shape (H, W), bool, optional
-        Reference pixels to ignore (moving objects): blocks touching them get no weight.
+        Reference pixels to ignore (moving objects): blocks mostly on them get no weight,
+        and the direct refinement gives the pixels themselves none.
 
     Returns
     -------
@@ -192,7 +198,7 @@ def register_pair(
     if exclude is not None:
         side = int(b * unit)
         ex = exclude[: grid.ny * side, : grid.nx * side].reshape(grid.ny, side, grid.nx, side)
-        keep = ~ex.any(axis=(1, 3)).ravel()
+        keep = ~(ex.mean(axis=(1, 3)) > EXCLUDE_BLOCK_FRAC).ravel()
     cent = centring(w, h)
     cinv = affine_inverse(cent)
     cref = grid.centres() * unit + cent[:2, 2]  # block centres, level-0 centred coordinates
@@ -285,7 +291,7 @@ def register_pair(
         prior[:2, :2] = fit.info[:2, :2] * np.outer(flip, flip) * config.direct_prior
         band_info: dict = {}
         good = inliers | (~textured & keep)
-        m_pix = _direct(ref, cur, m_pix, good, grid, unit, config, prior, band_info)
+        m_pix = _direct(ref, cur, m_pix, good, grid, unit, config, prior, band_info, exclude)
         if band_info:
             diag["band_info"] = band_info
     mad, overlap, gain = residual(ref, cur, m_pix)
@@ -326,11 +332,13 @@ def _direct(
     config: MotionConfig,
     prior: np.ndarray | None = None,
     info_out: dict | None = None,
+    exclude: np.ndarray | None = None,
 ) -> np.ndarray:
     """Direct refinement on ``direct_levels`` levels, coarse to fine, ending at ``direct_level``.
 
     ``good`` flags the reference blocks that may pull on the motion (inliers of the robust
-    fit, and untextured ones that carry no signal anyway).
+    fit, and untextured ones that carry no signal anyway); ``exclude`` (H, W) bool, the
+    reference pixels that may not (moving objects).
     """
     top = min(config.direct_level + config.direct_levels - 1, len(ref.pyr) - 1)
     side = int(grid.block * unit)
@@ -339,6 +347,8 @@ def _direct(
     full[: grid.ny * side, : grid.nx * side] = cv2.resize(
         blockmask, (grid.nx * side, grid.ny * side), interpolation=cv2.INTER_NEAREST
     )
+    if exclude is not None:
+        full[exclude] = 0.0
     prior = prior if config.direct_prior > 0 else None
     return _refine_levels(ref, cur, m_pix, top, config, full, prior, info_out)[0]
 
@@ -386,10 +396,13 @@ def refine_motion(
     m_pix: np.ndarray,
     config: MotionConfig = MotionConfig(),
     info_out: dict | None = None,
+    exclude: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Refine a predicted motion (current -> reference, pixels) by the direct centre-band
     refinement alone, with no block matching: for pairs whose motion is already known to a
     pixel or two (long-range links of the mosaic), so it starts one level higher.
+
+    ``exclude`` (H, W) bool, optional: reference pixels to ignore (moving objects).
 
     Returns
     -------
@@ -397,4 +410,5 @@ def refine_motion(
         The refined motion and the band's mean absolute residual (grey levels).
     """
     top = min(config.direct_level + config.direct_levels, len(ref.pyr) - 1)
-    return _refine_levels(ref, cur, m_pix, top, config, info_out=info_out)
+    mask = None if exclude is None else (~np.asarray(exclude, bool)).astype(np.float32)
+    return _refine_levels(ref, cur, m_pix, top, config, mask, info_out=info_out)
