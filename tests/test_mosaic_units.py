@@ -135,3 +135,32 @@ def test_score_panorama_removes_a_global_rotation_and_finds_a_step():
     worse = score_panorama(bad, truth)
     assert worse.spread > 2.0, worse.summary()
     assert worse.psnr_db < good.psnr_db - 3.0, worse.summary()
+
+
+def test_focal_length_from_the_long_links():
+    from dmpano.mosaic.accumulate import estimate_focal_links
+    from dmpano.synth import SweepConfig
+    from dmpano.synth.sweep import plan_sweep
+    from dmpano.synth.truth import true_homography
+
+    # fields of view of 53° (f = w) and 31°; the similarity of a full-height band reads the
+    # pan-induced scale a little low (1.5-4 % here, less from the engine's own band fits)
+    for f, size in ((192.0, (192, 144)), (384.0, (384, 288)), (700.0, (384, 288))):
+        cfg = SweepConfig(width=size[0], height=size[1], focal_px=f, pan_speed_deg=2.0, seed=3)
+        truth = plan_sweep(cfg)
+        w, h = truth.width, truth.height
+        yaw = np.degrees(np.unwrap(np.radians(truth.yaw_deg)))
+        step = np.degrees(0.25 * w / f)  # links a quarter frame width of pan back
+        links = []
+        for t in range(0, truth.n_frames, 2):
+            j = int(np.searchsorted(yaw, yaw[t] - step * np.sign(yaw[-1] - yaw[0])))
+            j = min(max(j, 0), truth.n_frames - 1)
+            if abs(yaw[t] - yaw[j]) >= 0.8 * step:
+                links.append((t, j, _band_similarity(true_homography(truth, t, j), w, h)))
+        got = estimate_focal_links(links, w, h)
+        assert got is not None and abs(got / f - 1) < 0.05, (f, got)
+    # a flat scene panned past (pure translations: no pan-induced scale) has no focal length
+    flat = [
+        (t, t - 8, np.array([[1.0, 0, -90.0 - t % 3], [0, 1.0, 0.5], [0, 0, 1]])) for t in range(30)
+    ]
+    assert estimate_focal_links(flat, 384, 288) is None

@@ -36,6 +36,7 @@ from dmpano.io import make_folder, open_frames, prefetch, require_frames
 from dmpano.mosaic.accumulate import (
     accumulate_gains,
     estimate_focal,
+    estimate_focal_links,
     fill_failed,
     to_cylindrical,
 )
@@ -238,7 +239,7 @@ def run_pipeline(
     objects = None
     if config.objects.enabled:
         t_obj = time.perf_counter()
-        objects, motions = _moving_objects(source, motions, config, tick)
+        objects, motions = _moving_objects(source, motions, links, config, tick)
         seconds["objects"] = time.perf_counter() - t_obj
         memory.done("objects")
 
@@ -258,14 +259,16 @@ def run_pipeline(
         # the pan's own scale (cos of the step's angle) is divided out with a first focal
         # length: a large step (stills taken while turning) shrinks the similarity by a few
         # per cent a pair, which would read as one long zoom
-        spans = find_zoom_spans(
-            to_prev, ok, w, h, config.multires, focal=estimate_focal(to_prev, ok, w, h)
-        )
+        first_focal = estimate_focal_links(links, w, h) or estimate_focal(to_prev, ok, w, h)
+        spans = find_zoom_spans(to_prev, ok, w, h, config.multires, focal=first_focal)
         keep = in_panorama(spans, len(motions), config.multires)
         to_prev = rebase_motions(to_prev, frame_scales(spans, len(motions)), w, h)
         links = rebase_links(links, keep)
-    focal = estimate_focal(to_prev, ok & keep, w, h)
-    focal_source = "pan-induced scale of the pairs"
+    focal = estimate_focal_links(links, w, h)
+    focal_source = "pan-induced scale of the long links"
+    if focal is None:
+        focal = estimate_focal(to_prev, ok & keep, w, h)
+        focal_source = "pan-induced scale of the pairs"
 
     # 3. head-tail closure (§3.3)
     typical = float(np.median([m.result.residual_sad for m in motions[1:] if m.result.ok]))
@@ -408,14 +411,14 @@ def _keep_frames(frames, wanted: set[int], store: dict):
         yield frame
 
 
-def _moving_objects(source, motions: list, config: BuildConfig, tick):
+def _moving_objects(source, motions: list, links: list, config: BuildConfig, tick):
     """Stage 1b: the moving objects, and the motions with their pairs re-registered."""
     from dmpano.dynamic import find_objects
 
     w, h = source.width, source.height
     to_prev = np.array([m.result.to_prev for m in motions])
     ok = np.array([m.result.ok for m in motions])
-    focal = estimate_focal(to_prev, ok, w, h)
+    focal = estimate_focal_links(links, w, h) or estimate_focal(to_prev, ok, w, h)
     if focal is None:
         focal = w / (2.0 * math.tan(math.radians(config.mosaic.assumed_hfov_deg) / 2.0))
     with open_frames(source.path, start=source.start, stop=source.stop, step=source.step) as fr:

@@ -101,22 +101,61 @@ def to_cylindrical(
     return out[0] if single else out
 
 
+#: the estimates of a focal length must agree this well (interquartile range / median)
+FOCAL_SPREAD_MAX = 0.15
+
+
+def _focal_from_scales(values: list[float], width: int, minimum: int) -> float | None:
+    """The median of per-pair focal lengths, or None when there are too few, they disagree
+    (their interquartile range is over :data:`FOCAL_SPREAD_MAX` of the median: a flat or
+    zooming scene, lens distortion, a walking operator) or the field of view is absurd."""
+    if len(values) < minimum:
+        return None
+    v = np.asarray(values)
+    f = float(np.median(v))
+    q1, q3 = np.percentile(v, [25, 75])
+    if (q3 - q1) > FOCAL_SPREAD_MAX * f:
+        return None
+    hfov = 2 * np.degrees(np.arctan(width / (2 * f)))
+    return f if 15.0 <= hfov <= 150.0 else None
+
+
+def _pan_scale_focal(m: np.ndarray, c: np.ndarray, min_tu: float) -> float | None:
+    """``f`` from one similarity's pan-induced scale ``s = f / sqrt(f**2 + Tu**2)``."""
+    th = Similarity.from_matrix(c @ m @ np.linalg.inv(c))
+    tu = abs(th.tu)
+    if tu < min_tu or not 0.8 < th.s < 1.0:
+        return None
+    return tu * th.s / np.sqrt(1.0 - th.s**2)
+
+
 def estimate_focal(to_prev: np.ndarray, ok: np.ndarray, width: int, height: int) -> float | None:
     """Focal length from the pan-induced scale of the pairs, ``s = f / sqrt(f**2 + Tu**2)``
     (see :func:`to_cylindrical`): the median over pairs that pan at least 4 px, or None when
-    it is implausible (zoom, translation, too little pan)."""
+    it is implausible or the pairs disagree (see :func:`_focal_from_scales`). Between
+    neighbours the scale is 1 to a few 1e-4, near the engine's noise: prefer
+    :func:`estimate_focal_links`."""
     c = centring(width, height)
     vals = []
     for m, good in zip(to_prev[1:], ok[1:], strict=True):
-        if not good:
-            continue
-        th = Similarity.from_matrix(c @ m @ np.linalg.inv(c))
-        tu = abs(th.tu)
-        if tu < 4.0 or not 0.9 < th.s < 1.0:
-            continue
-        vals.append(tu * th.s / np.sqrt(1.0 - th.s**2))
-    if len(vals) < 10:
-        return None
-    f = float(np.median(vals))
-    hfov = 2 * np.degrees(np.arctan(width / (2 * f)))
-    return f if 15.0 <= hfov <= 150.0 else None
+        if good:
+            f = _pan_scale_focal(m, c, 4.0)
+            if f is not None:
+                vals.append(f)
+    return _focal_from_scales(vals, width, 10)
+
+
+def estimate_focal_links(links: list[tuple], width: int, height: int) -> float | None:
+    """Focal length from the pan-induced scale of the long links (frames a fifth of a frame
+    width of pan apart, or more), where it is some 2 % instead of a few 1e-4: 1-2 % low on
+    the synthetic sweeps (the band's similarity reads the scale a little low), and None on
+    footage where the estimates disagree (on the real clips here: flat pans, walking).
+
+    Parameters
+    ----------
+    links : list of (i, j, m, ...)
+        ``m`` the pixel similarity frame i -> frame j.
+    """
+    c = centring(width, height)
+    vals = [f for f in (_pan_scale_focal(lk[2], c, 0.1 * width) for lk in links) if f]
+    return _focal_from_scales(vals, width, 10)
