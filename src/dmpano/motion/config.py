@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 from dmpano.config import param as _f
@@ -67,9 +68,9 @@ class MotionConfig:
         True, "final direct intensity refinement of the similarity over the centre band"
     )
     direct_iters: int = _f(
-        20,
-        "most Gauss-Newton iterations of the direct refinement (it stops once a step "
-        "moves the band by under 0.005 px: 3-6 at 384x288, more for the larger steps of HD)",
+        6,
+        "most Gauss-Newton iterations of the direct refinement for frames up to 640 px "
+        "wide; wider frames get proportionally more (12 at 1280)",
     )
     direct_band_frac: float = _f(
         0.0625, "width of the band used by the direct refinement, as a fraction of the width"
@@ -104,6 +105,18 @@ class MotionConfig:
     min_blocks: int = _f(6, "fewest textured blocks needed to register a pair")
     min_inlier_frac: float = _f(0.15, "fewest inlier blocks, as a fraction, to accept a motion")
     min_overlap_frac: float = _f(0.15, "least overlap of the registered pair, as a fraction")
+
+    def direct_iters_for(self, width: int) -> int:
+        """Gauss-Newton iterations for frames ``width`` pixels wide.
+
+        The same motion is more pixels in a wider frame, so the refinement starts more
+        pixels away and needs more steps (six left 1280x720 pairs unconverged: 1e-3 rad of
+        roll a pair, against 1e-4 with twelve). Not simply more for all: a fully converged
+        band lets a walker on it drag the motion (on a 384x288 sweep with sprites, 20
+        steps raised the error on their frames from 0.12 to 0.19 px), which early
+        stopping at six avoids.
+        """
+        return max(self.direct_iters, math.ceil(self.direct_iters * width / 640))
 
     def __post_init__(self) -> None:
         check_param(self.block_size >= 4, "block_size", "an integer >= 4", self.block_size)

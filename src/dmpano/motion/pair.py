@@ -380,7 +380,7 @@ def _refine_levels(
             ref.as_float(lv),
             m_pix,
             level_mask,
-            config.direct_iters,
+            config.direct_iters_for(ref.width),
             config.direct_rho_min,
             prior,
             info_out if lv == config.direct_level else None,
