@@ -77,6 +77,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from dmpano.dynamic import ObjectsConfig
 from dmpano.io import open_frames
 from dmpano.mosaic.score import PanoramaScore, score_panorama
 from dmpano.pipeline import BuildConfig, BuildResult, run_pipeline
@@ -322,6 +323,13 @@ def _status_mib(key: str) -> float | None:
     return None
 
 
+def bench_config() -> BuildConfig:
+    """What the timed runs build with: the defaults, or the moving-object stage off with
+    ``--no-objects`` (passed to the child processes through the environment)."""
+    on = os.environ.get("DMPANO_BENCH_OBJECTS", "1") != "0"
+    return BuildConfig(objects=ObjectsConfig(enabled=on))
+
+
 def child_memory(video: Path, out_json: Path) -> None:
     """Child process: one traced :func:`run_pipeline` on ``video``; results to ``out_json``."""
     gc.collect()
@@ -329,7 +337,7 @@ def child_memory(video: Path, out_json: Path) -> None:
     tracemalloc.start()
     t0 = time.perf_counter()
     with open_frames(video) as source:
-        result = run_pipeline(source, BuildConfig())
+        result = run_pipeline(source, bench_config())
     seconds = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
@@ -658,7 +666,7 @@ def time_dmpano(clip: Clip, repeats: int, max_repeat_seconds: float) -> tuple[St
         gc.collect()
         t0 = time.perf_counter()
         with open_frames(clip.video) as source:
-            res = run_pipeline(source, BuildConfig())
+            res = run_pipeline(source, bench_config())
         dt = time.perf_counter() - t0
         done += 1
         if dt < best:
@@ -1195,6 +1203,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--keep", type=Path, default=None, help="copy every output panorama into this folder"
     )
+    p.add_argument(
+        "--no-objects",
+        action="store_true",
+        help="time the build without its moving-object stage (§4), as before it existed",
+    )
     p.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     return p.parse_args(argv)
 
@@ -1214,6 +1227,8 @@ def run_child(spec: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; returns the exit status (0 unless something crashed)."""
     args = parse_args(argv)
+    if args.no_objects:
+        os.environ["DMPANO_BENCH_OBJECTS"] = "0"
     if args.child:
         return run_child(args.child)
     args.repeats = args.repeats or (2 if args.quick else 3)

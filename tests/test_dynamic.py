@@ -132,6 +132,24 @@ def test_detection_matches_the_true_sprite_masks(sweeps):
     assert res.reregistered > 0
 
 
+@pytest.mark.slow
+def test_large_frames_are_analysed_shrunk_and_answered_at_full_size(sweeps):
+    """768x576 (twice the tuned size): analysed at 384x288, masks back at full size."""
+    d = sweeps("large", **SHORT, width=768, height=576, focal_px=768.0)
+    frames, res, _, _ = _objects(d)
+    assert (res.width, res.height) == (768, 576)
+    f, miou, flagged = _scores(d, res, len(frames), frames[0].shape[:2])
+    print(f"768x576: F {f:.3f}, mean IoU {miou:.3f}, flagged {100 * flagged:.3f} %")
+    assert f >= 0.9 and miou >= 0.8, (f, miou)
+    assert flagged <= 0.001
+    obj = max((o for objs in res.frames.values() for o in objs), key=lambda o: o.region.area)
+    sprite = cv2.imdecode(np.frombuffer(obj.sprite_png, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert sprite.shape[:2] == obj.region.mask.shape  # cut from the full-size frame
+    x0, y0, x1, y1 = obj.region.bbox  # the contour lies on the full-size region
+    assert x0 - 2 <= obj.contour[:, 0].min() and obj.contour[:, 0].max() <= x1 + 2
+    assert y0 - 2 <= obj.contour[:, 1].min() and obj.contour[:, 1].max() <= y1 + 2
+
+
 def test_no_movers_no_objects(sweeps):
     d = sweeps("empty", **{**SHORT, "n_sprites": 0})
     frames, res, motions, new = _objects(d)

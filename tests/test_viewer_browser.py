@@ -516,3 +516,52 @@ def test_a_tour_link_travels_and_sets_the_arrival_yaw(page, tour):
     assert abs(yaw_diff(page.js("dmpano.yawDeg()"), link["target_yaw_deg"])) < 1.0
     assert page.js("dmpano.mapCenter()") == {"x": 300, "y": 150}
     assert page.errors == []
+
+
+@pytest.fixture(scope="module")
+def built_dmp(tmp_path_factory):
+    """A bundle built by the whole pipeline from a 384x288 sweep with two walkers and a 2x
+    zoom: the objects and the zoom spot are the stages' own, not fabricated."""
+    from dmpano import build
+    from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
+
+    work = tmp_path_factory.mktemp("built")
+    cfg = SweepConfig(pan_speed_deg=2.5, n_sprites=2, zoom_segments=((0.5, 2.0),), seed=1)
+    write_sweep(bundled_panorama(), work / "sweep", cfg, cylinder=False)
+    out = work / "dmp"
+    build(work / "sweep" / "sweep.mp4", out)
+    s = Served(out)
+    yield out, s
+    s.close()
+
+
+@pytest.mark.slow
+def test_a_built_bundle_plays_its_own_objects_and_zoom_levels(browser, built_dmp, tmp_path):
+    bundle, served = built_dmp
+    m = json.loads((bundle / "manifest.json").read_text())
+    tracks, spots = m["objects"]["tracks"], m["zoom_spots"]
+    assert tracks and spots, (len(tracks), len(spots))
+    p = Page(browser, served.url, tmp_path)
+    try:
+        assert p.errors == []
+        long = max(tracks, key=lambda t: len(t["frames"]))
+        f = long["frames"][len(long["frames"]) // 2]
+        p.js(f"dmpano.dynamic.setTime({f['index']})")
+        pos = {q["id"]: q for q in p.js("dmpano.dynamic.positions()")}
+        assert long["id"] in pos
+        assert pos[long["id"]]["panorama_bbox"] == pytest.approx(f["panorama_bbox"])
+        w = m["panorama"]["width"]
+        p.js(f"dmpano.rotateTo({360 * (f['panorama_xy'][0] + 0.5) / w})")
+        p.settle(0.8)
+        p.shot("built_sprite")
+        # the zoom spot: clicking it shows a level of higher resolution than the panorama
+        spot = spots[0]
+        x0, y0, x1, y1 = spot["panorama_rect"]
+        p.js(f"dmpano.rotateTo({360 * ((x0 + x1) / 2 + 0.5) / w})")
+        p.settle(0.8)
+        p.click_pano((x0 + x1) / 2, (y0 + y1) / 2)
+        p.settle(1.0)
+        p.shot("built_zoom")
+        assert p.errors == []
+    finally:
+        p.close()

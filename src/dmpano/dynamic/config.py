@@ -37,6 +37,11 @@ class ObjectsConfig:
     region_threshold_frac: float = _f(
         0.7, "within the regions of large residuals, the threshold is this fraction of it"
     )
+    work_width: int = _f(
+        480,
+        "wider frames are analysed shrunk by a whole factor to at most this width (masks, "
+        "contours and sprites come back at full size; re-registration stays at full size)",
+    )
     close_px: int = _f(9, "diameter of the morphological closing that fills gaps (px)")
     group_px: int = _f(
         15, "regions closer than this (px) are grouped into one object (large-scale grouping)"
@@ -76,6 +81,7 @@ class ObjectsConfig:
         check_param(
             self.threshold_mads > 0, "threshold_mads", "a positive number", self.threshold_mads
         )
+        check_param(self.work_width >= 64, "work_width", "an integer >= 64", self.work_width)
         check_param(self.close_px >= 1, "close_px", "an integer >= 1", self.close_px)
         check_param(self.group_px >= 0, "group_px", "an integer >= 0", self.group_px)
         check_param(

@@ -13,7 +13,7 @@ the sprite as PNG bytes.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -207,6 +207,31 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
     return best
 
 
+def _shrink_matrix(k: int) -> np.ndarray:
+    """Full-size pixels -> pixels of the frame shrunk k times: ``x_s = (x + 0.5) / k - 0.5``."""
+    c = 0.5 / k - 0.5
+    return np.array([[1.0 / k, 0.0, c], [0.0, 1.0 / k, c], [0.0, 0.0, 1.0]])
+
+
+def _shrunk_motion(m: FrameMotion, k: int) -> FrameMotion:
+    """A frame motion expressed in the pixels of frames shrunk k times."""
+    if k == 1:
+        return m
+    s = _shrink_matrix(k)
+    to_prev = s @ m.result.to_prev @ np.linalg.inv(s)
+    return FrameMotion(index=m.index, result=replace(m.result, to_prev=to_prev))
+
+
+def _grown(contour: np.ndarray, region: Region, k: int, width: int, height: int):
+    """A contour and region found in a frame shrunk k times, at full size."""
+    if k == 1:
+        return contour, region
+    big = np.repeat(np.repeat(region.mask, k, axis=0), k, axis=1)
+    x0, y0 = region.x0 * k, region.y0 * k
+    big = big[: max(0, height - y0), : max(0, width - x0)]
+    return (contour + 0.5) * k - 0.5, Region(x0=x0, y0=y0, mask=big)
+
+
 def _neighbours(t: int, n: int, k: int, chain: _Chain) -> list[int]:
     """The frames frame t is compared with: t-k and t+k, and t-2k and t+2k for the pixels
     near the frame's edges that only one of the first two sees (and near the sequence's
@@ -244,7 +269,9 @@ def find_objects(
     motions = list(motions)
     n = len(motions)
     k = config.frame_gap
-    window: dict[int, np.ndarray] = {}
+    window: dict[int, np.ndarray] = {}  # the frames analysed (shrunk when large)
+    full: dict[int, np.ndarray] = {}  # their full-size images, when shrunk
+    shrink = 1
     result: ObjectsResult | None = None
     chain: _Chain | None = None
     nxt = 0  # next frame to analyse
@@ -265,15 +292,16 @@ def find_objects(
             if got is None:
                 continue
             contour, final = got
-            if final.area < config.min_area_frac * result.width * result.height:
+            if final.area * shrink**2 < config.min_area_frac * result.width * result.height:
                 continue
+            contour, final = _grown(contour, final, shrink, result.width, result.height)
             objs.append(
                 FrameObject(
                     t=t,
                     index=int(motions[t].index),
                     contour=contour,
                     region=final,
-                    sprite_png=_sprite(cur, final),
+                    sprite_png=_sprite(full.get(t, cur), final),
                 )
             )
         if objs:
@@ -289,15 +317,15 @@ def find_objects(
         if t + 1 not in window:
             return False
         again = register_pair(
-            prepare(window[t], motion_config),
-            prepare(window[t + 1], motion_config),
+            prepare(full.get(t, window[t]), motion_config),
+            prepare(full.get(t + 1, window[t + 1]), motion_config),
             motion_config,
             exclude=result.mask(t),
         )
         if not again.ok:
             return False
         motions[t + 1] = FrameMotion(index=motions[t + 1].index, result=again)
-        chain.update(t + 1, again)
+        chain.update(t + 1, _shrunk_motion(motions[t + 1], shrink).result)
         result.reregistered += 1
         return True
 
@@ -311,14 +339,22 @@ def find_objects(
         if result is None:
             hh, ww = image.shape[:2]
             result = ObjectsResult(width=ww, height=hh, margin=config.exclude_margin_px)
+            # a large frame is analysed shrunk (the thresholds, spacings and windows are
+            # tuned in pixels of frames up to work_width wide; 9x less work at 1280x720)
+            shrink = max(1, -(-ww // config.work_width))
+        if shrink > 1:
+            full[j] = image
+            image = cv2.resize(image, (ww // shrink, hh // shrink), interpolation=cv2.INTER_AREA)
         window[j] = image
         if j < _CALIB_FRAMES - 1 and j < n - 1:
             continue  # the first frames calibrate the focal length first
         if chain is None:
             first = [window[p] for p in sorted(window)]
-            focal = calibrate_focal(first, motions[: len(first)], focal)
-            result.focal = focal
-            chain = _Chain(motions, focal, ww, hh)
+            small_motions = [_shrunk_motion(m, shrink) for m in motions]
+            focal = calibrate_focal(first, small_motions[: len(first)], focal / shrink)
+            result.focal = focal * shrink
+            sh, sw = window[j].shape[:2]
+            chain = _Chain(small_motions, focal, sw, sh)
         while nxt < n and need(nxt) <= j:
             analyse(nxt)
             if config.reregister and reregister(nxt):
@@ -326,6 +362,7 @@ def find_objects(
             nxt += 1
             for old in [p for p in window if p < min(nxt - 1 - 4 * k, j - _CALIB_FRAMES)]:
                 del window[old]
+                full.pop(old, None)
         if progress is not None:
             progress(1)
     if result is None:
