@@ -252,6 +252,11 @@ def summary_stats(
     outputs.append(bundle_path / pano["mosaic"]["image"])
     if pano["equirect"] is not None:
         outputs.append(bundle_path / pano["equirect"]["image"])
+    objects = manifest["objects"]
+    if objects.get("dynamic_mosaic"):
+        outputs.append(bundle_path / objects["dynamic_mosaic"])
+    if objects["tracks"]:
+        outputs.append(bundle_path / "objects")
     if manifest["zoom_spots"]:
         outputs.append(bundle_path / "zoom")
     if (bundle_path / "report.html").is_file():
@@ -271,6 +276,9 @@ def summary_stats(
         "panorama_size": (int(pano["width"]), int(pano["height"])),
         "focal_px": float(pano["focal_px"]),
         "focal_assumed": bool(pano["focal_assumed"]),
+        "tracks": [
+            (t["id"], t["frames"][0]["index"], t["frames"][-1]["index"]) for t in objects["tracks"]
+        ],
         "zoom_spots": [
             (z["first"], z["last"], [lv["scale"] for lv in z["levels"]])
             for z in manifest["zoom_spots"]
@@ -312,6 +320,11 @@ def summary_table(stats: dict) -> Table:
         for a, b, scales in stats.get("zoom_spots", [])
     ]
     table.add_row("zoom spots", "\n".join(spots) or "none")
+    tracks = stats.get("tracks", [])
+    moving = f"{len(tracks)} tracks: " + ", ".join(f"#{i} frames {a}-{b}" for i, a, b in tracks[:6])
+    if len(tracks) > 6:
+        moving += ", ..."
+    table.add_row("moving objects", moving if tracks else "none")
     for stage, seconds in stats["seconds"].items():
         table.add_row(f"time: {stage}", f"{seconds:.2f} s")
     table.add_row("time: total", f"{stats['total_seconds']:.2f} s")
