@@ -23,12 +23,11 @@ from pathlib import Path
 from dmpano.errors import BundleError, check_param
 
 from .jsonfile import (
-    header_problem,
+    document_problem,
     inside,
     is_http_url,
     read_json,
     relative_path_problem,
-    schema_problem,
     write_json,
 )
 from .manifest import _short
@@ -84,10 +83,7 @@ def hotspots_problem(
         The panorama ids of the tour; a travel ``target`` must be one of them. None skips
         that check (a bundle on its own does not know its tour).
     """
-    problem = header_problem(doc, FORMAT, VERSION)
-    if problem is not None:
-        return problem
-    problem = schema_problem(SCHEMA_NAME, doc)
+    problem = document_problem(doc, FORMAT, VERSION, SCHEMA_NAME)
     if problem is not None:
         return problem
     width, height = int(panorama["width"]), int(panorama["height"])

@@ -157,3 +157,9 @@ def unique_id(base: str, taken: set[str]) -> str:
         if cand not in taken:
             return cand
         n += 1
+
+
+def document_problem(doc: object, fmt: str, version: int, schema_name: str) -> str | None:
+    """:func:`header_problem`, then :func:`schema_problem`: the first problem, or None."""
+    problem = header_problem(doc, fmt, version)
+    return problem if problem is not None else schema_problem(schema_name, doc)

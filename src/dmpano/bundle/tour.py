@@ -24,11 +24,10 @@ from pathlib import Path
 from dmpano.errors import BundleError, DmpanoError, check_param
 
 from .jsonfile import (
-    header_problem,
+    document_problem,
     inside,
     read_json,
     relative_path_problem,
-    schema_problem,
     write_json,
 )
 from .manifest import _short
@@ -80,10 +79,7 @@ def tour_problem(doc: object, *, root: Path | None = None) -> str | None:
     root : Path, optional
         ``TOUR_DIR``: the map image must exist in it. None skips the existence check.
     """
-    problem = header_problem(doc, FORMAT, VERSION)
-    if problem is not None:
-        return problem
-    problem = schema_problem(SCHEMA_NAME, doc)
+    problem = document_problem(doc, FORMAT, VERSION, SCHEMA_NAME)
     if problem is not None:
         return problem
     ids: dict[str, int] = {}
