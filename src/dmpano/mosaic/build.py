@@ -483,7 +483,7 @@ class MosaicBuilder:
                     ok &= cv2.remap(exclude, mx, my, cv2.INTER_NEAREST, borderValue=0) == 0
                 if not ok.any():
                     continue
-                sample = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                sample = cv2.remap(image, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
                 if gain != 1.0:
                     sample = cv2.convertScaleAbs(sample, alpha=gain)
                 if b in self._done:
