@@ -126,8 +126,9 @@ def test_an_open_pan_never_spans_a_full_turn(tmp_path):
 
 
 def test_memory_does_not_follow_the_video_length(tmp_path):
-    """Two turns need little more memory than one (the conic mosaic doubles in width; the
-    median's bands are finished once the pan has left them)."""
+    """Two turns need little more memory than one: the conic mosaic stops at the closing
+    frame, and the median's bands are finished once the pan has left them (measured:
+    1.05x for 418 frames against 218)."""
     import tracemalloc
 
     peaks = []
@@ -139,4 +140,4 @@ def test_memory_does_not_follow_the_video_length(tmp_path):
         run_pipeline(open_frames(d / "sweep.mp4"))
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
-    assert peaks[1] < 1.3 * peaks[0], [p / 2**20 for p in peaks]
+    assert peaks[1] < 1.15 * peaks[0], [p / 2**20 for p in peaks]

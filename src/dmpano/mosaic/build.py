@@ -213,9 +213,12 @@ def plan_geometry(
         lam = np.clip((centres[:, 0] - centres[0, 0]) * direction / cone.width, 0.0, None)
         gains = gains * closure_gain**lam
         before, after = _closure_residuals(to_mosaic, closure, cone, width, height, direction)
-    # conic mosaic extent: every frame's strip
-    x0, y0 = np.floor(corners.min(axis=0)).astype(int) - 1
-    x1, y1 = np.ceil(corners.max(axis=0)).astype(int) + 2
+    # conic mosaic extent: every frame's strip, up to the closing frame when the turn
+    # closed (the frames after it see the same turn again: a video of several turns keeps
+    # a mosaic of one, and memory does not follow the video's length)
+    ext = corners if closure is None else corners[: 4 * (closure.frame + 1)]
+    x0, y0 = np.floor(ext.min(axis=0)).astype(int) - 1
+    x1, y1 = np.ceil(ext.max(axis=0)).astype(int) + 2
     return MosaicGeometry(
         width=width,
         height=height,
