@@ -237,9 +237,17 @@ def run_pipeline(
     # every pair with objects registered again without them (register -> detect -> mask
     # -> re-register), before the transforms are accumulated
     objects = None
+    # a first focal length for the motion compensation of the objects and the zoom's pan
+    # scale: from the long links (their pan-induced scale is some 2 %), else the pairs
+    first_focal = estimate_focal_links(links, w, h) or estimate_focal(
+        np.array([m.result.to_prev for m in motions]),
+        np.array([m.result.ok for m in motions]),
+        w,
+        h,
+    )
     if config.objects.enabled:
         t_obj = time.perf_counter()
-        objects, motions = _moving_objects(source, motions, links, config, tick)
+        objects, motions = _moving_objects(source, motions, first_focal, config, tick)
         seconds["objects"] = time.perf_counter() - t_obj
         memory.done("objects")
 
@@ -256,10 +264,9 @@ def run_pipeline(
     registered = to_prev
     spans, keep = [], np.ones(len(motions), bool)
     if config.multires.zoom_spots:
-        # the pan's own scale (cos of the step's angle) is divided out with a first focal
+        # the pan's own scale (cos of the step's angle) is divided out with the first focal
         # length: a large step (stills taken while turning) shrinks the similarity by a few
         # per cent a pair, which would read as one long zoom
-        first_focal = estimate_focal_links(links, w, h) or estimate_focal(to_prev, ok, w, h)
         spans = find_zoom_spans(to_prev, ok, w, h, config.multires, focal=first_focal)
         keep = in_panorama(spans, len(motions), config.multires)
         to_prev = rebase_motions(to_prev, frame_scales(spans, len(motions)), w, h)
@@ -285,7 +292,7 @@ def run_pipeline(
     # the chain is accumulated on the cylinder (see to_cylindrical), whose focal length the
     # closure measures: a few rounds settle both
     if focal is None:
-        focal = w / (2.0 * math.tan(math.radians(config.mosaic.assumed_hfov_deg) / 2.0))
+        focal = config.mosaic.assumed_focal(w)
         focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
     for _ in range(4 if closure is not None else 1):
         cyl = to_cylindrical(to_prev, focal, w, h)
@@ -411,16 +418,12 @@ def _keep_frames(frames, wanted: set[int], store: dict):
         yield frame
 
 
-def _moving_objects(source, motions: list, links: list, config: BuildConfig, tick):
+def _moving_objects(source, motions: list, focal: float | None, config: BuildConfig, tick):
     """Stage 1b: the moving objects, and the motions with their pairs re-registered."""
     from dmpano.dynamic import find_objects
 
-    w, h = source.width, source.height
-    to_prev = np.array([m.result.to_prev for m in motions])
-    ok = np.array([m.result.ok for m in motions])
-    focal = estimate_focal_links(links, w, h) or estimate_focal(to_prev, ok, w, h)
     if focal is None:
-        focal = w / (2.0 * math.tan(math.radians(config.mosaic.assumed_hfov_deg) / 2.0))
+        focal = config.mosaic.assumed_focal(source.width)
     with open_frames(source.path, start=source.start, stop=source.stop, step=source.step) as fr:
         return find_objects(
             prefetch(fr),

@@ -180,7 +180,7 @@ def plan_geometry(
     )
     cone = None
     if focal is None:
-        focal = width / (2.0 * math.tan(math.radians(config.assumed_hfov_deg) / 2.0))
+        focal = config.assumed_focal(width)
     before = after = float("nan")
     gains = np.asarray(gains, dtype=np.float64).copy()
     if closure is not None:

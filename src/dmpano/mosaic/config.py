@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 from dmpano.config import param as _f
@@ -54,6 +55,11 @@ class MosaicConfig:
     assumed_hfov_deg: float = _f(
         55.0, "horizontal field of view assumed for a pan that never closes the circle"
     )
+
+    def assumed_focal(self, width: int) -> float:
+        """The focal length (px) of ``assumed_hfov_deg`` across ``width`` pixels, for a
+        pan whose own focal length could not be measured."""
+        return width / (2.0 * math.tan(math.radians(self.assumed_hfov_deg) / 2.0))
 
     def __post_init__(self) -> None:
         check_param(self.strip_blend >= 0, "strip_blend", "an integer >= 0", self.strip_blend)

@@ -215,10 +215,14 @@ def chain_rotations(
     info: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """``W_t`` by chaining the pairs' rotations (``W_0`` the identity), shape (N, 3, 3)."""
-    r = pair_rotations(pairs, focal, width, height, info)
-    out = np.empty((len(pairs), 3, 3))
+    return _chain(pair_rotations(pairs, focal, width, height, info))
+
+
+def _chain(r: np.ndarray) -> np.ndarray:
+    """``W_t = R_1 ... R_t`` of relative rotations (N, 3, 3), ``W_0`` the identity."""
+    out = np.empty_like(r)
     out[0] = np.eye(3)
-    for t in range(1, len(pairs)):
+    for t in range(1, len(r)):
         out[t] = out[t - 1] @ r[t]
     return out
 
@@ -375,12 +379,7 @@ def build_rotation_model(
 
         def err(f: float) -> float:
             r = pair_rotations(pairs[: e + 1], f, width, height)
-            if corr is not None:
-                r = corr @ r
-            w = np.empty_like(r)
-            w[0] = np.eye(3)
-            for t in range(1, len(r)):
-                w[t] = w[t - 1] @ r[t]
+            w = _chain(r if corr is None else corr @ r)
             # M_E1 maps frame 0 pixels to frame E pixels: R maps camera-0 rays to camera E
             return loop_error(w, pair_rotation(m_e1, f, width, height), e)
 
@@ -399,10 +398,7 @@ def build_rotation_model(
                 fb = err(b)
         focal = 0.5 * (lo + hi)
     r_pairs = pair_rotations(pairs, focal, width, height, pair_info)
-    w = np.empty_like(r_pairs)
-    w[0] = np.eye(3)
-    for t in range(1, len(pairs)):
-        w[t] = w[t - 1] @ r_pairs[t]
+    w = _chain(r_pairs)
     edges = [(t, t - 1, r_pairs[t]) for t in range(1, len(pairs))]
     if links:
         ms = np.array([m for _, _, m in links])
