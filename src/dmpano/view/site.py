@@ -276,7 +276,8 @@ def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
     else:
         raise InputError(
             f"{src} is neither a bundle folder (with manifest.json) nor a tour "
-            "(a folder with tour.json, or that file)"
+            "(a folder with tour.json, or that file); pass a folder written by `dmpano build` "
+            "or by `dmpano tour create`"
         )
     if tour_path is None:
         pid = slug(src.resolve().name)
