@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from dmpano.dynamic.config import ObjectsConfig
 from dmpano.io import open_frames
 from dmpano.mosaic.score import score_panorama
 from dmpano.pipeline import BuildConfig, run_pipeline
@@ -123,6 +124,27 @@ def test_an_open_pan_never_spans_a_full_turn(tmp_path):
     assert not geo.wraps
     assert geo.span_deg <= 345.0
     assert "lengthened" in geo.extra["focal_source"]
+
+
+def test_two_turns_close_on_the_first_return(tmp_path):
+    """A video of two turns closes where it first comes back to frame 0: the second return
+    matches frame 0 as well (here better), and closing there doubled the focal length and
+    made a panorama of two turns. The second turn stays out of the background."""
+    d = tmp_path / "two_turns"
+    cfg = SweepConfig(**BASE, pan_deg=720.0, seed=3)
+    write_sweep(bundled_panorama(), d, cfg)
+    truth = load_truth(d)
+    res = run_pipeline(
+        open_frames(d / "sweep.mp4"), BuildConfig(objects=ObjectsConfig(enabled=False))
+    )
+    geo = res.geometry
+    assert geo.wraps and geo.closure is not None
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.005, geo.focal
+    turned = abs(truth.yaw_deg[geo.closure.frame] - truth.yaw_deg[0])
+    assert abs(turned - 360.0) < 10.0, (geo.closure.frame, turned)
+    score = score_panorama(res.panorama, cv2.imread(str(d / "cylinder.png")))
+    print(f"two turns: E {geo.closure.frame}, f {geo.focal:.2f} px; {score.summary()}")
+    assert score.spread <= 1.0, score.summary()
 
 
 def test_memory_does_not_follow_the_video_length(tmp_path):

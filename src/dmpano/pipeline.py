@@ -162,6 +162,13 @@ class PeakMemory:
             self._reset()
 
 
+def _typical_residual(motions: list) -> float:
+    """Median residual (mean absolute grey difference) of the registered pairs so far, at
+    least 1 grey level: the scale of a closing match's residual."""
+    sads = [m.result.residual_sad for m in motions[1:] if m.result.ok]
+    return max(float(np.median(sads)), 1.0) if sads else 1.0
+
+
 class _Tee:
     """Passes frames through while remembering the current one (for the closure search)."""
 
@@ -213,7 +220,12 @@ def run_pipeline(
         image = tee.current.image
         if pos == 0:
             search = ClosureSearch(
-                image, w, config.mosaic.closure_min_widths, config.mosaic.closure_candidates
+                image,
+                w,
+                config.mosaic.closure_min_widths,
+                config.mosaic.closure_candidates,
+                config.motion,
+                lambda: config.mosaic.closure_max_residual * _typical_residual(motions),
             )
             first = fm.frame  # frame 0 as prepared for matching, kept for the closure
             pan = 0.0
@@ -278,8 +290,7 @@ def run_pipeline(
         focal_source = "pan-induced scale of the pairs"
 
     # 3. head-tail closure (§3.3)
-    typical = float(np.median([m.result.residual_sad for m in motions[1:] if m.result.ok]))
-    closure = search.resolve(config.motion, config.mosaic.closure_max_residual * max(typical, 1.0))
+    closure = search.resolve()
     closure_gain = 1.0
     if closure is not None and config.mosaic.gain_compensation:
         # frame 0 seen through frame E: mean(frame 0) / mean(frame E) over the overlap
@@ -353,6 +364,10 @@ def run_pipeline(
     if geo.wraps:
         focal_source = "length of the closed turn"
     geo.extra["focal_source"] = focal_source
+    if closure is not None:
+        # frames after the closing one go round again: the turn is 0..E (§3.3), and a
+        # second turn, not held by a closure of its own, would blur it with its drift
+        keep = keep & (np.arange(len(motions)) <= closure.frame)
     geo.excluded = None if keep.all() else ~keep
     geo.zoom = frame_scales(spans, len(motions)) if spans else None
     seconds["closure"] = time.perf_counter() - t1
