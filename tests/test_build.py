@@ -150,16 +150,24 @@ def test_two_turns_close_on_the_first_return(tmp_path):
 def test_memory_does_not_follow_the_video_length(tmp_path):
     """Two turns need little more memory than one: the conic mosaic stops at the closing
     frame, and the median's bands are finished once the pan has left them (measured:
-    1.05x for 418 frames against 218)."""
+    1.05x for 418 frames against 218). The frame cache adds at most its budget."""
     import tracemalloc
 
-    peaks = []
+    def peak(d, cache_mb):
+        tracemalloc.start()
+        run_pipeline(open_frames(d / "sweep.mp4"), BuildConfig(frame_cache_mb=cache_mb))
+        out = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        return out
+
+    dirs = []
     for pan in (360, 720):
         d = tmp_path / f"turns{pan}"
         cfg = SweepConfig(width=192, height=144, focal_px=192.0, pan_deg=pan, seed=2)
         write_sweep(bundled_panorama(), d, cfg, cylinder=False)
-        tracemalloc.start()
-        run_pipeline(open_frames(d / "sweep.mp4"))
-        peaks.append(tracemalloc.get_traced_memory()[1])
-        tracemalloc.stop()
-    assert peaks[1] < 1.15 * peaks[0], [p / 2**20 for p in peaks]
+        dirs.append(d)
+    peaks = [peak(dirs[0], 0.0), peak(dirs[1], 0.0), peak(dirs[1], 4.0)]
+    mib = [p / 2**20 for p in peaks]
+    assert peaks[1] < 1.15 * peaks[0], mib
+    # 4 MiB hold 50 of the 418 frames: the cache stops there (the rest are read again)
+    assert peaks[1] + 3.5 * 2**20 < peaks[2] < peaks[1] + 4.5 * 2**20, mib

@@ -107,6 +107,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     sel.add_argument("--start", type=int, default=0, metavar="N", help="first frame (default 0)")
     sel.add_argument("--stop", type=int, default=None, metavar="N", help="end, exclusive")
     sel.add_argument("--step", type=int, default=1, metavar="N", help="use every N-th frame")
+    from dmpano.pipeline import BuildConfig
+
+    parser.add_argument(
+        "--frame-cache-mb",
+        type=float,
+        default=BuildConfig.frame_cache_mb,
+        metavar="MB",
+        help="decoded frames kept in memory for the later passes, so that they are not "
+        f"decoded again (default {BuildConfig.frame_cache_mb:g} MiB; 0 keeps none)",
+    )
     motion = parser.add_argument_group(
         "motion parameters",
         "inter-frame registration, as for `dmpano motion`; see dmpano.motion.MotionConfig",
@@ -183,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
         objects=config_from_args(
             ObjectsConfig, args, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
         ),
+        frame_cache_mb=args.frame_cache_mb,
     )
     bars = StageProgress(console, disable=args.quiet or not console.is_terminal)
     t0 = time.perf_counter()

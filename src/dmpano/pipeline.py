@@ -30,9 +30,10 @@ import numpy as np
 
 from dmpano import __version__
 from dmpano.dynamic.config import ObjectsConfig
-from dmpano.errors import InputError
+from dmpano.errors import InputError, check_param
 from dmpano.geometry import apply_homography, image_centre
 from dmpano.io import make_folder, open_frames, prefetch, require_frames
+from dmpano.io.cache import FrameCache
 from dmpano.mosaic.accumulate import (
     accumulate_gains,
     estimate_focal,
@@ -80,6 +81,8 @@ class BuildConfig:
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
     jpeg_quality: int = 92
+    #: decoded frames kept for the later passes (MiB); the rest are decoded again
+    frame_cache_mb: float = 256.0
 
 
 @dataclass
@@ -201,6 +204,12 @@ def run_pipeline(
     memory : PeakMemory, optional
         Records the peak memory of each stage (default: one that resets nothing).
     """
+    check_param(
+        isinstance(config.frame_cache_mb, int | float) and config.frame_cache_mb >= 0,
+        "frame_cache_mb",
+        "a number of MiB >= 0",
+        config.frame_cache_mb,
+    )
     tick = progress or (lambda stage, n, total: None)
     seconds: dict[str, float] = {}
     memory = memory if memory is not None else PeakMemory()
@@ -208,7 +217,9 @@ def run_pipeline(
     cx, cy = image_centre(w, h)
     t0 = time.perf_counter()
     # 1. motion, with the closing-frame search and the long-range links fed on the fly
-    tee = _Tee(prefetch(require_frames(source, 2)))  # decoding overlaps the matching
+    # decoding overlaps the matching; the decoded frames are kept for the later passes
+    cache = FrameCache(int(config.frame_cache_mb * 2**20))
+    tee = _Tee(prefetch(cache.tap(require_frames(source, 2))))
     search = None
     p_t = np.eye(3)
     motions = []
@@ -259,7 +270,7 @@ def run_pipeline(
     )
     if config.objects.enabled:
         t_obj = time.perf_counter()
-        objects, motions = _moving_objects(source, motions, first_focal, config, tick)
+        objects, motions = _moving_objects(source, cache, motions, first_focal, config, tick)
         seconds["objects"] = time.perf_counter() - t_obj
         memory.done("objects")
 
@@ -382,15 +393,18 @@ def run_pipeline(
 
     # 4. the mosaic pass (frames read again)
     t2 = time.perf_counter()
-    again = open_frames(source.path, start=source.start, stop=source.stop, step=source.step)
-    with again:
+    again = _read_again(source, cache)
+    try:
         mosaic, _, panorama = build_panorama(
-            _keep_frames(prefetch(again), wanted, zoom_images),
+            _keep_frames(again, wanted, zoom_images),
             geo,
             config.mosaic,
             progress=lambda n: tick("mosaic", n, total),
             exclude=None if objects is None else objects.mask,  # the median ignores movers
         )
+    finally:
+        again.close()
+        cache.clear()  # the last pass over the frames
     seconds["mosaic"] = time.perf_counter() - t2
     memory.done("mosaic")
     t_zoom = time.perf_counter()
@@ -433,21 +447,35 @@ def _keep_frames(frames, wanted: set[int], store: dict):
         yield frame
 
 
-def _moving_objects(source, motions: list, focal: float | None, config: BuildConfig, tick):
+def _read_again(source, cache: FrameCache):
+    """The selected frames once more: the cached ones, then the rest decoded again."""
+
+    def reopen(start: int):
+        return open_frames(source.path, start=start, stop=source.stop, step=source.step)
+
+    return cache.replay(reopen, source.start, source.step)
+
+
+def _moving_objects(
+    source, cache: FrameCache, motions: list, focal: float | None, config: BuildConfig, tick
+):
     """Stage 1b: the moving objects, and the motions with their pairs re-registered."""
     from dmpano.dynamic import find_objects
 
     if focal is None:
         focal = config.mosaic.assumed_focal(source.width)
-    with open_frames(source.path, start=source.start, stop=source.stop, step=source.step) as fr:
+    frames = _read_again(source, cache)
+    try:
         return find_objects(
-            prefetch(fr),
+            frames,
             motions,
             focal,
             config.objects,
             config.motion,
             progress=lambda n: tick("objects", n, len(motions)),
         )
+    finally:
+        frames.close()  # stops the reader of the frames past the cache
 
 
 def _track_objects(objects, geo: MosaicGeometry, panorama: np.ndarray, config: ObjectsConfig):

@@ -236,6 +236,13 @@ class VideoSource(FrameSource):
         cap = _open_capture(self.path)
         try:
             index = 0
+            if self.start > 0:  # seek rather than decode the frames before the selection
+                cap.set(cv2.CAP_PROP_POS_FRAMES, self.start)
+                if int(cap.get(cv2.CAP_PROP_POS_FRAMES)) == self.start:
+                    index = self.start
+                else:  # the container cannot tell where it is: read from the start
+                    cap.release()
+                    cap = _open_capture(self.path)
             while self.stop is None or index < self.stop:
                 if self.selects(index):
                     ok, image = cap.read()
