@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -400,6 +401,8 @@ class MosaicBuilder:
         self._stacks: dict[int, list] = {}
         self._fed: dict[int, int] = {}  # band -> last frame that fed it
         self._done: set[int] = set()
+        self._pool: ThreadPoolExecutor | None = None  # computes finished bands' medians
+        self._pending: list = []
         self._last_user = self._plan_band_users() if self._median else {}
         self.background = np.zeros((ph, pw, 3), np.uint8) if self._median else None
         self._filled = np.zeros((ph, pw), bool) if self._median else None
@@ -508,6 +511,16 @@ class MosaicBuilder:
         if len(items) > k:
             keep = np.linspace(0, len(items) - 1, k).round().astype(int)
             items = [items[i] for i in keep]
+        # the sort runs on a second thread (NumPy releases the GIL) while the frames go on
+        # being sampled; at most two bands wait, so memory stays bounded
+        while len(self._pending) >= 2:
+            self._pending.pop(0).result()
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="dmpano-median")
+        self._pending.append(self._pool.submit(self._median_band, self._bands[b], items))
+
+    def _median_band(self, band: tuple[int, int], items: list) -> None:
+        """The temporal median of one band's samples (§3.4), written into the background."""
         vals = np.stack([s for s, _ in items]).astype(np.uint16)  # (K, H, B, 3)
         ok = np.stack([m for _, m in items])  # (K, H, B)
         vals[~ok] = 256  # invalid samples sort last
@@ -515,10 +528,25 @@ class MosaicBuilder:
         count = ok.sum(axis=0)
         idx = np.maximum(count - 1, 0) // 2
         med = np.take_along_axis(vals, idx[None, ..., None].repeat(3, axis=-1), axis=0)[0]
-        b0, b1 = self._bands[b]
+        b0, b1 = band
         filled = count > 0
         self.background[:, b0:b1][filled] = med[filled].astype(np.uint8)
         self._filled[:, b0:b1] |= filled
+
+    def _wait(self) -> None:
+        """Every band's median written (errors re-raised); the worker stopped."""
+        try:
+            while self._pending:
+                self._pending.pop(0).result()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the median worker, dropping what it has not done (after an error)."""
+        self._pending = []
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
 
     def _skip(self, t: int) -> bool:
         return self.geo.excluded is not None and bool(self.geo.excluded[t])
@@ -567,8 +595,11 @@ class MosaicBuilder:
         The panorama is the median background where frames covered it and the strips
         elsewhere (or everywhere with ``background='strips'``).
         """
-        for b in list(self._last_user):
-            self._finish_band(b)
+        try:
+            for b in list(self._last_user):
+                self._finish_band(b)
+        finally:
+            self._wait()
         mosaic = _normalise(self._acc, self._wsum)
         cover = self._wsum > 1e-6
         if self.geo.rotations is not None:
@@ -615,8 +646,12 @@ def build_panorama(
     ignores (the moving objects of §4), or None.
     """
     builder = MosaicBuilder(geo, config)
-    for t, frame in enumerate(frames):
-        builder.add(t, getattr(frame, "image", frame), None if exclude is None else exclude(t))
-        if progress is not None:
-            progress(1)
+    try:
+        for t, frame in enumerate(frames):
+            builder.add(t, getattr(frame, "image", frame), None if exclude is None else exclude(t))
+            if progress is not None:
+                progress(1)
+    except BaseException:
+        builder.close()  # stop the median worker before the error goes up
+        raise
     return builder.finish()
