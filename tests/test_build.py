@@ -169,5 +169,6 @@ def test_memory_does_not_follow_the_video_length(tmp_path):
     peaks = [peak(dirs[0], 0.0), peak(dirs[1], 0.0), peak(dirs[1], 4.0)]
     mib = [p / 2**20 for p in peaks]
     assert peaks[1] < 1.15 * peaks[0], mib
-    # 4 MiB hold 50 of the 418 frames: the cache stops there (the rest are read again)
-    assert peaks[1] + 3.5 * 2**20 < peaks[2] < peaks[1] + 4.5 * 2**20, mib
+    # 4 MiB hold 50 of the 418 frames: the cache stops there (the rest are read again);
+    # 1 MiB of slack for the median worker's timing (two bands may wait for it)
+    assert peaks[1] + 3.0 * 2**20 < peaks[2] < peaks[1] + 5.0 * 2**20, mib

@@ -316,7 +316,10 @@ def run_pipeline(
     if focal is None:
         focal = config.mosaic.assumed_focal(w)
         focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
-    for _ in range(4 if closure is not None else 1):
+    # (with rectify 'rotations' the rotation model measures the focal length itself, and
+    # the cone only draws the conic mosaic: two rounds are plenty there)
+    rounds = 1 if closure is None else (4 if config.mosaic.rectify == "cone" else 2)
+    for _ in range(rounds):
         cyl = to_cylindrical(to_prev, focal, w, h)
         cyl[0] = np.eye(3)
         closing = None

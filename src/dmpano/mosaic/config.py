@@ -47,7 +47,10 @@ class MosaicConfig:
     links: bool = _f(
         True, "also register each frame to an earlier one and solve the chain as a whole"
     )
-    link_every: int = _f(2, "register every n-th frame's long links (1: every frame)")
+    # every 3rd frame: spread 0.35 / 0.50 / 0.75 / 1.39 px on the 246-frame, sprite, drift
+    # and 1280x720 sweeps, against 0.54 / 0.58 / 0.85 / 1.42 px with every 2nd (the links
+    # overlap less), and a third fewer registrations
+    link_every: int = _f(3, "register every n-th frame's long links (1: every frame)")
     link_fracs: tuple[float, ...] = _f(
         (0.2,), "how far back the long links reach, in frame widths of pan (one link each)"
     )

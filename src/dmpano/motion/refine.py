@@ -30,8 +30,9 @@ class BandModel:
         Column range ``[x0, x1)`` of the band in the level's pixels.
     tmpl : ndarray, shape (N,), float32
         Template intensities of the band, row-major.
-    jac : ndarray, shape (N, 5), float32
-        Steepest-descent images ``grad T * dW/dp`` and 1 for the intensity offset.
+    jac : ndarray, shape (5, N), float32
+        Steepest-descent images ``grad T * dW/dp`` and 1 for the intensity offset, one
+        row per parameter (contiguous rows: the weighted products stay in cache).
     weight : ndarray, shape (H_l, x1 - x0), float32
         Centre-column Gaussian ``h(u)`` (eq. 12) per band pixel.
     scale : float
@@ -86,13 +87,13 @@ def band_model(grey: np.ndarray, level: int, band_frac: float, sigma_frac: float
     g = g[:, x0 - lo : x1 - lo]
     uu, vv = _band_grid(h, x0, x1, cx, cy)
     # d/dp of the increment D(u, v) = ((1+p0) u - p1 v + p2, p1 u + (1+p0) v + p3) at p = 0
-    jac = np.stack([gx * uu + gy * vv, gy * uu - gx * vv, gx, gy, np.ones_like(gx)], axis=-1)
+    jac = np.stack([gx * uu + gy * vv, gy * uu - gx * vv, gx, gy, np.ones_like(gx)])
     weight = np.exp(-0.5 * (uu / (sigma_frac * w)) ** 2).astype(np.float32)
     return BandModel(
         x0=x0,
         x1=x1,
         tmpl=np.ascontiguousarray(g).reshape(-1),
-        jac=jac.reshape(-1, 5),
+        jac=jac.reshape(5, -1),
         weight=weight,
         scale=scale,
         cx=cx,
@@ -127,8 +128,8 @@ def band_information(model: BandModel, wgt: np.ndarray) -> dict:
     """
     h = model.weight.shape[0]
     uu, vv = _band_grid(h, model.x0, model.x1, model.cx, model.cy)
-    gx = model.jac[:, 2]
-    gy = model.jac[:, 3]
+    gx = model.jac[2]
+    gy = model.jac[3]
     ny, nx = INFO_CELLS
     row = np.minimum((np.arange(h) * ny) // h, ny - 1)
     col = (np.arange(model.x0, model.x1) >= model.cx).astype(np.int64)
@@ -234,13 +235,17 @@ def refine_direct(
         # per-pixel re-weighting in the form of eq. 10-11 (rho has a floor): pixels of an
         # object that moves differently (a walker on the centre band) stop pulling
         rho = max(1.4826 * fast_median(absr), rho_min)
-        wgt = np.where(valid, base / (1.0 + (err / rho) ** 2), 0.0).astype(np.float32)
-        jw = model.jac * wgt[:, None]
+        wgt = err * np.float32(1.0 / rho)  # base / (1 + (err / rho)^2), in place
+        np.multiply(wgt, wgt, out=wgt)
+        wgt += np.float32(1.0)
+        np.divide(base, wgt, out=wgt)
+        wgt[~valid] = 0.0
+        jw = model.jac * wgt  # (5, N)
         # intensity information in the prior's units: residual variance of the fit
-        var = max(float((wgt * err * err).sum() / max(wgt.sum(), 1e-9)), 1e-6)
+        var = max(float(jw[4] @ (err * err)) / max(float(jw[4].sum()), 1e-9), 1e-6)
         last_wgt = wgt
-        hess = (jw.T @ model.jac).astype(np.float64) / var + pri
-        grad = (jw.T @ err).astype(np.float64) / var - pri @ acc
+        hess = (jw @ model.jac.T).astype(np.float64) / var + pri
+        grad = (jw @ err).astype(np.float64) / var - pri @ acc
         try:
             dp = np.linalg.solve(hess, grad)
         except np.linalg.LinAlgError:
