@@ -17,13 +17,15 @@ What it does
    under 3 s) and 1280x720 with f = 1280 (3° a frame, 131 frames). ``--quick`` keeps the
    bundled panorama, the 218-frame 384x288 sweep and a 99-frame 1280x720 sweep.
 2. Times :func:`dmpano.pipeline.run_pipeline` on each sweep read back from its
-   ``sweep.mp4`` through :func:`dmpano.io.open_frames` (wall time of the whole call, both
-   decoding passes included; best of ``--repeats``), reports the seconds of each stage,
+   ``sweep.mp4`` through :func:`dmpano.io.open_frames` (wall time of the whole call,
+   decoding included; best of ``--repeats``), reports the seconds of each stage,
    whether the panorama closed the 360° (``geometry.wraps``) and its score against the true
    cylinder (:func:`dmpano.mosaic.score.score_panorama`: spread of the local offsets and
    PSNR). Peak memory comes from a separate run in a child process (tracemalloc peak, and
    ``getrusage`` max RSS of that process), also on the two-turn sweep (``pan_deg=720``,
-   about twice the frames) to show that memory does not grow with the video's length.
+   about twice the frames), with the default frame cache (which keeps decoded frames up
+   to its budget) and without it (``frame_cache_mb=0``), to show that what is left does
+   not grow with the video's length.
 3. Runs the peers on the same sweeps subsampled to 24 frames (the PNGs of the sweep's
    ``frames/`` folder nearest to 0°, 15°, ..., 345° of true pan), each in child processes
    under ``--peer-timeout``:
@@ -173,6 +175,9 @@ QUICK_SPECS = (
 )
 #: the memory check: the first spec over one turn and over two
 TWO_TURNS = 720.0
+#: memory is measured with the default frame cache and without one (the cache holds up to
+#: its budget of decoded frames; without it, what is left does not grow with the video)
+MEMORY_CACHES = (BuildConfig.frame_cache_mb, 0.0)
 
 
 @dataclass
@@ -323,21 +328,22 @@ def _status_mib(key: str) -> float | None:
     return None
 
 
-def bench_config() -> BuildConfig:
+def bench_config(frame_cache_mb: float = BuildConfig.frame_cache_mb) -> BuildConfig:
     """What the timed runs build with: the defaults, or the moving-object stage off with
     ``--no-objects`` (passed to the child processes through the environment)."""
     on = os.environ.get("DMPANO_BENCH_OBJECTS", "1") != "0"
-    return BuildConfig(objects=ObjectsConfig(enabled=on))
+    return BuildConfig(objects=ObjectsConfig(enabled=on), frame_cache_mb=frame_cache_mb)
 
 
-def child_memory(video: Path, out_json: Path) -> None:
-    """Child process: one traced :func:`run_pipeline` on ``video``; results to ``out_json``."""
+def child_memory(video: Path, out_json: Path, cache_mb: float) -> None:
+    """Child process: one traced :func:`run_pipeline` on ``video`` with a frame cache of
+    ``cache_mb`` MiB; results to ``out_json``."""
     gc.collect()
     rss_before = _status_mib("VmRSS")
     tracemalloc.start()
     t0 = time.perf_counter()
     with open_frames(video) as source:
-        result = run_pipeline(source, bench_config())
+        result = run_pipeline(source, bench_config(cache_mb))
     seconds = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
@@ -631,6 +637,7 @@ class Memory:
     """Peak memory of one traced dmpano run in a child process (MiB)."""
 
     clip: str
+    cache_mb: float
     frames: int
     tracemalloc_peak: float
     rss_before: float | None
@@ -691,17 +698,18 @@ def time_dmpano(clip: Clip, repeats: int, max_repeat_seconds: float) -> tuple[St
     return stages, result
 
 
-def measure_memory(clip: Clip, work: Path, timeout: float) -> Memory | None:
+def measure_memory(clip: Clip, work: Path, timeout: float, cache_mb: float) -> Memory | None:
     """One traced dmpano run on ``clip`` in a fresh child process (None if it failed)."""
-    out = work / f"memory-{clip.folder.name}.json"
-    log = work / f"memory-{clip.folder.name}.log"
+    out = work / f"memory-{clip.folder.name}-{cache_mb:g}.json"
+    log = work / f"memory-{clip.folder.name}-{cache_mb:g}.log"
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "memory", str(clip.video)]
-    run = run_limited([*cmd, str(out)], timeout, log)
+    run = run_limited([*cmd, str(out), str(cache_mb)], timeout, log)
     if not run.ok or not out.is_file():
         return None
     doc = json.loads(out.read_text())
     return Memory(
         clip.name,
+        cache_mb,
         doc["frames"],
         doc["tracemalloc_peak_mib"],
         doc["rss_before_mib"],
@@ -1078,6 +1086,7 @@ def stage_cells(s: Stages) -> list[str]:
 
 MEMORY_HEADER = (
     "sweep",
+    "frame cache MiB",
     "frames",
     "tracemalloc peak MiB",
     "RSS before run MiB",
@@ -1091,6 +1100,7 @@ def memory_cells(m: Memory) -> list[str]:
     before = "n/a" if m.rss_before is None else f"{m.rss_before:.0f}"
     return [
         m.clip,
+        f"{m.cache_mb:g}",
         str(m.frames),
         f"{m.tracemalloc_peak:.1f}",
         before,
@@ -1216,7 +1226,7 @@ def run_child(spec: list[str]) -> int:
     """Entry point of the child processes (``--child memory VIDEO JSON`` or ``opencv ...``)."""
     kind, *rest = spec
     if kind == "memory":
-        child_memory(Path(rest[0]), Path(rest[1]))
+        child_memory(Path(rest[0]), Path(rest[1]), float(rest[2]))
     elif kind == "opencv":
         child_opencv(Path(rest[0]), Path(rest[1]), [Path(x) for x in rest[2:]])
     else:
@@ -1266,9 +1276,12 @@ def main(argv: list[str] | None = None) -> int:
                     + ", ".join(f"{k} {v:.2f}" for k, v in st.stages.items())
                     + f", wraps {st.wraps}"
                 )
-                mem = measure_memory(clip, tmp, args.peer_timeout * 2)
-                if mem is not None:
-                    memory.append(mem)
+                mem = None
+                for cache_mb in MEMORY_CACHES:
+                    m = measure_memory(clip, tmp, args.peer_timeout * 2, cache_mb)
+                    if m is not None:
+                        memory.append(m)
+                        mem = mem or m  # the default's RSS goes in the sweep's table
                 truth = clip.cylinder()
                 rows = [dmpano_row(st, result, mem, truth)]
                 if args.keep:
@@ -1316,9 +1329,10 @@ def main(argv: list[str] | None = None) -> int:
                         f"[bold]{clip2.name}[/]: {clip2.frames} frames rendered in "
                         f"{time.perf_counter() - t0:.0f} s (memory check)"
                     )
-                    mem2 = measure_memory(clip2, tmp, args.peer_timeout * 2)
-                    if mem2 is not None:
-                        memory.append(mem2)
+                    for cache_mb in MEMORY_CACHES:
+                        mem2 = measure_memory(clip2, tmp, args.peer_timeout * 2, cache_mb)
+                        if mem2 is not None:
+                            memory.append(mem2)
                     shutil.rmtree(clip2.folder, ignore_errors=True)
                 shutil.rmtree(clip.folder / "frames", ignore_errors=True)
 

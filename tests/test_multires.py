@@ -187,7 +187,10 @@ def test_every_segment_is_found(built, name):
     keep = res.in_panorama
     for z in truth.zoom_segments:  # zoomed frames stay out of the panorama
         assert not keep[z.first + 2 : z.last - 1].any()
-    assert keep.sum() >= len(keep) - sum(z.last - z.first for z in truth.zoom_segments)
+    # every other frame is in, up to the closing one (the frames after it go round again)
+    end = len(keep) if res.geometry.closure is None else res.geometry.closure.frame + 1
+    assert not keep[end:].any()
+    assert keep[:end].sum() >= end - sum(z.last - z.first for z in truth.zoom_segments)
 
 
 @pytest.mark.parametrize("name", ["zoom2.5", "two-zooms"])
