@@ -345,7 +345,9 @@ def test_bundle_zoom_spots(built, tmp_path):
 
 def test_zoom_spots_can_be_switched_off(built):
     _, _, res = built("zoom2.5", BuildConfig(multires=MultiresConfig(zoom_spots=False)))
-    assert res.zoom_spots == [] and res.in_panorama.all()
+    # every frame up to the closing one is in: the zoom's too
+    end = len(res.in_panorama) if res.geometry.closure is None else res.geometry.closure.frame + 1
+    assert res.zoom_spots == [] and res.in_panorama[:end].all()
 
 
 @pytest.mark.slow
