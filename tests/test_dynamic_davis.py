@@ -3,8 +3,10 @@
 Only each clip's main object is annotated; detected objects that overlap no annotated
 pixel are other movers (or parallax) and are counted apart, not as false positives of the
 main object. Frames are halved (427x240) to keep the run short. The bounds are the
-present figures less a margin (see the issue notes: bmx-trees, a camera moving through
-trees, has parallax the rotation model cannot compensate, and a thin, occluded rider).
+present figures less a margin, all above the issue's target (F >= 0.7 on every clip).
+bmx-trees (a camera moving through trees, a thin rider partly occluded by them) is the
+hardest: its false pixels are mostly the background inside the wheels and between the
+rider's arms and body, which the outline encloses.
 """
 
 from __future__ import annotations
@@ -20,8 +22,10 @@ from dmpano.motion.result import FrameMotion
 
 from conftest import shared_path
 
+#: the issue's target: F-measure of the main object on every clip
+TARGET = 0.7
 #: sequence -> least F-measure of the main object (present figure less a margin)
-BOUNDS = {"scooter-black": 0.7, "car-shadow": 0.65, "bmx-trees": 0.4}
+BOUNDS = {"scooter-black": 0.84, "car-shadow": 0.78, "bmx-trees": 0.72}
 
 
 def _score(seq: str) -> tuple[float, float, float, int]:
@@ -67,4 +71,4 @@ def _score(seq: str) -> tuple[float, float, float, int]:
 def test_main_object_f_measure(seq):
     p, r, f, other = _score(seq)
     print(f"{seq}: P {p:.3f} R {r:.3f} F {f:.3f}; {other} other objects (unlabelled)")
-    assert f >= BOUNDS[seq], (p, r, f)
+    assert f >= max(BOUNDS[seq], TARGET), (p, r, f)
