@@ -5,6 +5,8 @@
     python bench/objects.py rereg       motion error with and without re-registration on
                                         sweeps with large movers
     python bench/objects.py fps         build frames/s with the object stage on and off
+    python bench/objects.py stage       ms/frame of the stage alone (find_objects) on 384x288
+                                        sweeps with two walkers and with none
     python bench/objects.py davis       F-measure on the DAVIS clips of ../shared/data
     python bench/objects.py all
 
@@ -197,6 +199,26 @@ def bench_fps(tmp: Path) -> None:
         print(f"fps: objects {'on ' if on else 'off'}: {n / dt:.1f} frames/s ({n} frames{extra})")
 
 
+def bench_stage(tmp: Path, repeats: int = 3) -> None:
+    """The stage alone: motions estimated once, ``find_objects`` timed ``repeats`` times
+    (best and median reported: other processes share the cores)."""
+    for name, n_sprites in (("two walkers", 2), ("no movers", 0)):
+        d = _sweep(tmp, f"stage{n_sprites}", n_sprites=n_sprites, seed=1, pan_speed_deg=2.0)
+        frames = [f.image for f in open_frames(d / "frames")]
+        motions = _motions(frames)
+        h, w = frames[0].shape[:2]
+        focal = _focal(motions, w, h)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            res, _ = find_objects(frames, motions, focal)
+            times.append(1000 * (time.perf_counter() - t0) / len(frames))
+        print(
+            f"stage, {name}: {len(frames)} frames {w}x{h}, {res.count} objects; "
+            f"ms/frame best {min(times):.1f}, median {np.median(times):.1f}"
+        )
+
+
 def davis_score(seq: str, scale: float = 0.5) -> dict:
     """F-measure of the detected objects against the main object's masks of one DAVIS clip.
 
@@ -248,7 +270,13 @@ def main(argv: list[str]) -> None:
     what = argv[1] if len(argv) > 1 else "all"
     tmp = Path(argv[2]) if len(argv) > 2 else Path(tempfile.mkdtemp(prefix="dmpano-bench-objects-"))
     tmp.mkdir(parents=True, exist_ok=True)
-    todo = {"snake": bench_snake, "rereg": bench_rereg, "fps": bench_fps, "davis": bench_davis}
+    todo = {
+        "snake": bench_snake,
+        "rereg": bench_rereg,
+        "fps": bench_fps,
+        "stage": bench_stage,
+        "davis": bench_davis,
+    }
     for name, fn in todo.items():
         if what in (name, "all"):
             fn(tmp)

@@ -11,6 +11,7 @@ is turned into the rotation homography ``K R K^-1`` that agrees with it at the c
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -114,27 +115,97 @@ def difference_image(
         Largest absolute channel difference (grey levels), -1 where no neighbour covers.
     """
     hh, ww = cur.shape[:2]
-    c = cur.astype(np.float32)
-    diffs = []
-    for img, h, gain in others:
-        warped, valid = warp_to(img, h, (ww, hh))
-        d = cv2.absdiff(c, warped * np.float32(gain))
-        if d.ndim == 3:  # the largest channel difference (vivid objects on grey ground)
-            d = cv2.max(cv2.max(d[..., 0], d[..., 1]), d[..., 2])
-        diffs.append(np.where(valid, d, -1.0).astype(np.float32))
-    if not diffs:
+    if len(others) < 2:
         return np.full((hh, ww), -1.0, np.float32)
-    # the two nearest covering neighbours: (t-k, t+k) where both see the pixel, else the
-    # nearer one and the next covering one
-    out = np.full((hh, ww), -1.0, np.float32)
-    first = np.full((hh, ww), -1.0, np.float32)
-    for d in diffs:
-        seen = d >= 0
-        second = seen & (first >= 0) & (out < 0)
-        out[second] = np.minimum(first[second], d[second])
-        take = seen & (first < 0)
-        first[take] = d[take]
+    whole = (0, hh, 0, ww)
+    mine = _fine(cur)
+    # the two nearest neighbours over the whole frame (-1 = not covered, so the minimum
+    # is -1 unless both cover) ...
+    first = _difference_in(mine, _fine(others[0][0], others[0][2]), others[0][1], whole)
+    d = _difference_in(mine, _fine(others[1][0], others[1][2]), others[1][1], whole)
+    out = np.minimum(first, d)
+    first = np.where(first >= 0, first, d)
+    # ... the further ones only where those two left pixels uncovered: the bands at the
+    # frame's edges (warping only those halves the cost of the further neighbours)
+    for img, h, gain in others[2:]:
+        rects = _bands(out < 0)
+        src = _fine(img, gain) if rects else None
+        for y0, y1, x0, x1 in rects:
+            d = _difference_in(mine, src, h, (y0, y1, x0, x1))
+            o, f = out[y0:y1, x0:x1], first[y0:y1, x0:x1]
+            seen = d >= 0
+            np.copyto(o, np.minimum(f, d), where=seen & (f >= 0) & (o < 0))
+            np.copyto(f, d, where=seen & (f < 0))
     return out
+
+
+#: grey levels are compared as 16-bit integers times this (1/64 grey level steps)
+_FINE = 64
+#: the valid pixels of a warp stay this far (px) from the border the interpolation blends in
+_EDGE = 2
+
+
+def _fine(image: np.ndarray, gain: float = 1.0) -> np.ndarray:
+    """uint8 grey levels times ``gain`` -> uint16 in steps of ``1 / _FINE``."""
+    lut = np.clip(np.round(np.arange(256) * (_FINE * gain)), 0, 65535).astype(np.uint16)
+    return cv2.LUT(image, lut)
+
+
+def _bands(pending: np.ndarray, tile: int = 16) -> list[tuple[int, int, int, int]]:
+    """Disjoint rectangles ``(y0, y1, x0, x1)`` (ends exclusive) covering the True pixels
+    of a mask that lie along the frame's edges: runs of ``tile``-px tiles holding any,
+    joined down the rows while their columns agree, each shrunk to its pixels."""
+    hh, ww = pending.shape
+    ny, nx = -(-hh // tile), -(-ww // tile)
+    pad = np.zeros((ny * tile, nx * tile), bool)
+    pad[:hh, :ww] = pending
+    tiles = pad.reshape(ny, tile, nx, tile).any(axis=(1, 3)).view(np.int8)
+    started: dict[tuple[int, int], int] = {}  # column run -> first tile row
+    boxes = []
+    for ty in range(ny + 1):
+        runs = set()
+        if ty < ny:
+            e = np.flatnonzero(np.diff(np.concatenate([[0], tiles[ty], [0]])))
+            runs = {(int(a), int(b)) for a, b in zip(e[::2], e[1::2], strict=True)}
+        for run in [r for r in started if r not in runs]:
+            boxes.append((started.pop(run), ty, *run))
+        for run in runs:
+            started.setdefault(run, ty)
+    rects = []
+    for ty0, ty1, tx0, tx1 in boxes:
+        y0, x0 = ty0 * tile, tx0 * tile
+        sub = pending[y0 : ty1 * tile, x0 : tx1 * tile]
+        rows, cols = np.flatnonzero(sub.any(axis=1)), np.flatnonzero(sub.any(axis=0))
+        rects.append((y0 + rows[0], y0 + rows[-1] + 1, x0 + cols[0], x0 + cols[-1] + 1))
+    return rects
+
+
+def _difference_in(mine: np.ndarray, src: np.ndarray, h: np.ndarray, rect: tuple) -> np.ndarray:
+    """``|mine - src warped by h|`` (largest over the channels, grey levels) over ``rect``
+    ``(y0, y1, x0, x1)`` of ``mine``, float32, -1 where ``src`` does not cover.
+
+    Both are :func:`_fine` images: 16-bit warps are 3x faster than float ones and as
+    exact (8-bit ones round to whole grey levels: 0.5 % less F-measure on the sprite
+    sweeps).
+    """
+    hh, ww = mine.shape[:2]
+    y0, y1, x0, x1 = rect
+    # a margin so the coverage is eroded as over the whole frame
+    py0, py1 = max(y0 - _EDGE, 0), min(y1 + _EDGE, hh)
+    px0, px1 = max(x0 - _EDGE, 0), min(x1 + _EDGE, ww)
+    move = np.array([[1.0, 0.0, -px0], [0.0, 1.0, -py0], [0.0, 0.0, 1.0]]) @ h
+    size = (px1 - px0, py1 - py0)
+    warped = cv2.warpPerspective(src, move, size, flags=cv2.INTER_LINEAR)
+    ones = np.full(src.shape[:2], 255, np.uint8)
+    cover = cv2.warpPerspective(ones, move, size, flags=cv2.INTER_LINEAR) == 255
+    # the interpolation blends the border into the last pixels: not covered either
+    valid = cv2.erode(cover.view(np.uint8), np.ones((2 * _EDGE + 1,) * 2, np.uint8)) > 0
+    d = cv2.absdiff(mine[py0:py1, px0:px1], warped)
+    if d.ndim == 3:  # the largest channel difference (vivid objects on grey ground)
+        d = cv2.reduce(d.reshape(-1, d.shape[2]), 1, cv2.REDUCE_MAX).reshape(d.shape[:2])
+    d = d.astype(np.float32) * np.float32(1.0 / _FINE)
+    d[~valid] = -1.0
+    return d[y0 - py0 : y1 - py0, x0 - px0 : x1 - px0]
 
 
 @dataclass
@@ -209,7 +280,9 @@ def texture(image: np.ndarray) -> np.ndarray:
 
 
 def find_regions(
-    diff: np.ndarray, config: ObjectsConfig, grad: np.ndarray | None = None
+    diff: np.ndarray,
+    config: ObjectsConfig,
+    grad: np.ndarray | Callable[[], np.ndarray] | None = None,
 ) -> tuple[list[Region], np.ndarray]:
     """Regions with large residuals -> one binary mask per moving object (step 1 of §4).
 
@@ -220,9 +293,10 @@ def find_regions(
     ----------
     diff : ndarray, shape (H, W), float32
         From :func:`difference_image` (-1 = not covered).
-    grad : ndarray, shape (H, W), float32, optional
+    grad : ndarray, shape (H, W), float32, or a function returning it, optional
         The frame's :func:`texture`: the threshold is raised to ``misregistration_px``
-        times it.
+        times it. A function is called only when some pixel exceeds the threshold
+        (most frames of a sweep have no mover and need no gradient).
 
     Returns
     -------
@@ -235,6 +309,10 @@ def find_regions(
     if config.smooth_sigma > 0:
         d = cv2.GaussianBlur(d, (0, 0), config.smooth_sigma)
     thr = threshold(diff, config)
+    if not (d > thr).any():
+        return [], d  # every later threshold is at least this one
+    if callable(grad):
+        grad = grad()
     if grad is not None and config.misregistration_px > 0:
         # textured ground misregistered by a fraction of a pixel (or re-coded by a lossy
         # video) differs by about gradient x misregistration: that is not motion

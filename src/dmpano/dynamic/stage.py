@@ -276,7 +276,10 @@ def find_objects(
     chain: _Chain | None = None
     nxt = 0  # next frame to analyse
 
-    def analyse(t: int) -> None:
+    def analyse(t: int, draft: bool = False) -> None:
+        """Frame t's objects. A draft (before the re-registration) keeps only the masks:
+        the re-registration excludes them grown by a margin, so neither their contours
+        nor their sprites matter, and the frame is analysed again after it."""
         cur = window[t]
         others = []
         for s in _neighbours(t, n, k, chain):
@@ -285,14 +288,18 @@ def find_objects(
         if len(others) < 2:
             return
         diff = difference_image(cur, others)
-        regions, smooth = find_regions(diff, config, texture(cur))
+        regions, smooth = find_regions(diff, config, lambda: texture(cur))
+        least = config.min_area_frac * result.width * result.height
         objs = []
         for reg in regions:
-            got = refine(cur, smooth, reg, config)
-            if got is None:
-                continue
-            contour, final = got
-            if final.area * shrink**2 < config.min_area_frac * result.width * result.height:
+            if draft:
+                contour, final = np.zeros((0, 2)), reg
+            else:
+                got = refine(cur, smooth, reg, config)
+                if got is None:
+                    continue
+                contour, final = got
+            if final.area * shrink**2 < least:
                 continue
             contour, final = _grown(contour, final, shrink, result.width, result.height)
             objs.append(
@@ -301,7 +308,7 @@ def find_objects(
                     index=int(motions[t].index),
                     contour=contour,
                     region=final,
-                    sprite_png=_sprite(full.get(t, cur), final),
+                    sprite_png=b"" if draft else _sprite(full.get(t, cur), final),
                 )
             )
         if objs:
@@ -356,9 +363,11 @@ def find_objects(
             sh, sw = window[j].shape[:2]
             chain = _Chain(small_motions, focal, sw, sh)
         while nxt < n and need(nxt) <= j:
-            analyse(nxt)
-            if config.reregister and reregister(nxt):
-                analyse(nxt)  # again, with the motion that ignored the objects
+            draft = config.reregister and nxt + 1 < n and motions[nxt + 1].result.ok
+            analyse(nxt, draft)
+            if draft and nxt in result.frames:
+                reregister(nxt)
+                analyse(nxt)  # in full, with the motion that ignored the objects
             nxt += 1
             for old in [p for p in window if p < min(nxt - 1 - 4 * k, j - _CALIB_FRAMES)]:
                 del window[old]
