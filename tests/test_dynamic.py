@@ -215,6 +215,11 @@ def test_build_bundle_tracks_and_background(tmp_path):
     assert off.manifest["objects"] == {"tracks": [], "dynamic_mosaic": None}
     tracks = doc["tracks"]
     assert 1 <= len(tracks) <= 6, [len(t["frames"]) for t in tracks]
+    # each walker is one track, also the one the camera left at the start and met again
+    # 130 frames later (joined by its colours)
+    owners = [_true_sprite(d, on, tr) for tr in tracks]
+    print("true sprite of each track:", owners)
+    assert 0 not in owners and len(set(owners)) == len(owners), owners
     assert [t["id"] for t in tracks] == list(range(1, len(tracks) + 1))
     long = max(tracks, key=lambda t: len(t["frames"]))
     assert len(long["frames"]) >= 20
@@ -237,6 +242,19 @@ def test_build_bundle_tracks_and_background(tmp_path):
     assert errs["on"] < 0.7 * errs["off"], errs
 
 
+def _true_sprite(d, bundle, track) -> int:
+    """The synthetic sprite most of a bundle track's pixels belong to (0 = none)."""
+    votes = np.zeros(256, np.int64)
+    for e in track["frames"]:
+        ids = cv2.imread(str(d / "sprite_ids" / f"{e['index']:05d}.png"), cv2.IMREAD_UNCHANGED)
+        alpha = cv2.imread(str(bundle.path / e["sprite"]), cv2.IMREAD_UNCHANGED)[..., 3] > 0
+        x0, y0 = (int(v) for v in e["sprite_origin"])
+        crop = ids[y0 : y0 + alpha.shape[0], x0 : x0 + alpha.shape[1]]
+        votes += np.bincount(crop[alpha[: crop.shape[0], : crop.shape[1]]].ravel(), minlength=256)
+    votes[0] = 0
+    return int(votes.argmax()) if votes.any() else 0
+
+
 def _sprite_region_error(pano, cyl, tracks):
     """Mean absolute difference to the true cylinder over the sprites' panorama boxes, after
     aligning the whole panorama to the truth by phase correlation (same width scale)."""
@@ -257,6 +275,64 @@ def _sprite_region_error(pano, cyl, tracks):
     both = region & (al.max(axis=2) > 0) & (cyl.max(axis=2) > 0)
     diff = np.abs(al.astype(np.float32) - cyl.astype(np.float32)).max(axis=2)
     return float(diff[both].mean())
+
+
+def _blob(t: int, x: float, bgr, seed: int):
+    """A located FrameObject: a 12x16 textured sprite of colour ``bgr`` at panorama x."""
+    from dmpano.dynamic.detect import Region
+    from dmpano.dynamic.stage import FrameObject
+
+    rng = np.random.default_rng(seed * 1000 + t)
+    img = np.clip(np.array(bgr) + rng.normal(0, 12, (16, 12, 3)), 0, 255).astype(np.uint8)
+    _, png = cv2.imencode(".png", np.dstack([img, np.full((16, 12), 255, np.uint8)]))
+    square = np.array([[0.0, 0.0], [11.0, 0.0], [11.0, 15.0], [0.0, 15.0]])
+    return FrameObject(
+        t=t,
+        index=t,
+        contour=square,
+        region=Region(0, 0, np.ones((16, 12), bool)),
+        sprite_png=png.tobytes(),
+        panorama_xy=np.array([x, 100.0]),
+        panorama_bbox=np.array([x - 6, 92.0, x + 6, 108.0]),
+    )
+
+
+def test_tracks_of_one_object_seen_twice_are_joined():
+    """A red walker leaves the view at the panorama's right end and is met again past its
+    left edge (a wrapping panorama), 50 frames later; a blue one is another object; a
+    later red one too far away for the time it had is a third."""
+    from types import SimpleNamespace
+
+    from dmpano.dynamic import ObjectsResult, link_tracks
+
+    red, blue = (30, 30, 200), (200, 60, 20)
+    frames: dict = {}
+    for t in range(10):
+        frames.setdefault(t, []).append(_blob(t, 950.0 + 5 * t, red, 1))
+    for t in range(30, 46):
+        frames.setdefault(t, []).append(_blob(t, 500.0 + t, blue, 2))
+    for t in range(60, 70):
+        frames.setdefault(t, []).append(_blob(t, 20.0 + 5 * (t - 60), red, 3))
+    for t in range(70, 80):  # 495 px from the first one's end in 61 frames: too fast
+        frames.setdefault(t, []).append(_blob(t, 500.0 + 5 * (t - 70), red, 4))
+    geo = SimpleNamespace(panorama_size=(1000, 200), wraps=True)
+    spans = {}
+    for distance in (0.3, 0.0):
+        res = ObjectsResult(width=384, height=288, frames=frames)
+        tracks = link_tracks(res, geo, ObjectsConfig(join_max_distance=distance))
+        spans[distance] = [[o.t for o in tr] for tr in tracks]
+        assert [o.track for o in tracks[0]] == [1] * len(tracks[0])
+    assert spans[0.0] == [
+        list(range(10)),
+        list(range(30, 46)),
+        list(range(60, 70)),
+        list(range(70, 80)),
+    ]
+    assert spans[0.3] == [
+        list(range(10)) + list(range(60, 70)),
+        list(range(30, 46)),
+        list(range(70, 80)),
+    ]
 
 
 def _track(tid: int, indices) -> dict:

@@ -71,6 +71,17 @@ class ObjectsConfig:
         0.25, "a track continues to the nearest object within this fraction of the frame width"
     )
     min_track_frames: int = _f(5, "shorter tracks are dropped as noise")
+    join_max_distance: float = _f(
+        0.3,
+        "a track continues an earlier one (the same object seen again after the camera "
+        "turned away) when the colours of their sprites differ by at most this "
+        "(Bhattacharyya distance of hue-saturation histograms; 0 = never)",
+    )
+    join_max_speed_frac: float = _f(
+        0.02,
+        "... and the object need not have moved faster than this fraction of the frame "
+        "width per frame in the panorama meanwhile",
+    )
     paste_every: int = _f(
         10, "the dynamic mosaic pastes each object every this many frames (Fig. 7c)"
     )
@@ -103,6 +114,18 @@ class ObjectsConfig:
         check_param(self.max_iter >= 1, "max_iter", "an integer >= 1", self.max_iter)
         check_param(
             self.min_track_frames >= 1, "min_track_frames", "an integer >= 1", self.min_track_frames
+        )
+        check_param(
+            0.0 <= self.join_max_distance <= 1.0,
+            "join_max_distance",
+            "a number in [0, 1]",
+            self.join_max_distance,
+        )
+        check_param(
+            self.join_max_speed_frac >= 0,
+            "join_max_speed_frac",
+            "a number >= 0",
+            self.join_max_speed_frac,
         )
         check_param(self.paste_every >= 1, "paste_every", "an integer >= 1", self.paste_every)
 

@@ -2,8 +2,11 @@
 
 Objects are linked frame to frame by their centroids in panorama coordinates (which do
 not move with the camera): each object continues the nearest track seen within the last
-few frames, if it is close enough, else it starts a new one. Ids count from 1 in the
-order the tracks start.
+few frames, if it is close enough, else it starts a new one. An object the camera turned
+away from and met again (after the head-tail closure of a full turn, or further along the
+pan) starts a second track: tracks whose sprites have the same colours and whose
+positions a plausible speed joins are then joined (:func:`join_tracks`). Ids count from 1
+in the order the tracks start.
 """
 
 from __future__ import annotations
@@ -78,6 +81,7 @@ def link_tracks(result: ObjectsResult, geo, config: ObjectsConfig) -> list[list[
             if i not in taken_o:
                 tracks.append([o])
     kept = [tr for tr in tracks if len(tr) >= config.min_track_frames]
+    kept = join_tracks(kept, width, result.width, config)
     for o in (o for objs in result.frames.values() for o in objs):
         o.track = 0
     for tid, tr in enumerate(kept, start=1):
@@ -85,6 +89,76 @@ def link_tracks(result: ObjectsResult, geo, config: ObjectsConfig) -> list[list[
             o.track = tid
     result.tracks = kept
     return kept
+
+
+#: hue and saturation bins of a track's colour histogram
+_HIST_BINS = (16, 8)
+#: sprites of a track its histogram is taken from (evenly spread)
+_HIST_SPRITES = 10
+
+
+def colour_histogram(track: list[FrameObject]) -> np.ndarray | None:
+    """Hue-saturation histogram (16 x 8, float32, sums to 1) of a track's sprites (the
+    pixels inside their contours), from up to ten of them; None when none decodes."""
+    acc = np.zeros(_HIST_BINS, np.float32)
+    for o in track[:: max(1, len(track) // _HIST_SPRITES)]:
+        s = cv2.imdecode(np.frombuffer(o.sprite_png, np.uint8), cv2.IMREAD_UNCHANGED)
+        if s is None or s.ndim != 3 or s.shape[2] != 4:
+            continue
+        hsv = cv2.cvtColor(s[..., :3], cv2.COLOR_BGR2HSV)
+        inside = (s[..., 3] > 0).astype(np.uint8)
+        acc += cv2.calcHist([hsv], [0, 1], inside, list(_HIST_BINS), [0, 180, 0, 256])
+    total = float(acc.sum())
+    return acc / total if total > 0 else None
+
+
+def join_tracks(
+    tracks: list[list[FrameObject]], width: float | None, frame_width: int, config: ObjectsConfig
+) -> list[list[FrameObject]]:
+    """Join the tracks of one object seen twice, the later one continuing the earlier.
+
+    Track B continues track A when A ended before B started, the colour histograms of
+    their sprites (:func:`colour_histogram`) differ by at most ``join_max_distance``
+    (Bhattacharyya), and going from A's last panorama position to B's first (the short
+    way round a wrapping panorama of ``width`` columns) needs at most
+    ``join_max_speed_frac * frame_width`` px a frame. The closest colours are joined
+    first, each track continued at most once and continuing at most one.
+
+    Returns
+    -------
+    list of list of FrameObject
+        The tracks, joined ones as one (in frame order), by first frame.
+    """
+    if config.join_max_distance <= 0 or len(tracks) < 2:
+        return tracks
+    hists = [colour_histogram(tr) for tr in tracks]
+    speed = config.join_max_speed_frac * frame_width
+    pairs = []
+    for a, ta in enumerate(tracks):
+        for b, tb in enumerate(tracks):
+            gap = tb[0].t - ta[-1].t
+            if gap <= 0 or hists[a] is None or hists[b] is None:
+                continue
+            pa, pb = ta[-1].panorama_xy, tb[0].panorama_xy
+            dx = _unwrap(np.array([pb[0]]), pa[0], width)[0] - pa[0]
+            if np.hypot(dx, pb[1] - pa[1]) > speed * gap:
+                continue
+            dist = cv2.compareHist(hists[a], hists[b], cv2.HISTCMP_BHATTACHARYYA)
+            if dist <= config.join_max_distance:
+                pairs.append((dist, a, b))
+    after: dict[int, int] = {}
+    before: dict[int, int] = {}
+    for _, a, b in sorted(pairs):
+        if a not in after and b not in before:
+            after[a], before[b] = b, a
+    joined = []
+    for head in (k for k in range(len(tracks)) if k not in before):
+        chain, k = list(tracks[head]), head
+        while k in after:
+            k = after[k]
+            chain.extend(tracks[k])
+        joined.append(chain)
+    return sorted(joined, key=lambda tr: tr[0].t)
 
 
 def _paste(canvas: np.ndarray, obj: FrameObject, geo) -> None:
