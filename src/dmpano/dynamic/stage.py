@@ -275,6 +275,12 @@ def find_objects(
     result: ObjectsResult | None = None
     chain: _Chain | None = None
     nxt = 0  # next frame to analyse
+    grads: dict[int, np.ndarray] = {}  # the frames' texture, once computed (draft, final)
+
+    def grad(t: int) -> np.ndarray:
+        if t not in grads:
+            grads[t] = texture(window[t])
+        return grads[t]
 
     def analyse(t: int, draft: bool = False) -> None:
         """Frame t's objects. A draft (before the re-registration) keeps only the masks:
@@ -288,7 +294,7 @@ def find_objects(
         if len(others) < 2:
             return
         diff = difference_image(cur, others)
-        regions, smooth = find_regions(diff, config, lambda: texture(cur))
+        regions, smooth = find_regions(diff, config, lambda: grad(t))
         least = config.min_area_frac * result.width * result.height
         objs = []
         for reg in regions:
@@ -372,6 +378,7 @@ def find_objects(
             for old in [p for p in window if p < min(nxt - 1 - 4 * k, j - _CALIB_FRAMES)]:
                 del window[old]
                 full.pop(old, None)
+                grads.pop(old, None)
         if progress is not None:
             progress(1)
     if result is None:
