@@ -73,6 +73,61 @@ def test_snake_that_starts_on_the_outline_stays():
     assert _iou(res.points, img) > 0.95
 
 
+def _reference_difference(cur, others):
+    """The three-frame difference written plainly: float warps of every neighbour over
+    the whole frame; each pixel takes the smaller difference of the first two neighbours
+    (in the given order) that cover it."""
+    hh, ww = cur.shape[:2]
+    firsts, outs = np.full((hh, ww), -1.0), np.full((hh, ww), -1.0)
+    for img, h, gain in others:
+        warped = cv2.warpPerspective(
+            img.astype(np.float32), h, (ww, hh), borderMode=cv2.BORDER_CONSTANT, borderValue=-1e4
+        )
+        valid = cv2.erode((warped[..., 0] > -1).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        d = np.abs(cur.astype(np.float32) - gain * warped).max(axis=2)
+        d = np.where(valid, d, -1.0)
+        second = (d >= 0) & (firsts >= 0) & (outs < 0)
+        outs[second] = np.minimum(firsts, d)[second]
+        firsts = np.where((d >= 0) & (firsts < 0), d, firsts)
+    return outs
+
+
+def test_difference_image_matches_the_plain_definition(texture):
+    """Four neighbours shifted and turned (the further two only warped over the bands the
+    nearer two leave uncovered, in 16-bit): the same values and coverage as the plain
+    float computation."""
+    from dmpano.dynamic.detect import difference_image
+
+    cur = np.ascontiguousarray(texture[100:388, 200:584])
+    others = []
+    for dx, dy, rot, gain in (
+        (-9, 2, 0.004, 1.02),
+        (8, -3, -0.003, 0.97),
+        (-19, 5, 0.0, 1.0),
+        (17, -1, 0.006, 1.05),
+    ):
+        src = np.ascontiguousarray(texture[100 + dy : 388 + dy, 200 + dx : 584 + dx])
+        # the neighbour's content seen in cur's pixels, slightly turned about the centre
+        c, s_ = np.cos(rot), np.sin(rot)
+        turn = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        centre = np.array([[1.0, 0.0, 191.5], [0.0, 1.0, 143.5], [0.0, 0.0, 1.0]])
+        h = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
+        h = centre @ turn @ np.linalg.inv(centre) @ h
+        img = np.clip(src.astype(np.float32) / gain, 0, 255).astype(np.uint8)
+        others.append((img, h, gain))
+    got = difference_image(cur, others)
+    want = _reference_difference(cur, others)
+    nearest = difference_image(cur, others[:2])
+    assert (nearest < 0).sum() > 3000  # the frame's edges: uncovered by the nearest two
+    assert ((got >= 0) != (want >= 0)).sum() <= 0.001 * got.size
+    both = (got >= 0) & (want >= 0)
+    err = np.abs(got - want)[both]
+    # (a pixel whose coverage by one neighbour differs may take another neighbour's value)
+    assert np.mean(err < 0.05) > 0.999 and np.median(err) < 0.01, (err.max(), np.median(err))
+    assert (got < 0).sum() < 0.2 * (nearest < 0).sum()  # the further two cover most
+    assert np.median(got[got >= 0]) < 8  # aligned: the turn and gain are compensated
+
+
 @pytest.fixture(scope="module")
 def sweeps(tmp_path_factory):
     out = {}
