@@ -176,10 +176,12 @@ def dp_step(cand: np.ndarray, emap: np.ndarray, params: SnakeParams) -> tuple[np
     S[ss, a_idx, b_idx] = unary[0, a_idx] + unary[1, b_idx] + pair[1, a_idx, b_idx]
     back = np.empty((n, m * m, m, m), np.intp)
     step = pair + unary[:, None, :]  # (n, q, r): entering point i at r from q
+    tot = np.empty((m * m, m, m, m))  # (s, p, q, r), reused: the loop is call-bound
     for i in range(2, n):
-        tot = S[:, :, :, None] + trip[i - 1]  # (s, p, q, r)
-        back[i] = tot.argmin(axis=1)
-        S = tot.min(axis=1) + step[i]
+        np.add(S[:, :, :, None], trip[i - 1], out=tot)
+        tot.argmin(axis=1, out=back[i])
+        tot.min(axis=1, out=S)
+        S += step[i]
     # closing: the curvature at x_{n-1} and x_0, the continuity from x_{n-1} to x_0
     close = (
         trip[n - 1][:, :, a_idx].transpose(2, 0, 1)
