@@ -3,10 +3,16 @@
 Only each clip's main object is annotated; detected objects that overlap no annotated
 pixel are other movers (or parallax) and are counted apart, not as false positives of the
 main object. Frames are halved (427x240) to keep the run short. The bounds are the
-present figures less a margin, all above the issue's target (F >= 0.7 on every clip).
+present figures less a margin, above the issue's target (F >= 0.7) on its three clips.
 bmx-trees (a camera moving through trees, a thin rider partly occluded by them) is the
-hardest: its false pixels are mostly the background inside the wheels and between the
-rider's arms and body, which the outline encloses.
+hardest of those: its false pixels are mostly the background inside the wheels and
+between the rider's arms and body, which the outline encloses.
+
+Two more clips of the folder, never tuned on, are held to their present figures only:
+dance-twirl (a dancer turning on the spot; recall 0.63) and soapbox (the camera
+follows a cart that grows to fill half the frame: by the end the cart is missed and the
+background flagged, as the pair motions follow the cart; outside what a panning camera
+assumes).
 """
 
 from __future__ import annotations
@@ -25,7 +31,9 @@ from conftest import shared_path
 #: the issue's target: F-measure of the main object on every clip
 TARGET = 0.7
 #: sequence -> least F-measure of the main object (present figure less a margin)
-BOUNDS = {"scooter-black": 0.84, "car-shadow": 0.78, "bmx-trees": 0.72}
+BOUNDS = {"scooter-black": 0.8, "car-shadow": 0.79, "bmx-trees": 0.72}
+#: clips outside the issue's target: least F-measure (present figure less a margin)
+HELD_OUT = {"dance-twirl": 0.68, "soapbox": 0.33}
 
 
 def _score(seq: str) -> tuple[float, float, float, int]:
@@ -67,8 +75,9 @@ def _score(seq: str) -> tuple[float, float, float, int]:
 
 @pytest.mark.shared
 @pytest.mark.slow
-@pytest.mark.parametrize("seq", list(BOUNDS))
+@pytest.mark.parametrize("seq", list(BOUNDS) + list(HELD_OUT))
 def test_main_object_f_measure(seq):
     p, r, f, other = _score(seq)
     print(f"{seq}: P {p:.3f} R {r:.3f} F {f:.3f}; {other} other objects (unlabelled)")
-    assert f >= max(BOUNDS[seq], TARGET), (p, r, f)
+    least = max(BOUNDS[seq], TARGET) if seq in BOUNDS else HELD_OUT[seq]
+    assert f >= least, (p, r, f)

@@ -23,7 +23,7 @@ class ObjectsConfig:
     frame_gap: int = _f(1, "the difference images pair each frame with frame t-gap and t+gap")
     smooth_sigma: float = _f(1.5, "Gaussian blur (px) of the difference before region grouping")
     threshold_mads: float = _f(
-        8.0, "a pixel moves when its difference exceeds the median by this many robust sigmas"
+        6.0, "a pixel moves when its difference exceeds the median by this many robust sigmas"
     )
     threshold_min: float = _f(12.0, "... and exceeds this many grey levels in any case")
     misregistration_px: float = _f(
