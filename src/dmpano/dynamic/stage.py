@@ -6,8 +6,10 @@ per object, its contour (:mod:`dmpano.dynamic.contour`), the sprite cut along it
 frame with objects is then registered again to its successor with the objects excluded,
 and analysed once more with that motion (register -> detect -> mask -> re-register ->
 detect): a large mover that pulled the first motion no longer blurs its own difference
-image. What is kept per object is small: the contour, the mask cropped to its box and
-the sprite as PNG bytes.
+image. The first detection is a draft, masks only (the exclusion grows them by a margin,
+so their contours would not change it); contours and sprites come from the second.
+What is kept per object is small: the contour, the mask cropped to its box and the
+sprite as PNG bytes.
 """
 
 from __future__ import annotations
