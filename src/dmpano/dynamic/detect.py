@@ -126,7 +126,7 @@ def difference_image(
     out = np.minimum(first, d)
     first = np.where(first >= 0, first, d)
     # ... the further ones only where those two left pixels uncovered: the bands at the
-    # frame's edges (warping only those halves the cost of the further neighbours)
+    # frame's edges (warping only those saves most of the further neighbours' cost)
     for img, h, gain in others[2:]:
         rects = _bands(out < 0)
         src = _fine(img, gain) if rects else None
@@ -184,9 +184,9 @@ def _difference_in(mine: np.ndarray, src: np.ndarray, h: np.ndarray, rect: tuple
     """``|mine - src warped by h|`` (largest over the channels, grey levels) over ``rect``
     ``(y0, y1, x0, x1)`` of ``mine``, float32, -1 where ``src`` does not cover.
 
-    Both are :func:`_fine` images: 16-bit warps are 3x faster than float ones and as
-    exact (8-bit ones round to whole grey levels: 0.5 % less F-measure on the sprite
-    sweeps).
+    Both are :func:`_fine` images: 16-bit warps are 3x faster than float ones and exact
+    to 1/64 grey level (8-bit ones round to whole grey levels: 0.005 less F-measure on
+    the sprite sweep of ``tests/test_dynamic.py``).
     """
     hh, ww = mine.shape[:2]
     y0, y1, x0, x1 = rect
