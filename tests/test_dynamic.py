@@ -73,6 +73,61 @@ def test_snake_that_starts_on_the_outline_stays():
     assert _iou(res.points, img) > 0.95
 
 
+def _reference_difference(cur, others):
+    """The three-frame difference written plainly: float warps of every neighbour over
+    the whole frame; each pixel takes the smaller difference of the first two neighbours
+    (in the given order) that cover it."""
+    hh, ww = cur.shape[:2]
+    firsts, outs = np.full((hh, ww), -1.0), np.full((hh, ww), -1.0)
+    for img, h, gain in others:
+        warped = cv2.warpPerspective(
+            img.astype(np.float32), h, (ww, hh), borderMode=cv2.BORDER_CONSTANT, borderValue=-1e4
+        )
+        valid = cv2.erode((warped[..., 0] > -1).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        d = np.abs(cur.astype(np.float32) - gain * warped).max(axis=2)
+        d = np.where(valid, d, -1.0)
+        second = (d >= 0) & (firsts >= 0) & (outs < 0)
+        outs[second] = np.minimum(firsts, d)[second]
+        firsts = np.where((d >= 0) & (firsts < 0), d, firsts)
+    return outs
+
+
+def test_difference_image_matches_the_plain_definition(texture):
+    """Four neighbours shifted and turned (the further two only warped over the bands the
+    nearer two leave uncovered, in 16-bit): the same values and coverage as the plain
+    float computation."""
+    from dmpano.dynamic.detect import difference_image
+
+    cur = np.ascontiguousarray(texture[100:388, 200:584])
+    others = []
+    for dx, dy, rot, gain in (
+        (-9, 2, 0.004, 1.02),
+        (8, -3, -0.003, 0.97),
+        (-19, 5, 0.0, 1.0),
+        (17, -1, 0.006, 1.05),
+    ):
+        src = np.ascontiguousarray(texture[100 + dy : 388 + dy, 200 + dx : 584 + dx])
+        # the neighbour's content seen in cur's pixels, slightly turned about the centre
+        c, s_ = np.cos(rot), np.sin(rot)
+        turn = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        centre = np.array([[1.0, 0.0, 191.5], [0.0, 1.0, 143.5], [0.0, 0.0, 1.0]])
+        h = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
+        h = centre @ turn @ np.linalg.inv(centre) @ h
+        img = np.clip(src.astype(np.float32) / gain, 0, 255).astype(np.uint8)
+        others.append((img, h, gain))
+    got = difference_image(cur, others)
+    want = _reference_difference(cur, others)
+    nearest = difference_image(cur, others[:2])
+    assert (nearest < 0).sum() > 3000  # the frame's edges: uncovered by the nearest two
+    assert ((got >= 0) != (want >= 0)).sum() <= 0.001 * got.size
+    both = (got >= 0) & (want >= 0)
+    err = np.abs(got - want)[both]
+    # (a pixel whose coverage by one neighbour differs may take another neighbour's value)
+    assert np.mean(err < 0.05) > 0.999 and np.median(err) < 0.01, (err.max(), np.median(err))
+    assert (got < 0).sum() < 0.2 * (nearest < 0).sum()  # the further two cover most
+    assert np.median(got[got >= 0]) < 8  # aligned: the turn and gain are compensated
+
+
 @pytest.fixture(scope="module")
 def sweeps(tmp_path_factory):
     out = {}
@@ -215,6 +270,11 @@ def test_build_bundle_tracks_and_background(tmp_path):
     assert off.manifest["objects"] == {"tracks": [], "dynamic_mosaic": None}
     tracks = doc["tracks"]
     assert 1 <= len(tracks) <= 6, [len(t["frames"]) for t in tracks]
+    # each walker is one track, also the one the camera left at the start and met again
+    # 130 frames later (joined by its colours)
+    owners = [_true_sprite(d, on, tr) for tr in tracks]
+    print("true sprite of each track:", owners)
+    assert 0 not in owners and len(set(owners)) == len(owners), owners
     assert [t["id"] for t in tracks] == list(range(1, len(tracks) + 1))
     long = max(tracks, key=lambda t: len(t["frames"]))
     assert len(long["frames"]) >= 20
@@ -237,6 +297,19 @@ def test_build_bundle_tracks_and_background(tmp_path):
     assert errs["on"] < 0.7 * errs["off"], errs
 
 
+def _true_sprite(d, bundle, track) -> int:
+    """The synthetic sprite most of a bundle track's pixels belong to (0 = none)."""
+    votes = np.zeros(256, np.int64)
+    for e in track["frames"]:
+        ids = cv2.imread(str(d / "sprite_ids" / f"{e['index']:05d}.png"), cv2.IMREAD_UNCHANGED)
+        alpha = cv2.imread(str(bundle.path / e["sprite"]), cv2.IMREAD_UNCHANGED)[..., 3] > 0
+        x0, y0 = (int(v) for v in e["sprite_origin"])
+        crop = ids[y0 : y0 + alpha.shape[0], x0 : x0 + alpha.shape[1]]
+        votes += np.bincount(crop[alpha[: crop.shape[0], : crop.shape[1]]].ravel(), minlength=256)
+    votes[0] = 0
+    return int(votes.argmax()) if votes.any() else 0
+
+
 def _sprite_region_error(pano, cyl, tracks):
     """Mean absolute difference to the true cylinder over the sprites' panorama boxes, after
     aligning the whole panorama to the truth by phase correlation (same width scale)."""
@@ -257,6 +330,64 @@ def _sprite_region_error(pano, cyl, tracks):
     both = region & (al.max(axis=2) > 0) & (cyl.max(axis=2) > 0)
     diff = np.abs(al.astype(np.float32) - cyl.astype(np.float32)).max(axis=2)
     return float(diff[both].mean())
+
+
+def _blob(t: int, x: float, bgr, seed: int):
+    """A located FrameObject: a 12x16 textured sprite of colour ``bgr`` at panorama x."""
+    from dmpano.dynamic.detect import Region
+    from dmpano.dynamic.stage import FrameObject
+
+    rng = np.random.default_rng(seed * 1000 + t)
+    img = np.clip(np.array(bgr) + rng.normal(0, 12, (16, 12, 3)), 0, 255).astype(np.uint8)
+    _, png = cv2.imencode(".png", np.dstack([img, np.full((16, 12), 255, np.uint8)]))
+    square = np.array([[0.0, 0.0], [11.0, 0.0], [11.0, 15.0], [0.0, 15.0]])
+    return FrameObject(
+        t=t,
+        index=t,
+        contour=square,
+        region=Region(0, 0, np.ones((16, 12), bool)),
+        sprite_png=png.tobytes(),
+        panorama_xy=np.array([x, 100.0]),
+        panorama_bbox=np.array([x - 6, 92.0, x + 6, 108.0]),
+    )
+
+
+def test_tracks_of_one_object_seen_twice_are_joined():
+    """A red walker leaves the view at the panorama's right end and is met again past its
+    left edge (a wrapping panorama), 50 frames later; a blue one is another object; a
+    later red one too far away for the time it had is a third."""
+    from types import SimpleNamespace
+
+    from dmpano.dynamic import ObjectsResult, link_tracks
+
+    red, blue = (30, 30, 200), (200, 60, 20)
+    frames: dict = {}
+    for t in range(10):
+        frames.setdefault(t, []).append(_blob(t, 950.0 + 5 * t, red, 1))
+    for t in range(30, 46):
+        frames.setdefault(t, []).append(_blob(t, 500.0 + t, blue, 2))
+    for t in range(60, 70):
+        frames.setdefault(t, []).append(_blob(t, 20.0 + 5 * (t - 60), red, 3))
+    for t in range(70, 80):  # 495 px from the first one's end in 61 frames: too fast
+        frames.setdefault(t, []).append(_blob(t, 500.0 + 5 * (t - 70), red, 4))
+    geo = SimpleNamespace(panorama_size=(1000, 200), wraps=True)
+    spans = {}
+    for distance in (0.3, 0.0):
+        res = ObjectsResult(width=384, height=288, frames=frames)
+        tracks = link_tracks(res, geo, ObjectsConfig(join_max_distance=distance))
+        spans[distance] = [[o.t for o in tr] for tr in tracks]
+        assert [o.track for o in tracks[0]] == [1] * len(tracks[0])
+    assert spans[0.0] == [
+        list(range(10)),
+        list(range(30, 46)),
+        list(range(60, 70)),
+        list(range(70, 80)),
+    ]
+    assert spans[0.3] == [
+        list(range(10)) + list(range(60, 70)),
+        list(range(30, 46)),
+        list(range(70, 80)),
+    ]
 
 
 def _track(tid: int, indices) -> dict:

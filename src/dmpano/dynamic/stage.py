@@ -6,8 +6,10 @@ per object, its contour (:mod:`dmpano.dynamic.contour`), the sprite cut along it
 frame with objects is then registered again to its successor with the objects excluded,
 and analysed once more with that motion (register -> detect -> mask -> re-register ->
 detect): a large mover that pulled the first motion no longer blurs its own difference
-image. What is kept per object is small: the contour, the mask cropped to its box and
-the sprite as PNG bytes.
+image. The first detection is a draft, masks only (the exclusion grows them by a margin,
+so their contours would not change it); contours and sprites come from the second.
+What is kept per object is small: the contour, the mask cropped to its box and the
+sprite as PNG bytes.
 """
 
 from __future__ import annotations
@@ -275,8 +277,17 @@ def find_objects(
     result: ObjectsResult | None = None
     chain: _Chain | None = None
     nxt = 0  # next frame to analyse
+    grads: dict[int, np.ndarray] = {}  # the frames' texture, once computed (draft, final)
 
-    def analyse(t: int) -> None:
+    def grad(t: int) -> np.ndarray:
+        if t not in grads:
+            grads[t] = texture(window[t])
+        return grads[t]
+
+    def analyse(t: int, draft: bool = False) -> None:
+        """Frame t's objects. A draft (before the re-registration) keeps only the masks:
+        the re-registration excludes them grown by a margin, so neither their contours
+        nor their sprites matter, and the frame is analysed again after it."""
         cur = window[t]
         others = []
         for s in _neighbours(t, n, k, chain):
@@ -285,14 +296,18 @@ def find_objects(
         if len(others) < 2:
             return
         diff = difference_image(cur, others)
-        regions, smooth = find_regions(diff, config, texture(cur))
+        regions, smooth = find_regions(diff, config, lambda: grad(t))
+        least = config.min_area_frac * result.width * result.height
         objs = []
         for reg in regions:
-            got = refine(cur, smooth, reg, config)
-            if got is None:
-                continue
-            contour, final = got
-            if final.area * shrink**2 < config.min_area_frac * result.width * result.height:
+            if draft:
+                contour, final = np.zeros((0, 2)), reg
+            else:
+                got = refine(cur, smooth, reg, config)
+                if got is None:
+                    continue
+                contour, final = got
+            if final.area * shrink**2 < least:
                 continue
             contour, final = _grown(contour, final, shrink, result.width, result.height)
             objs.append(
@@ -301,7 +316,7 @@ def find_objects(
                     index=int(motions[t].index),
                     contour=contour,
                     region=final,
-                    sprite_png=_sprite(full.get(t, cur), final),
+                    sprite_png=b"" if draft else _sprite(full.get(t, cur), final),
                 )
             )
         if objs:
@@ -356,13 +371,16 @@ def find_objects(
             sh, sw = window[j].shape[:2]
             chain = _Chain(small_motions, focal, sw, sh)
         while nxt < n and need(nxt) <= j:
-            analyse(nxt)
-            if config.reregister and reregister(nxt):
-                analyse(nxt)  # again, with the motion that ignored the objects
+            draft = config.reregister and nxt + 1 < n and motions[nxt + 1].result.ok
+            analyse(nxt, draft)
+            if draft and nxt in result.frames:
+                reregister(nxt)
+                analyse(nxt)  # in full, with the motion that ignored the objects
             nxt += 1
             for old in [p for p in window if p < min(nxt - 1 - 4 * k, j - _CALIB_FRAMES)]:
                 del window[old]
                 full.pop(old, None)
+                grads.pop(old, None)
         if progress is not None:
             progress(1)
     if result is None:
