@@ -296,6 +296,12 @@ def test_sprites_play_along_the_manifest_tracks(page, tour):
         assert len(pos) == 1 and pos[0]["id"] == 1
         assert pos[0]["index"] == f["index"]
         assert pos[0]["panorama_bbox"] == pytest.approx(f["panorama_bbox"])
+    # across a gap longer than the tracker bridges (a track joined after the object was
+    # met again) the sprite is hidden, not frozen at its old place
+    page.js(f"dmpano.dynamic.setTime({frames[-2]['index'] + 6})")
+    assert page.js("dmpano.dynamic.positions()") == []
+    page.js(f"dmpano.dynamic.setTime({frames[-1]['index']})")
+    assert [p["index"] for p in page.js("dmpano.dynamic.positions()")] == [frames[-1]["index"]]
     # on screen: the sprite (a red disc) is drawn at its panorama position
     f = frames[9]
     page.js(f"dmpano.dynamic.setTime({f['index']})")

@@ -37,7 +37,8 @@ def _write_manifest(bundle: Path, manifest: dict) -> None:
 
 
 def add_objects(bundle: Path, n_frames: int = 12) -> list[dict]:
-    """Fabricate one moving object: an RGBA disc sprite moving right along the horizon."""
+    """Fabricate one moving object: an RGBA disc sprite moving right along the horizon, seen
+    on every 3rd frame and, after a gap the tracker does not bridge, once more."""
     m = json.loads((bundle / "manifest.json").read_text())
     pano = m["panorama"]
     w, h = pano["width"], pano["height"]
@@ -47,7 +48,8 @@ def add_objects(bundle: Path, n_frames: int = 12) -> list[dict]:
     yy, xx = np.mgrid[0:size, 0:size]
     inside = (xx - size / 2 + 0.5) ** 2 + (yy - size / 2 + 0.5) ** 2 <= (size / 2) ** 2
     for k in range(n_frames):
-        idx = index[k * 3]
+        # every 3rd frame, the last one after a gap of 15: the object met again later
+        idx = index[k * 3 + (12 if k == n_frames - 1 else 0)]
         img = np.zeros((size, size, 4), np.uint8)
         img[..., 0], img[..., 1], img[..., 2] = 30, 30 + 18 * k, 240  # BGR: red to orange
         img[..., 3] = inside * 255

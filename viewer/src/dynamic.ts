@@ -15,6 +15,9 @@ interface Track {
   frames: TrackFrame[];
 }
 
+/** Frames a track may miss and continue (dmpano.dynamic.track's _MAX_SKIP). */
+const MAX_SKIP = 3;
+
 export interface SpriteState {
   id: number;
   index: number;
@@ -31,6 +34,7 @@ export class Dynamic {
   private tMin = 0;
   private tMax = 0;
   private fps = 30;
+  private step = 1; // input frame numbers between selected frames
   private speed = 1;
   private playing = false;
   private last = 0;
@@ -81,6 +85,11 @@ export class Dynamic {
       .filter((tr) => Array.isArray(tr.frames) && tr.frames.length > 0)
       .map((tr) => ({ id: tr.id, frames: [...tr.frames].sort((a, b) => a.index - b.index) }));
     const idx = this.tracks.flatMap((tr) => tr.frames.map((f) => f.index));
+    // input frames between two selected frames (--step): a track's sprite holds for at
+    // most MAX_SKIP + 1 of them, then the object is not seen until its next frame
+    const sel = (manifest.frames ?? []).map((f) => f.index);
+    const gaps = sel.slice(1).map((v, i) => v - sel[i]).filter((d) => d > 0);
+    this.step = gaps.length ? Math.min(...gaps) : 1;
     this.bar.hidden = idx.length === 0;
     this.tMin = idx.length ? Math.min(...idx) : 0;
     this.tMax = idx.length ? Math.max(...idx) : 0;
@@ -164,6 +173,9 @@ export class Dynamic {
           if (fr.index <= this.t) f = fr;
           else break;
         }
+        // a gap longer than the tracker bridges (one object met again later, joined into
+        // its track): hidden rather than frozen at its old place meanwhile
+        if (f && this.t - f.index > (MAX_SKIP + 1) * this.step) f = null;
       }
       const key = `sprite:${tr.id}`;
       const cur = this.shown.get(tr.id);
