@@ -462,3 +462,28 @@ def test_cli_no_objects_reaches_the_config(monkeypatch, tmp_path):
         main(["build", "in.mp4", "-o", str(tmp_path / "out"), "-q", *argv])
         cfg = seen.pop("config").objects
         assert (cfg.enabled, cfg.frame_gap) == (enabled, gap)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dp_step_is_the_exact_minimum_over_every_combination(seed):
+    """The DP pass against brute force on small closed contours: every one of the m**n
+    choices of candidates scored with the contour energy itself."""
+    import itertools
+
+    from dmpano.dynamic.snake import dp_step
+
+    rng = np.random.default_rng(seed)
+    emap = rng.normal(0.0, 1.0, (40, 40)).astype(np.float32)
+    n, m = 5 + seed % 2, 3
+    centre = np.array([20.0, 20.0])
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    base = centre + 8.0 * np.column_stack([np.cos(ang), np.sin(ang)])
+    cand = base[:, None, :] + rng.uniform(-3, 3, (n, m, 2))
+    params = SnakeParams.automatic(base, 8.0 * 2 * np.pi / n, radius=1)
+    x, e = dp_step(cand, emap, params)
+    best = min(
+        (contour_energy(cand[np.arange(n), list(c)], emap, params), c)
+        for c in itertools.product(range(m), repeat=n)
+    )
+    assert e == pytest.approx(best[0], rel=1e-9, abs=1e-9)
+    assert contour_energy(cand[np.arange(n), x], emap, params) == pytest.approx(e, abs=1e-9)

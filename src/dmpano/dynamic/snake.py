@@ -7,9 +7,10 @@ normal (a line search, as in Lai & Chin, ref. [18]) and finds the best combinati
 the whole closed contour exactly: the curvature term couples three consecutive points, so
 the recursion runs over pairs of states, ``m**2`` of them, with the first two points' pair
 held fixed for each of its ``m**2`` values at once (the closing constraint). The
-recursion loops over points; each step is one NumPy operation over all ``m**5`` (start,
-previous, current, next) combinations. The current contour is always a candidate, so the
-energy never increases; passes stop when no point moves.
+recursion loops over points, each step a minimum over all ``m**5`` (start, previous,
+current, next) combinations, compiled with Numba (the energy terms are NumPy). The
+current contour is always a candidate, so the energy never increases; passes stop when
+no point moves.
 
 Energy of the closed contour ``v_0 .. v_{n-1}`` (``d`` the mean spacing when placed)::
 
@@ -27,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 
@@ -167,35 +169,56 @@ def dp_step(cand: np.ndarray, emap: np.ndarray, params: SnakeParams) -> tuple[np
     (ndarray (n,) int, float)
         The chosen candidate of every point and the minimum energy.
     """
-    n, m = cand.shape[:2]
     unary, pair, trip = _terms(cand, emap, params)
-    ss = np.arange(m * m)
-    a_idx, b_idx = ss // m, ss % m
-    # s: the start pair (x_0, x_1) = (a, b); S[s, p, q]: best with x_{i-1} = p, x_i = q
-    S = np.full((m * m, m, m), np.inf)
-    S[ss, a_idx, b_idx] = unary[0, a_idx] + unary[1, b_idx] + pair[1, a_idx, b_idx]
-    back = np.empty((n, m * m, m, m), np.intp)
     step = pair + unary[:, None, :]  # (n, q, r): entering point i at r from q
-    tot = np.empty((m * m, m, m, m))  # (s, p, q, r), reused: the loop is call-bound
+    x, energy = _dp_closed(np.ascontiguousarray(unary), pair, trip, step)
+    return x, float(energy)
+
+
+@numba.njit(cache=True, nogil=True)
+def _dp_closed(unary, pair, trip, step):  # pragma: no cover - compiled
+    """The recursion of :func:`dp_step` (Amini et al.): a loop over the points, each step a
+    minimum over the previous point's candidate for every (start pair, point i-1, point i)
+    state; NumPy could do each step but not the chain of them without one call per point,
+    and the steps are small (``m**5`` sums), so the calls, not the sums, were the cost.
+
+    ``S[s, p, q]``: the least energy of points 0..i with the start pair (x_0, x_1) = s and
+    (x_{i-1}, x_i) = (p, q). Ties go to the lowest index, as ``argmin`` would.
+    """
+    n, m = unary.shape
+    mm = m * m
+    S = np.full((mm, m, m), np.inf)
+    for s in range(mm):
+        a, b = s // m, s % m
+        S[s, a, b] = unary[0, a] + unary[1, b] + pair[1, a, b]
+    nxt = np.empty_like(S)
+    back = np.empty((n, mm, m, m), np.int64)
     for i in range(2, n):
-        np.add(S[:, :, :, None], trip[i - 1], out=tot)
-        tot.argmin(axis=1, out=back[i])
-        tot.min(axis=1, out=S)
-        S += step[i]
+        for s in range(mm):
+            for q in range(m):
+                for r in range(m):
+                    best, arg = np.inf, 0
+                    for p in range(m):
+                        v = S[s, p, q] + trip[i - 1, p, q, r]
+                        if v < best:
+                            best, arg = v, p
+                    nxt[s, q, r] = best + step[i, q, r]
+                    back[i, s, q, r] = arg
+        S, nxt = nxt, S
     # closing: the curvature at x_{n-1} and x_0, the continuity from x_{n-1} to x_0
-    close = (
-        trip[n - 1][:, :, a_idx].transpose(2, 0, 1)
-        + pair[0][:, a_idx].T[:, None, :]
-        + trip[0][:, a_idx, b_idx].T[:, None, :]
-    )
-    tot = S + close
-    best = int(np.argmin(tot))
-    s, p, q = np.unravel_index(best, tot.shape)
+    best, bs, bp, bq = np.inf, 0, 0, 0
+    for s in range(mm):
+        a, b = s // m, s % m
+        for p in range(m):
+            for q in range(m):
+                v = S[s, p, q] + (trip[n - 1, p, q, a] + pair[0, q, a] + trip[0, q, a, b])
+                if v < best:
+                    best, bs, bp, bq = v, s, p, q
     x = np.empty(n, np.int64)
-    x[n - 1], x[n - 2] = q, p
+    x[n - 1], x[n - 2] = bq, bp
     for i in range(n - 1, 1, -1):
-        x[i - 2] = back[i][s, x[i - 1], x[i]]
-    return x, float(tot.flat[best])
+        x[i - 2] = back[i, bs, x[i - 1], x[i]]
+    return x, best
 
 
 @dataclass
