@@ -607,7 +607,7 @@ class Stages:
     clip : str
     frames : int
     decode : float
-        Best time of one decoding pass over the video (the pipeline makes two).
+        Best time of one decoding pass over the video.
     stages : dict
         ``BuildResult.seconds`` of the fastest run.
     total : float
@@ -1134,8 +1134,11 @@ def write_report(r: Report) -> None:
         "- Sweeps (dmpano.synth, default camera path: 390° pan, tilt/roll wobble 1.5°, noise "
         f"sigma 2, no sprites), read back from sweep.mp4 ({a.video}): "
         + "; ".join(f"{c.name}: {c.frames} frames" for c in r.clips),
-        f"- dmpano: wall time of `run_pipeline(open_frames(sweep.mp4), BuildConfig())`, both "
-        f"decoding passes included, best of up to {a.repeats} (once when a run exceeds "
+        "- dmpano: wall time of `run_pipeline(open_frames(sweep.mp4), BuildConfig("
+        + ("objects=ObjectsConfig(enabled=False)" if a.no_objects else "")
+        + "))`, decoding included (the frame cache keeps up to "
+        f"{BuildConfig.frame_cache_mb:g} MiB of decoded frames for the later passes, the "
+        f"rest are decoded again), best of up to {a.repeats} (once when a run exceeds "
         f"{a.max_repeat_seconds:g} s). Peak MB: max RSS (getrusage) of a separate child "
         "process making one traced run (interpreter and imports included, MiB). Every child "
         "is started through a minimal launcher and its own `ru_maxrss` reported (a process "

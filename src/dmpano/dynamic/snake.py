@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
-import numba
 import numpy as np
 
 
@@ -171,12 +170,25 @@ def dp_step(cand: np.ndarray, emap: np.ndarray, params: SnakeParams) -> tuple[np
     """
     unary, pair, trip = _terms(cand, emap, params)
     step = pair + unary[:, None, :]  # (n, q, r): entering point i at r from q
-    x, energy = _dp_closed(np.ascontiguousarray(unary), pair, trip, step)
+    x, energy = _compiled()(np.ascontiguousarray(unary), pair, trip, step)
     return x, float(energy)
 
 
-@numba.njit(cache=True, nogil=True)
-def _dp_closed(unary, pair, trip, step):  # pragma: no cover - compiled
+_KERNEL = None
+
+
+def _compiled():
+    """:func:`_dp_closed` compiled (Numba imported on first use: the other commands start
+    without it; the machine code is cached beside the module after the first build)."""
+    global _KERNEL
+    if _KERNEL is None:
+        import numba
+
+        _KERNEL = numba.njit(cache=True, nogil=True)(_dp_closed)
+    return _KERNEL
+
+
+def _dp_closed(unary, pair, trip, step):
     """The recursion of :func:`dp_step` (Amini et al.): a loop over the points, each step a
     minimum over the previous point's candidate for every (start pair, point i-1, point i)
     state; NumPy could do each step but not the chain of them without one call per point,
