@@ -394,7 +394,7 @@ def run_pipeline(
     zoom_images: dict[int, np.ndarray] = {}
     zoom_seconds = time.perf_counter() - t_zoom
 
-    # 4. the mosaic pass (frames read again)
+    # 4. the mosaic pass (the frames again: from the cache, the rest decoded again)
     t2 = time.perf_counter()
     again = _read_again(source, cache)
     try:

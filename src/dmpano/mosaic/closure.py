@@ -118,7 +118,6 @@ class ClosureSearch:
         self._best: tuple[float, float] | None = None  # (score, |pan|) of the best thumbnail
         self._bar = np.inf  # thumbnails must beat this to be tried after a failed return
         self.closure: Closure | None = None  # set once a return has matched
-        self.failed: list[tuple[int, float]] = []  # (position, residual) of failed matches
 
     def _thumb_score(self, image: np.ndarray) -> float:
         """Mean absolute difference to frame 0's thumbnail at the phase-correlation shift."""
@@ -174,7 +173,6 @@ class ClosureSearch:
                 tried.append((r.residual_sad, position, r.to_prev, image))
         tried.sort(key=lambda it: it[0])
         if not tried or tried[0][0] > max_residual:
-            self.failed.extend((p, s) for s, p, _, _ in tried)
             return None
         best = tried[0]
         return Closure(
