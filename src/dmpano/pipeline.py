@@ -250,6 +250,11 @@ def run_pipeline(
                     if link is not None:
                         links.append(link)
         recent.append((pos, fm.frame, p_t.copy(), pan))
+        # frames further back than any link reaches are dropped: at 1280x720 each holds
+        # some 5 MB of pyramid, and a fast pan needs a few, not link_max
+        far = (max(config.mosaic.link_fracs, default=0.0) + _LINK_SLACK) * w
+        while len(recent) > 2 and abs(pan - recent[1][3]) > far:
+            recent.popleft()
         motions.append(FrameMotion(index=fm.index, result=fm.result))  # drop the frame
         tick("motion", 1, total)
     seconds["motion"] = time.perf_counter() - t0
@@ -491,6 +496,10 @@ def _track_objects(objects, geo: MosaicGeometry, panorama: np.ndarray, config: O
     return dynamic_mosaic(panorama, objects, geo, config) if objects.tracks else None
 
 
+#: a long link's frame may lie this many frame widths of pan beyond its reach
+_LINK_SLACK = 0.15
+
+
 def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
     """Register frame ``pos`` to the latest kept frame at least ``reach`` pixels of pan back,
     starting from the chain's prediction; None when there is none (or the refinement fails).
@@ -499,7 +508,7 @@ def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
         if pos - j < 2:
             continue
         if abs(pan - pan_j) >= reach:
-            if abs(pan - pan_j) > reach + 0.15 * frame.width:
+            if abs(pan - pan_j) > reach + _LINK_SLACK * frame.width:
                 return None
             info: dict = {}
             m, mad = refine_motion(
