@@ -480,21 +480,37 @@ def test_data_block_needs_no_images():
 def test_peak_memory_per_stage_is_reset_between_stages():
     """A stage that allocates 160 MB and frees it, then a stage that allocates nothing: with
     the reset the second stage's peak excludes the first's allocation; without it (what
-    run_pipeline does when called on its own) it is the peak so far."""
-    from dmpano.pipeline import PeakMemory
+    run_pipeline does when called on its own) it is the peak so far. Run in a fresh
+    process: in a long test session the kernel's resident-set counters (kept per thread,
+    folded in lazily) can lag behind a 160 MB allocation."""
+    import subprocess
+    import sys
 
-    if PeakMemory.peak_mb() is None:
-        pytest.skip("no peak memory on this platform")
-    for reset in (True, False):
-        mem = PeakMemory(reset=reset)
-        if reset and not mem.resettable:
-            pytest.skip("/proc/self/clear_refs cannot be written here")
-        big = np.ones(20_000_000)  # 160 MB, every page touched
-        del big  # freed within its stage: the peak stays
-        mem.done("big")
-        mem.done("small")
-        big_mb, small_mb = mem.stages["big"], mem.stages["small"]
-        if reset:
-            assert small_mb < big_mb - 120, mem.stages
-        else:
-            assert small_mb >= big_mb, mem.stages
+    code = """
+import json
+import numpy as np
+from dmpano.pipeline import PeakMemory
+out = {}
+if PeakMemory.peak_mb() is None:
+    out["skip"] = "no peak memory on this platform"
+for reset in (True, False):
+    mem = PeakMemory(reset=reset)
+    if reset and not mem.resettable:
+        out["skip"] = "/proc/self/clear_refs cannot be written here"
+        break
+    big = np.ones(20_000_000)  # 160 MB, every page touched
+    del big  # freed within its stage: the peak stays
+    mem.done("big")
+    mem.done("small")
+    out[str(reset)] = mem.stages
+print(json.dumps(out))
+"""
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    )
+    out = json.loads(proc.stdout)
+    if "skip" in out:
+        pytest.skip(out["skip"])
+    with_reset, without = out["True"], out["False"]
+    assert with_reset["small"] < with_reset["big"] - 120, with_reset
+    assert without["small"] >= without["big"], without
