@@ -26,6 +26,7 @@ import numpy as np
 from dmpano.dynamic import ObjectsConfig, find_objects
 from dmpano.dynamic.contour import image_energy, outline, spacing_for
 from dmpano.dynamic.detect import difference_image, find_regions
+from dmpano.dynamic.score import objects_of, read_davis, score_main_object
 from dmpano.dynamic.snake import SnakeParams, minimise, resample_closed
 from dmpano.io import open_frames
 from dmpano.mosaic.accumulate import estimate_focal
@@ -220,42 +221,15 @@ def bench_stage(tmp: Path, repeats: int = 3) -> None:
 
 
 def davis_score(seq: str, scale: float = 0.5) -> dict:
-    """F-measure of the detected objects against the main object's masks of one DAVIS clip.
-
-    Objects that overlap no annotated pixel are other movers (DAVIS labels only the main
-    one): counted apart, not as false positives of the main object.
-    """
-    jp = sorted((DAVIS / "JPEGImages" / seq).glob("*.jpg"))
-    frames = [
-        cv2.resize(cv2.imread(str(p)), None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        for p in jp
-    ]
-    gts = []
-    for p in jp:
-        a = cv2.imread(str(DAVIS / "Annotations" / seq / (p.stem + ".png")), cv2.IMREAD_GRAYSCALE)
-        gts.append(cv2.resize(a, frames[0].shape[1::-1], interpolation=cv2.INTER_NEAREST) > 127)
-    motions = _motions(frames)
-    h, w = frames[0].shape[:2]
-    res, _ = find_objects(frames, motions, _focal(motions, w, h))
-    tp = fp = fn = 0
-    other = 0
-    for t, gt in enumerate(gts):
-        m = np.zeros((h, w), bool)
-        for o in res.frames.get(t, []):
-            full = np.zeros((h, w), bool)
-            o.region.paint(full)
-            if (full & gt).any():
-                m |= full
-            else:
-                other += 1
-        tp += (m & gt).sum()
-        fp += (m & ~gt).sum()
-        fn += (~m & gt).sum()
+    """F-measure of the detected objects against the main object's masks of one DAVIS clip
+    (other movers counted apart: :func:`dmpano.dynamic.score.score_main_object`)."""
+    frames, masks = read_davis(DAVIS, seq, scale)
+    sc = score_main_object(objects_of(frames), masks)
     return {
-        "P": round(float(tp / max(tp + fp, 1)), 3),
-        "R": round(float(tp / max(tp + fn, 1)), 3),
-        "F": round(float(2 * tp / max(2 * tp + fp + fn, 1)), 3),
-        "other_movers": other,
+        "P": round(sc.precision, 3),
+        "R": round(sc.recall, 3),
+        "F": round(sc.f, 3),
+        "other_movers": sc.other,
         "frames": len(frames),
     }
 

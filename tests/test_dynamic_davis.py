@@ -17,14 +17,9 @@ assumes).
 
 from __future__ import annotations
 
-import cv2
-import numpy as np
 import pytest
 
-from dmpano.dynamic import find_objects
-from dmpano.mosaic.accumulate import estimate_focal
-from dmpano.motion import estimate_motion
-from dmpano.motion.result import FrameMotion
+from dmpano.dynamic.score import MainObjectScore, objects_of, read_davis, score_main_object
 
 from conftest import shared_path
 
@@ -36,48 +31,17 @@ BOUNDS = {"scooter-black": 0.8, "car-shadow": 0.79, "bmx-trees": 0.72}
 HELD_OUT = {"dance-twirl": 0.68, "soapbox": 0.33}
 
 
-def _score(seq: str) -> tuple[float, float, float, int]:
-    root = shared_path("davis")
-    jpgs = sorted((root / "JPEGImages" / seq).glob("*.jpg"))
-    frames = [
-        cv2.resize(cv2.imread(str(p)), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
-        for p in jpgs
-    ]
-    h, w = frames[0].shape[:2]
-    gts = [
-        cv2.resize(
-            cv2.imread(str(root / "Annotations" / seq / (p.stem + ".png")), cv2.IMREAD_GRAYSCALE),
-            (w, h),
-            interpolation=cv2.INTER_NEAREST,
-        )
-        > 127
-        for p in jpgs
-    ]
-    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames)]
-    to_prev = np.array([m.result.to_prev for m in motions])
-    ok = np.array([m.result.ok for m in motions])
-    res, _ = find_objects(frames, motions, estimate_focal(to_prev, ok, w, h) or float(w))
-    tp = fp = fn = other = 0
-    for t, gt in enumerate(gts):
-        main = np.zeros((h, w), bool)
-        for o in res.frames.get(t, []):
-            full = np.zeros((h, w), bool)
-            o.region.paint(full)
-            if (full & gt).any():
-                main |= full
-            else:
-                other += 1
-        tp += int((main & gt).sum())
-        fp += int((main & ~gt).sum())
-        fn += int((~main & gt).sum())
-    return tp / max(tp + fp, 1), tp / max(tp + fn, 1), 2 * tp / max(2 * tp + fp + fn, 1), other
+def _score(seq: str) -> MainObjectScore:
+    frames, masks = read_davis(shared_path("davis"), seq)
+    return score_main_object(objects_of(frames), masks)
 
 
 @pytest.mark.shared
 @pytest.mark.slow
 @pytest.mark.parametrize("seq", list(BOUNDS) + list(HELD_OUT))
 def test_main_object_f_measure(seq):
-    p, r, f, other = _score(seq)
+    sc = _score(seq)
+    p, r, f, other = sc.precision, sc.recall, sc.f, sc.other
     print(f"{seq}: P {p:.3f} R {r:.3f} F {f:.3f}; {other} other objects (unlabelled)")
     least = max(BOUNDS[seq], TARGET) if seq in BOUNDS else HELD_OUT[seq]
     assert f >= least, (p, r, f)
