@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import math
 import time
@@ -402,9 +403,11 @@ def run_pipeline(
     # 4. the mosaic pass (the frames again: from the cache, the rest decoded again)
     t2 = time.perf_counter()
     again = _read_again(source, cache)
+    # the frames after the last one the pass uses (a second turn) are not read at all
+    used = max([int(np.flatnonzero(keep).max()) if keep.any() else 0, *wanted]) + 1
     try:
         mosaic, _, panorama = build_panorama(
-            _keep_frames(again, wanted, zoom_images),
+            _keep_frames(itertools.islice(again, used), wanted, zoom_images),
             geo,
             config.mosaic,
             progress=lambda n: tick("mosaic", n, total),
@@ -413,6 +416,7 @@ def run_pipeline(
     finally:
         again.close()
         cache.clear()  # the last pass over the frames
+    tick("mosaic", len(motions) - used, total)
     seconds["mosaic"] = time.perf_counter() - t2
     memory.done("mosaic")
     t_zoom = time.perf_counter()
