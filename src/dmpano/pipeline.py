@@ -43,7 +43,7 @@ from dmpano.mosaic.accumulate import (
     to_cylindrical,
 )
 from dmpano.mosaic.build import MosaicGeometry, build_panorama, plan_geometry
-from dmpano.mosaic.closure import ClosureSearch
+from dmpano.mosaic.closure import Closure, ClosureSearch, refine_on_rotation
 from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
 from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder, stack_band_info
@@ -164,6 +164,12 @@ class PeakMemory:
             self.stages[stage] = peak
         if self.resettable:
             self._reset()
+
+
+def _closing_motion(closure: Closure) -> np.ndarray:
+    """Frame 0 -> frame E pixels as the rotation model reads it: the rotation-aware
+    homography when the refinement gave one, else the similarity of eq. 22."""
+    return closure.m_e1 if closure.homography is None else closure.homography
 
 
 def _typical_residual(motions: list) -> float:
@@ -308,6 +314,10 @@ def run_pipeline(
 
     # 3. head-tail closure (§3.3)
     closure = search.resolve()
+    if closure is not None and config.mosaic.rectify == "rotations":
+        # the match read as a camera rotation (a drifted tilt's keystone removed)
+        f_read = focal or first_focal or config.mosaic.assumed_focal(w)
+        closure = refine_on_rotation(closure, search.first, f_read, config.motion)
     closure_gain = 1.0
     if closure is not None and config.mosaic.gain_compensation:
         # frame 0 seen through frame E: mean(frame 0) / mean(frame E) over the overlap
@@ -315,8 +325,14 @@ def run_pipeline(
         closure_gain = 1.0 / (ratio * gains[closure.frame])
     if closure is not None and spans:  # frames 0 and E read at base scale, as the chain (§5)
         zs = frame_scales(spans, len(motions))
-        m_e1 = unzoom_matrix(zs[closure.frame], w, h) @ closure.m_e1
-        closure = replace(closure, m_e1=m_e1 @ np.linalg.inv(unzoom_matrix(zs[0], w, h)))
+        z_e, z_0 = unzoom_matrix(zs[closure.frame], w, h), unzoom_matrix(zs[0], w, h)
+        closure = replace(
+            closure,
+            m_e1=z_e @ closure.m_e1 @ np.linalg.inv(z_0),
+            homography=None
+            if closure.homography is None
+            else z_e @ closure.homography @ np.linalg.inv(z_0),
+        )
     # the chain is accumulated on the cylinder (see to_cylindrical), whose focal length the
     # closure measures: a few rounds settle both
     if focal is None:
@@ -360,7 +376,7 @@ def run_pipeline(
 
         model = rotation_model(
             None if closure is None else closure.frame,
-            None if closure is None else closure.m_e1,
+            None if closure is None else _closing_motion(closure),
             geo.focal,
         )
         cylinder = plan_cylinder(model, wraps=closure is not None)

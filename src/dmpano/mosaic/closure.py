@@ -7,17 +7,29 @@ matched against frame 0 with the same pyramid matching as the pairs, after histo
 specification of the candidate to frame 0 (illumination changes between head and tail);
 the smallest difference wins and gives ``M_E1`` of eq. 22. The paper's videos make one
 turn; of several, the first return closes (see :class:`ClosureSearch`).
+
+A hand-held turn drifts: the returning frame may sit a third of a frame higher than frame
+0 and be rolled several degrees against it, beyond the pyramid's search from no motion.
+So the full match starts from what appearance alone measures, ORB features matched with
+RANSAC (rotation-invariant, any overlap), and a match whose scale is implausible for two
+frames of one focal length is refused. Once a focal length is known,
+:func:`refine_on_rotation` reads the match as a camera rotation: frame 0 is warped by that
+rotation's homography and the small remainder registered again, which removes the
+keystone a similarity cannot model at such offsets (1.4 px -> 0.03 px on the central band
+of a 4° tilt offset).
 """
 
 from __future__ import annotations
 
 import heapq
+import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
+from dmpano.geometry import Similarity
 from dmpano.motion import MotionConfig, register_pair
 
 _THUMB = 8  # thumbnail reduction factor
@@ -61,6 +73,9 @@ class Closure:
         Every fully matched candidate with its residual, best first.
     image : ndarray
         Frame E as read (before histogram specification).
+    homography : ndarray, shape (3, 3), or None
+        Pixel homography frame 0 -> frame E of the match read as a camera rotation (see
+        :func:`refine_on_rotation`); None until refined, or when the refinement failed.
     """
 
     frame: int
@@ -68,6 +83,7 @@ class Closure:
     residual_sad: float
     candidates: tuple
     image: np.ndarray
+    homography: np.ndarray | None = None
 
 
 class ClosureSearch:
@@ -95,6 +111,10 @@ class ClosureSearch:
     max_residual : callable () -> float
         The largest full-match residual (mean absolute grey difference) that passes; called
         when a return is matched, so that it can follow the pairs seen so far.
+    max_log_scale : float
+        A match whose scale ``s`` has ``|log s|`` above this fails: frames 0 and E have one
+        focal length, and the keystone of a return offset by a third of the frame in tilt
+        changes the fitted scale by 5 % at most (measured on drifting sweeps).
     """
 
     def __init__(
@@ -105,8 +125,10 @@ class ClosureSearch:
         keep: int,
         config: MotionConfig,
         max_residual: Callable[[], float],
+        max_log_scale: float = 0.08,
     ) -> None:
         self.first = first
+        self.max_log_scale = max_log_scale
         self._thumb0 = _thumb(first)
         self._window = cv2.createHanningWindow(self._thumb0.shape[::-1], cv2.CV_32F)
         self.width = width
@@ -166,22 +188,27 @@ class ClosureSearch:
 
     def _match(self, items: list, max_residual: float) -> Closure | None:
         tried = []
-        for _, position, _, image in sorted(items, key=lambda it: -it[0]):
+        h, w = self.first.shape[:2]
+        for _, position, pan, image in sorted(items, key=lambda it: -it[0]):
             spec = match_histogram(image, self.first)
-            r = register_pair(spec, self.first, self.config)  # frame 0 pixel -> frame E pixel
-            if r.ok:
-                tried.append((r.residual_sad, position, r.to_prev, image))
+            # the pyramid match starts from the features' estimate (a drifted tilt puts the
+            # return far outside its search from no motion), else from no motion
+            seed = feature_seed(self.first, spec)
+            init = None if seed is None else Similarity.from_pixel_matrix(seed, w, h)
+            r = register_pair(spec, self.first, self.config, init=init)  # 0 px -> E px
+            if r.ok and init is not None and not _plausible(r.theta, self.max_log_scale):
+                r = register_pair(spec, self.first, self.config)  # the seed misled it
+            if not (r.ok and _plausible(r.theta, self.max_log_scale)):
+                continue
+            found = Closure(position, r.to_prev, r.residual_sad, (), image)
+            # verified as a camera rotation: if E closes the turn, the pan so far is about
+            # one turn, 2 pi f (the similarity's residual keeps a drifted tilt's keystone)
+            found = refine_on_rotation(found, self.first, pan / (2 * math.pi), self.config)
+            tried.append((found.residual_sad, position, found))
         tried.sort(key=lambda it: it[0])
         if not tried or tried[0][0] > max_residual:
             return None
-        best = tried[0]
-        return Closure(
-            frame=best[1],
-            m_e1=best[2],
-            residual_sad=best[0],
-            candidates=tuple((p, s) for s, p, _, _ in tried),
-            image=best[3],
-        )
+        return replace(tried[0][2], candidates=tuple((p, s) for s, p, _ in tried))
 
     def resolve(self) -> Closure | None:
         """The closing match, or None when no candidate passed: the pan never closed the
@@ -190,3 +217,138 @@ class ClosureSearch:
             self.closure = self._match(self._heap, self.max_residual())
             self._heap = []
         return self.closure
+
+
+def _plausible(theta: Similarity, max_log_scale: float) -> bool:
+    return bool(np.isfinite(theta.s) and theta.s > 0 and abs(math.log(theta.s)) <= max_log_scale)
+
+
+#: ORB features per frame for the closing match's seed, and the least RANSAC inliers
+_ORB_FEATURES = 1500
+_MIN_INLIERS = 20
+
+
+def feature_seed(ref: np.ndarray, cur: np.ndarray) -> np.ndarray | None:
+    """A similarity ``ref`` pixel -> ``cur`` pixel from ORB features matched with RANSAC.
+
+    Rotation-invariant and blind to how far apart the views are, so it seeds a pyramid
+    match whose own search (from no motion) would not reach. None when fewer than
+    ``_MIN_INLIERS`` matches agree.
+
+    Parameters
+    ----------
+    ref, cur : ndarray, shape (H, W) or (H, W, 3), uint8
+
+    Returns
+    -------
+    ndarray, shape (3, 3), float64, or None
+        Pixel coordinates (origin at the centre of the top-left pixel: OpenCV's keypoints
+        use the same convention).
+    """
+    orb = cv2.ORB_create(_ORB_FEATURES)
+    ka, da = orb.detectAndCompute(_grey(ref), None)
+    kb, db = orb.detectAndCompute(_grey(cur), None)
+    if da is None or db is None or len(ka) < _MIN_INLIERS or len(kb) < _MIN_INLIERS:
+        return None
+    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(da, db)
+    if len(matches) < _MIN_INLIERS:
+        return None
+    pa = np.float32([ka[m.queryIdx].pt for m in matches])
+    pb = np.float32([kb[m.trainIdx].pt for m in matches])
+    a, inliers = cv2.estimateAffinePartial2D(pa, pb, method=cv2.RANSAC, ransacReprojThreshold=3.0)
+    if a is None or inliers is None or int(inliers.sum()) < _MIN_INLIERS:
+        return None
+    return np.vstack([a.astype(np.float64), [0.0, 0.0, 1.0]])
+
+
+_INVERSE_LINEAR = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+
+
+def _onto_first(
+    grey0: np.ndarray, grey_e: np.ndarray, m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Frame E warped onto frame 0 by ``m`` (frame 0 px -> frame E px), its histogram
+    specified to frame 0's over the pixels both see (§3.3's illumination correction, on
+    the overlap alone: a return a third of a frame higher sees another mix of sky and
+    ground, and a whole-frame specification would distort it), and that overlap."""
+    h, w = grey0.shape
+    back = cv2.warpPerspective(grey_e, m, (w, h), flags=_INVERSE_LINEAR)
+    ones = np.full(grey_e.shape, 255, np.uint8)
+    cover = cv2.warpPerspective(ones, m, (w, h), flags=_INVERSE_LINEAR) == 255
+    if cover.sum() < 64:
+        return back, cover
+    hs = np.bincount(back[cover], minlength=256).cumsum() / cover.sum()
+    hr = np.bincount(grey0[cover], minlength=256).cumsum() / cover.sum()
+    lut = np.searchsorted(hr, hs, side="left").clip(0, 255).astype(np.uint8)
+    return lut[back], cover
+
+
+def _overlap_residual(grey0: np.ndarray, back: np.ndarray, cover: np.ndarray) -> float:
+    """Mean absolute grey difference over the overlap (inf when under a tenth of frame 0)."""
+    if cover.mean() < 0.1:
+        return float("inf")
+    return float(np.abs(back[cover].astype(np.float32) - grey0[cover]).mean())
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+
+
+def refine_on_rotation(
+    closure: Closure,
+    first: np.ndarray,
+    focal: float,
+    config: MotionConfig = MotionConfig(),
+    iterations: int = 4,
+) -> Closure:
+    """The closing match read as a camera rotation: ``closure`` with its ``homography``.
+
+    A similarity fitted between frames a third of a frame apart in tilt absorbs their
+    keystone into its scale and rotation (a 1 % scale error, 1.4 px on the central band).
+    Here the rotation nearest the match (:func:`dmpano.mosaic.rotations.pair_rotation`,
+    at ``focal``) gives a homography ``K R K^-1``; frame 0 warped by it is registered to
+    frame E again, and the remaining similarity, now small and so nearly exact, corrects
+    it. Repeated until the correction stops changing.
+
+    Parameters
+    ----------
+    closure : Closure
+    first : ndarray, shape (H, W[, 3]), uint8
+        Frame 0 as read.
+    focal : float
+        Focal length (px) the rotation is read with.
+
+    Returns
+    -------
+    Closure
+        With ``homography`` (frame 0 pixel -> frame E pixel) and the residual of its last
+        registration set, or unchanged when the refinement does not converge (the caller
+        keeps the similarity ``m_e1``).
+    """
+    from dmpano.mosaic.rotations import pair_rotation
+
+    h, w = first.shape[:2]
+    k = np.array([[focal, 0.0, (w - 1) / 2.0], [0.0, focal, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+    kinv = np.linalg.inv(k)
+    m = closure.m_e1 if closure.homography is None else closure.homography
+    best = None
+    grey0, grey_e = _grey(first), _grey(closure.image)
+    for _ in range(iterations):
+        hr = k @ pair_rotation(m, focal, w, h) @ kinv
+        back, cover = _onto_first(grey0, grey_e, hr)
+        # frame E brought back onto frame 0 by the rotation; what it does not cover is
+        # excluded from the registration (a reference pixel there has no content)
+        r = register_pair(back, grey0, config, init=Similarity(), exclude=~cover)
+        if not r.ok or not _plausible(r.theta, 0.01):
+            break
+        m = hr @ r.to_prev  # frame 0 -> warped E (the remainder) -> frame E
+        sad = _overlap_residual(grey0, *_onto_first(grey0, grey_e, m))
+        step = abs(r.theta.tu) + abs(r.theta.tv) + abs(r.theta.alpha) * w + abs(r.theta.s - 1) * w
+        if best is not None and sad > best[1] * 1.05:
+            break  # getting worse: keep the best so far
+        best = (m, sad)
+        if step < 0.02:
+            break
+    if best is None:
+        return closure
+    return replace(closure, homography=best[0] / best[0][2, 2], residual_sad=best[1])

@@ -219,7 +219,9 @@ def _tiles(al, truth, tile, valid_frac, black_level):
     ldx, ldy, yaws = [], [], []
     for x0 in range(0, tw - tile + 1, tile):
         sl = slice(x0, x0 + tile)
-        if both[:, sl].mean() < valid_frac * 0.9:
+        # a drifting tilt leaves a tile covered over a frame's height, not the cylinder's
+        # (288 of 424 rows on the hard sweeps): half the coverage asked for is enough
+        if both[:, sl].mean() < valid_frac * 0.5:
             continue
         rows = np.flatnonzero(both[:, sl].all(axis=1))
         if len(rows) < 32:
