@@ -44,6 +44,7 @@ from dmpano.synth.camera import (
     lonlat_to_equirect,
 )
 from dmpano.synth.sprites import outline, rasterise
+from dmpano.synth.truth import angular_overlap_deg, frame_of_closure, yaw_progress_deg
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SPHERE = SHARED / "panoramas" / "test-sphere.jpg"
@@ -244,6 +245,106 @@ def test_default_plan_pans_390_degrees_within_speed_limits():
     assert np.array_equal(plan_sweep(SweepConfig(seed=5)).R, tr.R)
 
 
+HARD = dict(
+    pan_deg=360.0,
+    overlap_deg=9.0,
+    pan_speed_deg=1.5,
+    max_pan_deg_per_frame=4.5,
+    pan_step_min_deg=0.5,
+    pan_step_max_deg=4.5,
+    wobble="drift",
+)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_drift_wobble_hits_its_range_and_return(seed):
+    rng = np.random.default_rng(100 + seed)
+    tilt, roll = rng.uniform(12.5, 15.0), rng.uniform(8.0, 9.0)
+    back_t = rng.choice([-1, 1]) * rng.uniform(10.0, 12.0)
+    back_r = rng.choice([-1, 1]) * rng.uniform(4.0, 6.5)
+    cfg = SweepConfig(
+        **HARD, tilt_deg=tilt, roll_deg=roll, tilt_return_deg=back_t, roll_return_deg=back_r,
+        base_pitch_deg=2.0, seed=seed,
+    )  # fmt: skip
+    tr = plan_sweep(cfg)
+    n = frame_of_closure(tr)
+    assert n is not None and n < tr.n_frames - 1
+    assert abs(np.ptp(tr.pitch_deg) - tilt) < 1e-6 and abs(np.ptp(tr.roll_deg) - roll) < 1e-6
+    assert abs(tr.pitch_deg[n] - tr.pitch_deg[0] - back_t) < 1e-9  # not pulled back to 0
+    assert abs(tr.roll_deg[n] - tr.roll_deg[0] - back_r) < 1e-9
+    assert math.isclose(tr.pitch_deg.max() + tr.pitch_deg.min(), 4.0, abs_tol=1e-9)  # mid 2°
+    assert math.isclose(tr.roll_deg.max() + tr.roll_deg.min(), 0.0, abs_tol=1e-9)
+    # hand-held plausible: smooth, small per-frame changes, and not just a straight ramp
+    for a in (tr.pitch_deg, tr.roll_deg):
+        assert np.abs(np.diff(a)).max() < 0.6
+        ramp = np.linspace(a[0], a[n], n + 1)
+        assert np.abs(a[: n + 1] - ramp).max() > 0.3
+    assert np.array_equal(plan_sweep(cfg).R, tr.R)  # deterministic from the seed
+    # without a return offset the walk ends where it wanders, the range still exact
+    free = plan_sweep(SweepConfig(wobble="drift", tilt_deg=tilt, roll_deg=roll, seed=seed))
+    assert abs(np.ptp(free.pitch_deg) - tilt) < 1e-6 and abs(np.ptp(free.roll_deg) - roll) < 1e-6
+    assert not np.array_equal(free.pitch_deg, plan_sweep(SweepConfig(
+        wobble="drift", tilt_deg=tilt, roll_deg=roll, seed=seed + 1)).pitch_deg)  # fmt: skip
+
+
+def test_free_drifts_end_away_from_their_start():
+    ends = [
+        plan_sweep(SweepConfig(wobble="drift", tilt_deg=13.0, roll_deg=8.5, seed=s)).pitch_deg
+        for s in range(8)
+    ]
+    offsets = np.abs([p[-1] - p[0] for p in ends])
+    assert np.median(offsets) > 3.0  # a random walk, not a wobble about its start
+
+
+@pytest.mark.parametrize("seed", [0, 7, 21])
+@pytest.mark.parametrize("direction", [1, -1])
+def test_step_range_and_pan_direction(seed, direction):
+    cfg = SweepConfig(**HARD, tilt_deg=13.0, roll_deg=8.5, seed=seed, pan_direction=direction)
+    tr = plan_sweep(cfg)
+    steps = direction * np.diff(tr.yaw_deg)
+    assert steps.min() >= 0.5 - 1e-9 and steps.max() <= 4.5 + 1e-9
+    assert steps.min() < 0.5 + 1e-9 and steps.max() > 4.5 - 1e-9  # both ends reached
+    assert math.isclose(steps.sum(), 369.0, abs_tol=1e-9) and tr.n_frames == 247
+    assert np.abs(np.diff(steps)).max() < 0.5  # the speed changes smoothly
+    if direction == -1:
+        assert np.all(np.diff(tr.yaw_deg) < 0)  # yaw decreasing
+        right = plan_sweep(SweepConfig(**{**cfg.to_dict(), "pan_direction": 1}))
+        assert np.allclose(tr.yaw_deg - tr.yaw_deg[0], right.yaw_deg[0] - right.yaw_deg, atol=1e-9)
+        assert np.array_equal(tr.pitch_deg, right.pitch_deg)
+    assert tr.pan_direction == direction
+    assert math.isclose(yaw_progress_deg(tr)[-1], 369.0, abs_tol=1e-9)
+    assert math.isclose(angular_overlap_deg(tr), 9.0, abs_tol=1e-9)
+    n = frame_of_closure(tr)
+    assert yaw_progress_deg(tr)[n] >= 360.0 > yaw_progress_deg(tr)[n - 1]
+    # the small-angle reading of to_prev follows the direction: Tu ~ f * dyaw
+    c = np.array([191.5, 143.5, 1.0])
+    shift = np.array([(h @ c)[0] / (h @ c)[2] - 191.5 for h in tr.to_prev[1:]])
+    assert np.all(np.sign(shift[np.abs(steps) > 1.0]) == direction)
+
+
+def test_new_options_are_validated():
+    with pytest.raises(ParameterError, match="pan_direction"):
+        SweepConfig(pan_direction=0)
+    with pytest.raises(ParameterError, match="pan_direction"):
+        SweepConfig(pan_direction=True)
+    with pytest.raises(ParameterError, match="both None or both set"):
+        SweepConfig(pan_step_min_deg=0.5)
+    with pytest.raises(ParameterError, match="pan_step_max_deg"):
+        SweepConfig(pan_step_min_deg=0.5, pan_step_max_deg=4.5)  # > max_pan_deg_per_frame
+    with pytest.raises(ParameterError, match="pan_step_min_deg"):
+        SweepConfig(pan_step_min_deg=2.0, pan_step_max_deg=2.5)  # > pan_speed_deg
+    with pytest.raises(ParameterError, match="wobble"):
+        SweepConfig(wobble="sine")
+    with pytest.raises(ParameterError, match="tilt_return_deg: expected None unless"):
+        SweepConfig(tilt_return_deg=1.0)
+    with pytest.raises(ParameterError, match="roll_return_deg"):
+        SweepConfig(wobble="drift", roll_deg=3.0, roll_return_deg=4.0)
+    with pytest.raises(ParameterError, match="tilt_deg: expected a drift range >="):
+        plan_sweep(SweepConfig(wobble="drift", tilt_deg=10.0, tilt_return_deg=10.0))
+    cfg = SweepConfig(**HARD, tilt_deg=13.0, tilt_return_deg=-12.0, pan_direction=-1)
+    assert SweepConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
 def test_true_motions_compose_around_the_full_turn():
     tr = plan_sweep(SweepConfig(tilt_deg=0.0, roll_deg=0.0, seed=3, **SMALL))
     n = int(np.nonzero(tr.yaw_deg - tr.yaw_deg[0] >= 360.0)[0][0])
@@ -330,11 +431,20 @@ def test_config_validation_names_the_parameter():
 # --------------------------------------------------------------------------- rendering
 
 
+@pytest.mark.parametrize("direction", [1, -1])
 @pytest.mark.parametrize("pair", [(5, 4), (14, 13), (20, 12)])
-def test_true_homography_aligns_rendered_frames(pano, pair):
+def test_true_homography_aligns_rendered_frames(pano, pair, direction):
     """Warping frame t by the true motion onto frame s reproduces frame s (noise-free),
-    through pan, wobble and zoom; a one-pixel error in the motion is clearly worse."""
-    cfg = SweepConfig(pan_deg=40, overlap_deg=0, zoom_segments=((0.4, 1.6),), seed=4, **SMALL)
+    through pan (either way), wobble and zoom; a one-pixel error in the motion is clearly
+    worse."""
+    cfg = SweepConfig(
+        pan_deg=40,
+        overlap_deg=0,
+        zoom_segments=((0.4, 1.6),),
+        seed=4,
+        pan_direction=direction,
+        **SMALL,
+    )
     sw = render_sweep(pano, cfg)
     t, s = pair
     h = true_homography(sw.truth, t, s)
@@ -400,8 +510,11 @@ def test_outlines_are_non_convex_at_every_phase():
 # --------------------------------------------------------------------------- cylinder
 
 
-def test_cylinder_matches_frames_through_true_coordinates(pano):
-    cfg = SweepConfig(pan_deg=30, overlap_deg=0, noise_sigma=0.0, seed=2, **SMALL)
+@pytest.mark.parametrize("direction", [1, -1])
+def test_cylinder_matches_frames_through_true_coordinates(pano, direction):
+    cfg = SweepConfig(
+        pan_deg=30, overlap_deg=0, noise_sigma=0.0, seed=2, pan_direction=direction, **SMALL
+    )
     sw = render_sweep(pano, cfg)
     geo = cylinder_geometry(sw.truth)
     assert geo.width == round(2 * math.pi * 192.0) and geo.height % 2 == 0
@@ -432,6 +545,14 @@ def test_cylinder_coordinates_wrap_or_unwrap_past_the_full_turn():
     expect = math.radians(tr.yaw_deg[last] - tr.yaw_deg[0]) * geo.width / (2 * math.pi)
     assert un > geo.width and math.isclose(wr, un - geo.width, abs_tol=1e-6)
     assert abs(un - expect) < 0.5 * 192 * math.radians(3.0)  # wobble moves it a little
+    # a leftward pan runs through decreasing columns, below -width after the full turn
+    left = plan_sweep(SweepConfig(seed=1, pan_direction=-1, **SMALL))
+    geo = cylinder_geometry(left)
+    un = true_cylinder_coords(left, last, centre, geo, wrap=False)[0, 0]
+    wr = true_cylinder_coords(left, last, centre, geo)[0, 0]
+    assert un < -geo.width and math.isclose(wr, un + 2 * geo.width, abs_tol=1e-6)
+    expect = math.radians(left.yaw_deg[last] - left.yaw_deg[0]) * geo.width / (2 * math.pi)
+    assert abs(un - expect) < 0.5 * 192 * math.radians(3.0)
 
 
 # --------------------------------------------------------------------------- writing

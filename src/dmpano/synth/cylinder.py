@@ -7,7 +7,9 @@ A cylinder of radius 1 around the vertical (world y) axis, unrolled into an imag
 about one frame pixel at the image centre) and ``height`` rows:
 
 * column ``x`` (pixel centre) looks at yaw ``yaw0 + 2 pi x / width``; ``x = 0`` is the
-  optical-axis yaw of the sweep's first frame, and yaw grows to the right;
+  optical-axis yaw of the sweep's first frame, and yaw grows to the right, whichever
+  way the sweep pans (the cylinder is the scene, not the path: a leftward pan moves
+  through decreasing columns);
 * row ``y`` is at height ``h = (y - horizon_row) / f`` on the cylinder (y down), i.e. the
   world direction ``(sin yaw, h, cos yaw)``; ``horizon_row`` is the row of the horizon
   (pitch 0), in the middle of the image.
@@ -167,7 +169,8 @@ def true_cylinder_coords(
         True: columns wrapped into ``[-0.5, width - 0.5)`` (the cylinder image).
         False: columns unwrapped along the sweep, continuous over the frame: the yaw
         of each pixel is taken within 180° of the frame's own (unwrapped) yaw, so frames
-        past the full turn land at ``x >= width``.
+        past the full turn land at ``x >= width`` (a rightward pan) or ``x <= -width`` (a
+        leftward pan, whose frames move to decreasing ``x``).
 
     Returns
     -------

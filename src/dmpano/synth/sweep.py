@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dmpano.errors import OutputError, check_param
+from dmpano.errors import OutputError, ParameterError, check_param
 from dmpano.synth.camera import (
     Equirect,
     intrinsics,
@@ -45,6 +45,13 @@ from dmpano.synth.truth import Truth, ZoomSegment
 MAX_ZOOM_STEP = 1.15
 
 VIDEO_CODECS = ("ffv1", "mp4v", "none")
+
+#: ``SweepConfig.wobble`` choices
+WOBBLES = ("bounded", "drift")
+
+#: Gaussian smoothing (frames) of the drift's angular velocity and of the step variation
+DRIFT_SMOOTH_FRAMES = 12.0
+STEP_SMOOTH_FRAMES = 10.0
 
 
 def _is_number(x: object) -> bool:
@@ -64,7 +71,8 @@ class SweepConfig:
     fps : float
         Frame rate written into the video and the truth.
     pan_deg, overlap_deg : float
-        The camera pans ``pan_deg + overlap_deg`` to the right in total (default 390).
+        The camera pans ``pan_deg + overlap_deg`` in total (default 390), to the right
+        unless ``pan_direction`` is -1.
     pan_speed_deg : float
         Mean pan per frame; the frame count follows from it (``ceil(total / speed) + 1``
         pan frames plus the zoom episodes).
@@ -72,13 +80,15 @@ class SweepConfig:
         Hard upper bound of the per-frame pan.
     pan_speed_variation : float
         Relative amplitude of the smooth speed variation (reduced if needed to respect
-        ``max_pan_deg_per_frame``).
+        ``max_pan_deg_per_frame``); unused with a step range.
     tilt_deg, roll_deg : float
-        Bounds of the pitch and roll wobble: a sum of 3 sinusoids (periods 40-120
-        frames, random phases) plus a small shake, ``|value| <= amplitude``.
+        ``wobble="bounded"``: bounds of the pitch and roll wobble, a sum of 3 sinusoids
+        (periods 40-120 frames, random phases) plus a small shake,
+        ``|value| <= amplitude``. ``wobble="drift"``: the peak-to-peak range
+        (``max - min``) of the random walk, hit exactly.
     shake_deg : float
         Amplitude of the high-frequency shake inside the wobble (capped at half the
-        wobble amplitude).
+        wobble amplitude, a quarter of the range in drift mode).
     base_pitch_deg : float
         Mean pitch (positive up).
     start_yaw_deg : float or None
@@ -101,6 +111,22 @@ class SweepConfig:
         Upper bound of a sprite's area as a fraction of the frame.
     supersample : int
         Anti-aliasing factor of the renderer (1 = off).
+    pan_direction : {1, -1}
+        1 pans right (yaw grows), -1 pans left (yaw decreases).
+    pan_step_min_deg, pan_step_max_deg : float or None
+        Both None (default): the smooth ``pan_speed_variation``. Both set: the per-frame
+        pan steps follow smoothed noise mapped onto ``[min, max]`` (both ends reached
+        exactly, mean ``total / ceil(total / pan_speed_deg)``); requires
+        ``min <= pan_speed_deg <= max <= max_pan_deg_per_frame``.
+    wobble : {"bounded", "drift"}
+        ``"bounded"`` (default): the sinusoidal wobble above. ``"drift"``: tilt and roll
+        are random walks (integrated Gaussian-smoothed noise, plus the shake), not pulled
+        back to their start, rescaled so that their ranges are ``tilt_deg`` and
+        ``roll_deg``; the pitch's mid-range is ``base_pitch_deg``, the roll's 0.
+    tilt_return_deg, roll_return_deg : float or None
+        Drift only: the walk's value at the closing frame (the first frame a full turn
+        from frame 0, or the last frame of a shorter pan) minus its value at frame 0,
+        exactly (a random walk bridged to that end point). None: whatever the walk gives.
     """
 
     width: int = 384
@@ -126,6 +152,12 @@ class SweepConfig:
     n_sprites: int = 0
     sprite_max_area_frac: float = 0.10
     supersample: int = 2
+    pan_direction: int = 1
+    pan_step_min_deg: float | None = None
+    pan_step_max_deg: float | None = None
+    wobble: str = "bounded"
+    tilt_return_deg: float | None = None
+    roll_return_deg: float | None = None
 
     def __post_init__(self) -> None:
         def need_int(name: str, lo: int, hi: int) -> None:
@@ -173,6 +205,40 @@ class SweepConfig:
         need_int("n_sprites", 0, 64)
         need_num("sprite_max_area_frac", 0.0, 1.0, lo_open=True)
         need_int("supersample", 1, 4)
+        check_param(
+            isinstance(self.pan_direction, int | np.integer)
+            and not isinstance(self.pan_direction, bool)
+            and self.pan_direction in (1, -1),
+            "pan_direction",
+            "1 (right) or -1 (left)",
+            self.pan_direction,
+        )
+        object.__setattr__(self, "pan_direction", int(self.pan_direction))
+        lo_step, hi_step = self.pan_step_min_deg, self.pan_step_max_deg
+        check_param(
+            (lo_step is None) == (hi_step is None),
+            "pan_step_min_deg, pan_step_max_deg",
+            "both None or both set",
+            (lo_step, hi_step),
+        )
+        if lo_step is not None:
+            need_num("pan_step_min_deg", 0.0, self.pan_speed_deg, lo_open=True)
+            need_num("pan_step_max_deg", self.pan_speed_deg, self.max_pan_deg_per_frame)
+            check_param(
+                self.pan_step_max_deg > self.pan_step_min_deg,
+                "pan_step_max_deg",
+                f"a number > pan_step_min_deg = {self.pan_step_min_deg}",
+                self.pan_step_max_deg,
+            )
+        check_param(self.wobble in WOBBLES, "wobble", f"one of {WOBBLES}", self.wobble)
+        for name, rng_name in (("tilt_return_deg", "tilt_deg"), ("roll_return_deg", "roll_deg")):
+            if getattr(self, name) is None:
+                continue
+            check_param(
+                self.wobble == "drift", name, 'None unless wobble="drift"', getattr(self, name)
+            )
+            lim = getattr(self, rng_name)
+            need_num(name, -lim, lim)
         segs = self.zoom_segments
         check_param(
             isinstance(segs, list | tuple),
@@ -242,6 +308,105 @@ def _wobble(rng: np.random.Generator, n: int, amplitude: float, shake: float) ->
     return (amplitude - sh) * g + sh * hf
 
 
+def _smooth_noise(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
+    """White noise smoothed by a Gaussian of ``sigma`` frames, shape (n,), unit-free.
+
+    The noise is drawn with a margin of ``4 sigma`` on each side, so that the ends are
+    smoothed like the middle.
+    """
+    half = max(1, math.ceil(4.0 * sigma))
+    x = np.arange(-half, half + 1, dtype=np.float64)
+    kernel = np.exp(-0.5 * (x / sigma) ** 2)
+    kernel /= kernel.sum()
+    return np.convolve(rng.standard_normal(n + 2 * half), kernel, mode="valid")
+
+
+def _drift(
+    rng: np.random.Generator,
+    n: int,
+    span: float,
+    shake: float,
+    close: int,
+    end: float | None,
+    name: str,
+) -> np.ndarray:
+    """A hand-held drift of peak-to-peak range ``span`` (degrees), shape (n,), mid-range 0.
+
+    ``a * Y + end * t / close + S``: ``Y`` integrates smoothed noise (a random walk with
+    smooth velocity), ``S`` is the shake; with ``end`` given, both are bridged to 0 at
+    frames 0 and ``close`` so that the value at ``close`` minus the value at 0 is ``end``
+    exactly. ``a >= 0`` is the largest scale whose range is ``span`` (the range is convex
+    in ``a``; bisection). Raises :class:`ParameterError` naming ``name`` when ``span`` is
+    smaller than the range without walk (the trend and the shake alone).
+    """
+    if n < 2 or span == 0.0:
+        return np.zeros(n)
+    v = _smooth_noise(rng, n, DRIFT_SMOOTH_FRAMES)
+    walk = np.concatenate([[0.0], np.cumsum(v[1:])])
+    u = rng.uniform(-1.0, 1.0, n + 2)
+    sh = min(shake, span / 4.0) * (0.25 * u[:-2] + 0.5 * u[1:-1] + 0.25 * u[2:])
+    t = np.arange(n, dtype=np.float64)
+    if end is None:
+        trend = np.zeros(n)
+    else:
+        frac = t / close
+        walk = walk - frac * walk[close]
+        sh = sh - sh[0] - frac * (sh[close] - sh[0])
+        trend = end * frac
+    base = trend + sh
+    if np.ptp(base) > span + 1e-9:
+        raise ParameterError(
+            f"{name}: expected a drift range >= {np.ptp(base):.3f} (the return offset over "
+            f"the sweep plus the shake), got {span!r}"
+        )
+    lo, hi = 0.0, 1.0
+    while np.ptp(base + hi * walk) <= span:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if np.ptp(base + mid * walk) <= span:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-12 * hi:
+            break
+    out = base + lo * walk
+    return out - 0.5 * (out.max() + out.min())
+
+
+def _step_range(rng: np.random.Generator, n: int, total: float, lo: float, hi: float) -> np.ndarray:
+    """``n`` pan steps in ``[lo, hi]``, both ends reached, summing to ``total``.
+
+    Smoothed noise ``u`` normalised to [0, 1] is mapped to ``lo + (hi - lo) u^p``, with
+    the power ``p`` found by bisection so that the steps' mean is ``total / n``.
+    """
+    mean = total / n
+    target = (mean - lo) / (hi - lo)
+    g = _smooth_noise(rng, n, STEP_SMOOTH_FRAMES)
+    feasible = n >= 3 and 1.0 / n < target < (n - 1.0) / n
+    check_param(
+        feasible,
+        "pan_speed_deg",
+        f"a mean step total / ceil(total / pan_speed_deg) strictly inside the step range "
+        f"[{lo}, {hi}] (with at least 3 steps)",
+        mean,
+    )
+    u = (g - g.min()) / np.ptp(g)
+    a, b = -12.0, 12.0  # log p
+    for _ in range(200):
+        m = 0.5 * (a + b)
+        if np.mean(u ** math.exp(m)) > target:
+            a = m
+        else:
+            b = m
+        if b - a < 1e-13:
+            break
+    w = u ** math.exp(0.5 * (a + b))
+    # remove the bisection's last ~1e-13 of the mean, keeping the ends in place
+    w = w * (target * n / w.sum())
+    return lo + (hi - lo) * w
+
+
 def _ramp_frames(scale: float, minimum: int) -> int:
     """Frames of a cosine ramp to ``scale`` whose per-frame ratio stays <= MAX_ZOOM_STEP."""
     lk = abs(math.log(scale))
@@ -278,16 +443,19 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
     # ---- pan steps with smoothly varying speed, summing exactly to the total pan
     total = cfg.total_pan_deg
     n_steps = max(1, math.ceil(total / cfg.pan_speed_deg - 1e-9))
-    g = _smooth(r_speed, np.arange(n_steps, dtype=np.float64), 2, 60.0, 160.0)
-    var = cfg.pan_speed_variation
-    while True:
-        raw = 1.0 + var * g
-        steps = raw * (total / raw.sum())
-        if steps.max() <= cfg.max_pan_deg_per_frame + 1e-12 or var < 1e-6:
-            break
-        var *= 0.8
-    if steps.max() > cfg.max_pan_deg_per_frame + 1e-9:  # var ~ 0: uniform steps
-        steps = np.full(n_steps, total / n_steps)
+    if cfg.pan_step_min_deg is not None:
+        steps = _step_range(r_speed, n_steps, total, cfg.pan_step_min_deg, cfg.pan_step_max_deg)
+    else:
+        g = _smooth(r_speed, np.arange(n_steps, dtype=np.float64), 2, 60.0, 160.0)
+        var = cfg.pan_speed_variation
+        while True:
+            raw = 1.0 + var * g
+            steps = raw * (total / raw.sum())
+            if steps.max() <= cfg.max_pan_deg_per_frame + 1e-12 or var < 1e-6:
+                break
+            var *= 0.8
+        if steps.max() > cfg.max_pan_deg_per_frame + 1e-9:  # var ~ 0: uniform steps
+            steps = np.full(n_steps, total / n_steps)
     progress = np.concatenate([[0.0], np.cumsum(steps)])
 
     # ---- timeline: pan frames, with the zoom episodes inserted
@@ -319,10 +487,23 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
             )
             zi += 1
     n_frames = len(pan_index)
-    yaw = start + progress[np.array(pan_index)]
+    swept = progress[np.array(pan_index)]
+    yaw = start + swept if cfg.pan_direction == 1 else start - swept
     focal = cfg.focal_px * np.array(scale)
-    pitch = cfg.base_pitch_deg + _wobble(r_tilt, n_frames, cfg.tilt_deg, cfg.shake_deg)
-    roll = _wobble(r_roll, n_frames, cfg.roll_deg, cfg.shake_deg)
+    if cfg.wobble == "drift":
+        full = np.flatnonzero(swept >= 360.0 - 1e-9)
+        close = int(full[0]) if len(full) else n_frames - 1
+        pitch = cfg.base_pitch_deg + _drift(
+            r_tilt, n_frames, cfg.tilt_deg, cfg.shake_deg, close, cfg.tilt_return_deg, "tilt_deg"
+        )
+        roll = _drift(
+            r_roll, n_frames, cfg.roll_deg, cfg.shake_deg, close, cfg.roll_return_deg, "roll_deg"
+        )
+        pitch_bound = cfg.tilt_deg / 2.0
+    else:
+        pitch = cfg.base_pitch_deg + _wobble(r_tilt, n_frames, cfg.tilt_deg, cfg.shake_deg)
+        roll = _wobble(r_roll, n_frames, cfg.roll_deg, cfg.shake_deg)
+        pitch_bound = cfg.tilt_deg
     gain = 1.0 + cfg.exposure_drift * np.arange(n_frames) / max(1, n_frames - 1)
 
     rot = np.stack(
@@ -355,7 +536,7 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
                 float(focal.min()),
                 float(focal.max()),
                 cfg.sprite_max_area_frac,
-                max_pitch_deg=half_v - cfg.tilt_deg - 1.0,
+                max_pitch_deg=half_v - pitch_bound - 1.0,
                 base_pitch_deg=cfg.base_pitch_deg,
             )
         )
@@ -694,6 +875,7 @@ def write_sweep(
 
 __all__ = [
     "MAX_ZOOM_STEP",
+    "WOBBLES",
     "Sweep",
     "SweepConfig",
     "SweepFrame",

@@ -25,7 +25,9 @@
                    "horizon_row": r, "yaw0_deg": y0}
     }
 
-Yaw is unwrapped: it grows continuously from the start yaw over the whole sweep.
+Yaw is unwrapped: it changes continuously from the start yaw over the whole sweep,
+growing for a rightward pan and decreasing for a leftward one (``config.pan_direction``
+-1); :func:`yaw_progress_deg` gives the pan swept in the pan's own direction.
 """
 
 from __future__ import annotations
@@ -170,6 +172,11 @@ class Truth:
     @property
     def n_frames(self) -> int:
         return len(self.focal)
+
+    @property
+    def pan_direction(self) -> int:
+        """1 for a rightward pan (yaw grows), -1 for a leftward one (from the config)."""
+        return int(getattr(self.config, "pan_direction", 1))
 
     def frame_path(self, t: int) -> Path:
         """``root/frames/NNNNN.png`` of frame ``t``."""
@@ -374,12 +381,16 @@ def true_homography(truth: Truth, src: int, dst: int) -> np.ndarray:
 
 
 def yaw_progress_deg(truth: Truth) -> np.ndarray:
-    """Yaw swept since frame 0, shape (N,), degrees (0 at frame 0)."""
-    return truth.yaw_deg - truth.yaw_deg[0]
+    """Yaw swept since frame 0 in the pan's direction, shape (N,), degrees (0 at frame 0).
+
+    ``yaw - yaw[0]`` for a rightward pan, ``yaw[0] - yaw`` for a leftward one, so it
+    grows in both.
+    """
+    return truth.pan_direction * (truth.yaw_deg - truth.yaw_deg[0])
 
 
 def frame_of_closure(truth: Truth) -> int | None:
-    """First frame whose yaw is at least 360 degrees past frame 0, or None."""
+    """First frame at least 360 degrees of pan past frame 0 (either direction), or None."""
     idx = np.nonzero(yaw_progress_deg(truth) >= 360.0 - 1e-9)[0]
     return int(idx[0]) if len(idx) else None
 
