@@ -6,6 +6,7 @@ import argparse
 import functools
 import json
 import math
+import shutil
 from pathlib import Path
 
 import cv2
@@ -14,13 +15,16 @@ import pytest
 
 from dmpano.errors import DmpanoError, InputError, OutputError, ParameterError
 from dmpano.synth import (
+    HARD_PANORAMAS,
     MAX_ZOOM_STEP,
     Equirect,
     SweepConfig,
     bundled_panorama,
     cylinder_geometry,
+    hard_family,
     intrinsics,
     load_truth,
+    parse_bitrate,
     pixel_rays,
     plan_sweep,
     project_rays,
@@ -37,6 +41,7 @@ from dmpano.synth import (
     write_sweep,
 )
 from dmpano.synth import cli as synth_cli
+from dmpano.synth import sweep as synth_sweep
 from dmpano.synth.camera import (
     directions_to_lonlat,
     equirect_to_lonlat,
@@ -345,6 +350,30 @@ def test_new_options_are_validated():
     assert SweepConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
 
 
+def test_hard_family_is_the_drifting_hand_held_turn():
+    fam = hard_family(24)
+    assert len(fam) == 24 and fam[:5] == hard_family(5) and hard_family(3, seed0=7) != fam[:3]
+    assert [c.pan_direction for c in fam[:4]] == [1, -1, 1, -1]
+    assert len({c.seed for c in fam}) == 24 and len(HARD_PANORAMAS) == 3
+    for c in fam:
+        assert (c.width, c.height, c.focal_px, c.wobble) == (384, 288, 384.0, "drift")
+        assert 12.0 <= c.tilt_deg <= 15.0 and 8.0 <= c.roll_deg <= 9.0
+        assert 360.0 <= c.total_pan_deg <= 370.0
+        tr = plan_sweep(c)
+        steps = np.abs(np.diff(tr.yaw_deg))
+        assert tr.n_frames == 246 and 1.46 < steps.mean() < 1.52
+        assert steps.min() > 0.5 - 1e-9 and steps.max() < 4.5 + 1e-9
+        n = frame_of_closure(tr)
+        assert n is not None and 360.0 <= yaw_progress_deg(tr)[-1] <= 370.0
+        assert 12.0 <= abs(tr.pitch_deg[n] - tr.pitch_deg[0]) <= 14.0
+        assert 4.0 <= abs(tr.roll_deg[n] - tr.roll_deg[0]) <= 8.0
+        assert abs(np.ptp(tr.pitch_deg) - c.tilt_deg) < 1e-6
+    with pytest.raises(ParameterError, match="n: expected"):
+        hard_family(0)
+    with pytest.raises(ParameterError, match="seed0"):
+        hard_family(2, seed0=-1)
+
+
 def test_true_motions_compose_around_the_full_turn():
     tr = plan_sweep(SweepConfig(tilt_deg=0.0, roll_deg=0.0, seed=3, **SMALL))
     n = int(np.nonzero(tr.yaw_deg - tr.yaw_deg[0] >= 360.0)[0][0])
@@ -633,6 +662,43 @@ def test_mp4v_video_is_lossy_but_complete(tmp_path, pano):
     assert truth.cylinder is None and not (tmp_path / "s" / "cylinder.png").exists()
 
 
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="no ffmpeg on PATH (apt install ffmpeg)")
+@pytest.mark.parametrize("bitrate", [None, "3.5M"])
+def test_h264_video_round_trips_as_a_phone_writes_it(tmp_path, pano, bitrate):
+    cfg = SweepConfig(pan_deg=14, overlap_deg=0, pan_direction=-1, **SMALL)
+    truth = write_sweep(pano, tmp_path / "s", cfg, video="h264", bitrate=bitrate, cylinder=False)
+    v = truth.video
+    assert v["fourcc"] == "avc1" and v["pix_fmt"] == "yuv420p" and v["encoder"] == "libx264"
+    assert v["frames"] == truth.n_frames == 9 and v["lossless"] is False
+    assert 30.0 < v["min_psnr_db"] <= v["psnr_db"] < 60.0
+    assert (v["bitrate"], v["crf"]) == ((None, 23) if bitrate is None else (3_500_000, None))
+    cap = cv2.VideoCapture(str(tmp_path / "s" / "sweep.mp4"))
+    try:
+        assert cap.get(cv2.CAP_PROP_FOURCC) == cv2.VideoWriter_fourcc(*"h264")  # its codec
+        ok, first = cap.read()
+    finally:
+        cap.release()
+    assert ok and psnr(first, cv2.imread(str(truth.frame_path(0)))) > 30.0
+
+
+def test_h264_needs_ffmpeg_and_a_valid_bitrate(tmp_path, pano, monkeypatch):
+    cfg = SweepConfig(pan_deg=4, overlap_deg=0, **SMALL)
+    with pytest.raises(ParameterError, match="bitrate: expected None unless"):
+        write_sweep(pano, tmp_path / "a", cfg, video="mp4v", bitrate="3M")
+    for bad in ("fast", "-1M", "0", 5.0, "2G"):
+        with pytest.raises(ParameterError, match="bitrate"):
+            write_sweep(pano, tmp_path / "a", cfg, video="h264", bitrate=bad)
+    assert parse_bitrate("3.5M") == 3_500_000 and parse_bitrate("800k") == 800_000
+    assert parse_bitrate(2_000_000) == 2_000_000
+    with pytest.raises(ParameterError, match="even frame sizes"):
+        write_sweep(pano, tmp_path / "a", SweepConfig(width=97, height=72), video="h264")
+    monkeypatch.setattr(synth_sweep, "FFMPEG", "dmpano-no-such-ffmpeg")
+    with pytest.raises(OutputError, match="needs ffmpeg") as err:
+        write_sweep(pano, tmp_path / "a", cfg, video="h264")
+    assert "\n" not in str(err.value) and isinstance(err.value, DmpanoError)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing left behind
+
+
 def test_writing_is_atomic_and_refuses_existing_folders(tmp_path, pano):
     cfg = SweepConfig(pan_deg=4, overlap_deg=0, **SMALL)
     out = tmp_path / "s"
@@ -692,6 +758,35 @@ def test_cli_options_default_to_the_config():
         synth_cli.config_from_args(_parse(["synth", "bundled", "-o", "x", "--pan-speed", "9"]))
     with pytest.raises(SystemExit):
         _parse(["synth", "bundled", "-o", "x", "--zoom", "half"])
+
+
+def test_cli_drift_steps_direction_and_hard_options():
+    base = ["synth", "bundled", "-o", "x"]
+    args = _parse(
+        [*base, "--wobble", "drift", "--tilt", "13", "--tilt-return", "-12", "--roll", "8.5",
+         "--roll-return", "5", "--pan-steps", "0.5:4.5", "--max-pan-speed", "4.5",
+         "--pan-speed", "1.5", "--direction", "left"]
+    )  # fmt: skip
+    cfg = synth_cli.config_from_args(args)
+    assert (cfg.wobble, cfg.tilt_deg, cfg.tilt_return_deg) == ("drift", 13.0, -12.0)
+    assert (cfg.roll_deg, cfg.roll_return_deg) == (8.5, 5.0)
+    assert (cfg.pan_step_min_deg, cfg.pan_step_max_deg, cfg.pan_direction) == (0.5, 4.5, -1)
+    assert synth_cli.config_from_args(_parse([*base, "--direction", "right"])) == SweepConfig()
+    hard = synth_cli.config_from_args(_parse([*base, "--hard", "3"]))
+    assert hard == hard_family(4)[3] and hard.pan_direction == -1
+    moved = synth_cli.config_from_args(_parse([*base, "--hard", "3", "--seed", "9"]))
+    assert moved.seed == 9 and moved.tilt_deg == hard.tilt_deg
+    with pytest.raises(ParameterError, match=r"^--pan-steps: expected"):
+        synth_cli.config_from_args(_parse([*base, "--pan-steps", "0.5:4.5"]))
+    with pytest.raises(ParameterError, match=r"^--tilt-return: expected None unless"):
+        synth_cli.config_from_args(_parse([*base, "--tilt-return", "1"]))
+    with pytest.raises(ParameterError, match=r"^--hard"):
+        synth_cli.config_from_args(_parse([*base, "--hard", "-1"]))
+    for bad in (["--pan-steps", "4"], ["--direction", "up"], ["--wobble", "walk"]):
+        with pytest.raises(SystemExit):
+            _parse([*base, *bad])
+    with pytest.raises(ParameterError, match=r"^--bitrate"):
+        synth_cli.run(_parse([*base, "--bitrate", "3M"]))
 
 
 def test_cli_run_writes_a_sweep(tmp_path, capsys):

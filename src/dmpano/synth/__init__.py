@@ -5,9 +5,13 @@ Public API
 bundled_panorama() -> Path : the bundled demo panorama (Pannellum, CC BY-SA 3.0).
 SweepConfig : every parameter of a sweep (frozen dataclass, validated).
 plan_sweep(config) -> Truth : the exact camera path, no rendering.
+hard_family(n, seed0) -> list[SweepConfig] : seeded drifting hand-held 360° sweeps (both
+    directions, 0.5-4.5°/frame steps, 14-15° tilt and 8-9° roll drift), to be rendered
+    from ``HARD_PANORAMAS[i % 3]``.
 render_sweep(panorama, config) -> Sweep : lazily rendered frames (``SweepFrame``).
-write_sweep(panorama, out_dir, config, force=False, video="mp4v") -> Truth : a sweep folder
-    (frames/, masks/, sprite_ids/, sweep.mp4, cylinder.png, truth.json), written atomically.
+write_sweep(panorama, out_dir, config, force=False, video="ffv1", bitrate=None) -> Truth :
+    a sweep folder (frames/, masks/, sprite_ids/, sweep.mp4 as FFV1, mp4v or H.264,
+    cylinder.png, truth.json), written atomically.
 load_truth(dir) -> Truth ; true_to_prev(truth, t) ; true_homography(truth, src, dst).
 render_cylinder(panorama, focal_px, height_px, horizon_row, width, yaw0_deg) -> image ;
     cylinder_geometry(truth) ; true_cylinder_coords(truth, t, xy).
@@ -44,10 +48,13 @@ from dmpano.synth.cylinder import (
 )
 from dmpano.synth.sprites import SpriteSpec
 from dmpano.synth.sweep import (
+    HARD_PANORAMAS,
     MAX_ZOOM_STEP,
     Sweep,
     SweepConfig,
     SweepFrame,
+    hard_family,
+    parse_bitrate,
     plan_sweep,
     psnr,
     render_sweep,
@@ -86,6 +93,7 @@ def bundled_panorama() -> Path:
 
 __all__ = [
     "BUNDLED_NAME",
+    "HARD_PANORAMAS",
     "MAX_ZOOM_STEP",
     "CylinderInfo",
     "Equirect",
@@ -98,9 +106,11 @@ __all__ = [
     "bundled_panorama",
     "cylinder_geometry",
     "cylinder_width",
+    "hard_family",
     "intrinsics",
     "load_panorama",
     "load_truth",
+    "parse_bitrate",
     "pixel_rays",
     "plan_sweep",
     "project_rays",

@@ -26,8 +26,22 @@ _OPTIONS: tuple[tuple[str, str, type, str, str], ...] = (
     ("--overlap", "overlap_deg", float, "DEG", "extra pan past the pan (closure overlap)"),
     ("--pan-speed", "pan_speed_deg", float, "DEG", "mean pan per frame (sets the frame count)"),
     ("--max-pan-speed", "max_pan_deg_per_frame", float, "DEG", "largest pan per frame"),
-    ("--tilt", "tilt_deg", float, "DEG", "bound of the pitch wobble"),
-    ("--roll", "roll_deg", float, "DEG", "bound of the roll wobble"),
+    ("--tilt", "tilt_deg", float, "DEG", "bound of the pitch wobble (with --wobble drift: range)"),
+    ("--roll", "roll_deg", float, "DEG", "bound of the roll wobble (with --wobble drift: range)"),
+    (
+        "--tilt-return",
+        "tilt_return_deg",
+        float,
+        "DEG",
+        "--wobble drift: pitch after the full turn minus frame 0's (default: free walk)",
+    ),
+    (
+        "--roll-return",
+        "roll_return_deg",
+        float,
+        "DEG",
+        "--wobble drift: roll after the full turn minus frame 0's (default: free walk)",
+    ),
     ("--shake", "shake_deg", float, "DEG", "high-frequency shake inside the wobble"),
     ("--pitch", "base_pitch_deg", float, "DEG", "mean pitch, positive up"),
     ("--start-yaw", "start_yaw_deg", float, "DEG", "yaw of the first frame (default: from --seed)"),
@@ -37,6 +51,17 @@ _OPTIONS: tuple[tuple[str, str, type, str, str], ...] = (
     ("--sprite-area", "sprite_max_area_frac", float, "FRAC", "largest sprite area / frame area"),
     ("--seed", "seed", int, "N", "seed of every random choice"),
 )
+
+
+def _steps(text: str) -> tuple[float, float]:
+    """Parse ``MIN:MAX`` (range of the per-frame pan, degrees)."""
+    try:
+        lo, hi = text.split(":")
+        return float(lo), float(hi)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected MIN:MAX such as 0.5:4.5 (degrees of pan per frame), got {text!r}"
+        ) from None
 
 
 def _zoom(text: str) -> tuple[float, float]:
@@ -52,7 +77,7 @@ def _zoom(text: str) -> tuple[float, float]:
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``dmpano synth`` on ``subparsers``."""
-    from dmpano.synth.sweep import VIDEO_CODECS, SweepConfig
+    from dmpano.synth.sweep import VIDEO_CODECS, WOBBLES, SweepConfig
 
     defaults = {f.name: f.default for f in dataclasses.fields(SweepConfig)}
     parser = subparsers.add_parser(
@@ -60,10 +85,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="render a ground-truth hand-held 360° sweep from an equirectangular panorama",
         description=(
             "Render a synthetic hand-held 360° sweep (exact pinhole views of an "
-            "equirectangular panorama: smooth pan, tilt/roll wobble, optional zooms, "
-            "exposure drift, sensor noise and moving sprites) and write frames/, masks/, "
-            "sweep.mp4, cylinder.png and truth.json to a new folder. The frame count "
-            "follows from --pan, --overlap, --pan-speed and the zooms."
+            "equirectangular panorama: smooth pan, tilt/roll wobble or drift, optional "
+            "zooms, exposure drift, sensor noise and moving sprites) and write frames/, "
+            "masks/, sweep.mp4, cylinder.png and truth.json to a new folder. The frame "
+            "count follows from --pan, --overlap, --pan-speed and the zooms. --hard I "
+            "starts from the I-th sweep of the hard hand-held family."
         ),
     )
     parser.add_argument(
@@ -94,30 +120,90 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="stop at fraction AT of the pan, zoom to K x focal and back (repeatable)",
     )
     parser.add_argument(
+        "--pan-steps",
+        dest="cfg_pan_steps",
+        type=_steps,
+        metavar="MIN:MAX",
+        default=argparse.SUPPRESS,
+        help="per-frame pan varies over MIN..MAX degrees (needs --max-pan-speed >= MAX; "
+        "default: smooth +-30%% around --pan-speed)",
+    )
+    parser.add_argument(
+        "--direction",
+        dest="cfg_pan_direction",
+        choices=("right", "left"),
+        default=argparse.SUPPRESS,
+        help="pan direction (default: right; left = yaw decreasing)",
+    )
+    parser.add_argument(
+        "--wobble",
+        dest="cfg_wobble",
+        choices=WOBBLES,
+        default=argparse.SUPPRESS,
+        help=f"tilt/roll: bounded sinusoids or a drifting random walk "
+        f"(default: {defaults['wobble']})",
+    )
+    parser.add_argument(
+        "--hard",
+        dest="hard",
+        type=int,
+        metavar="I",
+        default=None,
+        help="start from sweep I of dmpano.synth.hard_family() (drifting 384x288 turn, "
+        "246 frames, 0.5-4.5°/frame, odd I pans left); other options override it",
+    )
+    parser.add_argument(
         "--video",
         choices=VIDEO_CODECS,
         default="ffv1",
-        help="sweep.mp4 codec: ffv1 = lossless (default), mp4v = lossy MPEG-4 (~34 dB)",
+        help="sweep.mp4 codec: ffv1 = lossless (default), mp4v = lossy MPEG-4 (~34 dB), "
+        "h264 = libx264 yuv420p through ffmpeg, as a phone writes it",
+    )
+    parser.add_argument(
+        "--bitrate",
+        metavar="RATE",
+        default=None,
+        help="--video h264: target bit-rate such as 3.5M or 800k (default: CRF 23)",
     )
     parser.add_argument("--force", action="store_true", help="replace an existing DIR")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
+#: fields set by options outside ``_OPTIONS``, for the error messages
+_OTHER_FIELDS = (
+    ("--zoom", "zoom_segments"),
+    ("--pan-steps", "pan_step_min_deg"),
+    ("--pan-steps", "pan_step_max_deg"),
+    ("--direction", "pan_direction"),
+    ("--wobble", "wobble"),
+)
+
+
 def config_from_args(args: argparse.Namespace):
     """The :class:`SweepConfig` of parsed ``args`` (errors name the option)."""
-    from dmpano.synth.sweep import SweepConfig
+    from dmpano.synth.sweep import SweepConfig, hard_family
 
     values = {}
+    hard = getattr(args, "hard", None)
+    if hard is not None:
+        if not (isinstance(hard, int) and 0 <= hard < 1000):
+            raise ParameterError(f"--hard: expected a sweep index in [0, 999], got {hard!r}")
+        values = hard_family(hard + 1)[hard].to_dict()
+        values["zoom_segments"] = tuple(tuple(z) for z in values["zoom_segments"])
     for f in dataclasses.fields(SweepConfig):
         if hasattr(args, f"cfg_{f.name}"):
             v = getattr(args, f"cfg_{f.name}")
             values[f.name] = tuple(v) if isinstance(v, list) else v
+    if hasattr(args, "cfg_pan_steps"):
+        values["pan_step_min_deg"], values["pan_step_max_deg"] = args.cfg_pan_steps
+    if "pan_direction" in values and isinstance(values["pan_direction"], str):
+        values["pan_direction"] = {"right": 1, "left": -1}[values["pan_direction"]]
     try:
         return SweepConfig(**values)
     except ParameterError as exc:
         msg = str(exc)
-        for opt, field, *_ in (*_OPTIONS, ("--zoom", "zoom_segments")):
+        for opt, field, *_ in (*_OPTIONS, *_OTHER_FIELDS):
             if msg.startswith(field + ":"):
                 raise ParameterError(opt + msg[len(field) :]) from None
         raise
@@ -132,9 +218,14 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = config_from_args(args)
     pano = bundled_panorama() if args.panorama == BUNDLED else Path(args.panorama)
+    bitrate = getattr(args, "bitrate", None)
+    if bitrate is not None and args.video != "h264":
+        raise ParameterError(f"--bitrate: expected it only with --video h264, got {bitrate!r}")
     t0 = time.perf_counter()
     if args.quiet:
-        truth = write_sweep(pano, args.output, cfg, force=args.force, video=args.video)
+        truth = write_sweep(
+            pano, args.output, cfg, force=args.force, video=args.video, bitrate=bitrate
+        )
     else:
         with Progress(
             "[progress.description]{task.description}",
@@ -150,7 +241,13 @@ def run(args: argparse.Namespace) -> int:
                 bar.update(task, completed=done, total=total)
 
             truth = write_sweep(
-                pano, args.output, cfg, force=args.force, video=args.video, progress=step
+                pano,
+                args.output,
+                cfg,
+                force=args.force,
+                video=args.video,
+                progress=step,
+                bitrate=bitrate,
             )
     dt = time.perf_counter() - t0
     extras = []
@@ -163,8 +260,10 @@ def run(args: argparse.Namespace) -> int:
         q = "lossless" if truth.video.get("lossless") else f"{db:.1f} dB" if db else "?"
         extras.append(f"sweep.mp4 {truth.video['fourcc']} {q}")
     pan = float(truth.yaw_deg[-1] - truth.yaw_deg[0])
-    print(
-        f"synth: {truth.n_frames} frames {truth.width}x{truth.height} f={cfg.focal_px:g}px, "
-        f"{pan:.0f}° pan" + "".join(f", {e}" for e in extras) + f" -> {args.output} ({dt:.1f} s)"
-    )
+    side = "" if cfg.pan_direction == 1 else " left"
+    if cfg.wobble == "drift":
+        extras.insert(0, f"drift tilt {cfg.tilt_deg:.1f}° roll {cfg.roll_deg:.1f}°")
+    head = f"synth: {truth.n_frames} frames {truth.width}x{truth.height} f={cfg.focal_px:g}px, "
+    tail = f" -> {args.output} ({dt:.1f} s)"
+    print(head + f"{abs(pan):.0f}° pan{side}" + "".join(f", {e}" for e in extras) + tail)
     return 0

@@ -17,10 +17,14 @@ Camera conventions are those of :mod:`dmpano.synth.camera`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import re
 import shutil
+import subprocess
+import tempfile
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, fields
@@ -44,7 +48,13 @@ from dmpano.synth.truth import Truth, ZoomSegment
 #: largest per-frame focal ratio during a zoom ramp
 MAX_ZOOM_STEP = 1.15
 
-VIDEO_CODECS = ("ffv1", "mp4v", "none")
+VIDEO_CODECS = ("ffv1", "mp4v", "h264", "none")
+
+#: the ffmpeg executable that writes H.264 (looked up on PATH when not absolute)
+FFMPEG = "ffmpeg"
+
+#: x264's constant rate factor when no bit-rate is given (ffmpeg's own default)
+H264_CRF = 23
 
 #: ``SweepConfig.wobble`` choices
 WOBBLES = ("bounded", "drift")
@@ -559,6 +569,81 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
     )
 
 
+#: the shared panoramas the hard family cycles through (``../shared/data/panoramas``)
+HARD_PANORAMAS = ("examplepano.jpg", "puydesancy.jpg", "test-sphere.jpg")
+
+
+def hard_family(n: int = 24, seed0: int = 1000) -> list[SweepConfig]:
+    """Seeded drifting hand-held 360° sweeps: the hard turn real users film.
+
+    Sweep ``i`` (seed ``seed0 + i``) is 384 x 288 at focal 384 px, 246 frames of a
+    360-370° pan (``overlap_deg`` 0-10°; 245 steps, mean about 1.5°/frame, each step
+    0.5-4.5°), panning right for even ``i`` and left for odd ``i``, with a drifting
+    tilt over a 14-15° range that returns 12-13.6° higher or lower after the full turn,
+    and a drifting roll over an 8-9° range that returns 4-7.8° against frame 0 (the sign
+    of each drawn from the seed). Noise, shake and the rest keep the defaults. Render
+    sweep ``i`` from ``HARD_PANORAMAS[i % 3]`` to spread the family over the three
+    shared panoramas.
+
+    Parameters
+    ----------
+    n : int
+        Number of sweeps (1-1000).
+    seed0 : int
+        Seed of the first sweep (>= 0).
+
+    Returns
+    -------
+    list of SweepConfig
+        Deterministic from ``(n, seed0)``; sweep ``i`` does not depend on ``n``.
+    """
+    check_param(
+        isinstance(n, int | np.integer) and not isinstance(n, bool) and 1 <= n <= 1000,
+        "n",
+        "an integer in [1, 1000]",
+        n,
+    )
+    check_param(
+        isinstance(seed0, int | np.integer) and not isinstance(seed0, bool) and seed0 >= 0,
+        "seed0",
+        "an integer >= 0",
+        seed0,
+    )
+    out = []
+    for i in range(int(n)):
+        seed = int(seed0) + i
+        rng = np.random.default_rng([seed, 0x4A2D])
+        overlap = float(rng.uniform(0.0, 10.0))
+        tilt = float(rng.uniform(14.0, 15.0))
+        roll = float(rng.uniform(8.0, 9.0))
+        # the trend of the return continues over the overlap: keep ~1° of range for the walk
+        tilt_back = float(rng.uniform(12.0, min(14.0, (tilt - 1.0) / 1.03)))
+        roll_back = float(rng.uniform(4.0, min(8.0, (roll - 1.0) / 1.03)))
+        signs = rng.choice([-1.0, 1.0], size=2)
+        total = 360.0 + overlap
+        out.append(
+            SweepConfig(
+                width=384,
+                height=288,
+                focal_px=384.0,
+                pan_deg=360.0,
+                overlap_deg=overlap,
+                pan_speed_deg=total / 245.0 * (1.0 + 1e-9),  # 245 steps, 246 frames
+                max_pan_deg_per_frame=4.5,
+                pan_step_min_deg=0.5,
+                pan_step_max_deg=4.5,
+                pan_direction=1 if i % 2 == 0 else -1,
+                wobble="drift",
+                tilt_deg=tilt,
+                roll_deg=roll,
+                tilt_return_deg=float(signs[0]) * tilt_back,
+                roll_return_deg=float(signs[1]) * roll_back,
+                seed=seed,
+            )
+        )
+    return out
+
+
 # --------------------------------------------------------------------------- rendering
 
 
@@ -688,7 +773,108 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
         raise OutputError(f"could not write {str(path)!r}")
 
 
-def _open_video(path: Path, codec: str, fps: float, size: tuple[int, int]) -> cv2.VideoWriter:
+def parse_bitrate(text: str | int | float) -> int:
+    """Bits per second of a bit-rate such as ``"3.5M"``, ``"800k"`` or ``2500000``.
+
+    Raises
+    ------
+    ParameterError
+        Not a positive rate, or outside 10 kbit/s - 1 Gbit/s.
+    """
+    m = None
+    if isinstance(text, str):
+        m = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*([kKmM]?)\s*", text)
+    if _is_number(text):
+        value = float(text)
+    elif m is not None:
+        value = float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6}[m.group(2).lower()]
+    else:
+        value = math.nan
+    check_param(
+        math.isfinite(value) and 1e4 <= value <= 1e9,
+        "bitrate",
+        "a bit-rate such as 3.5M or 800k, between 10k and 1000M bit/s",
+        text,
+    )
+    return round(value)
+
+
+class _FfmpegH264:
+    """Raw BGR frames piped on stdin to ``ffmpeg -c:v libx264 -pix_fmt yuv420p``.
+
+    Like a phone: High profile, 4:2:0, a key frame every second, the bit-rate held to
+    ``bitrate`` (VBV buffer of two seconds' worth) or, without one, CRF 23.
+    """
+
+    def __init__(self, path: Path, fps: float, size: tuple[int, int], bitrate: int | None) -> None:
+        exe = shutil.which(FFMPEG)
+        if exe is None:
+            raise OutputError(
+                f"--video h264 needs ffmpeg with libx264 ({FFMPEG!r} not found on PATH; "
+                "on Debian: apt install ffmpeg), or choose --video ffv1 or mp4v"
+            )
+        self.path = path
+        rate = (
+            ["-crf", str(H264_CRF)]
+            if bitrate is None
+            else ["-b:v", str(bitrate), "-maxrate", str(bitrate), "-bufsize", str(2 * bitrate)]
+        )
+        cmd = [
+            exe, "-hide_banner", "-loglevel", "error", "-y",
+            "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{size[0]}x{size[1]}",
+            "-r", f"{fps:g}", "-i", "pipe:0",
+            "-c:v", "libx264", "-preset", "medium", "-profile:v", "high",
+            "-pix_fmt", "yuv420p", "-g", str(max(1, round(fps))), *rate,
+            "-movflags", "+faststart", "-f", "mp4", str(path),
+        ]  # fmt: skip
+        # ffmpeg's stderr, read on failure; closed by release() / abort()
+        self._err = tempfile.TemporaryFile()  # noqa: SIM115
+        try:
+            self._proc = subprocess.Popen(
+                cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self._err
+            )
+        except OSError as exc:
+            self._err.close()
+            raise OutputError(f"cannot run {exe!r} for --video h264: {exc}") from exc
+
+    def _failure(self) -> OutputError:
+        self._err.seek(0)
+        lines = self._err.read().decode("utf-8", "replace").strip().splitlines()
+        last = lines[-1] if lines else f"exit status {self._proc.returncode}"
+        return OutputError(f"ffmpeg could not write H.264 video to {str(self.path)!r}: {last}")
+
+    def write(self, image: np.ndarray) -> None:
+        try:
+            self._proc.stdin.write(np.ascontiguousarray(image).tobytes())
+        except (BrokenPipeError, OSError):
+            self._proc.wait()
+            raise self._failure() from None
+
+    def release(self) -> None:
+        """Finish the file; raises :class:`OutputError` when ffmpeg failed."""
+        with contextlib.suppress(OSError):
+            self._proc.stdin.close()
+        code = self._proc.wait()
+        try:
+            if code != 0:
+                raise self._failure()
+        finally:
+            self._err.close()
+
+    def abort(self) -> None:
+        """Stop ffmpeg without finishing the file (the run is being abandoned)."""
+        self._proc.kill()
+        with contextlib.suppress(OSError):
+            self._proc.stdin.close()
+        self._proc.wait()
+        self._err.close()
+
+
+def _open_video(
+    path: Path, codec: str, fps: float, size: tuple[int, int], bitrate: int | None = None
+) -> cv2.VideoWriter | _FfmpegH264:
+    if codec == "h264":
+        return _FfmpegH264(path, fps, size, bitrate)
     fourcc = {"mp4v": "mp4v", "ffv1": "FFV1"}[codec]
     w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*fourcc), fps, size)
     if not w.isOpened():
@@ -733,6 +919,7 @@ def write_sweep(
     verify_video: bool = True,
     cylinder: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    bitrate: str | int | None = None,
 ) -> Truth:
     """Render a sweep and write it to ``out_dir`` atomically.
 
@@ -747,13 +934,16 @@ def write_sweep(
     config : SweepConfig, optional
     force : bool
         Replace an existing ``out_dir``.
-    video : {"ffv1", "mp4v", "none"}
+    video : {"ffv1", "mp4v", "h264", "none"}
         Codec of ``sweep.mp4``. ``"ffv1"`` (default): lossless FFV1 in the MP4
         container, read back bit-exact by OpenCV/FFmpeg (about the size of the PNGs;
         not every desktop player plays it). ``"mp4v"``: MPEG-4 part 2, lossy, about
         34 dB on these textured, noisy frames (OpenCV's FFmpeg writer pins the
         quantiser at ``qmin = 3`` and converts to 4:2:0, which alone caps PSNR near
-        39 dB); ~15x smaller. ``"none"``: no video.
+        39 dB); ~15x smaller. ``"h264"``: H.264 as a phone writes it (libx264, High
+        profile, yuv420p, a key frame a second), through the ``ffmpeg`` executable
+        (frames piped on stdin); CRF 23 unless ``bitrate`` is given. ``"none"``: no
+        video.
     verify_video : bool
         Read the video back and record its frame count and PSNR against the PNGs
         (``psnr_db`` is the mean over frames, a bit-exact frame counting as 99 dB;
@@ -762,6 +952,9 @@ def write_sweep(
         Also render ``cylinder.png``.
     progress : callable(done, total), optional
         Called after each frame (``total`` counts frames plus one step for the cylinder).
+    bitrate : str or int, optional
+        H.264 only: the target bit-rate (``"3.5M"``, ``"800k"`` or bit/s), held with a
+        two-second VBV buffer, instead of CRF 23.
 
     Returns
     -------
@@ -771,12 +964,24 @@ def write_sweep(
     Raises
     ------
     OutputError
-        ``out_dir`` exists (without ``force``) or cannot be written.
+        ``out_dir`` exists (without ``force``) or cannot be written; ``video="h264"``
+        without an ``ffmpeg`` on PATH, or ffmpeg failed.
     """
     from dmpano.synth.cylinder import cylinder_geometry, render_cylinder
     from dmpano.synth.truth import load_truth
 
     check_param(video in VIDEO_CODECS, "video", f"one of {VIDEO_CODECS}", video)
+    bps = None
+    if bitrate is not None:
+        check_param(video == "h264", "bitrate", 'None unless video="h264"', bitrate)
+        bps = parse_bitrate(bitrate)
+    if video == "h264" and config is not None and isinstance(config, SweepConfig):
+        check_param(
+            config.width % 2 == 0 and config.height % 2 == 0,
+            "width, height",
+            "even frame sizes for H.264 4:2:0 video",
+            (config.width, config.height),
+        )
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputError(f"output {str(out)!r} exists and is not a folder; choose another -o")
@@ -801,7 +1006,9 @@ def write_sweep(
             (tmp / "sprite_ids").mkdir()
         writer = None
         if video != "none":
-            writer = _open_video(tmp / "sweep.mp4", video, cfg.fps, (cfg.width, cfg.height))
+            writer = _open_video(
+                tmp / "sweep.mp4", video, cfg.fps, (cfg.width, cfg.height), bitrate=bps
+            )
         visible = []
         try:
             for fr in sweep:
@@ -814,12 +1021,27 @@ def write_sweep(
                 visible.append(fr.sprite_ids_visible)
                 if progress is not None:
                     progress(fr.index + 1, total_steps)
+        except BaseException:
+            if isinstance(writer, _FfmpegH264):
+                writer.abort()
+                writer = None
+            raise
         finally:
             if writer is not None:
                 writer.release()
         video_info = None
         if video != "none":
-            video_info = {"file": "sweep.mp4", "fourcc": "FFV1" if video == "ffv1" else "mp4v"}
+            fourcc = {"ffv1": "FFV1", "mp4v": "mp4v", "h264": "avc1"}[video]
+            video_info = {"file": "sweep.mp4", "fourcc": fourcc}
+            if video == "h264":
+                video_info.update(
+                    {
+                        "encoder": "libx264",
+                        "pix_fmt": "yuv420p",
+                        "bitrate": bps,
+                        "crf": None if bps is not None else H264_CRF,
+                    }
+                )
             if verify_video:
                 nread, mean_db, min_db = video_psnr(tmp / "sweep.mp4", tmp / "frames")
                 video_info.update(
@@ -874,11 +1096,16 @@ def write_sweep(
 
 
 __all__ = [
+    "FFMPEG",
+    "HARD_PANORAMAS",
     "MAX_ZOOM_STEP",
+    "VIDEO_CODECS",
     "WOBBLES",
     "Sweep",
     "SweepConfig",
     "SweepFrame",
+    "hard_family",
+    "parse_bitrate",
     "plan_sweep",
     "psnr",
     "render_sweep",
