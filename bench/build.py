@@ -84,6 +84,7 @@ from dmpano.io import open_frames
 from dmpano.mosaic.score import PanoramaScore, score_panorama
 from dmpano.pipeline import BuildConfig, BuildResult, run_pipeline
 from dmpano.synth import SweepConfig, Truth, bundled_panorama, write_sweep
+from dmpano.synth.truth import yaw_progress_deg
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_PANORAMAS = REPO.parent / "shared/data/panoramas"
@@ -233,7 +234,7 @@ def make_clip(src: Source, spec: SweepSpec, tmp: Path, video: str) -> Clip:
 
 def peer_frames(truth: Truth, n: int = PEER_FRAMES) -> list[Path]:
     """The ``n`` frames nearest in true pan to ``0, 360/n, ..., 360 (n-1)/n`` degrees."""
-    yaw = np.asarray(truth.yaw_deg) - truth.yaw_deg[0]
+    yaw = yaw_progress_deg(truth)  # in the pan's direction, left pans too
     picks = [int(np.argmin(np.abs(yaw - k * 360.0 / n))) for k in range(n)]
     return [truth.frame_path(t) for t in picks]
 
