@@ -495,6 +495,34 @@ def test_true_homography_aligns_rendered_frames(pano, pair, direction):
     assert good > bad + 4.0, (good, bad)
 
 
+def test_true_to_prev_aligns_a_drifting_leftward_pan_at_its_fastest_step(pano):
+    """The hard family's motion at 192 x 144: drift, a 0.5-4.5° step range, panning left;
+    the true to_prev of the largest step and of a frame with the most roll change still
+    reproduce the previous rendered frame."""
+    cfg = SweepConfig(
+        pan_deg=60, overlap_deg=0, pan_speed_deg=1.5, max_pan_deg_per_frame=4.5,
+        pan_step_min_deg=0.5, pan_step_max_deg=4.5, wobble="drift", tilt_deg=4.0,
+        roll_deg=3.0, tilt_return_deg=3.0, roll_return_deg=-2.0, pan_direction=-1,
+        seed=12, **SMALL,
+    )  # fmt: skip
+    sw = render_sweep(pano, cfg)
+    tr = sw.truth
+    fast = int(np.argmax(-np.diff(tr.yaw_deg))) + 1
+    turn = int(np.argmax(np.abs(np.diff(tr.roll_deg)))) + 1
+    assert -np.diff(tr.yaw_deg)[fast - 1] > 4.4
+    size = (cfg.width, cfg.height)
+    for t in (fast, turn):
+        src, ref = sw.frame(t, noise=False).image, sw.frame(t - 1, noise=False).image
+        h = true_to_prev(tr, t)
+        warped = cv2.warpPerspective(src, h, size, flags=cv2.INTER_LINEAR)
+        valid = cv2.warpPerspective(np.full(src.shape[:2], 255, np.uint8), h, size)
+        valid = cv2.erode(valid, np.ones((5, 5), np.uint8)) == 255
+        mirrored = np.array([[1, 0, -2 * h[0, 2]], [0, 1, 0], [0, 0, 1]]) @ h  # rightward
+        worse = cv2.warpPerspective(src, mirrored, size, flags=cv2.INTER_LINEAR)
+        good = psnr(warped[valid], ref[valid])
+        assert good > 30.0 and good > psnr(worse[valid], ref[valid]) + 4.0, (t, good)
+
+
 def test_sprites_are_non_convex_textured_and_bounded(pano):
     cfg = SweepConfig(pan_deg=40, overlap_deg=0, n_sprites=2, seed=7, noise_sigma=0.0, **SMALL)
     sw = render_sweep(pano, cfg)

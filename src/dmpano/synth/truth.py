@@ -19,8 +19,10 @@
                          "hold": [h0, h1]}],
       "sprites": [{"id": 1, "kind": "walker", "yaw0_deg": ..., ...}],
       "frames_dir": "frames/", "masks": "masks/" or null, "sprite_ids": "sprite_ids/" or null,
-      "video": {"file": "sweep.mp4", "fourcc": "FFV1" | "mp4v", "frames": N,
-                "psnr_db": mean, "min_psnr_db": worst, "lossless": bool} or null,
+      "video": {"file": "sweep.mp4", "fourcc": "FFV1" | "mp4v" | "avc1", "frames": N,
+                "psnr_db": mean, "min_psnr_db": worst, "lossless": bool,
+                H.264 only: "encoder": "libx264", "pix_fmt": "yuv420p",
+                "bitrate": bit/s or null, "crf": 23 or null} or null,
       "cylinder": {"image": "cylinder.png", "width": W, "height": H, "focal_px": f,
                    "horizon_row": r, "yaw0_deg": y0}
     }
