@@ -6,6 +6,7 @@ import argparse
 import functools
 import json
 import math
+import shutil
 from pathlib import Path
 
 import cv2
@@ -14,13 +15,16 @@ import pytest
 
 from dmpano.errors import DmpanoError, InputError, OutputError, ParameterError
 from dmpano.synth import (
+    HARD_PANORAMAS,
     MAX_ZOOM_STEP,
     Equirect,
     SweepConfig,
     bundled_panorama,
     cylinder_geometry,
+    hard_family,
     intrinsics,
     load_truth,
+    parse_bitrate,
     pixel_rays,
     plan_sweep,
     project_rays,
@@ -37,6 +41,7 @@ from dmpano.synth import (
     write_sweep,
 )
 from dmpano.synth import cli as synth_cli
+from dmpano.synth import sweep as synth_sweep
 from dmpano.synth.camera import (
     directions_to_lonlat,
     equirect_to_lonlat,
@@ -44,6 +49,7 @@ from dmpano.synth.camera import (
     lonlat_to_equirect,
 )
 from dmpano.synth.sprites import outline, rasterise
+from dmpano.synth.truth import angular_overlap_deg, frame_of_closure, yaw_progress_deg
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SPHERE = SHARED / "panoramas" / "test-sphere.jpg"
@@ -244,6 +250,130 @@ def test_default_plan_pans_390_degrees_within_speed_limits():
     assert np.array_equal(plan_sweep(SweepConfig(seed=5)).R, tr.R)
 
 
+HARD = dict(
+    pan_deg=360.0,
+    overlap_deg=9.0,
+    pan_speed_deg=1.5,
+    max_pan_deg_per_frame=4.5,
+    pan_step_min_deg=0.5,
+    pan_step_max_deg=4.5,
+    wobble="drift",
+)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_drift_wobble_hits_its_range_and_return(seed):
+    rng = np.random.default_rng(100 + seed)
+    tilt, roll = rng.uniform(12.5, 15.0), rng.uniform(8.0, 9.0)
+    back_t = rng.choice([-1, 1]) * rng.uniform(10.0, 12.0)
+    back_r = rng.choice([-1, 1]) * rng.uniform(4.0, 6.5)
+    cfg = SweepConfig(
+        **HARD, tilt_deg=tilt, roll_deg=roll, tilt_return_deg=back_t, roll_return_deg=back_r,
+        base_pitch_deg=2.0, seed=seed,
+    )  # fmt: skip
+    tr = plan_sweep(cfg)
+    n = frame_of_closure(tr)
+    assert n is not None and n < tr.n_frames - 1
+    assert abs(np.ptp(tr.pitch_deg) - tilt) < 1e-6 and abs(np.ptp(tr.roll_deg) - roll) < 1e-6
+    assert abs(tr.pitch_deg[n] - tr.pitch_deg[0] - back_t) < 1e-9  # not pulled back to 0
+    assert abs(tr.roll_deg[n] - tr.roll_deg[0] - back_r) < 1e-9
+    assert math.isclose(tr.pitch_deg.max() + tr.pitch_deg.min(), 4.0, abs_tol=1e-9)  # mid 2°
+    assert math.isclose(tr.roll_deg.max() + tr.roll_deg.min(), 0.0, abs_tol=1e-9)
+    # hand-held plausible: smooth, small per-frame changes, and not just a straight ramp
+    for a in (tr.pitch_deg, tr.roll_deg):
+        assert np.abs(np.diff(a)).max() < 0.6
+        ramp = np.linspace(a[0], a[n], n + 1)
+        assert np.abs(a[: n + 1] - ramp).max() > 0.3
+    assert np.array_equal(plan_sweep(cfg).R, tr.R)  # deterministic from the seed
+    # without a return offset the walk ends where it wanders, the range still exact
+    free = plan_sweep(SweepConfig(wobble="drift", tilt_deg=tilt, roll_deg=roll, seed=seed))
+    assert abs(np.ptp(free.pitch_deg) - tilt) < 1e-6 and abs(np.ptp(free.roll_deg) - roll) < 1e-6
+    assert not np.array_equal(free.pitch_deg, plan_sweep(SweepConfig(
+        wobble="drift", tilt_deg=tilt, roll_deg=roll, seed=seed + 1)).pitch_deg)  # fmt: skip
+
+
+def test_free_drifts_end_away_from_their_start():
+    ends = [
+        plan_sweep(SweepConfig(wobble="drift", tilt_deg=13.0, roll_deg=8.5, seed=s)).pitch_deg
+        for s in range(8)
+    ]
+    offsets = np.abs([p[-1] - p[0] for p in ends])
+    assert np.median(offsets) > 3.0  # a random walk, not a wobble about its start
+
+
+@pytest.mark.parametrize("seed", [0, 7, 21])
+@pytest.mark.parametrize("direction", [1, -1])
+def test_step_range_and_pan_direction(seed, direction):
+    cfg = SweepConfig(**HARD, tilt_deg=13.0, roll_deg=8.5, seed=seed, pan_direction=direction)
+    tr = plan_sweep(cfg)
+    steps = direction * np.diff(tr.yaw_deg)
+    assert steps.min() >= 0.5 - 1e-9 and steps.max() <= 4.5 + 1e-9
+    assert steps.min() < 0.5 + 1e-9 and steps.max() > 4.5 - 1e-9  # both ends reached
+    assert math.isclose(steps.sum(), 369.0, abs_tol=1e-9) and tr.n_frames == 247
+    assert np.abs(np.diff(steps)).max() < 0.5  # the speed changes smoothly
+    if direction == -1:
+        assert np.all(np.diff(tr.yaw_deg) < 0)  # yaw decreasing
+        right = plan_sweep(SweepConfig(**{**cfg.to_dict(), "pan_direction": 1}))
+        assert np.allclose(tr.yaw_deg - tr.yaw_deg[0], right.yaw_deg[0] - right.yaw_deg, atol=1e-9)
+        assert np.array_equal(tr.pitch_deg, right.pitch_deg)
+    assert tr.pan_direction == direction
+    assert math.isclose(yaw_progress_deg(tr)[-1], 369.0, abs_tol=1e-9)
+    assert math.isclose(angular_overlap_deg(tr), 9.0, abs_tol=1e-9)
+    n = frame_of_closure(tr)
+    assert yaw_progress_deg(tr)[n] >= 360.0 > yaw_progress_deg(tr)[n - 1]
+    # the small-angle reading of to_prev follows the direction: Tu ~ f * dyaw
+    c = np.array([191.5, 143.5, 1.0])
+    shift = np.array([(h @ c)[0] / (h @ c)[2] - 191.5 for h in tr.to_prev[1:]])
+    assert np.all(np.sign(shift[np.abs(steps) > 1.0]) == direction)
+
+
+def test_new_options_are_validated():
+    with pytest.raises(ParameterError, match="pan_direction"):
+        SweepConfig(pan_direction=0)
+    with pytest.raises(ParameterError, match="pan_direction"):
+        SweepConfig(pan_direction=True)
+    with pytest.raises(ParameterError, match="both None or both set"):
+        SweepConfig(pan_step_min_deg=0.5)
+    with pytest.raises(ParameterError, match="pan_step_max_deg"):
+        SweepConfig(pan_step_min_deg=0.5, pan_step_max_deg=4.5)  # > max_pan_deg_per_frame
+    with pytest.raises(ParameterError, match="pan_step_min_deg"):
+        SweepConfig(pan_step_min_deg=2.0, pan_step_max_deg=2.5)  # > pan_speed_deg
+    with pytest.raises(ParameterError, match="wobble"):
+        SweepConfig(wobble="sine")
+    with pytest.raises(ParameterError, match="tilt_return_deg: expected None unless"):
+        SweepConfig(tilt_return_deg=1.0)
+    with pytest.raises(ParameterError, match="roll_return_deg"):
+        SweepConfig(wobble="drift", roll_deg=3.0, roll_return_deg=4.0)
+    with pytest.raises(ParameterError, match="tilt_deg: expected a drift range >="):
+        plan_sweep(SweepConfig(wobble="drift", tilt_deg=10.0, tilt_return_deg=10.0))
+    cfg = SweepConfig(**HARD, tilt_deg=13.0, tilt_return_deg=-12.0, pan_direction=-1)
+    assert SweepConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+def test_hard_family_is_the_drifting_hand_held_turn():
+    fam = hard_family(24)
+    assert len(fam) == 24 and fam[:5] == hard_family(5) and hard_family(3, seed0=7) != fam[:3]
+    assert [c.pan_direction for c in fam[:4]] == [1, -1, 1, -1]
+    assert len({c.seed for c in fam}) == 24 and len(HARD_PANORAMAS) == 3
+    for c in fam:
+        assert (c.width, c.height, c.focal_px, c.wobble) == (384, 288, 384.0, "drift")
+        assert 12.0 <= c.tilt_deg <= 15.0 and 8.0 <= c.roll_deg <= 9.0
+        assert 360.0 <= c.total_pan_deg <= 370.0
+        tr = plan_sweep(c)
+        steps = np.abs(np.diff(tr.yaw_deg))
+        assert tr.n_frames == 246 and 1.46 < steps.mean() < 1.52
+        assert steps.min() > 0.5 - 1e-9 and steps.max() < 4.5 + 1e-9
+        n = frame_of_closure(tr)
+        assert n is not None and 360.0 <= yaw_progress_deg(tr)[-1] <= 370.0
+        assert 12.0 <= abs(tr.pitch_deg[n] - tr.pitch_deg[0]) <= 14.0
+        assert 4.0 <= abs(tr.roll_deg[n] - tr.roll_deg[0]) <= 8.0
+        assert abs(np.ptp(tr.pitch_deg) - c.tilt_deg) < 1e-6
+    with pytest.raises(ParameterError, match="n: expected"):
+        hard_family(0)
+    with pytest.raises(ParameterError, match="seed0"):
+        hard_family(2, seed0=-1)
+
+
 def test_true_motions_compose_around_the_full_turn():
     tr = plan_sweep(SweepConfig(tilt_deg=0.0, roll_deg=0.0, seed=3, **SMALL))
     n = int(np.nonzero(tr.yaw_deg - tr.yaw_deg[0] >= 360.0)[0][0])
@@ -330,11 +460,20 @@ def test_config_validation_names_the_parameter():
 # --------------------------------------------------------------------------- rendering
 
 
+@pytest.mark.parametrize("direction", [1, -1])
 @pytest.mark.parametrize("pair", [(5, 4), (14, 13), (20, 12)])
-def test_true_homography_aligns_rendered_frames(pano, pair):
+def test_true_homography_aligns_rendered_frames(pano, pair, direction):
     """Warping frame t by the true motion onto frame s reproduces frame s (noise-free),
-    through pan, wobble and zoom; a one-pixel error in the motion is clearly worse."""
-    cfg = SweepConfig(pan_deg=40, overlap_deg=0, zoom_segments=((0.4, 1.6),), seed=4, **SMALL)
+    through pan (either way), wobble and zoom; a one-pixel error in the motion is clearly
+    worse."""
+    cfg = SweepConfig(
+        pan_deg=40,
+        overlap_deg=0,
+        zoom_segments=((0.4, 1.6),),
+        seed=4,
+        pan_direction=direction,
+        **SMALL,
+    )
     sw = render_sweep(pano, cfg)
     t, s = pair
     h = true_homography(sw.truth, t, s)
@@ -354,6 +493,34 @@ def test_true_homography_aligns_rendered_frames(pano, pair):
     bad = score(np.array([[1, 0, 1.0], [0, 1, 0], [0, 0, 1]]) @ h)
     assert good > 30.0, good
     assert good > bad + 4.0, (good, bad)
+
+
+def test_true_to_prev_aligns_a_drifting_leftward_pan_at_its_fastest_step(pano):
+    """The hard family's motion at 192 x 144: drift, a 0.5-4.5° step range, panning left;
+    the true to_prev of the largest step and of a frame with the most roll change still
+    reproduce the previous rendered frame."""
+    cfg = SweepConfig(
+        pan_deg=60, overlap_deg=0, pan_speed_deg=1.5, max_pan_deg_per_frame=4.5,
+        pan_step_min_deg=0.5, pan_step_max_deg=4.5, wobble="drift", tilt_deg=4.0,
+        roll_deg=3.0, tilt_return_deg=3.0, roll_return_deg=-2.0, pan_direction=-1,
+        seed=12, **SMALL,
+    )  # fmt: skip
+    sw = render_sweep(pano, cfg)
+    tr = sw.truth
+    fast = int(np.argmax(-np.diff(tr.yaw_deg))) + 1
+    turn = int(np.argmax(np.abs(np.diff(tr.roll_deg)))) + 1
+    assert -np.diff(tr.yaw_deg)[fast - 1] > 4.4
+    size = (cfg.width, cfg.height)
+    for t in (fast, turn):
+        src, ref = sw.frame(t, noise=False).image, sw.frame(t - 1, noise=False).image
+        h = true_to_prev(tr, t)
+        warped = cv2.warpPerspective(src, h, size, flags=cv2.INTER_LINEAR)
+        valid = cv2.warpPerspective(np.full(src.shape[:2], 255, np.uint8), h, size)
+        valid = cv2.erode(valid, np.ones((5, 5), np.uint8)) == 255
+        mirrored = np.array([[1, 0, -2 * h[0, 2]], [0, 1, 0], [0, 0, 1]]) @ h  # rightward
+        worse = cv2.warpPerspective(src, mirrored, size, flags=cv2.INTER_LINEAR)
+        good = psnr(warped[valid], ref[valid])
+        assert good > 30.0 and good > psnr(worse[valid], ref[valid]) + 4.0, (t, good)
 
 
 def test_sprites_are_non_convex_textured_and_bounded(pano):
@@ -400,8 +567,11 @@ def test_outlines_are_non_convex_at_every_phase():
 # --------------------------------------------------------------------------- cylinder
 
 
-def test_cylinder_matches_frames_through_true_coordinates(pano):
-    cfg = SweepConfig(pan_deg=30, overlap_deg=0, noise_sigma=0.0, seed=2, **SMALL)
+@pytest.mark.parametrize("direction", [1, -1])
+def test_cylinder_matches_frames_through_true_coordinates(pano, direction):
+    cfg = SweepConfig(
+        pan_deg=30, overlap_deg=0, noise_sigma=0.0, seed=2, pan_direction=direction, **SMALL
+    )
     sw = render_sweep(pano, cfg)
     geo = cylinder_geometry(sw.truth)
     assert geo.width == round(2 * math.pi * 192.0) and geo.height % 2 == 0
@@ -432,6 +602,14 @@ def test_cylinder_coordinates_wrap_or_unwrap_past_the_full_turn():
     expect = math.radians(tr.yaw_deg[last] - tr.yaw_deg[0]) * geo.width / (2 * math.pi)
     assert un > geo.width and math.isclose(wr, un - geo.width, abs_tol=1e-6)
     assert abs(un - expect) < 0.5 * 192 * math.radians(3.0)  # wobble moves it a little
+    # a leftward pan runs through decreasing columns, below -width after the full turn
+    left = plan_sweep(SweepConfig(seed=1, pan_direction=-1, **SMALL))
+    geo = cylinder_geometry(left)
+    un = true_cylinder_coords(left, last, centre, geo, wrap=False)[0, 0]
+    wr = true_cylinder_coords(left, last, centre, geo)[0, 0]
+    assert un < -geo.width and math.isclose(wr, un + 2 * geo.width, abs_tol=1e-6)
+    expect = math.radians(left.yaw_deg[last] - left.yaw_deg[0]) * geo.width / (2 * math.pi)
+    assert abs(un - expect) < 0.5 * 192 * math.radians(3.0)
 
 
 # --------------------------------------------------------------------------- writing
@@ -512,6 +690,43 @@ def test_mp4v_video_is_lossy_but_complete(tmp_path, pano):
     assert truth.cylinder is None and not (tmp_path / "s" / "cylinder.png").exists()
 
 
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="no ffmpeg on PATH (apt install ffmpeg)")
+@pytest.mark.parametrize("bitrate", [None, "3.5M"])
+def test_h264_video_round_trips_as_a_phone_writes_it(tmp_path, pano, bitrate):
+    cfg = SweepConfig(pan_deg=14, overlap_deg=0, pan_direction=-1, **SMALL)
+    truth = write_sweep(pano, tmp_path / "s", cfg, video="h264", bitrate=bitrate, cylinder=False)
+    v = truth.video
+    assert v["fourcc"] == "avc1" and v["pix_fmt"] == "yuv420p" and v["encoder"] == "libx264"
+    assert v["frames"] == truth.n_frames == 9 and v["lossless"] is False
+    assert 30.0 < v["min_psnr_db"] <= v["psnr_db"] < 60.0
+    assert (v["bitrate"], v["crf"]) == ((None, 23) if bitrate is None else (3_500_000, None))
+    cap = cv2.VideoCapture(str(tmp_path / "s" / "sweep.mp4"))
+    try:
+        assert cap.get(cv2.CAP_PROP_FOURCC) == cv2.VideoWriter_fourcc(*"h264")  # its codec
+        ok, first = cap.read()
+    finally:
+        cap.release()
+    assert ok and psnr(first, cv2.imread(str(truth.frame_path(0)))) > 30.0
+
+
+def test_h264_needs_ffmpeg_and_a_valid_bitrate(tmp_path, pano, monkeypatch):
+    cfg = SweepConfig(pan_deg=4, overlap_deg=0, **SMALL)
+    with pytest.raises(ParameterError, match="bitrate: expected None unless"):
+        write_sweep(pano, tmp_path / "a", cfg, video="mp4v", bitrate="3M")
+    for bad in ("fast", "-1M", "0", 5.0, "2G"):
+        with pytest.raises(ParameterError, match="bitrate"):
+            write_sweep(pano, tmp_path / "a", cfg, video="h264", bitrate=bad)
+    assert parse_bitrate("3.5M") == 3_500_000 and parse_bitrate("800k") == 800_000
+    assert parse_bitrate(2_000_000) == 2_000_000
+    with pytest.raises(ParameterError, match="even frame sizes"):
+        write_sweep(pano, tmp_path / "a", SweepConfig(width=97, height=72), video="h264")
+    monkeypatch.setattr(synth_sweep, "FFMPEG", "dmpano-no-such-ffmpeg")
+    with pytest.raises(OutputError, match="needs ffmpeg") as err:
+        write_sweep(pano, tmp_path / "a", cfg, video="h264")
+    assert "\n" not in str(err.value) and isinstance(err.value, DmpanoError)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing left behind
+
+
 def test_writing_is_atomic_and_refuses_existing_folders(tmp_path, pano):
     cfg = SweepConfig(pan_deg=4, overlap_deg=0, **SMALL)
     out = tmp_path / "s"
@@ -571,6 +786,35 @@ def test_cli_options_default_to_the_config():
         synth_cli.config_from_args(_parse(["synth", "bundled", "-o", "x", "--pan-speed", "9"]))
     with pytest.raises(SystemExit):
         _parse(["synth", "bundled", "-o", "x", "--zoom", "half"])
+
+
+def test_cli_drift_steps_direction_and_hard_options():
+    base = ["synth", "bundled", "-o", "x"]
+    args = _parse(
+        [*base, "--wobble", "drift", "--tilt", "13", "--tilt-return", "-12", "--roll", "8.5",
+         "--roll-return", "5", "--pan-steps", "0.5:4.5", "--max-pan-speed", "4.5",
+         "--pan-speed", "1.5", "--direction", "left"]
+    )  # fmt: skip
+    cfg = synth_cli.config_from_args(args)
+    assert (cfg.wobble, cfg.tilt_deg, cfg.tilt_return_deg) == ("drift", 13.0, -12.0)
+    assert (cfg.roll_deg, cfg.roll_return_deg) == (8.5, 5.0)
+    assert (cfg.pan_step_min_deg, cfg.pan_step_max_deg, cfg.pan_direction) == (0.5, 4.5, -1)
+    assert synth_cli.config_from_args(_parse([*base, "--direction", "right"])) == SweepConfig()
+    hard = synth_cli.config_from_args(_parse([*base, "--hard", "3"]))
+    assert hard == hard_family(4)[3] and hard.pan_direction == -1
+    moved = synth_cli.config_from_args(_parse([*base, "--hard", "3", "--seed", "9"]))
+    assert moved.seed == 9 and moved.tilt_deg == hard.tilt_deg
+    with pytest.raises(ParameterError, match=r"^--pan-steps: expected"):
+        synth_cli.config_from_args(_parse([*base, "--pan-steps", "0.5:4.5"]))
+    with pytest.raises(ParameterError, match=r"^--tilt-return: expected None unless"):
+        synth_cli.config_from_args(_parse([*base, "--tilt-return", "1"]))
+    with pytest.raises(ParameterError, match=r"^--hard"):
+        synth_cli.config_from_args(_parse([*base, "--hard", "-1"]))
+    for bad in (["--pan-steps", "4"], ["--direction", "up"], ["--wobble", "walk"]):
+        with pytest.raises(SystemExit):
+            _parse([*base, *bad])
+    with pytest.raises(ParameterError, match=r"^--bitrate"):
+        synth_cli.run(_parse([*base, "--bitrate", "3M"]))
 
 
 def test_cli_run_writes_a_sweep(tmp_path, capsys):

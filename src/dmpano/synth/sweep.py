@@ -17,10 +17,14 @@ Camera conventions are those of :mod:`dmpano.synth.camera`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import re
 import shutil
+import subprocess
+import tempfile
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, fields
@@ -29,7 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dmpano.errors import OutputError, check_param
+from dmpano.errors import OutputError, ParameterError, check_param
 from dmpano.synth.camera import (
     Equirect,
     intrinsics,
@@ -44,7 +48,20 @@ from dmpano.synth.truth import Truth, ZoomSegment
 #: largest per-frame focal ratio during a zoom ramp
 MAX_ZOOM_STEP = 1.15
 
-VIDEO_CODECS = ("ffv1", "mp4v", "none")
+VIDEO_CODECS = ("ffv1", "mp4v", "h264", "none")
+
+#: the ffmpeg executable that writes H.264 (looked up on PATH when not absolute)
+FFMPEG = "ffmpeg"
+
+#: x264's constant rate factor when no bit-rate is given (ffmpeg's own default)
+H264_CRF = 23
+
+#: ``SweepConfig.wobble`` choices
+WOBBLES = ("bounded", "drift")
+
+#: Gaussian smoothing (frames) of the drift's angular velocity and of the step variation
+DRIFT_SMOOTH_FRAMES = 12.0
+STEP_SMOOTH_FRAMES = 10.0
 
 
 def _is_number(x: object) -> bool:
@@ -64,7 +81,8 @@ class SweepConfig:
     fps : float
         Frame rate written into the video and the truth.
     pan_deg, overlap_deg : float
-        The camera pans ``pan_deg + overlap_deg`` to the right in total (default 390).
+        The camera pans ``pan_deg + overlap_deg`` in total (default 390), to the right
+        unless ``pan_direction`` is -1.
     pan_speed_deg : float
         Mean pan per frame; the frame count follows from it (``ceil(total / speed) + 1``
         pan frames plus the zoom episodes).
@@ -72,13 +90,15 @@ class SweepConfig:
         Hard upper bound of the per-frame pan.
     pan_speed_variation : float
         Relative amplitude of the smooth speed variation (reduced if needed to respect
-        ``max_pan_deg_per_frame``).
+        ``max_pan_deg_per_frame``); unused with a step range.
     tilt_deg, roll_deg : float
-        Bounds of the pitch and roll wobble: a sum of 3 sinusoids (periods 40-120
-        frames, random phases) plus a small shake, ``|value| <= amplitude``.
+        ``wobble="bounded"``: bounds of the pitch and roll wobble, a sum of 3 sinusoids
+        (periods 40-120 frames, random phases) plus a small shake,
+        ``|value| <= amplitude``. ``wobble="drift"``: the peak-to-peak range
+        (``max - min``) of the random walk, hit exactly.
     shake_deg : float
         Amplitude of the high-frequency shake inside the wobble (capped at half the
-        wobble amplitude).
+        wobble amplitude, a quarter of the range in drift mode).
     base_pitch_deg : float
         Mean pitch (positive up).
     start_yaw_deg : float or None
@@ -101,6 +121,22 @@ class SweepConfig:
         Upper bound of a sprite's area as a fraction of the frame.
     supersample : int
         Anti-aliasing factor of the renderer (1 = off).
+    pan_direction : {1, -1}
+        1 pans right (yaw grows), -1 pans left (yaw decreases).
+    pan_step_min_deg, pan_step_max_deg : float or None
+        Both None (default): the smooth ``pan_speed_variation``. Both set: the per-frame
+        pan steps follow smoothed noise mapped onto ``[min, max]`` (both ends reached
+        exactly, mean ``total / ceil(total / pan_speed_deg)``); requires
+        ``min <= pan_speed_deg <= max <= max_pan_deg_per_frame``.
+    wobble : {"bounded", "drift"}
+        ``"bounded"`` (default): the sinusoidal wobble above. ``"drift"``: tilt and roll
+        are random walks (integrated Gaussian-smoothed noise, plus the shake), not pulled
+        back to their start, rescaled so that their ranges are ``tilt_deg`` and
+        ``roll_deg``; the pitch's mid-range is ``base_pitch_deg``, the roll's 0.
+    tilt_return_deg, roll_return_deg : float or None
+        Drift only: the walk's value at the closing frame (the first frame a full turn
+        from frame 0, or the last frame of a shorter pan) minus its value at frame 0,
+        exactly (a random walk bridged to that end point). None: whatever the walk gives.
     """
 
     width: int = 384
@@ -126,6 +162,12 @@ class SweepConfig:
     n_sprites: int = 0
     sprite_max_area_frac: float = 0.10
     supersample: int = 2
+    pan_direction: int = 1
+    pan_step_min_deg: float | None = None
+    pan_step_max_deg: float | None = None
+    wobble: str = "bounded"
+    tilt_return_deg: float | None = None
+    roll_return_deg: float | None = None
 
     def __post_init__(self) -> None:
         def need_int(name: str, lo: int, hi: int) -> None:
@@ -173,6 +215,40 @@ class SweepConfig:
         need_int("n_sprites", 0, 64)
         need_num("sprite_max_area_frac", 0.0, 1.0, lo_open=True)
         need_int("supersample", 1, 4)
+        check_param(
+            isinstance(self.pan_direction, int | np.integer)
+            and not isinstance(self.pan_direction, bool)
+            and self.pan_direction in (1, -1),
+            "pan_direction",
+            "1 (right) or -1 (left)",
+            self.pan_direction,
+        )
+        object.__setattr__(self, "pan_direction", int(self.pan_direction))
+        lo_step, hi_step = self.pan_step_min_deg, self.pan_step_max_deg
+        check_param(
+            (lo_step is None) == (hi_step is None),
+            "pan_step_min_deg, pan_step_max_deg",
+            "both None or both set",
+            (lo_step, hi_step),
+        )
+        if lo_step is not None:
+            need_num("pan_step_min_deg", 0.0, self.pan_speed_deg, lo_open=True)
+            need_num("pan_step_max_deg", self.pan_speed_deg, self.max_pan_deg_per_frame)
+            check_param(
+                self.pan_step_max_deg > self.pan_step_min_deg,
+                "pan_step_max_deg",
+                f"a number > pan_step_min_deg = {self.pan_step_min_deg}",
+                self.pan_step_max_deg,
+            )
+        check_param(self.wobble in WOBBLES, "wobble", f"one of {WOBBLES}", self.wobble)
+        for name, rng_name in (("tilt_return_deg", "tilt_deg"), ("roll_return_deg", "roll_deg")):
+            if getattr(self, name) is None:
+                continue
+            check_param(
+                self.wobble == "drift", name, 'None unless wobble="drift"', getattr(self, name)
+            )
+            lim = getattr(self, rng_name)
+            need_num(name, -lim, lim)
         segs = self.zoom_segments
         check_param(
             isinstance(segs, list | tuple),
@@ -242,6 +318,105 @@ def _wobble(rng: np.random.Generator, n: int, amplitude: float, shake: float) ->
     return (amplitude - sh) * g + sh * hf
 
 
+def _smooth_noise(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:
+    """White noise smoothed by a Gaussian of ``sigma`` frames, shape (n,), unit-free.
+
+    The noise is drawn with a margin of ``4 sigma`` on each side, so that the ends are
+    smoothed like the middle.
+    """
+    half = max(1, math.ceil(4.0 * sigma))
+    x = np.arange(-half, half + 1, dtype=np.float64)
+    kernel = np.exp(-0.5 * (x / sigma) ** 2)
+    kernel /= kernel.sum()
+    return np.convolve(rng.standard_normal(n + 2 * half), kernel, mode="valid")
+
+
+def _drift(
+    rng: np.random.Generator,
+    n: int,
+    span: float,
+    shake: float,
+    close: int,
+    end: float | None,
+    name: str,
+) -> np.ndarray:
+    """A hand-held drift of peak-to-peak range ``span`` (degrees), shape (n,), mid-range 0.
+
+    ``a * Y + end * t / close + S``: ``Y`` integrates smoothed noise (a random walk with
+    smooth velocity), ``S`` is the shake; with ``end`` given, both are bridged to 0 at
+    frames 0 and ``close`` so that the value at ``close`` minus the value at 0 is ``end``
+    exactly. ``a >= 0`` is the largest scale whose range is ``span`` (the range is convex
+    in ``a``; bisection). Raises :class:`ParameterError` naming ``name`` when ``span`` is
+    smaller than the range without walk (the trend and the shake alone).
+    """
+    if n < 2 or span == 0.0:
+        return np.zeros(n)
+    v = _smooth_noise(rng, n, DRIFT_SMOOTH_FRAMES)
+    walk = np.concatenate([[0.0], np.cumsum(v[1:])])
+    u = rng.uniform(-1.0, 1.0, n + 2)
+    sh = min(shake, span / 4.0) * (0.25 * u[:-2] + 0.5 * u[1:-1] + 0.25 * u[2:])
+    t = np.arange(n, dtype=np.float64)
+    if end is None:
+        trend = np.zeros(n)
+    else:
+        frac = t / close
+        walk = walk - frac * walk[close]
+        sh = sh - sh[0] - frac * (sh[close] - sh[0])
+        trend = end * frac
+    base = trend + sh
+    if np.ptp(base) > span + 1e-9:
+        raise ParameterError(
+            f"{name}: expected a drift range >= {np.ptp(base):.3f} (the return offset over "
+            f"the sweep plus the shake), got {span!r}"
+        )
+    lo, hi = 0.0, 1.0
+    while np.ptp(base + hi * walk) <= span:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if np.ptp(base + mid * walk) <= span:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-12 * hi:
+            break
+    out = base + lo * walk
+    return out - 0.5 * (out.max() + out.min())
+
+
+def _step_range(rng: np.random.Generator, n: int, total: float, lo: float, hi: float) -> np.ndarray:
+    """``n`` pan steps in ``[lo, hi]``, both ends reached, summing to ``total``.
+
+    Smoothed noise ``u`` normalised to [0, 1] is mapped to ``lo + (hi - lo) u^p``, with
+    the power ``p`` found by bisection so that the steps' mean is ``total / n``.
+    """
+    mean = total / n
+    target = (mean - lo) / (hi - lo)
+    g = _smooth_noise(rng, n, STEP_SMOOTH_FRAMES)
+    feasible = n >= 3 and 1.0 / n < target < (n - 1.0) / n
+    check_param(
+        feasible,
+        "pan_speed_deg",
+        f"a mean step total / ceil(total / pan_speed_deg) strictly inside the step range "
+        f"[{lo}, {hi}] (with at least 3 steps)",
+        mean,
+    )
+    u = (g - g.min()) / np.ptp(g)
+    a, b = -12.0, 12.0  # log p
+    for _ in range(200):
+        m = 0.5 * (a + b)
+        if np.mean(u ** math.exp(m)) > target:
+            a = m
+        else:
+            b = m
+        if b - a < 1e-13:
+            break
+    w = u ** math.exp(0.5 * (a + b))
+    # remove the bisection's last ~1e-13 of the mean, keeping the ends in place
+    w = w * (target * n / w.sum())
+    return lo + (hi - lo) * w
+
+
 def _ramp_frames(scale: float, minimum: int) -> int:
     """Frames of a cosine ramp to ``scale`` whose per-frame ratio stays <= MAX_ZOOM_STEP."""
     lk = abs(math.log(scale))
@@ -278,16 +453,19 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
     # ---- pan steps with smoothly varying speed, summing exactly to the total pan
     total = cfg.total_pan_deg
     n_steps = max(1, math.ceil(total / cfg.pan_speed_deg - 1e-9))
-    g = _smooth(r_speed, np.arange(n_steps, dtype=np.float64), 2, 60.0, 160.0)
-    var = cfg.pan_speed_variation
-    while True:
-        raw = 1.0 + var * g
-        steps = raw * (total / raw.sum())
-        if steps.max() <= cfg.max_pan_deg_per_frame + 1e-12 or var < 1e-6:
-            break
-        var *= 0.8
-    if steps.max() > cfg.max_pan_deg_per_frame + 1e-9:  # var ~ 0: uniform steps
-        steps = np.full(n_steps, total / n_steps)
+    if cfg.pan_step_min_deg is not None:
+        steps = _step_range(r_speed, n_steps, total, cfg.pan_step_min_deg, cfg.pan_step_max_deg)
+    else:
+        g = _smooth(r_speed, np.arange(n_steps, dtype=np.float64), 2, 60.0, 160.0)
+        var = cfg.pan_speed_variation
+        while True:
+            raw = 1.0 + var * g
+            steps = raw * (total / raw.sum())
+            if steps.max() <= cfg.max_pan_deg_per_frame + 1e-12 or var < 1e-6:
+                break
+            var *= 0.8
+        if steps.max() > cfg.max_pan_deg_per_frame + 1e-9:  # var ~ 0: uniform steps
+            steps = np.full(n_steps, total / n_steps)
     progress = np.concatenate([[0.0], np.cumsum(steps)])
 
     # ---- timeline: pan frames, with the zoom episodes inserted
@@ -319,10 +497,23 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
             )
             zi += 1
     n_frames = len(pan_index)
-    yaw = start + progress[np.array(pan_index)]
+    swept = progress[np.array(pan_index)]
+    yaw = start + swept if cfg.pan_direction == 1 else start - swept
     focal = cfg.focal_px * np.array(scale)
-    pitch = cfg.base_pitch_deg + _wobble(r_tilt, n_frames, cfg.tilt_deg, cfg.shake_deg)
-    roll = _wobble(r_roll, n_frames, cfg.roll_deg, cfg.shake_deg)
+    if cfg.wobble == "drift":
+        full = np.flatnonzero(swept >= 360.0 - 1e-9)
+        close = int(full[0]) if len(full) else n_frames - 1
+        pitch = cfg.base_pitch_deg + _drift(
+            r_tilt, n_frames, cfg.tilt_deg, cfg.shake_deg, close, cfg.tilt_return_deg, "tilt_deg"
+        )
+        roll = _drift(
+            r_roll, n_frames, cfg.roll_deg, cfg.shake_deg, close, cfg.roll_return_deg, "roll_deg"
+        )
+        pitch_bound = cfg.tilt_deg / 2.0
+    else:
+        pitch = cfg.base_pitch_deg + _wobble(r_tilt, n_frames, cfg.tilt_deg, cfg.shake_deg)
+        roll = _wobble(r_roll, n_frames, cfg.roll_deg, cfg.shake_deg)
+        pitch_bound = cfg.tilt_deg
     gain = 1.0 + cfg.exposure_drift * np.arange(n_frames) / max(1, n_frames - 1)
 
     rot = np.stack(
@@ -355,7 +546,7 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
                 float(focal.min()),
                 float(focal.max()),
                 cfg.sprite_max_area_frac,
-                max_pitch_deg=half_v - cfg.tilt_deg - 1.0,
+                max_pitch_deg=half_v - pitch_bound - 1.0,
                 base_pitch_deg=cfg.base_pitch_deg,
             )
         )
@@ -376,6 +567,81 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
         zoom_segments=tuple(segments),
         sprites=sprites,
     )
+
+
+#: the shared panoramas the hard family cycles through (``../shared/data/panoramas``)
+HARD_PANORAMAS = ("examplepano.jpg", "puydesancy.jpg", "test-sphere.jpg")
+
+
+def hard_family(n: int = 24, seed0: int = 1000) -> list[SweepConfig]:
+    """Seeded drifting hand-held 360° sweeps: the hard turn real users film.
+
+    Sweep ``i`` (seed ``seed0 + i``) is 384 x 288 at focal 384 px, 246 frames of a
+    360-370° pan (``overlap_deg`` 0-10°; 245 steps, mean about 1.5°/frame, each step
+    0.5-4.5°), panning right for even ``i`` and left for odd ``i``, with a drifting
+    tilt over a 14-15° range that returns 12-13.6° higher or lower after the full turn,
+    and a drifting roll over an 8-9° range that returns 4-7.8° against frame 0 (the sign
+    of each drawn from the seed). Noise, shake and the rest keep the defaults. Render
+    sweep ``i`` from ``HARD_PANORAMAS[i % 3]`` to spread the family over the three
+    shared panoramas.
+
+    Parameters
+    ----------
+    n : int
+        Number of sweeps (1-1000).
+    seed0 : int
+        Seed of the first sweep (>= 0).
+
+    Returns
+    -------
+    list of SweepConfig
+        Deterministic from ``(n, seed0)``; sweep ``i`` does not depend on ``n``.
+    """
+    check_param(
+        isinstance(n, int | np.integer) and not isinstance(n, bool) and 1 <= n <= 1000,
+        "n",
+        "an integer in [1, 1000]",
+        n,
+    )
+    check_param(
+        isinstance(seed0, int | np.integer) and not isinstance(seed0, bool) and seed0 >= 0,
+        "seed0",
+        "an integer >= 0",
+        seed0,
+    )
+    out = []
+    for i in range(int(n)):
+        seed = int(seed0) + i
+        rng = np.random.default_rng([seed, 0x4A2D])
+        overlap = float(rng.uniform(0.0, 10.0))
+        tilt = float(rng.uniform(14.0, 15.0))
+        roll = float(rng.uniform(8.0, 9.0))
+        # the trend of the return continues over the overlap: keep ~1° of range for the walk
+        tilt_back = float(rng.uniform(12.0, min(14.0, (tilt - 1.0) / 1.03)))
+        roll_back = float(rng.uniform(4.0, min(8.0, (roll - 1.0) / 1.03)))
+        signs = rng.choice([-1.0, 1.0], size=2)
+        total = 360.0 + overlap
+        out.append(
+            SweepConfig(
+                width=384,
+                height=288,
+                focal_px=384.0,
+                pan_deg=360.0,
+                overlap_deg=overlap,
+                pan_speed_deg=total / 245.0 * (1.0 + 1e-9),  # 245 steps, 246 frames
+                max_pan_deg_per_frame=4.5,
+                pan_step_min_deg=0.5,
+                pan_step_max_deg=4.5,
+                pan_direction=1 if i % 2 == 0 else -1,
+                wobble="drift",
+                tilt_deg=tilt,
+                roll_deg=roll,
+                tilt_return_deg=float(signs[0]) * tilt_back,
+                roll_return_deg=float(signs[1]) * roll_back,
+                seed=seed,
+            )
+        )
+    return out
 
 
 # --------------------------------------------------------------------------- rendering
@@ -507,7 +773,108 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
         raise OutputError(f"could not write {str(path)!r}")
 
 
-def _open_video(path: Path, codec: str, fps: float, size: tuple[int, int]) -> cv2.VideoWriter:
+def parse_bitrate(text: str | int | float) -> int:
+    """Bits per second of a bit-rate such as ``"3.5M"``, ``"800k"`` or ``2500000``.
+
+    Raises
+    ------
+    ParameterError
+        Not a positive rate, or outside 10 kbit/s - 1 Gbit/s.
+    """
+    m = None
+    if isinstance(text, str):
+        m = re.fullmatch(r"\s*(\d+(?:\.\d*)?|\.\d+)\s*([kKmM]?)\s*", text)
+    if _is_number(text):
+        value = float(text)
+    elif m is not None:
+        value = float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6}[m.group(2).lower()]
+    else:
+        value = math.nan
+    check_param(
+        math.isfinite(value) and 1e4 <= value <= 1e9,
+        "bitrate",
+        "a bit-rate such as 3.5M or 800k, between 10k and 1000M bit/s",
+        text,
+    )
+    return round(value)
+
+
+class _FfmpegH264:
+    """Raw BGR frames piped on stdin to ``ffmpeg -c:v libx264 -pix_fmt yuv420p``.
+
+    Like a phone: High profile, 4:2:0, a key frame every second, the bit-rate held to
+    ``bitrate`` (VBV buffer of two seconds' worth) or, without one, CRF 23.
+    """
+
+    def __init__(self, path: Path, fps: float, size: tuple[int, int], bitrate: int | None) -> None:
+        exe = shutil.which(FFMPEG)
+        if exe is None:
+            raise OutputError(
+                f"--video h264 needs ffmpeg with libx264 ({FFMPEG!r} not found on PATH; "
+                "on Debian: apt install ffmpeg), or choose --video ffv1 or mp4v"
+            )
+        self.path = path
+        rate = (
+            ["-crf", str(H264_CRF)]
+            if bitrate is None
+            else ["-b:v", str(bitrate), "-maxrate", str(bitrate), "-bufsize", str(2 * bitrate)]
+        )
+        cmd = [
+            exe, "-hide_banner", "-loglevel", "error", "-y",
+            "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{size[0]}x{size[1]}",
+            "-r", f"{fps:g}", "-i", "pipe:0",
+            "-c:v", "libx264", "-preset", "medium", "-profile:v", "high",
+            "-pix_fmt", "yuv420p", "-g", str(max(1, round(fps))), *rate,
+            "-movflags", "+faststart", "-f", "mp4", str(path),
+        ]  # fmt: skip
+        # ffmpeg's stderr, read on failure; closed by release() / abort()
+        self._err = tempfile.TemporaryFile()  # noqa: SIM115
+        try:
+            self._proc = subprocess.Popen(
+                cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self._err
+            )
+        except OSError as exc:
+            self._err.close()
+            raise OutputError(f"cannot run {exe!r} for --video h264: {exc}") from exc
+
+    def _failure(self) -> OutputError:
+        self._err.seek(0)
+        lines = self._err.read().decode("utf-8", "replace").strip().splitlines()
+        last = lines[-1] if lines else f"exit status {self._proc.returncode}"
+        return OutputError(f"ffmpeg could not write H.264 video to {str(self.path)!r}: {last}")
+
+    def write(self, image: np.ndarray) -> None:
+        try:
+            self._proc.stdin.write(np.ascontiguousarray(image).tobytes())
+        except (BrokenPipeError, OSError):
+            self._proc.wait()
+            raise self._failure() from None
+
+    def release(self) -> None:
+        """Finish the file; raises :class:`OutputError` when ffmpeg failed."""
+        with contextlib.suppress(OSError):
+            self._proc.stdin.close()
+        code = self._proc.wait()
+        try:
+            if code != 0:
+                raise self._failure()
+        finally:
+            self._err.close()
+
+    def abort(self) -> None:
+        """Stop ffmpeg without finishing the file (the run is being abandoned)."""
+        self._proc.kill()
+        with contextlib.suppress(OSError):
+            self._proc.stdin.close()
+        self._proc.wait()
+        self._err.close()
+
+
+def _open_video(
+    path: Path, codec: str, fps: float, size: tuple[int, int], bitrate: int | None = None
+) -> cv2.VideoWriter | _FfmpegH264:
+    if codec == "h264":
+        return _FfmpegH264(path, fps, size, bitrate)
     fourcc = {"mp4v": "mp4v", "ffv1": "FFV1"}[codec]
     w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*fourcc), fps, size)
     if not w.isOpened():
@@ -552,6 +919,7 @@ def write_sweep(
     verify_video: bool = True,
     cylinder: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    bitrate: str | int | None = None,
 ) -> Truth:
     """Render a sweep and write it to ``out_dir`` atomically.
 
@@ -566,13 +934,16 @@ def write_sweep(
     config : SweepConfig, optional
     force : bool
         Replace an existing ``out_dir``.
-    video : {"ffv1", "mp4v", "none"}
+    video : {"ffv1", "mp4v", "h264", "none"}
         Codec of ``sweep.mp4``. ``"ffv1"`` (default): lossless FFV1 in the MP4
         container, read back bit-exact by OpenCV/FFmpeg (about the size of the PNGs;
         not every desktop player plays it). ``"mp4v"``: MPEG-4 part 2, lossy, about
         34 dB on these textured, noisy frames (OpenCV's FFmpeg writer pins the
         quantiser at ``qmin = 3`` and converts to 4:2:0, which alone caps PSNR near
-        39 dB); ~15x smaller. ``"none"``: no video.
+        39 dB); ~15x smaller. ``"h264"``: H.264 as a phone writes it (libx264, High
+        profile, yuv420p, a key frame a second), through the ``ffmpeg`` executable
+        (frames piped on stdin); CRF 23 unless ``bitrate`` is given. ``"none"``: no
+        video.
     verify_video : bool
         Read the video back and record its frame count and PSNR against the PNGs
         (``psnr_db`` is the mean over frames, a bit-exact frame counting as 99 dB;
@@ -581,6 +952,9 @@ def write_sweep(
         Also render ``cylinder.png``.
     progress : callable(done, total), optional
         Called after each frame (``total`` counts frames plus one step for the cylinder).
+    bitrate : str or int, optional
+        H.264 only: the target bit-rate (``"3.5M"``, ``"800k"`` or bit/s), held with a
+        two-second VBV buffer, instead of CRF 23.
 
     Returns
     -------
@@ -590,12 +964,24 @@ def write_sweep(
     Raises
     ------
     OutputError
-        ``out_dir`` exists (without ``force``) or cannot be written.
+        ``out_dir`` exists (without ``force``) or cannot be written; ``video="h264"``
+        without an ``ffmpeg`` on PATH, or ffmpeg failed.
     """
     from dmpano.synth.cylinder import cylinder_geometry, render_cylinder
     from dmpano.synth.truth import load_truth
 
     check_param(video in VIDEO_CODECS, "video", f"one of {VIDEO_CODECS}", video)
+    bps = None
+    if bitrate is not None:
+        check_param(video == "h264", "bitrate", 'None unless video="h264"', bitrate)
+        bps = parse_bitrate(bitrate)
+    if video == "h264" and config is not None and isinstance(config, SweepConfig):
+        check_param(
+            config.width % 2 == 0 and config.height % 2 == 0,
+            "width, height",
+            "even frame sizes for H.264 4:2:0 video",
+            (config.width, config.height),
+        )
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputError(f"output {str(out)!r} exists and is not a folder; choose another -o")
@@ -620,7 +1006,9 @@ def write_sweep(
             (tmp / "sprite_ids").mkdir()
         writer = None
         if video != "none":
-            writer = _open_video(tmp / "sweep.mp4", video, cfg.fps, (cfg.width, cfg.height))
+            writer = _open_video(
+                tmp / "sweep.mp4", video, cfg.fps, (cfg.width, cfg.height), bitrate=bps
+            )
         visible = []
         try:
             for fr in sweep:
@@ -633,12 +1021,27 @@ def write_sweep(
                 visible.append(fr.sprite_ids_visible)
                 if progress is not None:
                     progress(fr.index + 1, total_steps)
+        except BaseException:
+            if isinstance(writer, _FfmpegH264):
+                writer.abort()
+                writer = None
+            raise
         finally:
             if writer is not None:
                 writer.release()
         video_info = None
         if video != "none":
-            video_info = {"file": "sweep.mp4", "fourcc": "FFV1" if video == "ffv1" else "mp4v"}
+            fourcc = {"ffv1": "FFV1", "mp4v": "mp4v", "h264": "avc1"}[video]
+            video_info = {"file": "sweep.mp4", "fourcc": fourcc}
+            if video == "h264":
+                video_info.update(
+                    {
+                        "encoder": "libx264",
+                        "pix_fmt": "yuv420p",
+                        "bitrate": bps,
+                        "crf": None if bps is not None else H264_CRF,
+                    }
+                )
             if verify_video:
                 nread, mean_db, min_db = video_psnr(tmp / "sweep.mp4", tmp / "frames")
                 video_info.update(
@@ -693,10 +1096,16 @@ def write_sweep(
 
 
 __all__ = [
+    "FFMPEG",
+    "HARD_PANORAMAS",
     "MAX_ZOOM_STEP",
+    "VIDEO_CODECS",
+    "WOBBLES",
     "Sweep",
     "SweepConfig",
     "SweepFrame",
+    "hard_family",
+    "parse_bitrate",
     "plan_sweep",
     "psnr",
     "render_sweep",
