@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -11,6 +12,12 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 BUNDLED = ROOT / "src" / "dmpano" / "data" / "examplepano.jpg"
+
+# the tests' subprocesses (`python -m dmpano ...`) run this checkout's sources, as the tests
+# in this process do, not whichever copy is installed (an editable install of another one)
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    [str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])]
+)
 
 
 def shared_path(*parts: str) -> Path:
