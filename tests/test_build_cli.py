@@ -185,12 +185,17 @@ def test_existing_output_refused_then_replaced(tmp_path, sweeps):
     proc = dmpano("build", sweeps["partial"], "-o", "out", cwd=tmp_path)
     assert_one_error_line(proc, "out exists; pass --force to replace it")
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
-    proc = dmpano("build", sweeps["partial"], "-o", "out", "--force", "--quiet", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stderr == ""
-    assert not (out / "keep.txt").exists()
-    assert Bundle.open(out).manifest["panorama"]["wraps"] is False
-    assert leftovers(tmp_path, "out") == ["out"]
+    # --force replaces only a bundle or an empty folder, never the user's own files
+    proc = dmpano("build", sweeps["partial"], "-o", "out", "--force", cwd=tmp_path)
+    assert_one_error_line(proc, "refusing to replace out: it is neither empty nor a dmpano bundle")
+    assert (out / "keep.txt").read_text() == "the user's\n"
+    (out / "keep.txt").unlink()
+    for _ in range(2):  # the empty folder, then the bundle written into it
+        proc = dmpano("build", sweeps["partial"], "-o", "out", "--force", "--quiet", cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stderr == ""
+        assert Bundle.open(out).manifest["panorama"]["wraps"] is False
+        assert leftovers(tmp_path, "out") == ["out"]
 
 
 def _interrupt(cmd: list[str], cwd: Path, name: str) -> subprocess.CompletedProcess:
@@ -220,7 +225,8 @@ def _interrupt(cmd: list[str], cwd: Path, name: str) -> subprocess.CompletedProc
 def test_interrupt_leaves_no_bundle(tmp_path, sweeps, existing):
     cmd = [sys.executable, "-m", "dmpano", "build", str(sweeps["closing"]), "-o", "out", *SLOW]
     if existing:
-        (tmp_path / "out").mkdir()
+        (tmp_path / "out").mkdir()  # an old bundle (all --force replaces is one, or nothing)
+        (tmp_path / "out" / "manifest.json").write_text('{"format": "dmpano-bundle"}\n')
         (tmp_path / "out" / "keep.txt").write_text("the old bundle\n")
         cmd.append("--force")
     proc = _interrupt(cmd, tmp_path, "out")
@@ -229,7 +235,7 @@ def test_interrupt_leaves_no_bundle(tmp_path, sweeps, existing):
     assert "Traceback" not in proc.stderr
     if existing:
         assert leftovers(tmp_path, "out") == ["out"]
-        assert [p.name for p in (tmp_path / "out").iterdir()] == ["keep.txt"]
+        assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["keep.txt", "manifest.json"]
     else:
         assert leftovers(tmp_path, "out") == []
 

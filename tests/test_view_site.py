@@ -269,7 +269,7 @@ def test_export_writes_the_served_tree_atomically(tmp_path, bundle, dist, monkey
             raise OSError("disk full")
 
         monkeypatch.setattr(site, "files", broken)
-        with pytest.raises(OSError, match="disk full"):
+        with pytest.raises(OutputError, match="disk full; check the free space"):
             export_site(site, out, force=True)
         assert (out / "marker").read_text() == "old"
         assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []

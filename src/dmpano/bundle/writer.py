@@ -13,6 +13,7 @@ import math
 import os
 import secrets
 import shutil
+from collections.abc import Iterable
 from pathlib import Path, PurePosixPath
 from types import TracebackType
 
@@ -20,10 +21,16 @@ import cv2
 import numpy as np
 
 from dmpano.errors import BundleError, OutputError, ParameterError, check_param
-from dmpano.io.atomic import atomic_write_text
+from dmpano.io.atomic import (
+    atomic_write_text,
+    check_apart,
+    check_replaceable,
+    created_parents,
+    remove_empty_folders,
+)
 from dmpano.io.image import imwrite
 
-from .manifest import MANIFEST_NAME, json_path, manifest_problem
+from .manifest import FORMAT, MANIFEST_NAME, json_path, manifest_problem
 
 
 def to_json_ready(obj: object, where: tuple = ()) -> object:
@@ -82,6 +89,16 @@ def _inner_path(root: Path, name: object) -> Path:
     return root.joinpath(*rel.parts)
 
 
+def is_bundle_folder(folder: Path) -> bool:
+    """Whether ``folder`` holds a ``manifest.json`` of format ``dmpano-bundle`` (cheap: the
+    rest of the manifest is not checked, so an old or damaged bundle still counts)."""
+    try:
+        doc = json.loads((Path(folder) / MANIFEST_NAME).read_bytes())
+    except (OSError, ValueError, RecursionError):
+        return False
+    return isinstance(doc, dict) and doc.get("format") == FORMAT
+
+
 def check_referenced_files(root: Path, manifest: dict) -> str | None:
     """The first image the manifest names (panorama images, object sprites, the dynamic
     mosaic) that is not a file under ``root``, as
@@ -116,24 +133,31 @@ class BundleWriter:
     the ``with`` body ends without an exception, ``manifest.json`` is read back and
     validated (schema, cross-field rules and that the images it names exist); then the
     folder is renamed to ``out_dir``. An existing ``out_dir`` (allowed only with
-    ``force``) is first renamed away, and removed once the new bundle is in place.
+    ``force``, and only when it is a bundle or empty) is first renamed away, and removed
+    once the new bundle is in place.
 
     If the body raises (``KeyboardInterrupt`` included), or validation fails, the
-    temporary folder is removed and ``out_dir`` is left as it was.
+    temporary folder and the parent folders created for it are removed and ``out_dir``
+    is left as it was.
 
     Parameters
     ----------
     out_dir : str or os.PathLike
         The bundle folder to create. Missing parent folders are created.
     force : bool
-        Replace an existing ``out_dir``.
+        Replace an existing ``out_dir`` that is a bundle (``manifest.json`` of format
+        ``dmpano-bundle``) or empty; any other folder is refused.
+    protect : iterable of str or os.PathLike
+        Paths that ``out_dir`` may not be, contain or lie inside (the build's input),
+        compared resolved.
 
     Raises
     ------
     OutputError
-        (at construction) ``out_dir`` exists and ``force`` is false, or it exists and is
-        not a folder; (on entry) the temporary folder cannot be created; (on exit) the
-        rename fails or ``out_dir`` appeared meanwhile.
+        (at construction) ``out_dir`` overlaps a ``protect`` path, exists and ``force``
+        is false, exists and is not a folder, or is neither a bundle nor empty; (on
+        entry) the temporary folder cannot be created; (on exit) the rename fails or
+        ``out_dir`` appeared or changed meanwhile.
     BundleError
         (on exit) ``manifest.json`` is missing or invalid, or an image it names is
         missing. Nothing is left on disk.
@@ -145,20 +169,22 @@ class BundleWriter:
     ...     w.write_json("manifest.json", manifest)
     """
 
-    def __init__(self, out_dir: str | os.PathLike, force: bool = False) -> None:
+    def __init__(
+        self, out_dir: str | os.PathLike, force: bool = False, protect: Iterable = ()
+    ) -> None:
         check_param(
             isinstance(out_dir, str | os.PathLike), "out_dir", "a str or os.PathLike", out_dir
         )
         check_param(isinstance(force, bool), "force", "a bool", force)
         out = Path(out_dir)
+        self._protect = [Path(p) for p in protect]
+        check_apart(out, self._protect)
         check_param(out.name not in ("", ".", ".."), "out_dir", "a folder name", str(out_dir))
-        if out.exists() and not out.is_dir():
-            raise OutputError(f"{out} exists and is not a folder; choose another output path")
-        if out.exists() and not force:
-            raise OutputError(f"{out} exists; pass --force to replace it")
+        check_replaceable(out, force, is_bundle_folder, "a dmpano bundle")
         self._out = out
         self._force = force
         self._tmp: Path | None = None
+        self._made: list[Path] = []  #: parent folders created on entry
         #: bytes of the manifest last written (and validated) by write_json
         self._validated: bytes | None = None
 
@@ -182,11 +208,13 @@ class BundleWriter:
         if self._tmp is not None:
             raise OutputError("a BundleWriter can be entered once; create a new one")
         parent = self._out.parent
+        self._made = created_parents(self._out)
         try:
             parent.mkdir(parents=True, exist_ok=True)
             tmp = parent / f".{self._out.name}.tmp-{secrets.token_hex(6)}"
             tmp.mkdir()
         except OSError as exc:
+            remove_empty_folders(self._made)
             raise OutputError(
                 f"cannot create a folder in {parent}: {exc.strerror or exc}; "
                 "check the output path and its permissions"
@@ -205,11 +233,15 @@ class BundleWriter:
             if exc_type is None:
                 self._finish(tmp)
         except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
+            self._discard(tmp)
             raise
         if exc_type is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+            self._discard(tmp)
         return False
+
+    def _discard(self, tmp: Path) -> None:
+        shutil.rmtree(tmp, ignore_errors=True)
+        remove_empty_folders(self._made)
 
     def _finish(self, tmp: Path) -> None:
         manifest_file = tmp / MANIFEST_NAME
@@ -239,10 +271,11 @@ class BundleWriter:
 
     def _move_into_place(self, tmp: Path) -> None:
         out = self._out
-        if out.exists() and not self._force:
-            raise OutputError(f"{out} exists; pass --force to replace it")
+        # the folder may have changed during the build: check it again just before
+        check_apart(out, self._protect)
+        check_replaceable(out, self._force, is_bundle_folder, "a dmpano bundle")
         try:
-            if out.exists():
+            if out.exists() or out.is_symlink():
                 trash = out.parent / f".{out.name}.old-{secrets.token_hex(6)}"
                 out.rename(trash)
                 try:
@@ -251,7 +284,10 @@ class BundleWriter:
                     with contextlib.suppress(OSError):
                         trash.rename(out)
                     raise
-                shutil.rmtree(trash, ignore_errors=True)
+                if trash.is_symlink():  # a link to the old bundle: the link goes, not its target
+                    trash.unlink()
+                else:
+                    shutil.rmtree(trash, ignore_errors=True)
             else:
                 tmp.rename(out)
         except OSError as exc:

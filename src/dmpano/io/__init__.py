@@ -11,13 +11,17 @@ prefetch(items, depth=4) -> iterator : the same items, read ahead on a second th
 imread(path) / imwrite(path, image) : single images, with clear errors; writes are atomic.
 atomic_path(path) / atomic_write_text(path, text) / atomic_write_bytes(path, data) : every
     output file goes through these.
+check_apart(output, inputs) / check_replaceable(folder, force, is_ours, what) : an output
+    never touches the input, and ``--force`` replaces only an old output or an empty folder.
 """
 
 from dmpano.io.atomic import (
     atomic_path,
     atomic_write_bytes,
     atomic_write_text,
+    check_apart,
     check_output_path,
+    check_replaceable,
     make_folder,
 )
 from dmpano.io.frames import (
@@ -44,7 +48,9 @@ __all__ = [
     "atomic_path",
     "atomic_write_bytes",
     "atomic_write_text",
+    "check_apart",
     "check_output_path",
+    "check_replaceable",
     "imread",
     "imwrite",
     "is_image_file",

@@ -10,10 +10,11 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from dmpano.errors import OutputError, check_param
+from dmpano.io.names import display_path
 
 
 def check_output_path(path: str | os.PathLike) -> Path:
@@ -187,3 +188,119 @@ def make_folder(path: Path, option: str = "--debug") -> Path:
             f"cannot create the folder {path}: {exc.strerror or exc}; choose another {option}"
         ) from exc
     return path
+
+
+def _resolved(path: str | os.PathLike) -> Path:
+    """``path`` absolute, symbolic links followed (the parts that exist)."""
+    return Path(os.path.abspath(os.fspath(path))).resolve()
+
+
+def check_apart(
+    output: str | os.PathLike,
+    inputs: Iterable[str | os.PathLike],
+    option: str = "-o",
+) -> None:
+    """Raise :class:`OutputError` if ``output`` is, contains or lies inside an input.
+
+    Paths are compared resolved (absolute, symbolic links followed), so ``frames/.``, a
+    link to ``frames`` and ``../x/frames`` are all ``frames``. Writing there would replace
+    or delete the input (``--force``), or put the output where the next run reads it.
+
+    Parameters
+    ----------
+    output : str or os.PathLike
+        The file or folder to be written (it need not exist).
+    inputs : iterable of str or os.PathLike
+        The files and folders that must survive untouched.
+    option : str
+        The option that names ``output``, for the fix in the message.
+
+    Raises
+    ------
+    OutputError
+        The message names both paths and the fix.
+    """
+    out = _resolved(output)
+    for given in inputs:
+        inp = _resolved(given)
+        if out == inp:
+            problem = f"it is the input {display_path(given)}"
+        elif inp.is_relative_to(out):
+            problem = f"it contains the input {display_path(given)}"
+        elif out.is_relative_to(inp):
+            problem = f"it lies inside the input {display_path(given)}"
+        else:
+            continue
+        raise OutputError(
+            f"refusing to write {display_path(output)}: {problem}, which must not be "
+            f"replaced or deleted; choose an output ({option}) outside the input"
+        )
+
+
+def check_replaceable(
+    folder: str | os.PathLike,
+    force: bool,
+    is_ours: Callable[[Path], bool],
+    what: str,
+) -> None:
+    """Raise :class:`OutputError` unless the output folder ``folder`` may be written.
+
+    A folder that does not exist may; an existing one only with ``force``, and then only
+    when it is empty or ``is_ours(folder)`` (a folder this command wrote before): ``--force``
+    replaces an old output, never a folder of the user's own files.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        The output folder.
+    force : bool
+        Whether ``--force`` was given.
+    is_ours : callable(Path) -> bool
+        Recognises an output of the command (cheap: a marker file, not a full check).
+    what : str
+        What such an output is called (``"a dmpano bundle"``), for the message.
+
+    Raises
+    ------
+    OutputError
+        ``folder`` exists and is not a folder, exists without ``force``, or is neither
+        empty nor ``what``.
+    """
+    out = Path(folder)
+    if not (out.exists() or out.is_symlink()):
+        return
+    name = display_path(out)
+    if not out.is_dir():
+        raise OutputError(f"{name} exists and is not a folder; choose another output path")
+    if not force:
+        raise OutputError(f"{name} exists; pass --force to replace it")
+    try:
+        with os.scandir(out) as entries:
+            empty = next(entries, None) is None
+    except OSError as exc:
+        raise OutputError(
+            f"cannot read the folder {name}: {exc.strerror or exc}; check its permissions"
+        ) from exc
+    if not empty and not is_ours(out):
+        raise OutputError(
+            f"refusing to replace {name}: it is neither empty nor {what}, and --force replaces "
+            "only those; move its files away or choose another output folder"
+        )
+
+
+def created_parents(folder: Path) -> list[Path]:
+    """The missing ancestors of ``folder``, outermost first (what ``mkdir -p`` creates)."""
+    missing = []
+    parent = Path(folder).parent
+    while not parent.exists() and parent != parent.parent:
+        missing.append(parent)
+        parent = parent.parent
+    return missing[::-1]
+
+
+def remove_empty_folders(folders: Iterable[Path]) -> None:
+    """Remove the folders among ``folders`` that are empty, innermost first (a failed run
+    leaves no parent folders it created)."""
+    for folder in sorted(folders, key=lambda p: len(p.parts), reverse=True):
+        with contextlib.suppress(OSError):
+            folder.rmdir()

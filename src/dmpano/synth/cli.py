@@ -129,9 +129,11 @@ def run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     from dmpano.synth import bundled_panorama, write_sweep
+    from dmpano.synth.sweep import check_sweep_output
 
     cfg = config_from_args(args)
     pano = bundled_panorama() if args.panorama == BUNDLED else Path(args.panorama)
+    check_sweep_output(pano, args.output, args.force)  # before the progress bar shows
     t0 = time.perf_counter()
     if args.quiet:
         truth = write_sweep(pano, args.output, cfg, force=args.force, video=args.video)

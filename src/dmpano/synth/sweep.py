@@ -30,6 +30,8 @@ import cv2
 import numpy as np
 
 from dmpano.errors import OutputError, check_param
+from dmpano.io.atomic import check_apart, check_replaceable
+from dmpano.io.names import display_path, utf8_alias
 from dmpano.synth.camera import (
     Equirect,
     intrinsics,
@@ -503,15 +505,22 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _imwrite(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise OutputError(f"could not write {str(path)!r}")
+    # encoded in memory: cv2.imwrite crashes on a folder name that is not UTF-8
+    ok, buf = cv2.imencode(path.suffix, image)
+    try:
+        if not ok:
+            raise OSError("the encoder refused the image")
+        buf.tofile(path)
+    except OSError as exc:
+        raise OutputError(f"could not write {display_path(path)!r}: {exc}") from exc
 
 
 def _open_video(path: Path, codec: str, fps: float, size: tuple[int, int]) -> cv2.VideoWriter:
     fourcc = {"mp4v": "mp4v", "ffv1": "FFV1"}[codec]
-    w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*fourcc), fps, size)
+    with utf8_alias(path) as name:  # the link may go once the file is open
+        w = cv2.VideoWriter(str(name), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*fourcc), fps, size)
     if not w.isOpened():
-        raise OutputError(f"OpenCV cannot write {codec!r} video to {str(path)!r}")
+        raise OutputError(f"OpenCV cannot write {codec!r} video to {display_path(path)!r}")
     return w
 
 
@@ -523,14 +532,18 @@ def video_psnr(video: str | Path, frames_dir: str | Path) -> tuple[int, float, f
     (n_frames_read, mean_psnr_db, min_psnr_db)
         The mean of per-frame PSNRs (a lossless frame counts as 99 dB in the mean).
     """
-    cap = cv2.VideoCapture(str(video), cv2.CAP_FFMPEG)
+    with utf8_alias(video) as name:  # the link may go once the file is open
+        cap = cv2.VideoCapture(str(name), cv2.CAP_FFMPEG)
     vals = []
     try:
         while True:
             ok, im = cap.read()
             if not ok:
                 break
-            ref = cv2.imread(str(Path(frames_dir) / f"{len(vals):05d}.png"), cv2.IMREAD_COLOR)
+            png = Path(frames_dir) / f"{len(vals):05d}.png"
+            ref = None
+            if png.is_file():
+                ref = cv2.imdecode(np.fromfile(png, np.uint8), cv2.IMREAD_COLOR)
             if ref is None or ref.shape != im.shape:
                 vals.append(0.0)
                 continue
@@ -540,6 +553,25 @@ def video_psnr(video: str | Path, frames_dir: str | Path) -> tuple[int, float, f
     if not vals:
         return 0, 0.0, 0.0
     return len(vals), float(np.mean(vals)), float(np.min(vals))
+
+
+def _is_sweep_folder(folder: Path) -> bool:
+    """Whether ``folder`` was written by :func:`write_sweep` (it holds ``truth.json``)."""
+    return (Path(folder) / "truth.json").is_file()
+
+
+def check_sweep_output(
+    panorama_path: str | Path | Equirect | np.ndarray, out_dir: str | Path, force: bool
+) -> Path:
+    """Raise :class:`~dmpano.errors.OutputError` unless :func:`write_sweep` may write
+    ``out_dir``: it may not be, contain or lie inside ``panorama_path`` (a file), and an
+    existing one is replaced only with ``force`` and only when it is a sweep folder
+    (``truth.json`` inside) or empty. Returns ``out_dir`` as a Path."""
+    out = Path(out_dir)
+    if isinstance(panorama_path, str | Path):  # the panorama read must survive the write
+        check_apart(out, [panorama_path])
+    check_replaceable(out, force, _is_sweep_folder, "a sweep folder (with truth.json)")
+    return out
 
 
 def write_sweep(
@@ -565,7 +597,9 @@ def write_sweep(
     out_dir : str or Path
     config : SweepConfig, optional
     force : bool
-        Replace an existing ``out_dir``.
+        Replace an existing ``out_dir`` that is a sweep folder (``truth.json`` inside) or
+        empty; any other folder is refused, and so is an ``out_dir`` that is, contains or
+        lies inside ``panorama_path``.
     video : {"ffv1", "mp4v", "none"}
         Codec of ``sweep.mp4``. ``"ffv1"`` (default): lossless FFV1 in the MP4
         container, read back bit-exact by OpenCV/FFmpeg (about the size of the PNGs;
@@ -596,11 +630,7 @@ def write_sweep(
     from dmpano.synth.truth import load_truth
 
     check_param(video in VIDEO_CODECS, "video", f"one of {VIDEO_CODECS}", video)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"output {str(out)!r} exists and is not a folder; choose another -o")
-    if out.exists() and not force:
-        raise OutputError(f"output folder {str(out)!r} already exists; pass --force to replace it")
+    out = check_sweep_output(panorama_path, out_dir, force)
     parent = out.parent if str(out.parent) else Path(".")
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -676,6 +706,7 @@ def write_sweep(
         (tmp / "truth.json").write_text(
             json.dumps(truth.to_json_dict(), indent=1) + "\n", encoding="utf-8"
         )
+        check_replaceable(out, force, _is_sweep_folder, "a sweep folder (with truth.json)")
         if out.exists():
             trash = parent / f".{out.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"
             out.rename(trash)

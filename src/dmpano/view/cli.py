@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     site = assemble(args.source)
     try:
         if args.view_command == "export":
-            out = export_site(site, args.output, force=args.force)
+            out = export_site(site, args.output, force=args.force, protect=[args.source])
             print(f"wrote {out}")
             return 0
         if not 0 <= args.port <= 65535:

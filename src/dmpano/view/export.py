@@ -5,27 +5,55 @@ from __future__ import annotations
 import os
 import secrets
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 
 from dmpano.errors import OutputError
+from dmpano.io.atomic import check_apart, check_replaceable
 from dmpano.view.site import Site
 
 
-def export_site(site: Site, out_dir: str | os.PathLike, force: bool = False) -> Path:
+def is_site_folder(folder: Path) -> bool:
+    """Whether ``folder`` looks like an exported site (``site.json`` and ``index.html`` at
+    its root)."""
+    return (Path(folder) / "site.json").is_file() and (Path(folder) / "index.html").is_file()
+
+
+def export_site(
+    site: Site, out_dir: str | os.PathLike, force: bool = False, protect: Iterable = ()
+) -> Path:
     """Write every file of ``site`` under ``out_dir``, atomically.
 
     The tree is written into a hidden sibling folder which is renamed to ``out_dir`` when
-    complete; with ``force`` an existing ``out_dir`` is replaced only then. An error leaves
-    no temporary folder and ``out_dir`` as it was.
+    complete; with ``force`` an existing ``out_dir`` is replaced only then, and only when
+    it is an exported site or empty. An error leaves no temporary folder and ``out_dir``
+    as it was.
+
+    Parameters
+    ----------
+    site : Site
+        What to write (see :func:`dmpano.view.site.assemble`).
+    out_dir : str or os.PathLike
+        The folder to create.
+    force : bool
+        Replace an existing ``out_dir`` that is an exported site or empty.
+    protect : iterable of str or os.PathLike
+        More paths ``out_dir`` may not be, contain or lie inside (the tour given on the
+        command line); the site's bundles, map and viewer files are always protected.
 
     Raises
     ------
     OutputError
-        ``out_dir`` exists (without ``force``), or its folder does not exist.
+        ``out_dir`` is, contains or lies inside an input; exists (without ``force``), or
+        is neither a site nor empty; its folder does not exist; or a file cannot be
+        written (read-only folder, full disk).
     """
     out = Path(out_dir)
-    if out.exists() and not force:
-        raise OutputError(f"{out} exists; pass --force to replace it")
+    inputs = [*protect, site.dist, *(p.bundle for p in site.panoramas.values())]
+    if site.map_file is not None:
+        inputs.append(site.map_file)
+    check_apart(out, inputs)
+    check_replaceable(out, force, is_site_folder, "an exported site")
     if not out.parent.is_dir():
         raise OutputError(f"cannot write {out}: the folder {out.parent} does not exist")
     tmp = out.with_name(f".{out.name}.site-tmp-{secrets.token_hex(4)}")
@@ -39,13 +67,24 @@ def export_site(site: Site, out_dir: str | os.PathLike, force: bool = False) -> 
                 dest.write_bytes(src)
             else:
                 shutil.copyfile(src, dest)
+        check_replaceable(out, force, is_site_folder, "an exported site")  # changed meanwhile?
         if out.exists():
             os.replace(out, old)
         os.replace(tmp, out)
+    except OSError as exc:
+        _undo(tmp, old, out)
+        raise OutputError(
+            f"cannot write the site {out}: {exc.strerror or exc}; "
+            "check the free space and the permissions of the output folder"
+        ) from exc
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if old.exists() and not out.exists():
-            os.replace(old, out)
+        _undo(tmp, old, out)
         raise
     shutil.rmtree(old, ignore_errors=True)
     return out
+
+
+def _undo(tmp: Path, old: Path, out: Path) -> None:
+    shutil.rmtree(tmp, ignore_errors=True)
+    if old.exists() and not out.exists():
+        os.replace(old, out)
