@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import enum
 import importlib
+import logging
 import sys
 import types
 import typing
@@ -98,8 +99,28 @@ def one_line(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
+class _LogLine(logging.Formatter):
+    """``dmpano: warning: <message>``, the same shape as the error lines."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return f"dmpano: {record.levelname.lower()}: {one_line(record.getMessage())}"
+
+
+def setup_logging() -> None:
+    """Print dmpano's warnings and errors on stderr as one ``dmpano: warning: ...`` line
+    each (once per process; a handler the caller installed on ``dmpano`` wins)."""
+    logger = logging.getLogger("dmpano")
+    if logger.handlers:
+        return
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_LogLine())
+    handler.setLevel(logging.WARNING)
+    logger.addHandler(handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``dmpano`` and ``python -m dmpano``; returns the process exit code."""
+    setup_logging()
     try:
         parser = build_parser()
         args = parser.parse_args(argv)

@@ -26,15 +26,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from dmpano import __version__
 from dmpano.dynamic.config import ObjectsConfig
 from dmpano.errors import InputError, check_param
 from dmpano.geometry import apply_homography, image_centre
-from dmpano.io import make_folder, open_frames, prefetch, require_frames
+from dmpano.io import imwrite, make_folder, open_frames, prefetch, require_frames
 from dmpano.io.cache import FrameCache
+from dmpano.io.frames import warn_shortfall
 from dmpano.mosaic.accumulate import (
     accumulate_gains,
     estimate_focal,
@@ -260,6 +260,7 @@ def run_pipeline(
         tick("motion", 1, total)
     seconds["motion"] = time.perf_counter() - t0
     memory.done("motion")
+    warn_shortfall(source)  # frames skipped or missing: said once, recorded in the manifest
     _check_input(motions, w)
 
     # 1b. moving objects (§4): the frames read again in a window, the objects found, and
@@ -402,7 +403,7 @@ def run_pipeline(
 
     # 4. the mosaic pass (the frames again: from the cache, the rest decoded again)
     t2 = time.perf_counter()
-    again = _read_again(source, cache)
+    again = _read_again(source, cache, [m.index for m in motions])
     # the frames after the last one the pass uses (a second turn) are not read at all
     used = max([int(np.flatnonzero(keep).max()) if keep.any() else 0, *wanted]) + 1
     try:
@@ -459,13 +460,47 @@ def _keep_frames(frames, wanted: set[int], store: dict):
         yield frame
 
 
-def _read_again(source, cache: FrameCache):
-    """The selected frames once more: the cached ones, then the rest decoded again."""
+def _read_again(source, cache: FrameCache, indices: list[int]):
+    """The selected frames once more: the cached ones, then the rest decoded again; only
+    the input frames ``indices`` (those the first pass read), in order."""
 
     def reopen(start: int):
-        return open_frames(source.path, start=start, stop=source.stop, step=source.step)
+        return open_frames(
+            source.path, start=start, stop=source.stop, step=source.step, exclude=source.exclude
+        )
 
-    return cache.replay(reopen, source.start, source.step)
+    return _same_frames(cache.replay(reopen, source.start, source.step), indices, source)
+
+
+def _same_frames(frames, indices: list[int], source):
+    """``frames`` reduced to the input frames ``indices``: a pass over the frames sees the
+    frames of the first one even when a damaged video decodes differently the second time.
+
+    Raises
+    ------
+    InputError
+        A frame the first pass read cannot be read again.
+    """
+    want = iter(indices)
+    nxt = next(want, None)
+    try:
+        for frame in frames:
+            if nxt is None:
+                return
+            if frame.index < nxt:  # skipped the first time (undecodable then)
+                continue
+            if frame.index > nxt:
+                break
+            yield frame
+            nxt = next(want, None)
+        if nxt is not None:
+            raise InputError(
+                f"frame {nxt} of {source.describe()} was read once but cannot be read again "
+                "(the file is damaged or changed during the build); re-encode it or pass a "
+                "folder of images"
+            )
+    finally:
+        frames.close()  # stops the reader of the frames past the cache
 
 
 def _moving_objects(
@@ -476,7 +511,7 @@ def _moving_objects(
 
     if focal is None:
         focal = config.mosaic.assumed_focal(source.width)
-    frames = _read_again(source, cache)
+    frames = _read_again(source, cache, [m.index for m in motions])
     try:
         return find_objects(
             frames,
@@ -555,8 +590,10 @@ def build(
 ):
     """Build a DMP bundle from a video, a folder of images or a glob.
 
-    The output is checked before any frame is read: an existing ``output`` without
-    ``force`` raises at once. The bundle is written atomically (see
+    The output is checked before any frame is read: an ``output`` that is, contains or
+    lies inside the input is refused, and so is an existing one without ``force``, or
+    one that is neither a bundle nor empty. A glob's matches inside an old bundle at
+    ``output`` are not frames. The bundle is written atomically (see
     :class:`~dmpano.bundle.BundleWriter`): an error or Ctrl-C midway leaves no ``output``
     and no temporary folder, and an ``output`` being replaced stays as it was.
 
@@ -568,7 +605,7 @@ def build(
         The bundle folder to create.
     config : BuildConfig
     force : bool
-        Replace an existing ``output``.
+        Replace an existing ``output`` that is a bundle or an empty folder.
     start, stop, step : int
         Frame selection, ``range(start, stop, step)`` of input frame numbers.
     progress : callable(stage, advance, total), optional
@@ -583,10 +620,18 @@ def build(
     """
     from dmpano.bundle import Bundle, BundleWriter
 
-    writer = BundleWriter(output, force=force)  # refuses an existing output before any work
-    source = open_frames(input_path, start=start, stop=stop, step=step)
-    debug = None if debug_dir is None else make_folder(Path(debug_dir), "--debug")
-    with source, writer:
+    # the output is checked before any work: it must not touch the input, and an existing
+    # one is replaced only with force and only when it is a bundle (or empty); a glob's
+    # matches inside the output are the old bundle's files, not frames
+    from dmpano.bundle.writer import is_bundle_folder
+
+    exclude = output if is_bundle_folder(Path(output)) else None
+    source = open_frames(input_path, start=start, stop=stop, step=step, exclude=exclude)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(source)
+        writer = BundleWriter(output, force=force, protect=source.inputs())
+        debug = None if debug_dir is None else make_folder(Path(debug_dir), "--debug")
+        stack.enter_context(writer)
         memory = PeakMemory(reset=True)  # per-stage peaks (see PeakMemory)
         result = run_pipeline(source, config, progress, debug_dir=debug, memory=memory)
         write_result(
@@ -802,5 +847,5 @@ def _horizon_row(geo: MosaicGeometry) -> float:
 def debug_images(result: BuildResult, out: Path) -> None:
     """Numbered per-stage images of the mosaic stage (``--debug``)."""
     out.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out / "10_mosaic_conic.jpg"), result.mosaic)
-    cv2.imwrite(str(out / "20_panorama.jpg"), result.panorama)
+    imwrite(out / "10_mosaic_conic.jpg", result.mosaic)
+    imwrite(out / "20_panorama.jpg", result.panorama)

@@ -9,9 +9,13 @@ memory does not grow with the length of the input. Every problem with the input 
 from __future__ import annotations
 
 import glob
+import logging
 import math
 import os
 import re
+import shutil
+import tempfile
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,9 +27,18 @@ import numpy as np
 from dmpano.errors import InputError, check_param
 from dmpano.io._cvlog import quiet_opencv
 from dmpano.io.image import IMAGE_EXTENSIONS, imread, is_image_file
+from dmpano.io.names import display_path, is_utf8, make_alias
 
 #: frames per second reported for image sequences, which carry no timing
 DEFAULT_FPS: float = 30.0
+
+#: consecutive frames that fail to decode before a video is taken to end there (within
+#: the count the container announces; past it the first failure ends it). As long as
+#: x264's default key frame interval, so that a group of pictures lost to one damaged
+#: key frame is skipped, not taken for the end
+MAX_UNDECODABLE_RUN: int = 250
+
+log = logging.getLogger(__name__)
 
 _GLOB_CHARS = re.compile(r"[*?\[]")
 _DIGITS = re.compile(r"(\d+)")
@@ -106,6 +119,8 @@ class FrameSource:
     """
 
     kind: Literal["video", "images"]
+    #: the folder a glob's matches are kept out of (see :func:`open_frames`)
+    exclude: str | os.PathLike | None = None
 
     def __init__(
         self,
@@ -127,6 +142,10 @@ class FrameSource:
         self.start = start
         self.stop = stop
         self.step = step
+        #: selected frames decoded by the last iteration that reached the end (None before)
+        self.frames_read: int | None = None
+        #: selected frames of that iteration that failed to decode and were skipped
+        self.frames_undecodable: int = 0
 
     @property
     def frame_count(self) -> int | None:
@@ -148,11 +167,15 @@ class FrameSource:
         Returns
         -------
         dict
-            ``path`` (str), ``kind``, ``width``, ``height``, ``fps``, ``frame_count``
-            (selected, or None), ``input_count``, ``start``, ``stop``, ``step``.
+            ``path`` (str; bytes of a name that is not UTF-8 written ``\\xNN``, see
+            :func:`display_path`), ``kind``, ``width``, ``height``, ``fps``,
+            ``frame_count`` (selected, as the container announces; None when it does
+            not), ``input_count``, ``start``, ``stop``, ``step``, and, once the frames
+            have been read to the end, ``frames_announced`` (= ``frame_count``),
+            ``frames_read`` (decoded) and ``frames_undecodable`` (skipped).
         """
-        return {
-            "path": str(self.path),
+        doc = {
+            "path": display_path(self.path),
             "kind": self.kind,
             "width": self.width,
             "height": self.height,
@@ -163,6 +186,39 @@ class FrameSource:
             "stop": self.stop,
             "step": self.step,
         }
+        if self.frames_read is not None:
+            doc["frames_announced"] = self.frame_count
+            doc["frames_read"] = self.frames_read
+            doc["frames_undecodable"] = self.frames_undecodable
+        return doc
+
+    def shortfall(self) -> str | None:
+        """One line saying how many frames were read of how many were announced, when
+        frames were skipped or missing; None when every announced frame was read (or
+        the input has not been read to its end)."""
+        if self.frames_read is None:
+            return None
+        announced = self.frame_count
+        bad = self.frames_undecodable
+        missing = 0 if announced is None else max(0, announced - self.frames_read - bad)
+        if bad == 0 and missing == 0:
+            return None
+        total = "?" if announced is None else str(announced)
+        notes = []
+        if bad:
+            was = "was" if bad == 1 else "were"
+            notes.append(f"{bad} could not be decoded and {was} skipped")
+        if missing:
+            last = "the last one is" if missing == 1 else f"the last {missing} are"
+            notes.append(f"{last} missing: the file may be truncated")
+        return (
+            f"{self.describe()}: read {self.frames_read} of the {total} frames it announces "
+            f"({'; '.join(notes)}); the panorama is built from the frames read"
+        )
+
+    def inputs(self) -> list[Path]:
+        """The files and folders this source reads (which an output must not touch)."""
+        return [self.path]
 
     def __iter__(self) -> Iterator[Frame]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -182,7 +238,7 @@ class FrameSource:
 
     def describe(self) -> str:
         """Short human description, e.g. ``video clip.mp4`` or ``folder frames``."""
-        return f"{self.kind} {self.path}"
+        return f"{self.kind} {display_path(self.path)}"
 
     def __repr__(self) -> str:
         return (
@@ -203,7 +259,10 @@ class VideoSource(FrameSource):
     kind = "video"
 
     def __init__(self, path: Path, *, start: int, stop: int | None, step: int) -> None:
-        cap = _open_capture(path)
+        self._link_dir: Path | None = None
+        self._finalizer = None
+        self.path = path
+        cap = self._capture()
         try:
             ok, first = cap.read()
             if not ok or first is None:
@@ -232,8 +291,37 @@ class VideoSource(FrameSource):
         self._cap: cv2.VideoCapture | None = None
         self._cap_next = 0  #: input index the random-access capture reads next
 
+    def _capture(self) -> cv2.VideoCapture:
+        return _open_capture(self.path, self._openable_path())
+
+    def _openable_path(self) -> Path:
+        """The path to give FFmpeg: :attr:`path`, or a link to it under a UTF-8 name.
+
+        OpenCV hands the name to FFmpeg as UTF-8; a name that is not (``bad\\xffname.mp4``)
+        crashes ``cv2.VideoCapture``. Such a file is opened through a symbolic link with
+        a plain name in a private temporary folder, removed with the source.
+        """
+        if is_utf8(self.path):
+            return self.path
+        if self._link_dir is None or not self._link_dir.is_dir():
+            self._link_dir = Path(tempfile.mkdtemp(prefix="dmpano-name-"))
+            self._finalizer = weakref.finalize(
+                self, shutil.rmtree, str(self._link_dir), ignore_errors=True
+            )
+        return make_alias(self.path, self._link_dir)
+
     def __iter__(self) -> Iterator[Frame]:
-        cap = _open_capture(self.path)
+        """The selected frames in order; a frame that fails to decode is skipped.
+
+        Reading goes on past undecodable frames (a damaged stretch in the middle of the
+        file) and ends at the first failure past the frame count the container
+        announces, or after :data:`MAX_UNDECODABLE_RUN` failures in a row (a truncated
+        file). Once the end is reached, :attr:`frames_read` and
+        :attr:`frames_undecodable` hold the counts (see :meth:`shortfall`).
+        """
+        self.frames_read = None
+        read = undecodable = 0
+        cap = self._capture()
         try:
             index = 0
             if self.start > 0:  # seek rather than decode the frames before the selection
@@ -242,16 +330,30 @@ class VideoSource(FrameSource):
                     index = self.start
                 else:  # the container cannot tell where it is: read from the start
                     cap.release()
-                    cap = _open_capture(self.path)
+                    cap = self._capture()
+            run = 0  # failures in a row
+            pending = 0  # selected frames among them: undecodable once a later one decodes
             while self.stop is None or index < self.stop:
-                if self.selects(index):
+                selected = self.selects(index)
+                if selected:
                     ok, image = cap.read()
-                    if not ok or image is None:
-                        return
-                    yield Frame(index, self._checked(image, index))
-                elif not cap.grab():
-                    return
+                    ok = ok and image is not None
+                else:
+                    ok = cap.grab()
+                if ok:
+                    undecodable += pending
+                    run = pending = 0
+                    if selected:
+                        read += 1
+                        yield Frame(index, self._checked(image, index))
+                else:
+                    past_end = self.input_count is not None and index >= self.input_count
+                    run += 1
+                    if past_end or run >= MAX_UNDECODABLE_RUN:
+                        break
+                    pending += selected
                 index += 1
+            self.frames_read, self.frames_undecodable = read, undecodable
         finally:
             cap.release()
 
@@ -271,7 +373,7 @@ class VideoSource(FrameSource):
         check_param(_is_index(index) and index >= 0, "index", "an integer >= 0", index)
         index = int(index)
         if self._cap is None:
-            self._cap = _open_capture(self.path)
+            self._cap = self._capture()
             self._cap_next = 0
         if index != self._cap_next:
             self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)
@@ -289,6 +391,10 @@ class VideoSource(FrameSource):
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+        if self._finalizer is not None:  # the link is made again if the source is read again
+            self._finalizer()
+            self._finalizer = None
+            self._link_dir = None
 
     def _checked(self, image: np.ndarray, index: int) -> np.ndarray:
         image = _as_bgr(image)
@@ -330,9 +436,13 @@ class ImageSource(FrameSource):
         )
 
     def __iter__(self) -> Iterator[Frame]:
+        self.frames_read = None
         end = len(self.files) if self.stop is None else min(self.stop, len(self.files))
+        read = 0
         for index in range(self.start, end, self.step):
             yield self.read_frame(index)
+            read += 1
+        self.frames_read, self.frames_undecodable = read, 0
 
     def read_frame(self, index: int) -> Frame:
         """Read input frame ``index``, i.e. ``files[index]``.
@@ -357,10 +467,16 @@ class ImageSource(FrameSource):
 
     def describe(self) -> str:
         if self.path.is_dir():
-            return f"folder {self.path}"
+            return f"folder {display_path(self.path)}"
         if len(self.files) == 1 and self.files[0] == self.path:
-            return f"image {self.path}"
-        return f"images matching {str(self.path)!r}"
+            return f"image {display_path(self.path)}"
+        return f"images matching {display_path(self.path)!r}"
+
+    def inputs(self) -> list[Path]:
+        """The folder, or the matched files of a glob (which an output must not touch)."""
+        if self.path.is_dir() or (len(self.files) == 1 and self.files[0] == self.path):
+            return [self.path]
+        return list(self.files)
 
 
 def _as_bgr(image: np.ndarray) -> np.ndarray:
@@ -371,11 +487,12 @@ def _as_bgr(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def _open_capture(path: Path) -> cv2.VideoCapture:
+def _open_capture(path: Path, openable: Path | None = None) -> cv2.VideoCapture:
     with quiet_opencv():
-        cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+        cap = cv2.VideoCapture(str(openable or path), cv2.CAP_FFMPEG)
     if not cap.isOpened():
         cap.release()
+        path = display_path(path)
         raise InputError(
             f"{path} is not a video OpenCV can decode (FFmpeg cannot open it: it may be "
             "empty, truncated or not a video); convert it to mp4 or pass a folder of images"
@@ -399,9 +516,18 @@ def _folder_images(folder: Path) -> list[Path]:
     return sorted(files, key=natural_path_key)
 
 
-def _glob_images(pattern: str) -> list[Path]:
+def _glob_images(pattern: str, exclude: Path | None = None) -> list[Path]:
     matches = [Path(p) for p in glob.glob(pattern, recursive=True)]
     matches = [p for p in matches if p.is_file()]
+    if exclude is not None and matches:  # the output's own files (an old bundle) are not frames
+        out = Path(os.path.abspath(exclude)).resolve()
+        kept = [p for p in matches if not p.resolve().is_relative_to(out)]
+        if not kept:
+            raise InputError(
+                f"the pattern {pattern!r} matches only files inside the output "
+                f"{display_path(exclude)}; match the frames, not the output"
+            )
+        matches = kept
     if not matches:
         raise InputError(
             f"the pattern {pattern!r} matches no files; check it (and quote it so the shell "
@@ -417,7 +543,12 @@ def _glob_images(pattern: str) -> list[Path]:
 
 
 def open_frames(
-    spec: str | os.PathLike, *, start: int = 0, stop: int | None = None, step: int = 1
+    spec: str | os.PathLike,
+    *,
+    start: int = 0,
+    stop: int | None = None,
+    step: int = 1,
+    exclude: str | os.PathLike | None = None,
 ) -> FrameSource:
     """Open a video file, a folder of images or a glob pattern as a stream of frames.
 
@@ -434,6 +565,9 @@ def open_frames(
     start, stop, step : int, int or None, int
         Select input frames ``range(start, stop, step)`` by input frame number; ``stop``
         is exclusive and None means the end.
+    exclude : str or os.PathLike, optional
+        A folder whose files a glob never matches: the old output about to be replaced
+        (a recursive pattern would otherwise read an old bundle's images as frames).
 
     Returns
     -------
@@ -477,11 +611,23 @@ def open_frames(
             return ImageSource(path, [path], start=start, stop=stop, step=step)
         return VideoSource(path, start=start, stop=stop, step=step)
     if _GLOB_CHARS.search(text):
-        return ImageSource(path, _glob_images(text), start=start, stop=stop, step=step)
+        files = _glob_images(text, None if exclude is None else Path(exclude))
+        source = ImageSource(path, files, start=start, stop=stop, step=step)
+        source.exclude = exclude
+        return source
     raise InputError(
         f"{path} does not exist; pass a video file, a folder of images or a glob pattern "
         "such as 'frames/*.png'"
     )
+
+
+def warn_shortfall(source: FrameSource) -> str | None:
+    """Log :meth:`FrameSource.shortfall` as a warning (logger ``dmpano.io.frames``) when
+    there is one; return it."""
+    line = source.shortfall()
+    if line is not None:
+        log.warning("%s", line)
+    return line
 
 
 def _selection_text(source: FrameSource) -> str:

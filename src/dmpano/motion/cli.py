@@ -24,11 +24,13 @@ from dmpano.cli import StageProgress, add_config_options, config_from_args
 from dmpano.errors import ParameterError
 from dmpano.io import (
     atomic_write_text,
+    check_apart,
     check_output_path,
     make_folder,
     open_frames,
     require_frames,
 )
+from dmpano.io.frames import warn_shortfall
 
 #: fewest frames the motion stage accepts (one pair)
 MIN_FRAMES = 2
@@ -87,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
         source = open_frames(args.input, start=args.start, stop=args.stop, step=args.step)
     except ParameterError as exc:  # spell start/stop/step as the options the user typed
         raise ParameterError(f"--{exc}" if str(exc).startswith(_SELECTION) else str(exc)) from None
+    check_apart(output, source.inputs())  # motion.json must not replace the video
     frames = require_frames(source, MIN_FRAMES)
     kwargs = {}
     if args.debug is not None:
@@ -101,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
 
         motions.extend(estimate_motion(frames, config, progress=advance, **kwargs))
     elapsed = time.perf_counter() - t0
+    warn_shortfall(source)
 
     doc = motion_to_json(motions, source.info(), config=config)
     text = json.dumps(doc, indent=2, allow_nan=False, default=_json_value)

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from dmpano.geometry import centring
+from dmpano.io.image import imwrite
 from dmpano.motion.result import PairResult
 
 EVERY = 10
@@ -88,10 +89,11 @@ def write_pair_debug(
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{index:05d}"
     ref, cur = to_bgr(ref), to_bgr(cur)
-    cv2.imwrite(str(out / f"{stem}_1_pair.jpg"), np.hstack([ref, cur]))
+    # dmpano's imwrite takes any folder name (cv2.imwrite crashes on non-UTF-8 ones)
+    imwrite(out / f"{stem}_1_pair.jpg", np.hstack([ref, cur]))
     h, w = ref.shape[:2]
     initial = initial_motion(result, w, h)
     if initial is not None:
-        cv2.imwrite(str(out / f"{stem}_3_diff_initial.jpg"), diff_image(ref, cur, initial))
-    cv2.imwrite(str(out / f"{stem}_2_flow.jpg"), draw_block_vectors(ref, result))
-    cv2.imwrite(str(out / f"{stem}_4_diff_final.jpg"), diff_image(ref, cur, result.to_prev))
+        imwrite(out / f"{stem}_3_diff_initial.jpg", diff_image(ref, cur, initial))
+    imwrite(out / f"{stem}_2_flow.jpg", draw_block_vectors(ref, result))
+    imwrite(out / f"{stem}_4_diff_final.jpg", diff_image(ref, cur, result.to_prev))

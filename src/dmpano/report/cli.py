@@ -14,6 +14,7 @@ from pathlib import Path
 from rich.console import Console
 
 from dmpano.cli import add_config_options, config_from_args
+from dmpano.io.names import display_path
 
 PREFIX = "report_"
 
@@ -71,5 +72,5 @@ def run(args: argparse.Namespace) -> int:
     console = Console(stderr=True, quiet=args.quiet)
     if why is not None:
         console.print(f"note: {why}; stored thumbnails only", highlight=False, soft_wrap=True)
-    console.print(str(page), highlight=False, soft_wrap=True)
+    console.print(display_path(page), highlight=False, soft_wrap=True)
     return 0

@@ -18,7 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dmpano.io import atomic_write_text, imwrite
+from dmpano.errors import InputError
+from dmpano.io import atomic_write_text, imread, imwrite
 from dmpano.mosaic.closure import match_histogram
 from dmpano.motion import MotionConfig, register_pair
 from dmpano.motion.debug import diff_image, draw_block_vectors, initial_motion, to_bgr
@@ -355,7 +356,10 @@ def output_thumbnails(
                 items.append((title, lv["image"], (config.thumb_width, config.thumb_width)))
     out = []
     for title, name, (width, height) in items:
-        img = cv2.imread(str(Path(root) / name), cv2.IMREAD_COLOR)
+        try:  # dmpano's imread takes any file name (cv2.imread crashes on non-UTF-8 ones)
+            img = imread(Path(root) / name)
+        except InputError:
+            img = None
         if img is None:
             out.append({"title": title, "file": name, "missing": "file missing or unreadable"})
             continue

@@ -41,6 +41,8 @@ import cv2
 import numpy as np
 
 from dmpano.errors import InputError, check_param
+from dmpano.io.image import imread
+from dmpano.io.names import display_path
 
 TWO_PI = 2.0 * math.pi
 
@@ -263,10 +265,11 @@ class Equirect:
         """
         path = Path(path)
         if not path.is_file():
-            raise InputError(f"panorama {str(path)!r} does not exist or is not a file")
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if image is None:
-            raise InputError(f"panorama {str(path)!r} is not an image OpenCV can read")
+            raise InputError(f"panorama {display_path(path)!r} does not exist or is not a file")
+        try:  # dmpano's imread takes any file name (cv2.imread crashes on non-UTF-8 ones)
+            image = imread(path)
+        except InputError as exc:
+            raise InputError(f"panorama {display_path(path)!r} is not an image: {exc}") from exc
         return cls(image, name=path.name)
 
     @property
