@@ -379,3 +379,47 @@ def test_a_non_utf8_folder_builds_into_a_non_utf8_output(tmp_path, sweeps):
     assert display_path(folder).endswith("shots\\xff")
     assert bundle.frames == len(list(folder.iterdir())) == bundle.manifest["source"]["frames_read"]
     assert (out / "report.html").is_file()
+
+
+# --- 5. no pair registers: the message says so ---------------------------------------------
+
+
+def test_no_registered_pair_is_not_blamed_on_a_still_camera():
+    from types import SimpleNamespace
+
+    from dmpano.errors import InputError
+    from dmpano.motion.result import PairStatus
+    from dmpano.pipeline import _check_input
+
+    def motion(status: PairStatus) -> SimpleNamespace:
+        result = SimpleNamespace(status=status, ok=status is PairStatus.OK)
+        return SimpleNamespace(result=result)
+
+    motions = [motion(PairStatus.FIRST)] + [motion(PairStatus.NO_OVERLAP)] * 3
+    motions.append(motion(PairStatus.LOW_TEXTURE))
+    with pytest.raises(InputError) as err:
+        _check_input(motions, W)
+    message = str(err.value)
+    assert message.startswith(
+        "no pair of consecutive frames could be registered (4 pairs: 1 low_texture, 3 no_overlap)"
+    )
+    assert "hardly moves" not in message
+
+
+# --- 8. numbers that are not finite are refused by name, before any frame is read ----------
+
+NOT_FINITE = [
+    (("--frame-cache-mb", "inf"), "argument --frame-cache-mb: expected a finite number, got 'inf'"),
+    (("--kappa", "inf"), "argument --kappa: expected a finite number, got 'inf'"),
+    (("--link-fracs", "nan", "0.5"), "argument --link-fracs: expected a finite number, got 'nan'"),
+]
+
+
+@pytest.mark.parametrize(("extra", "message"), NOT_FINITE, ids=[e[0] for e, _ in NOT_FINITE])
+def test_numbers_that_are_not_finite_are_refused_by_option(work, extra, message):
+    before = tree_digest(work)
+    proc = dmpano("build", "frames", "-o", "out", *extra, cwd=work)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.splitlines()[-1] == f"dmpano build: error: {message}"
+    assert tree_digest(work) == before and not (work / "out").exists()

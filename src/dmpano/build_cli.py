@@ -19,7 +19,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from dmpano.cli import StageProgress, add_config_options, config_from_args
+from dmpano.cli import StageProgress, add_config_options, config_from_args, finite_float
 from dmpano.errors import ParameterError
 
 #: namespace prefixes of the generated options (``args.motion_block_size`` ...)
@@ -111,7 +111,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
     parser.add_argument(
         "--frame-cache-mb",
-        type=float,
+        type=finite_float,
         default=BuildConfig.frame_cache_mb,
         metavar="MB",
         help="decoded frames kept in memory for the later passes, so that they are not "

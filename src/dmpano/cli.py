@@ -20,6 +20,7 @@ import dataclasses
 import enum
 import importlib
 import logging
+import math
 import sys
 import types
 import typing
@@ -164,9 +165,23 @@ def _scalar_parser(kind: type, name: str) -> Callable[[str], object] | None:
 
         parse_enum.__name__ = name
         return parse_enum
-    if kind in (int, float, str):
+    if kind is float:
+        return finite_float
+    if kind in (int, str):
         return kind
     return None
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number (``inf`` and ``nan`` would pass every ``>=`` check
+    and fail deep inside the pipeline instead)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
 
 
 def _metavar(kind: object) -> str:

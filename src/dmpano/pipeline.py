@@ -21,7 +21,7 @@ import itertools
 import logging
 import math
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -206,9 +206,12 @@ def run_pipeline(
         Records the peak memory of each stage (default: one that resets nothing).
     """
     check_param(
-        isinstance(config.frame_cache_mb, int | float) and config.frame_cache_mb >= 0,
+        isinstance(config.frame_cache_mb, int | float)
+        and not isinstance(config.frame_cache_mb, bool)
+        and math.isfinite(config.frame_cache_mb)
+        and config.frame_cache_mb >= 0,
         "frame_cache_mb",
-        "a number of MiB >= 0",
+        "a finite number of MiB >= 0",
         config.frame_cache_mb,
     )
     tick = progress or (lambda stage, n, total: None)
@@ -566,6 +569,14 @@ def _check_input(motions: list, width: int) -> None:
         raise InputError(
             "every frame is blank or without texture, so nothing can be registered; "
             "check the video (lens cap, exposure) or pass another file"
+        )
+    if not any(r.ok for r in pairs):  # nothing registered: say so, not "a still camera"
+        counts = Counter(r.status.value for r in pairs)
+        statuses = ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
+        raise InputError(
+            f"no pair of consecutive frames could be registered ({len(pairs)} pairs: "
+            f"{statuses}); the frames do not overlap enough (a pan too fast for the frame "
+            "rate, or unrelated images): pan more slowly, or pass every frame"
         )
     tu = [abs(r.theta.tu) for r in pairs if r.ok]
     travel = float(np.sum(tu)) if tu else 0.0
