@@ -316,6 +316,10 @@ class RotationModel:
     focal: float
     width: int
     height: int
+    #: standard error of ``focal`` (px) from the camera solve (nan when not solved)
+    focal_sigma: float = float("nan")
+    #: RMS whitened reprojection residual of the solve (about pixels)
+    rms_px: float = float("nan")
 
     def k(self) -> np.ndarray:
         cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
@@ -397,21 +401,65 @@ def build_rotation_model(
                 b = lo + g * (hi - lo)
                 fb = err(b)
         focal = 0.5 * (lo + hi)
-    r_pairs = pair_rotations(pairs, focal, width, height, pair_info)
-    w = _chain(r_pairs)
-    edges = [(t, t - 1, r_pairs[t]) for t in range(1, len(pairs))]
+    from dmpano.cameras import Correspondences, from_homography, from_similarities, solve_cameras
+
+    # the start: the pairs' rotations chained at that focal length; then one robust solve
+    # of every camera and the focal over all correspondences (dmpano.cameras.solve)
+    w0 = _chain(pair_rotations(pairs, focal, width, height, pair_info))
+    n = len(pairs)
+    parts = [
+        from_similarities(
+            np.arange(1, n),
+            np.arange(n - 1),
+            pairs[1:],
+            width,
+            height,
+            None if pair_info is None else (pair_info[0][1:], pair_info[1][1:]),
+        )
+    ]
     if links:
         ms = np.array([m for _, _, m in links])
-        r_links = pair_rotations(ms, focal, width, height, link_info)
-        edges += [(i, j, r) for (i, j, _), r in zip(links, r_links, strict=True)]
-    if closure_frame is not None:
-        # W_0 = W_E R_E0: the closure is an edge from frame 0 to frame E
-        edges.append((0, closure_frame, pair_rotation(m_e1, focal, width, height)))
-    w = solve_rotations(w, edges)
-    lev = level(w)
-    return RotationModel(
-        v=np.array([lev @ wt for wt in w]), focal=focal, width=width, height=height
+        parts.append(
+            from_similarities(
+                np.array([i for i, _, _ in links]),
+                np.array([j for _, j, _ in links]),
+                ms,
+                width,
+                height,
+                link_info,
+            )
+        )
+    closed = closure_frame is not None
+    if closed:
+        m = np.asarray(m_e1, dtype=np.float64)
+        similarity = abs(m[2, 0]) < 1e-12 and abs(m[2, 1]) < 1e-12
+        parts.append(
+            from_similarities(np.array([0]), np.array([closure_frame]), m[None], width, height)
+            if similarity
+            else from_homography(0, closure_frame, m, width, height)
+        )
+    solve = solve_cameras(
+        w0,
+        focal,
+        Correspondences.concat(parts),
+        width,
+        height,
+        # an open pan measures its focal length weakly: held near the pan-induced scale's
+        focal_prior=None if closed else (focal, OPEN_FOCAL_PRIOR),
     )
+    lev = level(solve.w)
+    return RotationModel(
+        v=np.array([lev @ wt for wt in solve.w]),
+        focal=solve.focal,
+        width=width,
+        height=height,
+        focal_sigma=solve.focal_sigma,
+        rms_px=solve.rms_px,
+    )
+
+
+#: relative standard deviation of the prior on an open pan's focal length
+OPEN_FOCAL_PRIOR = 0.05
 
 
 @dataclass
