@@ -68,8 +68,9 @@ from dmpano.report import ReportConfig
 
 log = logging.getLogger(__name__)
 
-#: widest span (degrees) a pan that never closed the circle may be given
-MAX_OPEN_SPAN_DEG = 330.0
+#: widest span (degrees) a pan that never closed the circle may be given (a wider one has
+#: more than a turn of frames whose return was not matched: its focal length is capped)
+MAX_OPEN_SPAN_DEG = 359.0
 
 
 @dataclass(frozen=True)
@@ -373,9 +374,19 @@ def run_pipeline(
         link_info = stack_band_info([info for *_, info in links], w, h) if links else None
         sim_links = [(i, j, m) for i, j, m, _ in links]
 
-        def rotation_model(closing_frame, m_e1, f):
+        def rotation_model(closing_frame, m_e1, f, focal_fixed=False):
             return build_rotation_model(
-                to_prev, sim_links, closing_frame, m_e1, f, w, h, pair_info, link_info
+                to_prev,
+                sim_links,
+                closing_frame,
+                m_e1,
+                f,
+                w,
+                h,
+                pair_info,
+                link_info,
+                focal_fixed=focal_fixed,
+                pair_ok=ok,
             )
 
         model = rotation_model(
@@ -386,18 +397,22 @@ def run_pipeline(
         cylinder = plan_cylinder(model, wraps=closure is not None)
         span = math.degrees(cylinder.width / model.focal)
         if closure is None and span > MAX_OPEN_SPAN_DEG:
-            # a pan that never closed cannot cover a full turn: the focal length was too short
+            # more than a turn that never closed: the evidence for the focal length was
+            # wrong (no closing frame matched); the span is capped at a full turn
             focal0 = model.focal
             for _ in range(8):
                 f_new = model.focal * span / MAX_OPEN_SPAN_DEG
-                model = rotation_model(None, None, f_new)
+                model = rotation_model(None, None, f_new, focal_fixed=True)
                 cylinder = plan_cylinder(model, wraps=False)
                 span = math.degrees(cylinder.width / model.focal)
-                if span <= MAX_OPEN_SPAN_DEG + 5.0:
+                if span <= MAX_OPEN_SPAN_DEG + 1.0:
                     break
             focal_source += (
-                f", lengthened {model.focal / focal0:.2f}x so that the open pan stays under 360°"
+                f", lengthened {model.focal / focal0:.2f}x: the pan covers more than a turn "
+                "but no frame matched frame 0, so the span is capped at 360°"
             )
+        elif closure is None:
+            focal_source += f" (± {model.focal_sigma:.0f} px)"
         geo.rotations = model
         geo.cylinder = cylinder
         geo.focal = model.focal

@@ -93,6 +93,7 @@ def from_similarities(
     width: int,
     height: int,
     info: tuple[np.ndarray, np.ndarray] | None = None,
+    weight: np.ndarray | None = None,
 ) -> Correspondences:
     """Correspondences of band-fitted similarities (frame ``i`` pixel -> frame ``j`` pixel).
 
@@ -104,6 +105,9 @@ def from_similarities(
         Each fit's information cells, centred level-0 coordinates of frame ``i`` (see
         :func:`dmpano.mosaic.rotations.stack_band_info`); without it, an even grid over
         the band with equal weights.
+    weight : ndarray, shape (E,), optional
+        A factor on each edge's weights (a pair that could not be registered and only
+        holds the chain together gets a small one).
 
     Notes
     -----
@@ -125,6 +129,8 @@ def from_similarities(
     mean_tr = tr.mean(axis=1, keepdims=True)
     w = wts + (1e-2 * mean_tr + 1e-12)[..., None, None] * np.eye(2)
     w = w * (2.0 / np.trace(w, axis1=-2, axis2=-1).mean(axis=1))[:, None, None, None]
+    if weight is not None:
+        w = w * np.asarray(weight, dtype=np.float64)[:, None, None, None]
     sqrt_w = np.swapaxes(np.linalg.cholesky(w), -1, -2)  # L^T L = w with L = chol^T
     n_pts = pts.shape[1]
     return Correspondences(

@@ -196,14 +196,21 @@ class ClosureSearch:
             seed = feature_seed(self.first, spec)
             init = None if seed is None else Similarity.from_pixel_matrix(seed, w, h)
             r = register_pair(spec, self.first, self.config, init=init)  # 0 px -> E px
-            if r.ok and init is not None and not _plausible(r.theta, self.max_log_scale):
-                r = register_pair(spec, self.first, self.config)  # the seed misled it
-            if not (r.ok and _plausible(r.theta, self.max_log_scale)):
+            if not (r.ok and _plausible(r.theta, self.max_log_scale)) and init is None:
                 continue
-            found = Closure(position, r.to_prev, r.residual_sad, (), image)
+            if r.ok and _plausible(r.theta, self.max_log_scale):
+                found = Closure(position, r.to_prev, r.residual_sad, (), image)
+            elif _plausible(init, self.max_log_scale):
+                # a keystone too strong for the similarity (a sparse or repetitive scene
+                # a third of a frame apart in tilt): the rotation below may still hold
+                found = Closure(position, seed, math.inf, (), image)
+            else:
+                continue
             # verified as a camera rotation: if E closes the turn, the pan so far is about
             # one turn, 2 pi f (the similarity's residual keeps a drifted tilt's keystone)
             found = refine_on_rotation(found, self.first, pan / (2 * math.pi), self.config)
+            if found.homography is None and not math.isfinite(found.residual_sad):
+                continue
             tried.append((found.residual_sad, position, found))
         tried.sort(key=lambda it: it[0])
         if not tried or tried[0][0] > max_residual:

@@ -4,8 +4,9 @@ The unfolded cone of §3.3 assumes one tilt for the whole turn; a hand-held came
 wobbles, and then no single cone fits (2.5 px of vertical wander on a ±1.5° wobble even
 with exact pair motions). Here every pair's similarity is read as a small camera rotation
 (the centre's displacement gives the optical axis, ``alpha`` the roll), the rotations are
-chained, closed on the head-tail match and on the long-range links by least squares, and
-the turn's axis (the normal of the plane the optical axes sweep) is made vertical. A
+chained into a start, solved with the head-tail match and the long-range links as one
+robust least-squares problem over every camera and the focal length
+(:mod:`dmpano.cameras`), and the turn's axis (the normal of the plane the optical axes sweep) is made vertical. A
 panorama pixel is then a direction, projected exactly into any frame: no cone, and no
 small-angle model away from the frames' centres.
 
@@ -19,9 +20,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.linalg import lsqr
-
 from dmpano.geometry import BAND_FRAC
 
 
@@ -207,17 +205,6 @@ def pair_rotation(m_pix: np.ndarray, focal: float, width: int, height: int) -> n
     return pair_rotations(np.asarray(m_pix)[None], focal, width, height)[0]
 
 
-def chain_rotations(
-    pairs: np.ndarray,
-    focal: float,
-    width: int,
-    height: int,
-    info: tuple[np.ndarray, np.ndarray] | None = None,
-) -> np.ndarray:
-    """``W_t`` by chaining the pairs' rotations (``W_0`` the identity), shape (N, 3, 3)."""
-    return _chain(pair_rotations(pairs, focal, width, height, info))
-
-
 def _chain(r: np.ndarray) -> np.ndarray:
     """``W_t = R_1 ... R_t`` of relative rotations (N, 3, 3), ``W_0`` the identity."""
     out = np.empty_like(r)
@@ -230,43 +217,6 @@ def _chain(r: np.ndarray) -> np.ndarray:
 def loop_error(w: np.ndarray, r_e0: np.ndarray, e: int) -> float:
     """Angle (radians) by which the turn fails to close: ``W_E R_E0`` should be ``W_0``."""
     return float(np.linalg.norm(log_so3(w[e] @ r_e0)))
-
-
-def solve_rotations(
-    w0: np.ndarray, edges: list[tuple[int, int, np.ndarray]], iterations: int = 3
-) -> np.ndarray:
-    """Least-squares rotations from relative ones (``W_i = W_j R_ji`` for every edge), by
-    linearising about ``w0`` in world-frame tangent space; ``W_0`` stays fixed.
-
-    Parameters
-    ----------
-    w0 : ndarray, shape (N, 3, 3)
-        Starting rotations (the chain).
-    edges : list of (i, j, R_ji)
-        Relative rotations; consecutive pairs, long links and the closure alike.
-    """
-    n = len(w0)
-    w = w0.copy()
-    rows, cols, vals = [], [], []
-    for k, (i, j, _) in enumerate(edges):
-        for node, sign in ((i, 1.0), (j, -1.0)):
-            if node > 0:
-                rows.append(k)
-                cols.append(node - 1)
-                vals.append(sign)
-    a = sp.csr_matrix((vals, (rows, cols)), shape=(len(edges), n - 1))
-    ei = np.array([i for i, _, _ in edges])
-    ej = np.array([j for _, j, _ in edges])
-    er = np.array([r for _, _, r in edges])
-    for _ in range(iterations):
-        e = log_so3(w[ej] @ er @ np.swapaxes(w[ei], 1, 2))
-        delta = np.zeros((n, 3))
-        for ax in range(3):
-            delta[1:, ax] = lsqr(a, e[:, ax], atol=1e-14, btol=1e-14)[0]
-        w = exp_so3(delta) @ w
-        if np.abs(delta).max() < 1e-9:
-            break
-    return w
 
 
 def level(w: np.ndarray, min_span_deg: float = 90.0) -> np.ndarray:
@@ -353,9 +303,14 @@ def build_rotation_model(
     height: int,
     pair_info: tuple[np.ndarray, np.ndarray] | None = None,
     link_info: tuple[np.ndarray, np.ndarray] | None = None,
+    focal_fixed: bool = False,
+    pair_ok: np.ndarray | None = None,
 ) -> RotationModel:
-    """Rotations from the pair motions, long links and the closure; the focal length is the
-    one that closes the turn (golden-section search about ``focal``) when there is one.
+    """Rotations from the pair motions, long links and the closure, and the focal length:
+    a start (the pairs' rotations chained at the focal length that closes the turn, by a
+    golden-section search about ``focal``, when there is a closure), then one robust solve
+    of every camera and the focal over all the correspondences
+    (:func:`dmpano.cameras.solve_cameras`).
 
     Parameters
     ----------
@@ -364,10 +319,17 @@ def build_rotation_model(
     links : list of (i, j, m_pix)
         Pixel similarities frame i -> frame j.
     m_e1 : ndarray (3, 3) or None
-        Pixel similarity frame 0 -> frame E.
+        Pixel motion frame 0 -> frame E: the similarity of eq. 22, or the homography of
+        the match read as a rotation (:func:`dmpano.mosaic.closure.refine_on_rotation`).
     pair_info, link_info : (points (N, P, 2), weights (N, P, 2, 2)), optional
         Where each pair's (each link's) band fit had its information
         (:func:`dmpano.motion.refine.band_information`); see :func:`pair_rotations`.
+    pair_ok : ndarray (N,) bool, optional
+        The pairs that registered; the others (filled in by interpolation) only hold the
+        chain together, with :data:`FAILED_PAIR_WEIGHT`, where the links must carry it.
+    focal_fixed : bool
+        Hold ``focal`` (else a closed turn measures it, and an open pan's is held near it
+        by a prior of :data:`OPEN_FOCAL_PRIOR`).
     """
     if closure_frame is not None:
         e = closure_frame
@@ -407,15 +369,10 @@ def build_rotation_model(
     # of every camera and the focal over all correspondences (dmpano.cameras.solve)
     w0 = _chain(pair_rotations(pairs, focal, width, height, pair_info))
     n = len(pairs)
+    weight = None if pair_ok is None else np.where(pair_ok[1:], 1.0, FAILED_PAIR_WEIGHT)
+    info = None if pair_info is None else (pair_info[0][1:], pair_info[1][1:])
     parts = [
-        from_similarities(
-            np.arange(1, n),
-            np.arange(n - 1),
-            pairs[1:],
-            width,
-            height,
-            None if pair_info is None else (pair_info[0][1:], pair_info[1][1:]),
-        )
+        from_similarities(np.arange(1, n), np.arange(n - 1), pairs[1:], width, height, info, weight)
     ]
     if links:
         ms = np.array([m for _, _, m in links])
@@ -444,8 +401,9 @@ def build_rotation_model(
         Correspondences.concat(parts),
         width,
         height,
+        focal_free=not focal_fixed,
         # an open pan measures its focal length weakly: held near the pan-induced scale's
-        focal_prior=None if closed else (focal, OPEN_FOCAL_PRIOR),
+        focal_prior=None if closed or focal_fixed else (focal, OPEN_FOCAL_PRIOR),
     )
     lev = level(solve.w)
     return RotationModel(
@@ -457,6 +415,9 @@ def build_rotation_model(
         rms_px=solve.rms_px,
     )
 
+
+#: weight of a pair that could not be registered (its motion interpolated) in the solve
+FAILED_PAIR_WEIGHT = 1e-4
 
 #: relative standard deviation of the prior on an open pan's focal length
 OPEN_FOCAL_PRIOR = 0.05

@@ -1,0 +1,167 @@
+"""The cameras stage: one robust solve of every rotation and the focal length
+(dmpano.cameras), and the closing match found by appearance and verified as a rotation
+(dmpano.mosaic.closure) on the drifting hand-held turn."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import shared_path
+from dmpano.cameras import Correspondences, from_homography, from_similarities, solve_cameras
+from dmpano.geometry import band_error
+from dmpano.mosaic.rotations import exp_so3, log_so3
+from dmpano.synth.camera import intrinsics, relative_homography, rotation_matrix
+
+W, H, F = 384, 288, 384.0
+
+
+def _drifting_turn(n: int = 121, seed: int = 3):
+    """World -> camera rotations of a full turn (3° a frame) whose tilt and roll drift as
+    random walks (about 12° and 6° over the turn), shape (n, 3, 3); frame n-1 returns."""
+    rng = np.random.default_rng(seed)
+    yaw = np.radians(np.arange(n) * 360.0 / (n - 1))
+    pitch = np.radians(np.cumsum(rng.normal(0, 1.0, n)))
+    roll = np.radians(np.cumsum(rng.normal(0, 0.6, n)))
+    return np.array([rotation_matrix(*a) for a in zip(yaw, pitch, roll, strict=True)])
+
+
+def _truth_w(r: np.ndarray) -> np.ndarray:
+    """Camera-t rays -> world rays with world = camera 0: ``W_t = R_0 R_t^T``."""
+    return r[0] @ np.swapaxes(r, 1, 2)
+
+
+def _edges(r: np.ndarray, links: int = 4) -> tuple[list, list]:
+    """Exact homographies of every pair and of links ``links`` frames back, as (i, j, H)."""
+    k = intrinsics(F, W, H)
+    n = len(r)
+    pairs = [(t, t - 1, relative_homography(k, r[t], k, r[t - 1])) for t in range(1, n)]
+    longs = [(t, t - links, relative_homography(k, r[t], k, r[t - links])) for t in range(links, n)]
+    return pairs, longs
+
+
+def _angle_errors(w: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(log_so3(np.swapaxes(truth, 1, 2) @ w), axis=1)
+
+
+def _start(truth_w: np.ndarray, seed: int = 0, noise: float = 3e-3) -> np.ndarray:
+    """A chain whose relative rotations are off by ``noise`` rad each: drift builds up."""
+    rng = np.random.default_rng(seed)
+    rel = np.swapaxes(truth_w[:-1], 1, 2) @ truth_w[1:]
+    rel = exp_so3(rng.normal(0, noise, (len(rel), 3))) @ rel
+    out = [np.eye(3)]
+    for m in rel:
+        out.append(out[-1] @ m)
+    return np.array(out)
+
+
+def test_solve_recovers_rotations_and_focal_of_a_closed_drifting_turn():
+    r = _drifting_turn()
+    truth = _truth_w(r)
+    pairs, longs = _edges(r)
+    k = intrinsics(F, W, H)
+    closing = relative_homography(k, r[0], k, r[-1])  # frame 0 -> frame N-1 (the return)
+    parts = [from_homography(i, j, m, W, H) for i, j, m in pairs + longs]
+    parts.append(from_homography(0, len(r) - 1, closing, W, H))
+    start = _start(truth)
+    assert _angle_errors(start, truth).max() > math.radians(1.0)  # the start is far off
+    sol = solve_cameras(start, 1.06 * F, Correspondences.concat(parts), W, H)
+    assert sol.focal == pytest.approx(F, rel=1e-4)
+    assert _angle_errors(sol.w, truth).max() < 1e-4
+    assert sol.rms_px < 1e-2
+    assert 0 < sol.focal_sigma < 1.0
+
+
+def test_solve_without_the_closure_holds_the_focal_near_its_prior():
+    r = _drifting_turn()[:60]
+    truth = _truth_w(r)
+    pairs, longs = _edges(r)
+    corr = Correspondences.concat([from_homography(i, j, m, W, H) for i, j, m in pairs + longs])
+    sol = solve_cameras(_start(truth), 1.03 * F, corr, W, H, focal_prior=(1.03 * F, 0.05))
+    # exact perspective correspondences measure the focal length even without a loop;
+    # the prior's pull is what is left
+    assert abs(sol.focal / F - 1) < 0.01
+    assert _angle_errors(sol.w, truth).max() < 2e-3
+
+
+def test_a_wrong_pair_is_outvoted_by_the_links():
+    r = _drifting_turn()
+    truth = _truth_w(r)
+    pairs, longs = _edges(r)
+    k = intrinsics(F, W, H)
+    bad = 50
+    shift = np.array([[1, 0, 12.0], [0, 1, -7.0], [0, 0, 1]])  # 14 px off, as a lost pair
+    pairs[bad - 1] = (bad, bad - 1, shift @ pairs[bad - 1][2])
+    closing = relative_homography(k, r[0], k, r[-1])
+    parts = [from_homography(i, j, m, W, H) for i, j, m in pairs + longs]
+    parts.append(from_homography(0, len(r) - 1, closing, W, H))
+    corr = Correspondences.concat(parts)
+    sol = solve_cameras(_start(truth, noise=1e-3), F, corr, W, H)
+    assert _angle_errors(sol.w, truth).max() < 2e-3  # 0.8 px at this focal
+    assert sol.focal == pytest.approx(F, rel=1e-3)
+    assert int(np.argmax(sol.edge_rms)) == bad - 1  # and the solve says which one
+    # plain least squares (a loss scale no residual reaches) spreads the error: 3.4 px
+    plain = solve_cameras(_start(truth, noise=1e-3), F, corr, W, H, loss_scale_px=1e6)
+    assert _angle_errors(plain.w, truth).max() > 5e-3
+
+
+def test_similarity_edges_weigh_where_the_band_had_texture():
+    m = np.array([[1.0, 0.01, 5.0], [-0.01, 1.0, 2.0], [0.0, 0.0, 1.0]])[None]
+    pts = np.array([[[-20.0, -100.0], [20.0, -100.0], [-20.0, 100.0], [20.0, 100.0]]])
+    wts = np.zeros((1, 4, 2, 2))
+    wts[0, :2] = 50.0 * np.eye(2)  # texture at the top only
+    corr = from_similarities(np.array([3]), np.array([2]), m, W, H, (pts, wts))
+    c = np.array([(W - 1) / 2, (H - 1) / 2])
+    assert np.allclose(corr.p_i, pts[0] + c)
+    q = np.c_[corr.p_i, np.ones(4)] @ m[0].T
+    assert np.allclose(corr.p_j, q[:, :2])
+    top, bottom = (np.linalg.norm(corr.sqrt_w[k]) for k in (0, 2))
+    assert top > 5 * bottom
+    # each edge's weights have a mean trace of 2 (one pixel costs alike on every edge)
+    w = np.swapaxes(corr.sqrt_w, 1, 2) @ corr.sqrt_w
+    assert np.trace(w, axis1=1, axis2=2).mean() == pytest.approx(2.0)
+
+
+@pytest.mark.shared
+def test_closing_match_of_a_drifted_return_is_verified_as_a_rotation():
+    """The return of a drifting hand-held turn sits 80 px higher than frame 0 and is
+    rolled against it: the full match from no motion misses it, the features' seed finds
+    it, and the rotation read of it removes the keystone the similarity keeps."""
+    from dmpano.motion import MotionConfig, register_pair
+    from dmpano.mosaic.closure import (
+        Closure,
+        feature_seed,
+        match_histogram,
+        refine_on_rotation,
+    )
+    from dmpano.synth import SweepConfig, render_sweep
+    from dmpano.synth.truth import frame_of_closure
+
+    cfg = SweepConfig(
+        pan_speed_deg=3.0,
+        max_pan_deg_per_frame=3.0,
+        overlap_deg=12.0,
+        wobble="drift",
+        tilt_deg=14.0,
+        roll_deg=8.0,
+        tilt_return_deg=12.0,
+        roll_return_deg=5.0,
+        seed=7,
+        noise_sigma=1.0,
+    )
+    sweep = render_sweep(shared_path("panoramas", "examplepano.jpg"), cfg)
+    truth = sweep.truth
+    e = frame_of_closure(truth)
+    first, ret = sweep[0].image, sweep[e].image
+    true = relative_homography(truth.K[0], truth.R[0], truth.K[e], truth.R[e])
+    spec = match_histogram(ret, first)
+    plain = register_pair(spec, first, MotionConfig())
+    assert not plain.ok or band_error(plain.to_prev, true, W, H) > 5.0
+    seed = feature_seed(first, spec)
+    assert seed is not None and band_error(seed, true, W, H) < 8.0
+    closure = Closure(e, seed, math.inf, (), ret)
+    refined = refine_on_rotation(closure, first, 0.97 * F)  # the focal a little off
+    assert refined.homography is not None
+    assert band_error(refined.homography, true, W, H) < 0.3
