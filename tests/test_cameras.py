@@ -9,11 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from conftest import shared_path
 from dmpano.cameras import Correspondences, from_homography, from_similarities, solve_cameras
 from dmpano.geometry import band_error
 from dmpano.mosaic.rotations import exp_so3, log_so3
 from dmpano.synth.camera import intrinsics, relative_homography, rotation_matrix
+
+from conftest import shared_path
 
 W, H, F = 384, 288, 384.0
 
@@ -129,13 +130,13 @@ def test_closing_match_of_a_drifted_return_is_verified_as_a_rotation():
     """The return of a drifting hand-held turn sits 80 px higher than frame 0 and is
     rolled against it: the full match from no motion misses it, the features' seed finds
     it, and the rotation read of it removes the keystone the similarity keeps."""
-    from dmpano.motion import MotionConfig, register_pair
     from dmpano.mosaic.closure import (
         Closure,
         feature_seed,
         match_histogram,
         refine_on_rotation,
     )
+    from dmpano.motion import MotionConfig, register_pair
     from dmpano.synth import SweepConfig, render_sweep
     from dmpano.synth.truth import frame_of_closure
 

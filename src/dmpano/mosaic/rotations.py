@@ -6,9 +6,9 @@ with exact pair motions). Here every pair's similarity is read as a small camera
 (the centre's displacement gives the optical axis, ``alpha`` the roll), the rotations are
 chained into a start, solved with the head-tail match and the long-range links as one
 robust least-squares problem over every camera and the focal length
-(:mod:`dmpano.cameras`), and the turn's axis (the normal of the plane the optical axes sweep) is made vertical. A
-panorama pixel is then a direction, projected exactly into any frame: no cone, and no
-small-angle model away from the frames' centres.
+(:mod:`dmpano.cameras`), and the turn's axis (the normal of the plane the optical axes
+sweep) is made vertical. A panorama pixel is then a direction, projected exactly into any
+frame: no cone, and no small-angle model away from the frames' centres.
 
 Camera coordinates: x right, y down, z forward; ``W_t`` maps camera-t rays to world rays
 (world = camera 0 before levelling).
@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from dmpano.geometry import BAND_FRAC
 
 
