@@ -280,14 +280,70 @@ def test_glob_without_images(tmp_path):
 
 
 def test_mixed_image_sizes_name_the_file_and_both_sizes(tmp_path):
+    """Sizes far apart are refused at open, naming the smallest and the largest image."""
     write_images(tmp_path, ["f1.png", "f2.png"])
     write_images(tmp_path, ["f3.png"], size=(32, 24))
     write_images(tmp_path, ["f4.png"], size=(40, 30))
-    src = open_frames(tmp_path)
     with pytest.raises(InputError) as info:
-        list(src)
+        open_frames(tmp_path)
     msg = str(info.value)
+    assert msg.startswith("images differ in size: ")
     assert "f3.png is 32x24" in msg and f"f1.png is {W}x{H}" in msg and "f4" not in msg
+    assert "more than 5% apart" in msg and "resize them to one size" in msg
+
+
+def _stripes(size: tuple[int, int]) -> np.ndarray:
+    """A (H, W, 3) image whose pixel (x, y) holds (x % 256, y % 256, 7), centred: the
+    pixel at the image's centre holds the same values whatever the size (W, H odd/even
+    alike: the values count from the centre, offset by 100)."""
+    w, h = size
+    xs = (np.arange(w) - (w - 1) // 2 + 100).astype(np.uint8)
+    ys = (np.arange(h) - (h - 1) // 2 + 100).astype(np.uint8)
+    img = np.empty((h, w, 3), np.uint8)
+    img[..., 0] = xs[None, :]
+    img[..., 1] = ys[:, None]
+    img[..., 2] = 7
+    return img
+
+
+def test_images_a_few_pixels_apart_are_centre_cropped(tmp_path, caplog):
+    """A phone's or a scanner's crop: sizes within 5 % are cropped to the smallest width
+    and height, about the centre, and one logged line says so."""
+    sizes = [(64, 48), (66, 48), (64, 50), (63, 49)]
+    for k, size in enumerate(sizes):
+        assert cv2.imwrite(str(tmp_path / f"f{k}.png"), _stripes(size))
+    with caplog.at_level("WARNING", logger="dmpano.io.frames"):
+        src = open_frames(tmp_path)
+    assert (src.width, src.height) == (63, 48)
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 1 and "centre-cropped to 63x48" in lines[0], lines
+    frames = list(src)
+    assert [f.image.shape for f in frames] == [(48, 63, 3)] * 4
+    ref = _stripes((63, 48))
+    for f in frames:
+        # the same centred content in each: a centre crop shifts it by at most a pixel
+        assert np.abs(f.image[..., :2].astype(int) - ref[..., :2]).max() <= 1
+        assert np.all(f.image[..., 2] == 7)
+    # random access crops alike
+    assert src.read_frame(1).image.shape == (48, 63, 3)
+
+
+def test_images_of_one_size_log_nothing(tmp_path, caplog):
+    write_images(tmp_path, ["a.png", "b.png"])
+    with caplog.at_level("WARNING", logger="dmpano.io.frames"):
+        src = open_frames(tmp_path)
+    assert (src.width, src.height) == (W, H) and caplog.records == []
+
+
+def test_image_sizes_just_beyond_the_tolerance_are_refused(tmp_path):
+    write_images(tmp_path, ["a.png"], size=(100, 80))
+    write_images(tmp_path, ["b.png"], size=(106, 80))  # 6 % wider
+    with pytest.raises(InputError, match=r"a\.png is 100x80 but .*b\.png is 106x80"):
+        open_frames(tmp_path)
+    write_images(tmp_path, ["b.png"], size=(105, 84))  # 5 % each way: accepted
+    src = open_frames(tmp_path)
+    assert (src.width, src.height) == (100, 80)
+    assert [f.image.shape for f in src] == [(80, 100, 3)] * 2
 
 
 def test_corrupt_image_in_folder_is_named(tmp_path):

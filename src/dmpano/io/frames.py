@@ -9,6 +9,7 @@ memory does not grow with the length of the input. Every problem with the input 
 from __future__ import annotations
 
 import glob
+import logging
 import math
 import os
 import re
@@ -26,6 +27,8 @@ from dmpano.io.image import IMAGE_EXTENSIONS, imread, is_image_file
 
 #: frames per second reported for image sequences, which carry no timing
 DEFAULT_FPS: float = 30.0
+
+log = logging.getLogger(__name__)
 
 _GLOB_CHARS = re.compile(r"[*?\[]")
 _DIGITS = re.compile(r"(\d+)")
@@ -300,8 +303,62 @@ class VideoSource(FrameSource):
         return image
 
 
+#: stills whose sizes differ by at most this fraction of the smallest (per side) are
+#: centre-cropped to one size (a phone's or a scanner's crop); larger differences are refused
+SIZE_TOLERANCE = 0.05
+
+#: EXIF orientations that swap width and height (OpenCV's decoder applies them)
+_TRANSPOSED = (5, 6, 7, 8)
+
+
+def _header_size(path: Path) -> tuple[int, int] | None:
+    """``(W, H)`` of an image file as :func:`~dmpano.io.imread` will return it, read from
+    its header (Pillow decodes nothing here), or None when the header is unreadable
+    (the file is then checked when it is read)."""
+    import warnings
+
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # DecompressionBombWarning: nothing is decoded
+            with Image.open(path) as im:
+                w, h = im.size
+                if im.getexif().get(0x0112, 1) in _TRANSPOSED:
+                    w, h = h, w
+    except (OSError, ValueError, SyntaxError):
+        return None
+    return int(w), int(h)
+
+
+def _fit(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Centre-crop (or pad by replicating the border) ``image`` (H', W', 3) to
+    ``(height, width, 3)``; the image centres stay within half a pixel."""
+    h, w = image.shape[:2]
+    y0, x0 = max(0, (h - height) // 2), max(0, (w - width) // 2)
+    image = image[y0 : y0 + min(h, height), x0 : x0 + min(w, width)]
+    h, w = image.shape[:2]
+    if (w, h) == (width, height):
+        return np.ascontiguousarray(image)
+    top, left = (height - h) // 2, (width - w) // 2
+    return cv2.copyMakeBorder(
+        image, top, height - h - top, left, width - w - left, cv2.BORDER_REPLICATE
+    )
+
+
+def _close_in_size(a: tuple[int, int], b: tuple[int, int]) -> bool:
+    """Whether two sizes differ by at most :data:`SIZE_TOLERANCE` of the smaller, per side."""
+    return all(abs(x - y) <= SIZE_TOLERANCE * min(x, y) for x, y in zip(a, b, strict=True))
+
+
 class ImageSource(FrameSource):
     """Frames from a list of image files (a folder or a glob), read one at a time.
+
+    Stills whose sizes differ by a few pixels (at most :data:`SIZE_TOLERANCE` of the
+    smallest, per side: a phone's or a scanner's crop) are accepted: the source's size is
+    the smallest width and height of the selected images, read from their headers at
+    open, and every image is centre-cropped to it (one logged warning says so). Sizes
+    further apart are refused at open, naming the smallest and the largest image.
 
     Attributes
     ----------
@@ -318,16 +375,54 @@ class ImageSource(FrameSource):
         ref = self.files[start] if start < len(self.files) else self.files[0]
         first = imread(ref)
         self._ref_file = ref
+        self._ref_size = (first.shape[1], first.shape[0])
+        width, height = self._common_size(ref, (first.shape[1], first.shape[0]), start, stop, step)
         super().__init__(
             path,
-            width=first.shape[1],
-            height=first.shape[0],
+            width=width,
+            height=height,
             fps=DEFAULT_FPS,
             input_count=len(self.files),
             start=start,
             stop=stop,
             step=step,
         )
+
+    def _common_size(
+        self, ref: Path, ref_size: tuple[int, int], start: int, stop: int | None, step: int
+    ) -> tuple[int, int]:
+        """The smallest width and height of the selected images (see the class notes)."""
+        end = len(self.files) if stop is None else min(stop, len(self.files))
+        sizes = {ref: ref_size}
+        for f in self.files[start:end:step]:
+            if f != ref:
+                size = _header_size(f)
+                if size is not None:
+                    sizes[f] = size
+        for side in (0, 1):  # the images furthest apart along a side that differs too much
+            a = min(sizes, key=lambda f, k=side: sizes[f][k])
+            b = max(sizes, key=lambda f, k=side: sizes[f][k])
+            if not _close_in_size((sizes[a][side],), (sizes[b][side],)):
+                raise InputError(
+                    f"images differ in size: {a} is {sizes[a][0]}x{sizes[a][1]} but {b} is "
+                    f"{sizes[b][0]}x{sizes[b][1]} (more than {100 * SIZE_TOLERANCE:.0f}% "
+                    "apart); resize them to one size"
+                )
+        width = min(s[0] for s in sizes.values())
+        height = min(s[1] for s in sizes.values())
+        if any(s != (width, height) for s in sizes.values()):
+            large = max(sizes, key=lambda f: sizes[f][0] * sizes[f][1])
+            log.warning(
+                "the images differ slightly in size (from %dx%d to %dx%d, %s): every image "
+                "is centre-cropped to %dx%d",
+                width,
+                height,
+                *sizes[large],
+                large,
+                width,
+                height,
+            )
+        return width, height
 
     def __iter__(self) -> Iterator[Frame]:
         end = len(self.files) if self.stop is None else min(self.stop, len(self.files))
@@ -342,16 +437,26 @@ class ImageSource(FrameSource):
         ParameterError
             ``index`` is outside ``[0, len(files))``.
         InputError
-            The file is corrupt, or its size differs from the first selected image.
+            The file is corrupt, or its size differs from the source's by more than
+            :data:`SIZE_TOLERANCE` (a smaller difference is centre-cropped or padded).
         """
         n = len(self.files)
         check_param(_is_index(index) and 0 <= index < n, "index", f"an integer in [0, {n})", index)
         file = self.files[int(index)]
         image = imread(file)
+        size = (image.shape[1], image.shape[0])
+        if size != (self.width, self.height) and _close_in_size(size, (self.width, self.height)):
+            image = _fit(image, self.width, self.height)
         if image.shape[:2] != (self.height, self.width):
             raise InputError(
                 f"images differ in size: {file} is {image.shape[1]}x{image.shape[0]} but "
-                f"{self._ref_file} is {self.width}x{self.height}; resize them to one size"
+                f"{self._ref_file} is {self._ref_size[0]}x{self._ref_size[1]}"
+                + (
+                    ""
+                    if self._ref_size == (self.width, self.height)
+                    else f" (the images are cropped to {self.width}x{self.height})"
+                )
+                + "; resize them to one size"
             )
         return Frame(int(index), image)
 
