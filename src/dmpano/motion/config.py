@@ -98,6 +98,12 @@ class MotionConfig:
         1.02, "a pair whose scale s (or 1 / s) exceeds this counts as zooming (re-zooming)"
     )
     rezoom_cycles: int = _f(2, "warp-and-rematch cycles of one re-zooming match")
+    # --- large frames and large steps (dmpano's additions; stills taken while turning) ---
+    work_max_side: int = _f(
+        1280,
+        "frames whose longer side exceeds this many pixels are registered shrunk to it "
+        "(INTER_AREA), the motions reported in full-resolution pixels (0: never shrink)",
+    )
     # --- when a pair cannot be registered ---
     min_gradient: float = _f(
         2.0, "frames whose strongest block has a smaller mean gradient are low-texture"
@@ -158,6 +164,12 @@ class MotionConfig:
         check_param(self.rezoom_cycles >= 1, "rezoom_cycles", "an integer >= 1", self.rezoom_cycles)
         check_param(self.direct_levels >= 1, "direct_levels", "an integer >= 1", self.direct_levels)
         check_param(
+            self.work_max_side == 0 or self.work_max_side >= 8 * self.block_size,
+            "work_max_side",
+            f"0 or an integer >= 8 block sizes ({8 * self.block_size})",
+            self.work_max_side,
+        )
+        check_param(
             self.correction_window >= 1,
             "correction_window",
             "an integer >= 1",
@@ -166,7 +178,11 @@ class MotionConfig:
 
     @classmethod
     def paper(cls, **overrides) -> MotionConfig:
-        """The paper's method without dmpano's improvements (the baseline)."""
+        """The paper's method without dmpano's improvements (the baseline).
+
+        The working resolution stays: it only shrinks frames larger than ``work_max_side``
+        (the paper's video is 320 x 240) to a size the method is tuned for.
+        """
         base = dict(
             subpixel=False,
             hard_reject=False,

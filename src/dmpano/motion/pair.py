@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -20,26 +20,84 @@ from dmpano.motion.robust import block_gradient, confidence, robust_similarity
 class Prepared:
     """A frame ready for matching, as reference or as current; built once per frame.
 
+    A frame larger than the working size (:func:`working_size`) is matched shrunk: ``grey``
+    and ``pyr`` are then at the working resolution, while :attr:`width` and
+    :attr:`height` stay the frame's own, the pixels every motion in and out of
+    :func:`register_pair`, :func:`refine_motion` and :func:`residual` is expressed in.
+
     Attributes
     ----------
-    grey : ndarray, shape (H, W), uint8
+    grey : ndarray, shape (h, w), uint8
+        The grey frame at the working resolution (``h, w`` = ``H, W`` when not shrunk).
     pyr : list of ndarray, uint8
         Gaussian pyramid, level 0 = ``grey``.
+    full_size : (int, int) or None
+        ``(W, H)`` of the frame as read; None when it is ``grey``'s size.
     """
 
     grey: np.ndarray
     pyr: list[np.ndarray]
+    full_size: tuple[int, int] | None = None
     _grad: tuple | None = None
     _bands: dict = field(default_factory=dict)
     _floats: dict = field(default_factory=dict)
+    _wide: dict = field(default_factory=dict)  #: dmpano.motion.wide's features
 
     @property
     def width(self) -> int:
-        return self.grey.shape[1]
+        """Width W of the frame as read (full-resolution pixels)."""
+        return self.grey.shape[1] if self.full_size is None else self.full_size[0]
 
     @property
     def height(self) -> int:
-        return self.grey.shape[0]
+        """Height H of the frame as read (full-resolution pixels)."""
+        return self.grey.shape[0] if self.full_size is None else self.full_size[1]
+
+    @property
+    def shrunk(self) -> bool:
+        """Whether the frame is matched at a working resolution below its own."""
+        return self.full_size is not None and self.full_size != self.grey.shape[::-1]
+
+    @property
+    def to_full(self) -> np.ndarray:
+        """3x3 float64 matrix taking a working pixel (x, y, 1) to a full-resolution one.
+
+        With ``kx = W / w`` and ``ky = H / h`` (INTER_AREA's sampling, pixel centres at
+        integers): ``x = kx * x_w + (kx - 1) / 2``, i.e. ``u = kx * u_w`` in centred
+        coordinates (the image centres coincide).
+        """
+        h, w = self.grey.shape
+        kx, ky = self.width / w, self.height / h
+        return np.array([[kx, 0.0, (kx - 1) / 2], [0.0, ky, (ky - 1) / 2], [0.0, 0.0, 1.0]])
+
+    def motion_to_work(self, m_pix: np.ndarray) -> np.ndarray:
+        """A full-resolution pixel motion (3, 3) in working pixels (the same if not shrunk)."""
+        if not self.shrunk:
+            return np.asarray(m_pix, np.float64)
+        t = self.to_full
+        return affine_inverse(t) @ np.asarray(m_pix, np.float64) @ t
+
+    def motion_to_full(self, m_pix: np.ndarray) -> np.ndarray:
+        """A working pixel motion (3, 3) in full-resolution pixels (the same if not shrunk)."""
+        if not self.shrunk:
+            return np.asarray(m_pix, np.float64)
+        t = self.to_full
+        return t @ np.asarray(m_pix, np.float64) @ affine_inverse(t)
+
+    def mask_to_work(self, mask: np.ndarray | None) -> np.ndarray | None:
+        """A full-resolution (H, W) bool mask at the working resolution (h, w): a working
+        pixel is set when at least a quarter of its area is."""
+        if mask is None or not self.shrunk:
+            return mask
+        check_param(
+            np.shape(mask) == (self.height, self.width),
+            "exclude",
+            f"a bool mask of the frame's size ({self.height}, {self.width})",
+            np.shape(mask),
+        )
+        h, w = self.grey.shape
+        frac = cv2.resize(np.asarray(mask, np.float32), (w, h), interpolation=cv2.INTER_AREA)
+        return frac >= 0.25
 
     def block_grad(self, grid: Grid, level: int) -> np.ndarray:
         """Mean gradient of every block of ``grid`` on pyramid ``level`` (cached)."""
@@ -69,12 +127,31 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image
 
 
+def working_size(width: int, height: int, config: MotionConfig = MotionConfig()) -> tuple[int, int]:
+    """The size ``(w, h)`` a ``width x height`` frame is registered at: the frame's own,
+    or shrunk (aspect kept) so that its longer side is ``config.work_max_side``.
+
+    The one place that decides the working resolution (see :func:`prepare`): a 6000 x
+    4000 still is matched at 1280 x 853, as cheaply as a 1280-pixel frame, and the block
+    matching's search windows, thresholds and the similarity's keystone error stay in
+    the pixels the method is tuned for.
+    """
+    side = config.work_max_side
+    if side <= 0 or max(width, height) <= side:
+        return width, height
+    k = max(width, height) / side
+    return max(1, round(width / k)), max(1, round(height / k))
+
+
 def prepare(image: np.ndarray, config: MotionConfig = MotionConfig()) -> Prepared:
-    """Grey conversion and pyramid of one frame.
+    """Grey conversion, working resolution and pyramid of one frame.
 
     Parameters
     ----------
     image : ndarray, shape (H, W, 3) BGR or (H, W), uint8
+        The frame as read. A frame larger than :func:`working_size` is shrunk with
+        INTER_AREA; the :class:`Prepared` remembers its full size, and every motion in
+        and out of this module stays in full-resolution pixels.
     """
     check_param(
         isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim in (2, 3),
@@ -82,14 +159,21 @@ def prepare(image: np.ndarray, config: MotionConfig = MotionConfig()) -> Prepare
         "a uint8 array of shape (H, W) or (H, W, 3)",
         getattr(image, "shape", type(image)),
     )
-    grey = np.ascontiguousarray(to_grey(image))
+    grey = to_grey(image)
+    full = grey.shape[::-1]
+    size = working_size(*full, config)
+    if size != full:
+        grey = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+    grey = np.ascontiguousarray(grey)
     h, w = grey.shape
     levels = 1 + max(
         coarsest_level(w, h, config.block_size, config.coarse_size_factor),
         config.refine_start_level,
         config.direct_level,
     )
-    return Prepared(grey=grey, pyr=build_pyramid(grey, levels))
+    return Prepared(
+        grey=grey, pyr=build_pyramid(grey, levels), full_size=None if size == full else full
+    )
 
 
 def _level_matrix(m_pix: np.ndarray, level: int) -> np.ndarray:
@@ -116,11 +200,21 @@ def _warp(
 
 def residual(
     ref: Prepared, cur: Prepared, m_pix: np.ndarray, level: int = 1
-) -> tuple[float, float]:
-    """Mean absolute grey difference over the overlap, and the overlap fraction.
+) -> tuple[float, float, float]:
+    """Mean absolute grey difference over the overlap, the overlap fraction and the gain
+    (mean reference / mean warped current).
 
-    Computed at ``level`` (half resolution by default) after warping the current frame.
+    ``m_pix`` (3, 3) maps current pixels to reference pixels (full resolution). Computed at
+    working pyramid ``level`` (half the working resolution by default) after warping the
+    current frame.
     """
+    return _residual(ref, cur, ref.motion_to_work(m_pix), level)
+
+
+def _residual(
+    ref: Prepared, cur: Prepared, m_pix: np.ndarray, level: int = 1
+) -> tuple[float, float, float]:
+    """:func:`residual` of a motion in working pixels."""
     level = min(level, len(ref.pyr) - 1)
     warped = _warp(cur.as_float(level), m_pix, level, cv2.BORDER_CONSTANT, -1e4)
     valid = warped > -1.0
@@ -157,13 +251,17 @@ def register_pair(
     from ``refine_start_level``, weight with the centre-column Gaussian (eq. 15), fit and
     accumulate (eq. 16-18); finally, if enabled, the direct refinement on the centre band.
 
+    A frame larger than the working size is registered at the working resolution
+    (:func:`prepare`); ``init``, ``exclude`` and the result are all in the frame's own
+    (full-resolution) pixels.
+
     Parameters
     ----------
     ref, cur : Prepared or ndarray (H, W[, 3]) uint8
         The reference (previous) and current frame, of equal size.
     config : MotionConfig
     init : Similarity, optional
-        Initial motion current -> reference (centred coordinates).
+        Initial motion current -> reference (centred coordinates, full-resolution pixels).
     exclude : ndarray, shape (H, W), bool, optional
         Reference pixels to ignore (moving objects): blocks mostly on them get no weight,
         and the direct refinement gives the pixels themselves none.
@@ -171,17 +269,90 @@ def register_pair(
     Returns
     -------
     PairResult
-        Never raises for an unregistrable pair: the status says why.
+        ``to_prev`` and ``theta`` in full-resolution pixels. Never raises for an
+        unregistrable pair: the status says why.
     """
     ref = ref if isinstance(ref, Prepared) else prepare(ref, config)
     cur = cur if isinstance(cur, Prepared) else prepare(cur, config)
     check_param(
-        ref.grey.shape == cur.grey.shape,
+        ref.grey.shape == cur.grey.shape and (ref.width, ref.height) == (cur.width, cur.height),
         "cur",
         f"a frame of the reference's size {ref.width}x{ref.height}",
         f"{cur.width}x{cur.height}",
     )
-    w, h = ref.width, ref.height
+    if not ref.shrunk:
+        return _register_work(ref, cur, config, init, exclude)
+    h, w = ref.grey.shape
+    if init is not None:
+        m = ref.motion_to_work(init.pixel_matrix(ref.width, ref.height))
+        init = Similarity.from_pixel_matrix(m, w, h)
+    result = _register_work(ref, cur, config, init, ref.mask_to_work(exclude))
+    return _result_to_full(result, ref)
+
+
+def _result_to_full(result: PairResult, frame: Prepared) -> PairResult:
+    """A PairResult of working pixels in the full-resolution pixels of ``frame``."""
+    if not result.ok:
+        return result
+    m = frame.motion_to_full(result.to_prev)
+    return replace(
+        result,
+        theta=Similarity.from_pixel_matrix(m, frame.width, frame.height),
+        to_prev=m,
+        diagnostics=_diagnostics_to_full(result.diagnostics, frame),
+    )
+
+
+def _theta_to_full(theta: Similarity, frame: Prepared) -> Similarity:
+    h, w = frame.grey.shape
+    m = frame.motion_to_full(theta.pixel_matrix(w, h))
+    return Similarity.from_pixel_matrix(m, frame.width, frame.height)
+
+
+def _band_info_to_full(info: dict, k: np.ndarray) -> dict:
+    """:func:`~dmpano.motion.refine.band_information` of working pixels in full-resolution
+    ones: points scale by ``k = (kx, ky)``, the displacement tensor by ``1 / (ki kj)``."""
+    return {"points": info["points"] * k, "weights": info["weights"] / np.outer(k, k)}
+
+
+def _diagnostics_to_full(diag: dict, frame: Prepared) -> dict:
+    """Block centres, displacements, fitted motions and band information of a working-
+    resolution registration, in full-resolution pixels (for the debug images, the report
+    and the rotation model)."""
+    t = frame.to_full
+    k = np.diag(t)[:2]
+    out = dict(diag)
+    if "centres" in diag:
+        out["centres"] = diag["centres"] * k + t[:2, 2]
+    if "block" in diag:
+        out["block"] = diag["block"] * float(k.mean())
+    for key in ("initial",):
+        if key in diag:
+            out[key] = {
+                **diag[key],
+                "disp": diag[key]["disp"] * k,
+                "theta": _theta_to_full(diag[key]["theta"], frame),
+            }
+    if "cycles" in diag:
+        out["cycles"] = [
+            {**c, "disp": c["disp"] * k, "theta": _theta_to_full(c["theta"], frame)}
+            for c in diag["cycles"]
+        ]
+    if "band_info" in diag:
+        out["band_info"] = _band_info_to_full(diag["band_info"], k)
+    out["working_size"] = frame.grey.shape[::-1]
+    return out
+
+
+def _register_work(
+    ref: Prepared,
+    cur: Prepared,
+    config: MotionConfig,
+    init: Similarity | None,
+    exclude: np.ndarray | None,
+) -> PairResult:
+    """:func:`register_pair` at the working resolution: every motion in working pixels."""
+    h, w = ref.grey.shape
     b = config.block_size
     lm = min(config.match_finest_level, len(ref.pyr) - 1)
     unit = 2.0**lm  # level-0 pixels per pixel of the finest matched level
@@ -294,7 +465,7 @@ def register_pair(
         m_pix = _direct(ref, cur, m_pix, good, grid, unit, config, prior, band_info, exclude)
         if band_info:
             diag["band_info"] = band_info
-    mad, overlap, gain = residual(ref, cur, m_pix)
+    mad, overlap, gain = _residual(ref, cur, m_pix)
     if overlap < config.min_overlap_frac:
         return _identity_result(
             PairStatus.NO_OVERLAP,
@@ -380,7 +551,7 @@ def _refine_levels(
             ref.as_float(lv),
             m_pix,
             level_mask,
-            config.direct_iters_for(ref.width),
+            config.direct_iters_for(ref.grey.shape[1]),
             config.direct_rho_min,
             prior,
             info_out if lv == config.direct_level else None,
@@ -402,7 +573,9 @@ def refine_motion(
     refinement alone, with no block matching: for pairs whose motion is already known to a
     pixel or two (long-range links of the mosaic), so it starts one level higher.
 
-    ``exclude`` (H, W) bool, optional: reference pixels to ignore (moving objects).
+    ``m_pix``, the result and ``info_out`` are in full-resolution pixels (the refinement
+    itself runs at the working resolution, see :func:`prepare`); ``exclude`` (H, W) bool,
+    optional: reference pixels to ignore (moving objects).
 
     Returns
     -------
@@ -410,5 +583,10 @@ def refine_motion(
         The refined motion and the band's mean absolute residual (grey levels).
     """
     top = min(config.direct_level + config.direct_levels, len(ref.pyr) - 1)
+    exclude = ref.mask_to_work(exclude)
     mask = None if exclude is None else (~np.asarray(exclude, bool)).astype(np.float32)
-    return _refine_levels(ref, cur, m_pix, top, config, mask, info_out=info_out)
+    info: dict | None = None if info_out is None else {}
+    m, mad = _refine_levels(ref, cur, ref.motion_to_work(m_pix), top, config, mask, info_out=info)
+    if info_out is not None and info:
+        info_out.update(_band_info_to_full(info, np.diag(ref.to_full)[:2]) if ref.shrunk else info)
+    return ref.motion_to_full(m), mad
