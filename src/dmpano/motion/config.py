@@ -104,6 +104,25 @@ class MotionConfig:
         "frames whose longer side exceeds this many pixels are registered shrunk to it "
         "(INTER_AREA), the motions reported in full-resolution pixels (0: never shrink)",
     )
+    wide_init: bool = _f(
+        True,
+        "wide-baseline start: a pair the block matching finds no overlap for (stills 15-40 "
+        "deg apart) is refined again from ORB feature matches (a RANSAC homography read as "
+        "a similarity near the centre column) or, failing them, a coarse phase correlation",
+    )
+    wide_features: int = _f(1500, "ORB features detected per frame by the wide-baseline start")
+    wide_side: int = _f(
+        640, "the wide-baseline start works on the pyramid level whose longer side fits in this"
+    )
+    wide_min_inliers: int = _f(
+        15, "fewest RANSAC inliers for the feature matches to give a wide-baseline start"
+    )
+    wide_min_response: float = _f(
+        0.05, "weakest phase-correlation peak that gives a wide-baseline start"
+    )
+    wide_cycles: int = _f(
+        2, "warp-and-rematch cycles (eq. 14-18) of a refinement from a wide-baseline start"
+    )
     # --- when a pair cannot be registered ---
     min_gradient: float = _f(
         2.0, "frames whose strongest block has a smaller mean gradient are low-texture"
@@ -170,6 +189,25 @@ class MotionConfig:
             self.work_max_side,
         )
         check_param(
+            self.wide_features >= 50, "wide_features", "an integer >= 50", self.wide_features
+        )
+        check_param(
+            self.wide_side >= 4 * self.block_size,
+            "wide_side",
+            f"an integer >= 4 block sizes ({4 * self.block_size})",
+            self.wide_side,
+        )
+        check_param(
+            self.wide_min_inliers >= 3, "wide_min_inliers", "an integer >= 3", self.wide_min_inliers
+        )
+        check_param(
+            0 < self.wide_min_response < 1,
+            "wide_min_response",
+            "a number in (0, 1)",
+            self.wide_min_response,
+        )
+        check_param(self.wide_cycles >= 1, "wide_cycles", "an integer >= 1", self.wide_cycles)
+        check_param(
             self.correction_window >= 1,
             "correction_window",
             "an integer >= 1",
@@ -180,10 +218,12 @@ class MotionConfig:
     def paper(cls, **overrides) -> MotionConfig:
         """The paper's method without dmpano's improvements (the baseline).
 
-        The working resolution stays: it only shrinks frames larger than ``work_max_side``
+        The wide-baseline start is off (the paper starts every pair from no motion, §2.2);
+        the working resolution stays: it only shrinks frames larger than ``work_max_side``
         (the paper's video is 320 x 240) to a size the method is tuned for.
         """
         base = dict(
+            wide_init=False,
             subpixel=False,
             hard_reject=False,
             direct_refine=False,

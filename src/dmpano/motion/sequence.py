@@ -8,13 +8,13 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from dmpano.geometry import Similarity
 from dmpano.motion.config import MotionConfig
 from dmpano.motion.pair import Prepared, prepare, register_pair
 from dmpano.motion.result import FrameMotion, PairResult, PairStatus
+from dmpano.motion.wide import register_wide
 
 
 def _average(thetas: Iterable[Similarity]) -> Similarity:
@@ -87,7 +87,12 @@ def _register(
     With ``rezoom`` (§5): while a zoom goes on (the previous pair zoomed) the pair starts
     from the previous motion by re-zooming; a full-search result that zooms, or that
     failed to find an overlap, is re-zoomed from itself (or from no motion). A pan that
-    does not zoom takes none of these paths."""
+    does not zoom takes none of these paths.
+
+    With ``wide_init``: a pair the full search finds no overlap for also gets the
+    wide-baseline start (:func:`dmpano.motion.wide.register_wide`); of it and the
+    re-zoomed match, the registered one with the smaller residual wins, and when neither
+    registers, the reason says what each found."""
     typical = float(np.median(residuals)) if residuals else float("inf")
     if config.rezoom and history and _zooming(history[-1], config):
         guess = _rezoom(prev, cur, history[-1], config, "predicted")
@@ -98,38 +103,25 @@ def _register(
         if guess.ok and guess.residual_sad <= config.correction_sad_ratio * typical:
             return guess
     result = register_pair(prev, cur, config)
-    if config.rezoom and (
-        result.status is PairStatus.NO_OVERLAP or (result.ok and _zooming(result.theta, config))
-    ):
-        alt = _rezoom(prev, cur, result.theta, config, "from the full search")
-        if alt.ok and (not result.ok or alt.residual_sad < result.residual_sad):
-            return alt
-    if result.status is PairStatus.NO_OVERLAP:
-        # a step beyond the coarsest level's search window (stills taken while turning):
-        # the whole frames' phase correlation gives the start the window could not reach
-        guess = _global_shift(prev, cur)
-        if guess is not None:
-            alt = register_pair(prev, cur, config, init=guess)
-            if alt.ok:
-                return replace(alt, diagnostics=alt.diagnostics | {"start": "phase correlation"})
-    return result
-
-
-def _global_shift(prev: Prepared, cur: Prepared, min_response: float = 0.05):
-    """The translation current -> previous by phase correlation of the two frames at the
-    finest pyramid level under 200 px wide, as a Similarity; None when the peak is weak."""
-    lv = 0
-    while lv + 1 < len(prev.pyr) and prev.pyr[lv].shape[1] > 200:
-        lv += 1
-    a = prev.pyr[lv].astype(np.float32)
-    b = cur.pyr[lv].astype(np.float32)
-    win = cv2.createHanningWindow(a.shape[::-1], cv2.CV_32F)
-    (dx, dy), response = cv2.phaseCorrelate(a, b, win)
-    if not response >= min_response:
-        return None
-    k = 2.0**lv
-    # b(x) ~ a(x - d): a current pixel x was at x - d in the previous frame
-    return Similarity(tu=-dx * k, tv=-dy * k)
+    if result.status is not PairStatus.NO_OVERLAP:
+        if config.rezoom and result.ok and _zooming(result.theta, config):
+            alt = _rezoom(prev, cur, result.theta, config, "from the full search")
+            if alt.ok and alt.residual_sad < result.residual_sad:
+                return alt
+        return result
+    # no overlap within the search window: re-zooming from no motion (a zoom step too
+    # large for the blocks), and the wide-baseline start (a step beyond the coarsest
+    # level's search window, stills taken while turning); the smaller residual wins
+    tried = []
+    if config.rezoom:
+        tried.append(_rezoom(prev, cur, result.theta, config, "from the full search"))
+    if config.wide_init:
+        tried.append(register_wide(prev, cur, config))
+    good = [r for r in tried if r.ok]
+    if good:
+        return min(good, key=lambda r: r.residual_sad)
+    reasons = [result.reason] + [r.reason for r in tried[-1:] if config.wide_init]
+    return replace(result, reason="; ".join(reasons))
 
 
 def estimate_motion(
