@@ -151,6 +151,59 @@ def test_static_camera_is_an_error(tmp_path):
     assert leftovers(tmp_path, "out") == []
 
 
+def test_pairs_that_do_not_register_are_not_a_static_camera(tmp_path):
+    """Stills that share nothing (a turn too fast, or unrelated photos): the error counts
+    the pairs that failed and why, and does not blame a static camera."""
+    stills = tmp_path / "stills"
+    stills.mkdir()
+    pano = cv2.resize(cv2.imread(str(bundled_panorama())), (2048, 1024), cv2.INTER_AREA)
+    for k, x in enumerate((0, 500, 1000, 1500)):  # 320x240 views 90° apart: no overlap
+        cv2.imwrite(str(stills / f"IMG_{k}.png"), pano[380:620, x : x + 320])
+    proc = dmpano("build", stills, "-o", "out", cwd=tmp_path)
+    assert_one_error_line(
+        proc,
+        "3 of 3 pairs could not be registered, so the camera's motion is unknown "
+        "(3 too little overlap; frame 1: ",
+    )
+    assert "hardly moves" not in proc.stderr
+    assert leftovers(tmp_path, "out") == []
+
+
+def test_check_input_messages():
+    """The message names what failed; only registered pairs with a tiny pan are a static
+    camera."""
+    from dmpano.errors import InputError
+    from dmpano.geometry import Similarity
+    from dmpano.motion.result import FrameMotion, PairResult, PairStatus
+    from dmpano.pipeline import _check_input
+
+    def fm(i, status, tu=0.0, reason=""):
+        return FrameMotion(
+            index=i,
+            result=PairResult(Similarity(tu=tu), np.eye(3), status=status, reason=reason),
+        )
+
+    first = fm(0, PairStatus.FIRST)
+    far = "the frames overlap by 3% (< 15%)"
+    failed = [first, fm(1, PairStatus.NO_OVERLAP, reason=far), fm(2, PairStatus.LOW_TEXTURE)]
+    failed += [fm(3, PairStatus.NO_OVERLAP, reason=far), fm(4, PairStatus.OK, tu=1.0)]
+    with pytest.raises(InputError) as info:
+        _check_input(failed, 100)
+    msg = str(info.value)
+    assert msg.startswith(
+        "3 of 4 pairs could not be registered, so the camera's motion is unknown (2 too "
+        f"little overlap, 1 too little texture; frame 1: {far}): consecutive frames must "
+        "overlap by about half a frame or more"
+    ), msg
+    assert "blank sky" in msg and "hardly moves" not in msg
+    static = [first] + [fm(i, PairStatus.OK, tu=1.0) for i in range(1, 5)]
+    with pytest.raises(InputError, match=r"^the camera hardly moves \(it pans 4 px over 5"):
+        _check_input(static, 100)
+    # a pan with one failed pair among registered ones is no error (the chain bridges it)
+    moving = [first] + [fm(i, PairStatus.OK, tu=20.0) for i in range(1, 4)]
+    _check_input([*moving, fm(4, PairStatus.NO_OVERLAP, reason=far)], 100)
+
+
 def test_blank_video_is_an_error(tmp_path):
     video = write_video(tmp_path / "blank.mp4", np.full((H, W, 3), 128, np.uint8))
     proc = dmpano("build", video, "-o", "out", cwd=tmp_path)

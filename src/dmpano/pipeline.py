@@ -524,8 +524,45 @@ def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
     return None
 
 
+#: what a pair that could not be registered lacked, by status, and what helps
+_FAILED = {
+    "no_overlap": (
+        "too little overlap",
+        "consecutive frames must overlap by about half a frame or more (stills about a "
+        "third of the field of view apart at most) and show the same scene",
+    ),
+    "low_texture": (
+        "too little texture",
+        "frames of blank sky, walls or a covered lens cannot be registered",
+    ),
+}
+
+
+def _failed_pairs(motions: list, then: str = "") -> str | None:
+    """``"N of M pairs could not be registered<then> (counts by reason; an example):
+    hint"``, or None when every pair registered."""
+    pairs = [(m.index, m.result) for m in motions[1:]]
+    failed = [(i, r) for i, r in pairs if not r.ok]
+    if not failed:
+        return None
+    counts: dict[str, int] = {}
+    for _, r in failed:
+        counts[r.status.value] = counts.get(r.status.value, 0) + 1
+    order = sorted(counts, key=lambda k: -counts[k])
+    parts = [f"{counts[k]} {_FAILED.get(k, (k, ''))[0]}" for k in order]
+    index, first = next((i, r) for i, r in failed if r.status.value == order[0])
+    hints = [_FAILED[k][1] for k in order if k in _FAILED]
+    return (
+        f"{len(failed)} of {len(pairs)} pairs could not be registered{then} "
+        f"({', '.join(parts)}; frame {index}: {first.reason or first.status.value})"
+        + (f": {'; '.join(hints)}" if hints else "")
+    )
+
+
 def _check_input(motions: list, width: int) -> None:
-    """A blank video or a static camera is an error; a short pan is a partial result."""
+    """A blank video, a sequence whose pairs mostly do not register or a static camera is
+    an error; a short pan is a partial result (failed pairs among registered ones are
+    bridged by the chain, and counted in the summary)."""
     pairs = [m.result for m in motions[1:]]
     if all(r.status.value == "low_texture" for r in pairs):
         raise InputError(
@@ -535,6 +572,9 @@ def _check_input(motions: list, width: int) -> None:
     tu = [abs(r.theta.tu) for r in pairs if r.ok]
     travel = float(np.sum(tu)) if tu else 0.0
     if travel < 0.25 * width:
+        failed = _failed_pairs(motions, ", so the camera's motion is unknown")
+        if failed is not None and len(tu) < 0.5 * len(pairs):
+            raise InputError(failed)  # not a static camera: an unknown motion
         raise InputError(
             f"the camera hardly moves (it pans {travel:.0f} px over {len(motions)} frames, "
             f"a quarter frame width is needed): film a turn around you, panning steadily"
