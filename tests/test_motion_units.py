@@ -155,3 +155,94 @@ def test_match_correction_restarts_from_the_average(texture):
     # and with correction off, the mismatch stays
     off = correct(ref, cur, wrong, history, residuals, MotionConfig(correction=False))
     assert off is wrong
+
+
+# ---- the working resolution (issue 12): large frames are matched shrunk ------------------
+
+BW, BH = 1600, 1200
+
+
+@pytest.fixture(scope="module")
+def big_texture() -> np.ndarray:
+    """A 1500x2200 BGR crop of the bundled 4096x2048 panorama at its own resolution."""
+    from dmpano.synth import bundled_panorama
+
+    img = cv2.imread(str(bundled_panorama()))
+    if img is None:
+        pytest.skip("bundled panorama missing")
+    return np.ascontiguousarray(img[300:1800, 900:3100])
+
+
+def _big_pair(tex: np.ndarray, th: Similarity) -> tuple[np.ndarray, np.ndarray]:
+    x0, y0 = 300, 150
+    t = np.array([[1.0, 0, x0], [0, 1.0, y0], [0, 0, 1.0]])
+    ref = tex[y0 : y0 + BH, x0 : x0 + BW]
+    m = t @ th.pixel_matrix(BW, BH)
+    cur = cv2.warpAffine(tex, m[:2], (BW, BH), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    return ref, cur
+
+
+def test_working_resolution_reports_full_resolution_motions(big_texture):
+    """A 1600x1200 pair matched at 800x600: the motion, its start, its refinement and its
+    residual are all in full-resolution pixels, as accurate as at full resolution (in
+    pixels of the working frame)."""
+    from dmpano.motion.pair import prepare, refine_motion, residual
+
+    th = Similarity(tu=41.0, tv=-13.0, alpha=math.radians(1.2), s=1.02)
+    ref, cur = _big_pair(big_texture, th)
+    truth = th.pixel_matrix(BW, BH)
+    cfg = MotionConfig(work_max_side=800)
+    pr, pc = prepare(ref, cfg), prepare(cur, cfg)
+    assert pr.grey.shape == (600, 800) and (pr.width, pr.height) == (BW, BH) and pr.shrunk
+    r = register_pair(pr, pc, cfg)
+    assert r.ok, r.reason
+    # 0.05 working px (the units test's bound above) is 0.1 full px
+    assert band_error(r.to_prev, truth, BW, BH) < 0.1
+    assert np.allclose(r.theta.as_tuple(), th.as_tuple(), atol=[0.15, 0.15, 2e-4, 2e-4])
+    full = register_pair(ref, cur, MotionConfig(work_max_side=0))
+    assert band_error(full.to_prev, truth, BW, BH) < 0.1
+    # the diagnostics follow: block centres and band information lie in the full frame
+    d = r.diagnostics
+    assert d["working_size"] == (800, 600)
+    assert np.all(np.abs(d["centres"]).max(axis=0) > [0.45 * BW, 0.45 * BH])  # centred
+    assert np.all(np.abs(d["centres"]) < [BW / 2, BH / 2])
+    assert np.abs(d["band_info"]["points"][:, 1]).max() > 0.3 * BH
+    # a start in full-resolution pixels is honoured (a wrong start 12 px off converges)
+    near = Similarity(th.tu + 12.0, th.tv - 6.0, th.alpha, th.s)
+    again = register_pair(pr, pc, cfg, init=near)
+    assert again.ok and band_error(again.to_prev, truth, BW, BH) < 0.1
+    # refine_motion and residual take and return full-resolution motions
+    off = truth.copy()
+    off[:2, 2] += (1.5, -1.0)
+    m, mad = refine_motion(pr, pc, off, cfg)
+    assert band_error(m, truth, BW, BH) < 0.15 and np.isfinite(mad)
+    good, overlap, _ = residual(pr, pc, truth)
+    bad, _, _ = residual(pr, pc, off @ np.array([[1.0, 0, 8.0], [0, 1.0, 0], [0, 0, 1.0]]))
+    assert good < 0.5 * bad and overlap > 0.8
+
+
+def test_working_resolution_exclude_mask_is_full_size(big_texture):
+    """An exclusion mask is given at the frame's size; a mask of the working size is an
+    error naming the parameter."""
+    from dmpano.errors import ParameterError
+    from dmpano.motion.pair import prepare
+
+    th = Similarity(tu=20.0, tv=5.0)
+    ref, cur = _big_pair(big_texture, th)
+    cfg = MotionConfig(work_max_side=800)
+    pr, pc = prepare(ref, cfg), prepare(cur, cfg)
+    mask = np.zeros((BH, BW), bool)
+    mask[:, : BW // 4] = True
+    r = register_pair(pr, pc, cfg, exclude=mask)
+    assert r.ok and band_error(r.to_prev, th.pixel_matrix(BW, BH), BW, BH) < 0.1
+    with pytest.raises(ParameterError, match=r"^exclude: expected a bool mask of the frame"):
+        register_pair(pr, pc, cfg, exclude=np.zeros((600, 800), bool))
+
+
+def test_working_size():
+    from dmpano.motion.pair import working_size
+
+    assert working_size(6000, 4000, 1280) == (1280, 853)
+    assert working_size(4000, 6000, 1280) == (853, 1280)
+    assert working_size(1280, 720, 1280) == (1280, 720)
+    assert working_size(3072, 2048, 0) == (3072, 2048)

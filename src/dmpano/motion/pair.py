@@ -127,19 +127,20 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def working_size(width: int, height: int, config: MotionConfig = MotionConfig()) -> tuple[int, int]:
-    """The size ``(w, h)`` a ``width x height`` frame is registered at: the frame's own,
-    or shrunk (aspect kept) so that its longer side is ``config.work_max_side``.
+def working_size(width: int, height: int, max_side: int) -> tuple[int, int]:
+    """The size ``(w, h)`` a ``width x height`` frame is worked at: its own, or shrunk
+    (aspect kept, INTER_AREA) so that its longer side is ``max_side`` (0: never shrunk).
 
-    The one place that decides the working resolution (see :func:`prepare`): a 6000 x
-    4000 still is matched at 1280 x 853, as cheaply as a 1280-pixel frame, and the block
-    matching's search windows, thresholds and the similarity's keystone error stay in
-    the pixels the method is tuned for.
+    The one place that decides a working resolution: :func:`prepare` registers frames
+    at ``MotionConfig.work_max_side`` (a 6000 x 4000 still is matched at 1280 x 853, as
+    cheaply as a 1280-pixel frame, and the block matching's search windows, thresholds
+    and the similarity's keystone error stay in the pixels the method is tuned for), and
+    the build reads its frames at ``BuildConfig.frame_max_side``
+    (:func:`dmpano.pipeline.run_pipeline`).
     """
-    side = config.work_max_side
-    if side <= 0 or max(width, height) <= side:
+    if max_side <= 0 or max(width, height) <= max_side:
         return width, height
-    k = max(width, height) / side
+    k = max(width, height) / max_side
     return max(1, round(width / k)), max(1, round(height / k))
 
 
@@ -161,7 +162,7 @@ def prepare(image: np.ndarray, config: MotionConfig = MotionConfig()) -> Prepare
     )
     grey = to_grey(image)
     full = grey.shape[::-1]
-    size = working_size(*full, config)
+    size = working_size(*full, config.work_max_side)
     if size != full:
         grey = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
     grey = np.ascontiguousarray(grey)
@@ -319,11 +320,10 @@ def _diagnostics_to_full(diag: dict, frame: Prepared) -> dict:
     """Block centres, displacements, fitted motions and band information of a working-
     resolution registration, in full-resolution pixels (for the debug images, the report
     and the rotation model)."""
-    t = frame.to_full
-    k = np.diag(t)[:2]
+    k = np.diag(frame.to_full)[:2]
     out = dict(diag)
-    if "centres" in diag:
-        out["centres"] = diag["centres"] * k + t[:2, 2]
+    if "centres" in diag:  # centred coordinates: u = kx u_w
+        out["centres"] = diag["centres"] * k
     if "block" in diag:
         out["block"] = diag["block"] * float(k.mean())
     for key in ("initial",):
