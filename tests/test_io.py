@@ -550,3 +550,20 @@ def test_prefetch_stops_its_reader_when_the_consumer_stops():
     assert n <= 5  # at most depth ahead, plus the items in flight
     with pytest.raises(ParameterError, match="depth"):
         list(prefetch([1], depth=0))
+
+
+def test_read_at_delivers_shrunk_frames(tmp_path):
+    """``read_at`` (a build at a working resolution): every frame, iterated or read at
+    random, comes at the new size; ``info`` keeps the decoded size."""
+    write_images(tmp_path, ["a.png", "b.png", "c.png"], size=(120, 90))
+    src = open_frames(tmp_path)
+    src.read_at((60, 45))
+    assert (src.width, src.height, src.decoded_size) == (60, 45, (120, 90))
+    assert [f.image.shape for f in src] == [(45, 60, 3)] * 3
+    assert src.read_frame(2).image.shape == (45, 60, 3)
+    assert int(src.read_frame(1).image.mean()) == level(1)
+    info = src.info()
+    assert (info["width"], info["decoded_width"], info["decoded_height"]) == (60, 120, 90)
+    assert "decoded_width" not in open_frames(tmp_path).info()
+    with pytest.raises(ParameterError, match=r"^size: expected a \(width, height\) tuple"):
+        src.read_at((0, 45))

@@ -117,6 +117,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="decoded frames kept in memory for the later passes, so that they are not "
         f"decoded again (default {BuildConfig.frame_cache_mb:g} MiB; 0 keeps none)",
     )
+    parser.add_argument(
+        "--frame-max-side",
+        type=int,
+        default=BuildConfig.frame_max_side,
+        metavar="PX",
+        help="frames whose longer side exceeds this are read shrunk to it for the whole "
+        f"build, bounding the panorama's size and memory (default {BuildConfig.frame_max_side}"
+        "; 0 reads them as they are)",
+    )
     motion = parser.add_argument_group(
         "motion parameters",
         "inter-frame registration, as for `dmpano motion`; see dmpano.motion.MotionConfig",
@@ -194,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
             ObjectsConfig, args, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
         ),
         frame_cache_mb=args.frame_cache_mb,
+        frame_max_side=args.frame_max_side,
     )
     bars = StageProgress(console, disable=args.quiet or not console.is_terminal)
     t0 = time.perf_counter()

@@ -48,7 +48,7 @@ from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
 from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder, stack_band_info
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
-from dmpano.motion.pair import prepare, refine_motion, residual
+from dmpano.motion.pair import prepare, refine_motion, residual, working_size
 from dmpano.motion.result import FrameMotion
 from dmpano.multires import MultiresConfig
 from dmpano.multires.zoom import (
@@ -84,6 +84,10 @@ class BuildConfig:
     jpeg_quality: int = 92
     #: decoded frames kept for the later passes (MiB); the rest are decoded again
     frame_cache_mb: float = 256.0
+    #: frames whose longer side exceeds this are read shrunk to it (INTER_AREA) for the
+    #: whole build, so the panorama's resolution and memory stay bounded (6000 x 4000
+    #: stills at full resolution would need a 150-megapixel mosaic, some 15 GB); 0: never
+    frame_max_side: int = 1600
 
 
 @dataclass
@@ -211,9 +215,24 @@ def run_pipeline(
         "a number of MiB >= 0",
         config.frame_cache_mb,
     )
+    check_param(
+        isinstance(config.frame_max_side, int) and config.frame_max_side >= 0,
+        "frame_max_side",
+        "an integer number of pixels >= 0",
+        config.frame_max_side,
+    )
     tick = progress or (lambda stage, n, total: None)
     seconds: dict[str, float] = {}
     memory = memory if memory is not None else PeakMemory()
+    size = working_size(*source.decoded_size, config.frame_max_side)
+    if size != (source.width, source.height):
+        log.info(
+            "the frames are %dx%d: the build reads them shrunk to %dx%d (frame_max_side %d)",
+            *source.decoded_size,
+            *size,
+            config.frame_max_side,
+        )
+        source.read_at(size)  # every pass, the bundle and the report see these frames
     w, h = source.width, source.height
     cx, cy = image_centre(w, h)
     t0 = time.perf_counter()
@@ -463,7 +482,10 @@ def _read_again(source, cache: FrameCache):
     """The selected frames once more: the cached ones, then the rest decoded again."""
 
     def reopen(start: int):
-        return open_frames(source.path, start=start, stop=source.stop, step=source.step)
+        again = open_frames(source.path, start=start, stop=source.stop, step=source.step)
+        if again.decoded_size != (source.width, source.height):
+            again.read_at((source.width, source.height))  # as the first pass read them
+        return again
 
     return cache.replay(reopen, source.start, source.step)
 

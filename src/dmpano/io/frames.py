@@ -125,6 +125,9 @@ class FrameSource:
         self.path = path
         self.width = int(width)
         self.height = int(height)
+        #: (W, H) of the frames as decoded (and cropped); ``width, height`` once
+        #: :meth:`read_at` has shrunk them
+        self.decoded_size = (self.width, self.height)
         self.fps = float(fps)
         self.input_count = input_count
         self.start = start
@@ -138,6 +141,29 @@ class FrameSource:
             return None
         end = self.input_count if self.stop is None else min(self.stop, self.input_count)
         return len(range(self.start, end, self.step))
+
+    def read_at(self, size: tuple[int, int]) -> None:
+        """Deliver every frame resized to ``size`` = (w, h) from now on (INTER_AREA), e.g.
+        a build at a working resolution; :attr:`width` and :attr:`height` become ``size``
+        and :meth:`info` adds the decoded size as ``decoded_width`` / ``decoded_height``.
+
+        Pixel convention: a decoded pixel x lands at ``(x + 0.5) * w / W - 0.5``.
+        """
+        check_param(
+            isinstance(size, tuple)
+            and len(size) == 2
+            and all(_is_index(v) and v >= 1 for v in size),
+            "size",
+            "a (width, height) tuple of positive integers",
+            size,
+        )
+        self.width, self.height = int(size[0]), int(size[1])
+
+    def _deliver(self, image: np.ndarray) -> np.ndarray:
+        """A decoded frame at the delivered size (see :meth:`read_at`)."""
+        if (self.width, self.height) == self.decoded_size:
+            return image
+        return cv2.resize(image, (self.width, self.height), interpolation=cv2.INTER_AREA)
 
     def selects(self, index: int) -> bool:
         """Whether input frame ``index`` is in the ``start``/``stop``/``step`` selection."""
@@ -159,6 +185,11 @@ class FrameSource:
             "kind": self.kind,
             "width": self.width,
             "height": self.height,
+            **(
+                {}
+                if self.decoded_size == (self.width, self.height)
+                else {"decoded_width": self.decoded_size[0], "decoded_height": self.decoded_size[1]}
+            ),
             "fps": self.fps,
             "frame_count": self.frame_count,
             "input_count": self.input_count,
@@ -295,12 +326,13 @@ class VideoSource(FrameSource):
 
     def _checked(self, image: np.ndarray, index: int) -> np.ndarray:
         image = _as_bgr(image)
-        if image.shape[:2] != (self.height, self.width):
+        w, h = self.decoded_size
+        if image.shape[:2] != (h, w):
             raise InputError(
                 f"frame {index} of video {self.path} is {image.shape[1]}x{image.shape[0]} but "
-                f"the first frame is {self.width}x{self.height}; re-encode it at one size"
+                f"the first frame is {w}x{h}; re-encode it at one size"
             )
-        return image
+        return self._deliver(image)
 
 
 #: stills whose sizes differ by at most this fraction of the smallest (per side) are
@@ -445,19 +477,17 @@ class ImageSource(FrameSource):
         file = self.files[int(index)]
         image = imread(file)
         size = (image.shape[1], image.shape[0])
-        if size != (self.width, self.height) and _close_in_size(size, (self.width, self.height)):
-            image = _fit(image, self.width, self.height)
-        if image.shape[:2] != (self.height, self.width):
+        w, h = self.decoded_size
+        if size != (w, h) and _close_in_size(size, (w, h)):
+            image = _fit(image, w, h)
+        if image.shape[:2] != (h, w):
             raise InputError(
                 f"images differ in size: {file} is {image.shape[1]}x{image.shape[0]} but "
                 f"{self._ref_file} is {self._ref_size[0]}x{self._ref_size[1]}"
-                + (
-                    ""
-                    if self._ref_size == (self.width, self.height)
-                    else f" (the images are cropped to {self.width}x{self.height})"
-                )
+                + ("" if self._ref_size == (w, h) else f" (the images are cropped to {w}x{h})")
                 + "; resize them to one size"
             )
+        image = self._deliver(image)
         return Frame(int(index), image)
 
     def describe(self) -> str:

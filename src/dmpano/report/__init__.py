@@ -88,9 +88,13 @@ def source_reader(
         src = open_frames(path)
     except Exception as exc:
         return None, f"the source {path} cannot be opened: {' '.join(str(exc).split())}"
-    w, h = manifest["source"]["width"], manifest["source"]["height"]
-    if (src.width, src.height) != (w, h):
+    info = manifest["source"]
+    w, h = info["width"], info["height"]
+    decoded = (info.get("decoded_width", w), info.get("decoded_height", h))
+    if (src.width, src.height) != decoded:
         return None, f"the source {path} is {src.width}x{src.height}, the build's was {w}x{h}"
+    if decoded != (w, h):
+        src.read_at((w, h))  # the build read its frames shrunk (BuildConfig.frame_max_side)
     return (lambda i: src.read_frame(i).image), None
 
 
