@@ -391,17 +391,18 @@ def test_no_registered_pair_is_not_blamed_on_a_still_camera():
     from dmpano.motion.result import PairStatus
     from dmpano.pipeline import _check_input
 
-    def motion(status: PairStatus) -> SimpleNamespace:
-        result = SimpleNamespace(status=status, ok=status is PairStatus.OK)
-        return SimpleNamespace(result=result)
+    def motion(index: int, status: PairStatus) -> SimpleNamespace:
+        result = SimpleNamespace(status=status, ok=status is PairStatus.OK, reason="")
+        return SimpleNamespace(index=index, result=result)
 
-    motions = [motion(PairStatus.FIRST)] + [motion(PairStatus.NO_OVERLAP)] * 3
-    motions.append(motion(PairStatus.LOW_TEXTURE))
+    statuses = [PairStatus.FIRST] + [PairStatus.NO_OVERLAP] * 3 + [PairStatus.LOW_TEXTURE]
+    motions = [motion(i, s) for i, s in enumerate(statuses)]
     with pytest.raises(InputError) as err:
         _check_input(motions, W)
     message = str(err.value)
     assert message.startswith(
-        "no pair of consecutive frames could be registered (4 pairs: 1 low_texture, 3 no_overlap)"
+        "4 of 4 pairs could not be registered, so the camera's motion is unknown "
+        "(3 too little overlap, 1 too little texture; frame 1: no_overlap)"
     )
     assert "hardly moves" not in message
 

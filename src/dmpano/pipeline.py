@@ -21,7 +21,7 @@ import itertools
 import logging
 import math
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,7 +48,7 @@ from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
 from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder, stack_band_info
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
-from dmpano.motion.pair import prepare, refine_motion, residual
+from dmpano.motion.pair import prepare, refine_motion, residual, working_size
 from dmpano.motion.result import FrameMotion
 from dmpano.multires import MultiresConfig
 from dmpano.multires.zoom import (
@@ -85,6 +85,10 @@ class BuildConfig:
     jpeg_quality: int = 92
     #: decoded frames kept for the later passes (MiB); the rest are decoded again
     frame_cache_mb: float = 256.0
+    #: frames whose longer side exceeds this are read shrunk to it (INTER_AREA) for the
+    #: whole build, so the panorama's resolution and memory stay bounded (6000 x 4000
+    #: stills at full resolution would need a 150-megapixel mosaic, some 15 GB); 0: never
+    frame_max_side: int = 1600
 
 
 @dataclass
@@ -221,9 +225,24 @@ def run_pipeline(
         "a finite number of MiB >= 0",
         config.frame_cache_mb,
     )
+    check_param(
+        isinstance(config.frame_max_side, int) and config.frame_max_side >= 0,
+        "frame_max_side",
+        "an integer number of pixels >= 0",
+        config.frame_max_side,
+    )
     tick = progress or (lambda stage, n, total: None)
     seconds: dict[str, float] = {}
     memory = memory if memory is not None else PeakMemory()
+    size = working_size(*source.decoded_size, config.frame_max_side)
+    if size != (source.width, source.height):
+        log.info(
+            "the frames are %dx%d: the build reads them shrunk to %dx%d (frame_max_side %d)",
+            *source.decoded_size,
+            *size,
+            config.frame_max_side,
+        )
+        source.read_at(size)  # every pass, the bundle and the report see these frames
     w, h = source.width, source.height
     cx, cy = image_centre(w, h)
     t0 = time.perf_counter()
@@ -499,9 +518,12 @@ def _read_again(source, cache: FrameCache, indices: list[int]):
     the input frames ``indices`` (those the first pass read), in order."""
 
     def reopen(start: int):
-        return open_frames(
+        again = open_frames(
             source.path, start=start, stop=source.stop, step=source.step, exclude=source.exclude
         )
+        if again.decoded_size != (source.width, source.height):
+            again.read_at((source.width, source.height))  # as the first pass read them
+        return again
 
     return _same_frames(cache.replay(reopen, source.start, source.step), indices, source)
 
@@ -593,25 +615,57 @@ def _long_link(pos, frame, p_t, pan, recent, reach, config: BuildConfig):
     return None
 
 
+#: what a pair that could not be registered lacked, by status, and what helps
+_FAILED = {
+    "no_overlap": (
+        "too little overlap",
+        "consecutive frames must overlap by about half a frame or more (stills about a "
+        "third of the field of view apart at most) and show the same scene",
+    ),
+    "low_texture": (
+        "too little texture",
+        "frames of blank sky, walls or a covered lens cannot be registered",
+    ),
+}
+
+
+def _failed_pairs(motions: list, then: str = "") -> str | None:
+    """``"N of M pairs could not be registered<then> (counts by reason; an example):
+    hint"``, or None when every pair registered."""
+    pairs = [(m.index, m.result) for m in motions[1:]]
+    failed = [(i, r) for i, r in pairs if not r.ok]
+    if not failed:
+        return None
+    counts: dict[str, int] = {}
+    for _, r in failed:
+        counts[r.status.value] = counts.get(r.status.value, 0) + 1
+    order = sorted(counts, key=lambda k: -counts[k])
+    parts = [f"{counts[k]} {_FAILED.get(k, (k, ''))[0]}" for k in order]
+    index, first = next((i, r) for i, r in failed if r.status.value == order[0])
+    hints = [_FAILED[k][1] for k in order if k in _FAILED]
+    return (
+        f"{len(failed)} of {len(pairs)} pairs could not be registered{then} "
+        f"({', '.join(parts)}; frame {index}: {first.reason or first.status.value})"
+        + (f": {'; '.join(hints)}" if hints else "")
+    )
+
+
 def _check_input(motions: list, width: int) -> None:
-    """A blank video or a static camera is an error; a short pan is a partial result."""
+    """A blank video, a sequence whose pairs mostly do not register or a static camera is
+    an error; a short pan is a partial result (failed pairs among registered ones are
+    bridged by the chain, and counted in the summary)."""
     pairs = [m.result for m in motions[1:]]
     if all(r.status.value == "low_texture" for r in pairs):
         raise InputError(
             "every frame is blank or without texture, so nothing can be registered; "
             "check the video (lens cap, exposure) or pass another file"
         )
-    if not any(r.ok for r in pairs):  # nothing registered: say so, not "a still camera"
-        counts = Counter(r.status.value for r in pairs)
-        statuses = ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
-        raise InputError(
-            f"no pair of consecutive frames could be registered ({len(pairs)} pairs: "
-            f"{statuses}); the frames do not overlap enough (a pan too fast for the frame "
-            "rate, or unrelated images): pan more slowly, or pass every frame"
-        )
     tu = [abs(r.theta.tu) for r in pairs if r.ok]
     travel = float(np.sum(tu)) if tu else 0.0
     if travel < 0.25 * width:
+        failed = _failed_pairs(motions, ", so the camera's motion is unknown")
+        if failed is not None and len(tu) < 0.5 * len(pairs):
+            raise InputError(failed)  # not a static camera: an unknown motion
         raise InputError(
             f"the camera hardly moves (it pans {travel:.0f} px over {len(motions)} frames, "
             f"a quarter frame width is needed): film a turn around you, panning steadily"

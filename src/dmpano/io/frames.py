@@ -137,6 +137,9 @@ class FrameSource:
         self.path = path
         self.width = int(width)
         self.height = int(height)
+        #: (W, H) of the frames as decoded (and cropped); ``width, height`` once
+        #: :meth:`read_at` has shrunk them
+        self.decoded_size = (self.width, self.height)
         self.fps = float(fps)
         self.input_count = input_count
         self.start = start
@@ -154,6 +157,29 @@ class FrameSource:
             return None
         end = self.input_count if self.stop is None else min(self.stop, self.input_count)
         return len(range(self.start, end, self.step))
+
+    def read_at(self, size: tuple[int, int]) -> None:
+        """Deliver every frame resized to ``size`` = (w, h) from now on (INTER_AREA), e.g.
+        a build at a working resolution; :attr:`width` and :attr:`height` become ``size``
+        and :meth:`info` adds the decoded size as ``decoded_width`` / ``decoded_height``.
+
+        Pixel convention: a decoded pixel x lands at ``(x + 0.5) * w / W - 0.5``.
+        """
+        check_param(
+            isinstance(size, tuple)
+            and len(size) == 2
+            and all(_is_index(v) and v >= 1 for v in size),
+            "size",
+            "a (width, height) tuple of positive integers",
+            size,
+        )
+        self.width, self.height = int(size[0]), int(size[1])
+
+    def _deliver(self, image: np.ndarray) -> np.ndarray:
+        """A decoded frame at the delivered size (see :meth:`read_at`)."""
+        if (self.width, self.height) == self.decoded_size:
+            return image
+        return cv2.resize(image, (self.width, self.height), interpolation=cv2.INTER_AREA)
 
     def selects(self, index: int) -> bool:
         """Whether input frame ``index`` is in the ``start``/``stop``/``step`` selection."""
@@ -179,6 +205,11 @@ class FrameSource:
             "kind": self.kind,
             "width": self.width,
             "height": self.height,
+            **(
+                {}
+                if self.decoded_size == (self.width, self.height)
+                else {"decoded_width": self.decoded_size[0], "decoded_height": self.decoded_size[1]}
+            ),
             "fps": self.fps,
             "frame_count": self.frame_count,
             "input_count": self.input_count,
@@ -398,16 +429,71 @@ class VideoSource(FrameSource):
 
     def _checked(self, image: np.ndarray, index: int) -> np.ndarray:
         image = _as_bgr(image)
-        if image.shape[:2] != (self.height, self.width):
+        w, h = self.decoded_size
+        if image.shape[:2] != (h, w):
             raise InputError(
                 f"frame {index} of video {self.path} is {image.shape[1]}x{image.shape[0]} but "
-                f"the first frame is {self.width}x{self.height}; re-encode it at one size"
+                f"the first frame is {w}x{h}; re-encode it at one size"
             )
-        return image
+        return self._deliver(image)
+
+
+#: stills whose sizes differ by at most this fraction of the smallest (per side) are
+#: centre-cropped to one size (a phone's or a scanner's crop); larger differences are refused
+SIZE_TOLERANCE = 0.05
+
+#: EXIF orientations that swap width and height (OpenCV's decoder applies them)
+_TRANSPOSED = (5, 6, 7, 8)
+
+
+def _header_size(path: Path) -> tuple[int, int] | None:
+    """``(W, H)`` of an image file as :func:`~dmpano.io.imread` will return it, read from
+    its header (Pillow decodes nothing here), or None when the header is unreadable
+    (the file is then checked when it is read)."""
+    import warnings
+
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # DecompressionBombWarning: nothing is decoded
+            with Image.open(path) as im:
+                w, h = im.size
+                if im.getexif().get(0x0112, 1) in _TRANSPOSED:
+                    w, h = h, w
+    except (OSError, ValueError, SyntaxError):
+        return None
+    return int(w), int(h)
+
+
+def _fit(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Centre-crop (or pad by replicating the border) ``image`` (H', W', 3) to
+    ``(height, width, 3)``; the image centres stay within half a pixel."""
+    h, w = image.shape[:2]
+    y0, x0 = max(0, (h - height) // 2), max(0, (w - width) // 2)
+    image = image[y0 : y0 + min(h, height), x0 : x0 + min(w, width)]
+    h, w = image.shape[:2]
+    if (w, h) == (width, height):
+        return np.ascontiguousarray(image)
+    top, left = (height - h) // 2, (width - w) // 2
+    return cv2.copyMakeBorder(
+        image, top, height - h - top, left, width - w - left, cv2.BORDER_REPLICATE
+    )
+
+
+def _close_in_size(a: tuple[int, int], b: tuple[int, int]) -> bool:
+    """Whether two sizes differ by at most :data:`SIZE_TOLERANCE` of the smaller, per side."""
+    return all(abs(x - y) <= SIZE_TOLERANCE * min(x, y) for x, y in zip(a, b, strict=True))
 
 
 class ImageSource(FrameSource):
     """Frames from a list of image files (a folder or a glob), read one at a time.
+
+    Stills whose sizes differ by a few pixels (at most :data:`SIZE_TOLERANCE` of the
+    smallest, per side: a phone's or a scanner's crop) are accepted: the source's size is
+    the smallest width and height of the selected images, read from their headers at
+    open, and every image is centre-cropped to it (one logged warning says so). Sizes
+    further apart are refused at open, naming the smallest and the largest image.
 
     Attributes
     ----------
@@ -424,16 +510,54 @@ class ImageSource(FrameSource):
         ref = self.files[start] if start < len(self.files) else self.files[0]
         first = imread(ref)
         self._ref_file = ref
+        self._ref_size = (first.shape[1], first.shape[0])
+        width, height = self._common_size(ref, (first.shape[1], first.shape[0]), start, stop, step)
         super().__init__(
             path,
-            width=first.shape[1],
-            height=first.shape[0],
+            width=width,
+            height=height,
             fps=DEFAULT_FPS,
             input_count=len(self.files),
             start=start,
             stop=stop,
             step=step,
         )
+
+    def _common_size(
+        self, ref: Path, ref_size: tuple[int, int], start: int, stop: int | None, step: int
+    ) -> tuple[int, int]:
+        """The smallest width and height of the selected images (see the class notes)."""
+        end = len(self.files) if stop is None else min(stop, len(self.files))
+        sizes = {ref: ref_size}
+        for f in self.files[start:end:step]:
+            if f != ref:
+                size = _header_size(f)
+                if size is not None:
+                    sizes[f] = size
+        for side in (0, 1):  # the images furthest apart along a side that differs too much
+            a = min(sizes, key=lambda f, k=side: sizes[f][k])
+            b = max(sizes, key=lambda f, k=side: sizes[f][k])
+            if not _close_in_size((sizes[a][side],), (sizes[b][side],)):
+                raise InputError(
+                    f"images differ in size: {a} is {sizes[a][0]}x{sizes[a][1]} but {b} is "
+                    f"{sizes[b][0]}x{sizes[b][1]} (more than {100 * SIZE_TOLERANCE:.0f}% "
+                    "apart); resize them to one size"
+                )
+        width = min(s[0] for s in sizes.values())
+        height = min(s[1] for s in sizes.values())
+        if any(s != (width, height) for s in sizes.values()):
+            large = max(sizes, key=lambda f: sizes[f][0] * sizes[f][1])
+            log.warning(
+                "the images differ slightly in size (from %dx%d to %dx%d, %s): every image "
+                "is centre-cropped to %dx%d",
+                width,
+                height,
+                *sizes[large],
+                large,
+                width,
+                height,
+            )
+        return width, height
 
     def __iter__(self) -> Iterator[Frame]:
         self.frames_read = None
@@ -452,17 +576,25 @@ class ImageSource(FrameSource):
         ParameterError
             ``index`` is outside ``[0, len(files))``.
         InputError
-            The file is corrupt, or its size differs from the first selected image.
+            The file is corrupt, or its size differs from the source's by more than
+            :data:`SIZE_TOLERANCE` (a smaller difference is centre-cropped or padded).
         """
         n = len(self.files)
         check_param(_is_index(index) and 0 <= index < n, "index", f"an integer in [0, {n})", index)
         file = self.files[int(index)]
         image = imread(file)
-        if image.shape[:2] != (self.height, self.width):
+        size = (image.shape[1], image.shape[0])
+        w, h = self.decoded_size
+        if size != (w, h) and _close_in_size(size, (w, h)):
+            image = _fit(image, w, h)
+        if image.shape[:2] != (h, w):
             raise InputError(
                 f"images differ in size: {file} is {image.shape[1]}x{image.shape[0]} but "
-                f"{self._ref_file} is {self.width}x{self.height}; resize them to one size"
+                f"{self._ref_file} is {self._ref_size[0]}x{self._ref_size[1]}"
+                + ("" if self._ref_size == (w, h) else f" (the images are cropped to {w}x{h})")
+                + "; resize them to one size"
             )
+        image = self._deliver(image)
         return Frame(int(index), image)
 
     def describe(self) -> str:
