@@ -89,8 +89,8 @@ def _register(
     failed to find an overlap, is re-zoomed from itself (or from no motion). A pan that
     does not zoom takes none of these paths.
 
-    With ``wide_init``: a pair the full search finds no overlap for also gets the
-    wide-baseline start (:func:`dmpano.motion.wide.register_wide`); of it and the
+    With ``wide_init``: a pair the full search finds no overlap for, or registers with a
+    doubtful residual, also gets the wide-baseline start (:func:`dmpano.motion.wide.register_wide`); of it and the
     re-zoomed match, the registered one with the smaller residual wins, and when neither
     registers, the reason says what each found."""
     typical = float(np.median(residuals)) if residuals else float("inf")
@@ -106,6 +106,12 @@ def _register(
     if result.status is not PairStatus.NO_OVERLAP:
         if config.rezoom and result.ok and _zooming(result.theta, config):
             alt = _rezoom(prev, cur, result.theta, config, "from the full search")
+            if alt.ok and alt.residual_sad < result.residual_sad:
+                return alt
+        if config.wide_init and result.residual_sad > config.correction_sad_ratio * typical:
+            # still doubtful (low texture, where the blocks can lock on a wrong motion: a
+            # lake under sky, 7 px off with 3x the typical residual): the features decide
+            alt = register_wide(prev, cur, config)
             if alt.ok and alt.residual_sad < result.residual_sad:
                 return alt
         return result
