@@ -130,13 +130,10 @@ def test_closing_match_of_a_drifted_return_is_verified_as_a_rotation():
     """The return of a drifting hand-held turn sits 80 px higher than frame 0 and is
     rolled against it: the full match from no motion misses it, the features' seed finds
     it, and the rotation read of it removes the keystone the similarity keeps."""
-    from dmpano.mosaic.closure import (
-        Closure,
-        feature_seed,
-        match_histogram,
-        refine_on_rotation,
-    )
+    from dmpano.mosaic.closure import Closure, match_histogram, refine_on_rotation
     from dmpano.motion import MotionConfig, register_pair
+    from dmpano.motion.pair import prepare
+    from dmpano.motion.wide import feature_seed
     from dmpano.synth import SweepConfig, render_sweep
     from dmpano.synth.truth import frame_of_closure
 
@@ -160,8 +157,10 @@ def test_closing_match_of_a_drifted_return_is_verified_as_a_rotation():
     spec = match_histogram(ret, first)
     plain = register_pair(spec, first, MotionConfig())
     assert not plain.ok or band_error(plain.to_prev, true, W, H) > 5.0
-    seed = feature_seed(first, spec)
-    assert seed is not None and band_error(seed, true, W, H) < 8.0
+    start, _ = feature_seed(prepare(spec), prepare(first), MotionConfig())
+    assert start is not None
+    seed = start.theta.pixel_matrix(W, H)  # frame 0 pixel -> frame E pixel
+    assert band_error(seed, true, W, H) < 8.0
     closure = Closure(e, seed, math.inf, (), ret)
     refined = refine_on_rotation(closure, first, 0.97 * F)  # the focal a little off
     assert refined.homography is not None

@@ -11,7 +11,8 @@ turn; of several, the first return closes (see :class:`ClosureSearch`).
 A hand-held turn drifts: the returning frame may sit a third of a frame higher than frame
 0 and be rolled several degrees against it, beyond the pyramid's search from no motion.
 So the full match starts from what appearance alone measures, ORB features matched with
-RANSAC (rotation-invariant, any overlap), and a match whose scale is implausible for two
+RANSAC (:func:`dmpano.motion.wide.feature_seed`: rotation-invariant, any overlap), and a
+match whose scale is implausible for two
 frames of one focal length is refused. Once a focal length is known,
 :func:`refine_on_rotation` reads the match as a camera rotation: frame 0 is warped by that
 rotation's homography and the small remainder registered again, which removes the
@@ -31,6 +32,8 @@ import numpy as np
 
 from dmpano.geometry import Similarity
 from dmpano.motion import MotionConfig, register_pair
+from dmpano.motion.pair import prepare
+from dmpano.motion.wide import feature_seed
 
 _THUMB = 8  # thumbnail reduction factor
 
@@ -128,6 +131,7 @@ class ClosureSearch:
         max_log_scale: float = 0.08,
     ) -> None:
         self.first = first
+        self._first = prepare(first, config)  # frame 0 as the features' current frame
         self.max_log_scale = max_log_scale
         self._thumb0 = _thumb(first)
         self._window = cv2.createHanningWindow(self._thumb0.shape[::-1], cv2.CV_32F)
@@ -193,8 +197,9 @@ class ClosureSearch:
             spec = match_histogram(image, self.first)
             # the pyramid match starts from the features' estimate (a drifted tilt puts the
             # return far outside its search from no motion), else from no motion
-            seed = feature_seed(self.first, spec)
-            init = None if seed is None else Similarity.from_pixel_matrix(seed, w, h)
+            start, _ = feature_seed(prepare(spec, self.config), self._first, self.config)
+            init = None if start is None else start.theta
+            seed = None if init is None else init.pixel_matrix(w, h)
             r = register_pair(spec, self.first, self.config, init=init)  # 0 px -> E px
             if not (r.ok and _plausible(r.theta, self.max_log_scale)) and init is None:
                 continue
@@ -228,44 +233,6 @@ class ClosureSearch:
 
 def _plausible(theta: Similarity, max_log_scale: float) -> bool:
     return bool(np.isfinite(theta.s) and theta.s > 0 and abs(math.log(theta.s)) <= max_log_scale)
-
-
-#: ORB features per frame for the closing match's seed, and the least RANSAC inliers
-_ORB_FEATURES = 1500
-_MIN_INLIERS = 20
-
-
-def feature_seed(ref: np.ndarray, cur: np.ndarray) -> np.ndarray | None:
-    """A similarity ``ref`` pixel -> ``cur`` pixel from ORB features matched with RANSAC.
-
-    Rotation-invariant and blind to how far apart the views are, so it seeds a pyramid
-    match whose own search (from no motion) would not reach. None when fewer than
-    ``_MIN_INLIERS`` matches agree.
-
-    Parameters
-    ----------
-    ref, cur : ndarray, shape (H, W) or (H, W, 3), uint8
-
-    Returns
-    -------
-    ndarray, shape (3, 3), float64, or None
-        Pixel coordinates (origin at the centre of the top-left pixel: OpenCV's keypoints
-        use the same convention).
-    """
-    orb = cv2.ORB_create(_ORB_FEATURES)
-    ka, da = orb.detectAndCompute(_grey(ref), None)
-    kb, db = orb.detectAndCompute(_grey(cur), None)
-    if da is None or db is None or len(ka) < _MIN_INLIERS or len(kb) < _MIN_INLIERS:
-        return None
-    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(da, db)
-    if len(matches) < _MIN_INLIERS:
-        return None
-    pa = np.float32([ka[m.queryIdx].pt for m in matches])
-    pb = np.float32([kb[m.trainIdx].pt for m in matches])
-    a, inliers = cv2.estimateAffinePartial2D(pa, pb, method=cv2.RANSAC, ransacReprojThreshold=3.0)
-    if a is None or inliers is None or int(inliers.sum()) < _MIN_INLIERS:
-        return None
-    return np.vstack([a.astype(np.float64), [0.0, 0.0, 1.0]])
 
 
 _INVERSE_LINEAR = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP

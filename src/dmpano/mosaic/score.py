@@ -51,10 +51,15 @@ class PanoramaScore:
 
     @property
     def spread(self) -> float:
-        """Largest spread (max - min) of the local offsets, x or y, px."""
+        """Largest spread (max - min) of the local offsets, x or y, px (inf when no tile
+        could be compared: the panorama is nothing like the truth)."""
+        if len(self.local_dx) == 0:
+            return float("inf")
         return float(max(np.ptp(self.local_dx), np.ptp(self.local_dy)))
 
     def summary(self) -> str:
+        if len(self.local_dx) == 0:
+            return f"width scale {self.scale:.4f}, no tile matches the truth"
         return (
             f"width scale {self.scale:.4f}, local offset spread {self.spread:.2f} px "
             f"(x {np.ptp(self.local_dx):.2f}, y {np.ptp(self.local_dy):.2f}), "
@@ -181,7 +186,7 @@ def score_panorama(
     both, ldx, ldy, _ = _tiles(al, truth, tile, valid_frac, black_level)
     diff = truth.astype(np.float32)[both] - al.astype(np.float32)[both]
     mse = float((diff**2).mean()) if diff.size else float("inf")
-    psnr = 10 * np.log10(255.0**2 / max(mse, 1e-9))
+    psnr = 10 * np.log10(255.0**2 / max(mse, 1e-9)) if np.isfinite(mse) else 0.0
     # the wrap: the aligned panorama's last tile continued by its first, against the truth's
     lr = np.concatenate([al[:, -tile:], al[:, :tile]], axis=1)
     tr = np.concatenate([truth[:, -tile:], truth[:, :tile]], axis=1)

@@ -90,9 +90,10 @@ def _register(
     does not zoom takes none of these paths.
 
     With ``wide_init``: a pair the full search finds no overlap for, or registers with a
-    doubtful residual, also gets the wide-baseline start (:func:`dmpano.motion.wide.register_wide`); of it and the
-    re-zoomed match, the registered one with the smaller residual wins, and when neither
-    registers, the reason says what each found."""
+    doubtful residual, also gets the wide-baseline start
+    (:func:`dmpano.motion.wide.register_wide`); of it and the re-zoomed match, the
+    registered one with the smaller residual wins, and when neither registers, the reason
+    says what each found."""
     typical = float(np.median(residuals)) if residuals else float("inf")
     if config.rezoom and history and _zooming(history[-1], config):
         guess = _rezoom(prev, cur, history[-1], config, "predicted")
