@@ -57,11 +57,9 @@ def test_panorama_against_true_cylinder(built, name):
     print(f"{name}: f {geo.focal:.2f} px; {score.summary()}")
     assert abs(score.scale - 1) < 0.005
     # the targets: no drift and no step at the closure (<= 1 px of spread), PSNR
-    # >= 30 dB; the sprite sweep's fine forest gives 30.1 dB even from the true rotations,
-    # and 29.8 dB (0.74 px) from the joint camera solve (30.2 dB, 0.50 px from the linear
-    # rotation averaging it replaced, which closed 1 of 3 drifting hand-held turns)
+    # >= 30 dB (the sprite sweep's fine forest gives 30.1 dB even from the true rotations)
     assert score.spread <= 1.0, score.summary()
-    assert score.psnr_db >= (29.5 if "sprite" in name else 30.0), score.summary()
+    assert score.psnr_db >= 30.0, score.summary()
     # the wrap is the local offset of the seam's two tiles together: held like the spread
     assert abs(score.wrap_dx) <= 1.0 and abs(score.wrap_dy) <= 1.0, score.summary()
     assert score.tilt_px <= 3.0, score.summary()  # the levelling is good to a fraction of a degree

@@ -165,3 +165,45 @@ def test_closing_match_of_a_drifted_return_is_verified_as_a_rotation():
     refined = refine_on_rotation(closure, first, 0.97 * F)  # the focal a little off
     assert refined.homography is not None
     assert band_error(refined.homography, true, W, H) < 0.3
+
+
+#: the hard hand-held family's sweeps built here (0: examplepano panning right, 1:
+#: puydesancy panning left); test-sphere's blank stretches are left to bench/accuracy.py
+HARD = (0, 1)
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+@pytest.mark.parametrize("i", HARD)
+def test_drifting_hand_held_turn_closes(tmp_path, i):
+    """A turn whose tilt drifts 12-13° and roll 4-7° by the return, 0.5-4.5° pan steps,
+    360-370°, H.264 at 3.5 Mbit/s: closed, the focal length from the loop, the panorama
+    against the true cylinder (the issue's targets: 1 px of spread at most, 30 dB; 0.56
+    and 0.35 px, 30.6 and 33.7 dB when this was written)."""
+    import shutil
+
+    import cv2
+
+    from dmpano.dynamic.config import ObjectsConfig
+    from dmpano.io import open_frames
+    from dmpano.mosaic.score import score_panorama
+    from dmpano.pipeline import BuildConfig, run_pipeline
+    from dmpano.synth import HARD_PANORAMAS, hard_family, write_sweep
+
+    if shutil.which("ffmpeg") is None:
+        pytest.skip("Debian's ffmpeg writes the H.264 sweep (apt-get install ffmpeg)")
+    cfg = hard_family(max(HARD) + 1)[i]
+    pano = shared_path("panoramas", HARD_PANORAMAS[i % 3])
+    truth = write_sweep(pano, tmp_path / "sweep", cfg, video="h264", bitrate="3.5M")
+    res = run_pipeline(
+        open_frames(tmp_path / "sweep" / "sweep.mp4"),
+        BuildConfig(objects=ObjectsConfig(enabled=False)),
+    )
+    geo = res.geometry
+    assert geo.wraps and geo.closure is not None
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.005, geo.focal
+    score = score_panorama(res.panorama, cv2.imread(str(tmp_path / "sweep" / "cylinder.png")))
+    print(f"hard {i}: f {geo.focal:.2f} px; {score.summary()}")
+    assert score.spread <= 1.0, score.summary()
+    assert score.psnr_db >= 30.0, score.summary()
+    assert max(abs(score.wrap_dx), abs(score.wrap_dy)) <= 1.0, score.summary()

@@ -43,7 +43,12 @@ from dmpano.mosaic.accumulate import (
     to_cylindrical,
 )
 from dmpano.mosaic.build import MosaicGeometry, build_panorama, plan_geometry
-from dmpano.mosaic.closure import Closure, ClosureSearch, refine_on_rotation
+from dmpano.mosaic.closure import (
+    Closure,
+    ClosureSearch,
+    refine_on_rotation,
+    remeasure_on_rotation,
+)
 from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
 from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder, stack_band_info
@@ -67,6 +72,10 @@ from dmpano.multires.zoom import (
 from dmpano.report import ReportConfig
 
 log = logging.getLogger(__name__)
+
+#: relative error of an open pan's focal length beyond the solve's formal one (measured on
+#: synthetic drifting partial pans of 120-260°: +2.1-2.2 %)
+OPEN_FOCAL_BIAS = 0.02
 
 #: widest span (degrees) a pan that never closed the circle may be given (a wider one has
 #: more than a turn of frames whose return was not matched: its focal length is capped)
@@ -413,6 +422,29 @@ def run_pipeline(
             None if closure is None else _closing_motion(closure),
             geo.focal,
         )
+        if sim_links and config.mosaic.remeasure_links:
+            # the links once more, as rotations from these cameras; then the solve again
+            zoomed = frame_scales(spans, len(motions)) != 1.0
+            pairs_ij = [(i, j) for i, j, _ in sim_links if not (zoomed[i] or zoomed[j])]
+            again = _read_again(source, cache, [m.index for m in motions])
+            try:
+                measured = remeasure_on_rotation(again, pairs_ij, model.homography, config.motion)
+            finally:
+                again.close()
+            model = build_rotation_model(
+                to_prev,
+                sim_links,
+                None if closure is None else closure.frame,
+                None if closure is None else _closing_motion(closure),
+                model.focal,
+                w,
+                h,
+                pair_info,
+                link_info,
+                pair_ok=ok,
+                start=model,
+                link_homographies=measured,
+            )
         cylinder = plan_cylinder(model, wraps=closure is not None)
         span = math.degrees(cylinder.width / model.focal)
         if closure is None and span > MAX_OPEN_SPAN_DEG:
@@ -431,7 +463,10 @@ def run_pipeline(
                 "but no frame matched frame 0, so the span is capped at 360°"
             )
         elif closure is None:
-            focal_source += f" (± {model.focal_sigma:.0f} px)"
+            # the solve's formal error is a pixel or so; the pans' perspective reads the
+            # focal length some 2 % long (synthetic partial pans), which dominates
+            sigma = math.hypot(model.focal_sigma, OPEN_FOCAL_BIAS * model.focal)
+            focal_source = f"camera solve of the open pan (start: {focal_source}), ± {sigma:.0f} px"
         geo.rotations = model
         geo.cylinder = cylinder
         geo.focal = model.focal

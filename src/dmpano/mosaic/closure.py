@@ -326,3 +326,69 @@ def refine_on_rotation(
     if best is None:
         return closure
     return replace(closure, homography=best[0] / best[0][2, 2], residual_sad=best[1])
+
+
+def remeasure_on_rotation(
+    frames, links: list[tuple[int, int]], predict, config: MotionConfig = MotionConfig()
+) -> dict[tuple[int, int], np.ndarray]:
+    """Long links measured again as rotations, from the cameras solved so far.
+
+    Each link (frame ``i`` -> frame ``j``, a third to two thirds of a frame apart) was
+    measured as a similarity starting from the chain's prediction: at a drifted tilt its
+    keystone biases the fit, and on a drifting turn the links' bias is what is left of the
+    cameras' error (0.4 px of spread with exact links against 1.1 px with the measured
+    ones, on a drifting sweep). Here frame ``j`` is warped onto frame ``i`` by the solved
+    cameras' homography and the small remainder registered (as for the closing match in
+    :func:`refine_on_rotation`).
+
+    Parameters
+    ----------
+    frames : iterable of Frame
+        The sequence once more, in order (positions 0, 1, ...).
+    links : list of (i, j)
+        With ``j < i``.
+    predict : callable (i, j) -> ndarray (3, 3)
+        The solved cameras' homography frame ``i`` pixel -> frame ``j`` pixel.
+
+    Returns
+    -------
+    dict (i, j) -> ndarray (3, 3)
+        The links measured again (those whose remainder did not register are left out).
+    """
+    back_to: dict[int, list[int]] = {}
+    for i, j in links:
+        back_to.setdefault(i, []).append(j)
+    oldest = {i: min(js) for i, js in back_to.items()}
+    window: dict[int, np.ndarray] = {}
+    out: dict[tuple[int, int], np.ndarray] = {}
+    for pos, frame in enumerate(frames):
+        grey = _grey(getattr(frame, "image", frame))
+        window[pos] = grey
+        for j in back_to.get(pos, []):
+            if j in window:
+                m = _remeasure(grey, window[j], predict(pos, j), config)
+                if m is not None:
+                    out[(pos, j)] = m
+        # keep only the frames a later link reaches back to
+        keep = min((oldest[i] for i in back_to if i > pos), default=pos + 1)
+        for k in [k for k in window if k < keep]:
+            del window[k]
+        if pos >= max(back_to, default=-1):
+            break
+    return out
+
+
+def _remeasure(
+    grey_i: np.ndarray, grey_j: np.ndarray, hom: np.ndarray, config: MotionConfig
+) -> np.ndarray | None:
+    """The homography frame i px -> frame j px, ``hom`` corrected by registering frame j
+    warped back onto frame i; None when the remainder does not register or is large."""
+    back, cover = _onto_first(grey_i, grey_j, hom)
+    r = register_pair(back, grey_i, config, init=Similarity(), exclude=~cover)
+    if not r.ok or not _plausible(r.theta, 0.01):
+        return None
+    w = grey_i.shape[1]
+    if abs(r.theta.tu) + abs(r.theta.tv) + abs(r.theta.alpha) * w > 0.05 * w:
+        return None  # the prediction was far off: not a small remainder
+    m = hom @ r.to_prev
+    return m / m[2, 2]

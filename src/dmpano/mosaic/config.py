@@ -55,6 +55,11 @@ class MosaicConfig:
         (0.2,), "how far back the long links reach, in frame widths of pan (one link each)"
     )
     link_max: int = _f(40, "most frames a long link may span (bounds the frames kept)")
+    remeasure_links: bool = _f(
+        True,
+        "measure the long links again as rotations from the solved cameras and solve once "
+        "more (rectify 'rotations')",
+    )
     assumed_hfov_deg: float = _f(
         55.0, "horizontal field of view assumed for a pan that never closes the circle"
     )

@@ -276,6 +276,11 @@ class RotationModel:
         cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
         return np.array([[self.focal, 0, cx], [0, self.focal, cy], [0, 0, 1.0]])
 
+    def homography(self, i: int, j: int) -> np.ndarray:
+        """Pixel homography frame ``i`` -> frame ``j`` of these cameras (3, 3)."""
+        k = self.k()
+        return k @ self.v[j].T @ self.v[i] @ np.linalg.inv(k)
+
     def frame_to_dirs(self, t: int, xy: np.ndarray) -> np.ndarray:
         """Frame-t pixels (..., 2) -> levelled world directions (..., 3)."""
         xy = np.asarray(xy, dtype=np.float64)
@@ -306,6 +311,8 @@ def build_rotation_model(
     link_info: tuple[np.ndarray, np.ndarray] | None = None,
     focal_fixed: bool = False,
     pair_ok: np.ndarray | None = None,
+    start: RotationModel | None = None,
+    link_homographies: dict | None = None,
 ) -> RotationModel:
     """Rotations from the pair motions, long links and the closure, and the focal length:
     a start (the pairs' rotations chained at the focal length that closes the turn, by a
@@ -328,11 +335,17 @@ def build_rotation_model(
     pair_ok : ndarray (N,) bool, optional
         The pairs that registered; the others (filled in by interpolation) only hold the
         chain together, with :data:`FAILED_PAIR_WEIGHT`, where the links must carry it.
+    start : RotationModel, optional
+        A previous solve to start from (no search, no chain).
+    link_homographies : dict (i, j) -> ndarray (3, 3), optional
+        Links measured again as rotations
+        (:func:`dmpano.mosaic.closure.remeasure_on_rotation`): these replace the links'
+        similarities.
     focal_fixed : bool
         Hold ``focal`` (else a closed turn measures it, and an open pan's is held near it
         by a prior of :data:`OPEN_FOCAL_PRIOR`).
     """
-    if closure_frame is not None:
+    if closure_frame is not None and start is None:
         e = closure_frame
 
         # the band correction hardly depends on the focal length: computed once, at the
@@ -368,25 +381,31 @@ def build_rotation_model(
 
     # the start: the pairs' rotations chained at that focal length; then one robust solve
     # of every camera and the focal over all correspondences (dmpano.cameras.solve)
-    w0 = _chain(pair_rotations(pairs, focal, width, height, pair_info))
+    if start is None:
+        w0 = _chain(pair_rotations(pairs, focal, width, height, pair_info))
+    else:
+        w0 = start.v[0].T @ start.v  # back to the world of camera 0
+        focal = start.focal
     n = len(pairs)
     weight = None if pair_ok is None else np.where(pair_ok[1:], 1.0, FAILED_PAIR_WEIGHT)
     info = None if pair_info is None else (pair_info[0][1:], pair_info[1][1:])
     parts = [
         from_similarities(np.arange(1, n), np.arange(n - 1), pairs[1:], width, height, info, weight)
     ]
-    if links:
-        ms = np.array([m for _, _, m in links])
+    again = link_homographies or {}
+    kept = [k for k, (i, j, _) in enumerate(links) if (i, j) not in again]
+    if kept:
         parts.append(
             from_similarities(
-                np.array([i for i, _, _ in links]),
-                np.array([j for _, j, _ in links]),
-                ms,
+                np.array([links[k][0] for k in kept]),
+                np.array([links[k][1] for k in kept]),
+                np.array([links[k][2] for k in kept]),
                 width,
                 height,
-                link_info,
+                None if link_info is None else (link_info[0][kept], link_info[1][kept]),
             )
         )
+    parts += [from_homography(i, j, m, width, height, 4) for (i, j), m in again.items()]
     closed = closure_frame is not None
     if closed:
         m = np.asarray(m_e1, dtype=np.float64)
