@@ -97,10 +97,14 @@ def test_frame_to_panorama_matches_the_image(built):
     assert np.abs(sampled - original).mean() < 8.0
 
 
-def test_an_open_pan_never_spans_a_full_turn(tmp_path):
-    """A pan of 300° that never closes, with the focal length badly underestimated (an
-    assumed 120° field of view instead of the true 53°), still comes out as an open
-    panorama narrower than 360°, its focal length raised to fit."""
+def test_an_open_pan_gets_the_focal_its_perspective_measures(tmp_path):
+    """A pan of 300° that never closes, started from a badly wrong focal length (an
+    assumed 120° field of view instead of the true 53°): the camera solve measures the
+    focal length from the pan's own perspective, and the span follows from it, both
+    within 5 % of the truth (the old rule, "lengthen until it fits under 360°", said
+    0.98x the truth here only because the pan happens to be near a turn)."""
+    import math
+
     from dmpano.mosaic.config import MosaicConfig
     from dmpano.motion import MotionConfig
 
@@ -121,9 +125,15 @@ def test_an_open_pan_never_spans_a_full_turn(tmp_path):
     finally:
         pipeline.estimate_focal = real
     geo = res.geometry
+    truth = load_truth(d)
     assert not geo.wraps
-    assert geo.span_deg <= 345.0
-    assert "lengthened" in geo.extra["focal_source"]
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.05, geo.focal
+    # the panorama holds every frame's central two thirds: the pan and 2/3 of the view
+    hfov = math.degrees(2 * math.atan(truth.width / (2 * truth.focal[0])))
+    span = abs(truth.yaw_deg[-1] - truth.yaw_deg[0]) + 2 / 3 * hfov
+    assert abs(geo.span_deg / span - 1) < 0.05, (geo.span_deg, span)
+    assert "lengthened" not in geo.extra["focal_source"]
+    assert "camera solve" in geo.extra["focal_source"]
 
 
 def test_two_turns_close_on_the_first_return(tmp_path):
