@@ -276,6 +276,8 @@ def run_pipeline(
                 config.mosaic.closure_candidates,
                 config.motion,
                 lambda: config.mosaic.closure_max_residual * _typical_residual(motions),
+                # the long links' pan-induced scale, for a return whose chained pan is off
+                focal_hint=lambda: estimate_focal_links(links, w, h),
             )
             first = fm.frame  # frame 0 as prepared for matching, kept for the closure
             pan = 0.0

@@ -118,6 +118,10 @@ class ClosureSearch:
         A match whose scale ``s`` has ``|log s|`` above this fails: frames 0 and E have one
         focal length, and the keystone of a return offset by a third of the frame in tilt
         changes the fitted scale by 5 % at most (measured on drifting sweeps).
+    focal_hint : callable () -> float or None, optional
+        A focal length (px) measured so far; a match that the pan so far over 2 pi does
+        not read as a rotation (pairs that failed to register falsify that pan) is read
+        with it, then with 0.8 and 1.25 times the pan's.
     """
 
     def __init__(
@@ -129,10 +133,12 @@ class ClosureSearch:
         config: MotionConfig,
         max_residual: Callable[[], float],
         max_log_scale: float = 0.08,
+        focal_hint: Callable[[], float | None] | None = None,
     ) -> None:
         self.first = first
         self._first = prepare(first, config)  # frame 0 as the features' current frame
         self.max_log_scale = max_log_scale
+        self.focal_hint = focal_hint
         self._thumb0 = _thumb(first)
         self._window = cv2.createHanningWindow(self._thumb0.shape[::-1], cv2.CV_32F)
         self.width = width
@@ -213,7 +219,16 @@ class ClosureSearch:
                 continue
             # verified as a camera rotation: if E closes the turn, the pan so far is about
             # one turn, 2 pi f (the similarity's residual keeps a drifted tilt's keystone)
-            found = refine_on_rotation(found, self.first, pan / (2 * math.pi), self.config)
+            guess = pan / (2 * math.pi)
+            hint = None if self.focal_hint is None else self.focal_hint()
+            read = refine_on_rotation(found, self.first, guess, self.config)
+            # pairs that failed to register (a blank stretch) falsify the pan: the links'
+            # focal length, then a quarter either way, before giving up on the rotation
+            for f in [hint] * (hint is not None) + [0.8 * guess, 1.25 * guess]:
+                if read.homography is not None:
+                    break
+                read = refine_on_rotation(found, self.first, f, self.config)
+            found = read
             if found.homography is None and not math.isfinite(found.residual_sad):
                 continue
             tried.append((found.residual_sad, position, found))
