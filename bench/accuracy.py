@@ -3,7 +3,7 @@ step of `make demo`; or build and score the hard hand-held family.
 
 Usage: python bench/accuracy.py SWEEP_DIR BUNDLE_DIR_OR_MOTION_JSON
        python bench/accuracy.py --hard N [--seed0 S] [--video CODEC] [--bitrate RATE]
-                                [--keep DIR]
+                                [--keep DIR] [--no-objects]
 
 Prints the registration error over the central band against the true motion and, for a
 bundle, the panorama against the true cylinder (spread of local offsets, PSNR, wrap).
@@ -28,6 +28,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -65,6 +66,11 @@ def hard(argv: list[str]) -> int:
     ap.add_argument("--video", choices=("h264", "mp4v", "ffv1"), default="h264")
     ap.add_argument("--bitrate", default="3.5M", help="with --video h264 (default 3.5M)")
     ap.add_argument("--keep", type=Path, help="keep the sweeps and panoramas here")
+    ap.add_argument(
+        "--no-objects",
+        action="store_true",
+        help="moving-object stage off (the family has no movers: what it finds is false)",
+    )
     a = ap.parse_args(argv)
     family = hard_family(a.hard, seed0=a.seed0)
     work = a.keep or Path(tempfile.mkdtemp(prefix="dmpano-hard-"))
@@ -76,7 +82,10 @@ def hard(argv: list[str]) -> int:
         bitrate = a.bitrate if a.video == "h264" else None
         truth = write_sweep(pano, d, cfg, force=True, video=a.video, bitrate=bitrate)
         t1 = time.perf_counter()
-        res = run_pipeline(open_frames(d / "sweep.mp4"), BuildConfig())
+        cfg_build = BuildConfig()
+        if a.no_objects:
+            cfg_build = replace(cfg_build, objects=replace(cfg_build.objects, enabled=False))
+        res = run_pipeline(open_frames(d / "sweep.mp4"), cfg_build)
         t2 = time.perf_counter()
         geo = res.geometry
         n = int(np.flatnonzero(np.abs(truth.yaw_deg - truth.yaw_deg[0]) >= 360.0 - 1e-9)[0])

@@ -77,6 +77,10 @@ log = logging.getLogger(__name__)
 #: synthetic drifting partial pans of 120-260°: +2.1-2.2 %)
 OPEN_FOCAL_BIAS = 0.02
 
+#: largest |log| ratio of a closed turn's focal length to the long links' (these read it
+#: 1-2 % low): a closure beyond it is a false match (a repetitive scene a cell off)
+MAX_CLOSURE_FOCAL_OFF = 0.05
+
 #: widest span (degrees) a pan that never closed the circle may be given (a wider one has
 #: more than a turn of frames whose return was not matched: its focal length is capped)
 MAX_OPEN_SPAN_DEG = 359.0
@@ -341,7 +345,7 @@ def run_pipeline(
         keep = in_panorama(spans, len(motions), config.multires)
         to_prev = rebase_motions(to_prev, frame_scales(spans, len(motions)), w, h)
         links = rebase_links(links, keep)
-    focal = estimate_focal_links(links, w, h)
+    focal = links_focal = estimate_focal_links(links, w, h)
     focal_source = "pan-induced scale of the long links"
     if focal is None:
         focal = estimate_focal(to_prev, ok & keep, w, h)
@@ -375,103 +379,135 @@ def run_pipeline(
         focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
     # (with rectify 'rotations' the rotation model measures the focal length itself, and
     # the cone only draws the conic mosaic: two rounds are plenty there)
-    rounds = 1 if closure is None else (4 if config.mosaic.rectify == "cone" else 2)
-    for _ in range(rounds):
-        cyl = to_cylindrical(to_prev, focal, w, h)
-        cyl[0] = np.eye(3)
-        closing = None
-        if closure is not None:
-            closing = replace(closure, m_e1=to_cylindrical(closure.m_e1, focal, w, h))
-        cyl_links = [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m, _ in links]
-        chain = solve_chain(cyl, cyl_links, w, h)
-        geo = plan_geometry(chain, cyl, gains, closing, w, h, config.mosaic, closure_gain, focal)
-        if abs(geo.focal - focal) < 1e-4 * focal:
-            break
-        focal = geo.focal
-    if config.mosaic.rectify == "rotations":
-        # where each band fit had its information: the rotations undo its keystone
-        # (a zoomed pair's band lies in the zoomed frames: read it as a plain similarity)
-        zs = frame_scales(spans, len(motions))
-        zoomed = (zs != 1.0) | (np.roll(zs, 1) != 1.0)
-        pair_info = stack_band_info(
-            [
-                m.result.diagnostics.get("band_info") if m.result.ok and not z else None
-                for m, z in zip(motions, zoomed, strict=True)
-            ],
-            w,
-            h,
-        )
-        link_info = stack_band_info([info for *_, info in links], w, h) if links else None
-        sim_links = [(i, j, m) for i, j, m, _ in links]
+    focal_start, source_start = focal, focal_source
+    for _attempt in range(2):  # a second time when the closing match is refuted
+        rounds = 1 if closure is None else (4 if config.mosaic.rectify == "cone" else 2)
+        for _ in range(rounds):
+            cyl = to_cylindrical(to_prev, focal, w, h)
+            cyl[0] = np.eye(3)
+            closing = None
+            if closure is not None:
+                closing = replace(closure, m_e1=to_cylindrical(closure.m_e1, focal, w, h))
+            cyl_links = [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m, _ in links]
+            chain = solve_chain(cyl, cyl_links, w, h)
+            geo = plan_geometry(
+                chain, cyl, gains, closing, w, h, config.mosaic, closure_gain, focal
+            )
+            if abs(geo.focal - focal) < 1e-4 * focal:
+                break
+            focal = geo.focal
+        if config.mosaic.rectify == "rotations":
+            # where each band fit had its information: the rotations undo its keystone
+            # (a zoomed pair's band lies in the zoomed frames: read it as a plain similarity)
+            zs = frame_scales(spans, len(motions))
+            zoomed = (zs != 1.0) | (np.roll(zs, 1) != 1.0)
+            pair_info = stack_band_info(
+                [
+                    m.result.diagnostics.get("band_info") if m.result.ok and not z else None
+                    for m, z in zip(motions, zoomed, strict=True)
+                ],
+                w,
+                h,
+            )
+            link_info = stack_band_info([info for *_, info in links], w, h) if links else None
+            sim_links = [(i, j, m) for i, j, m, _ in links]
 
-        def rotation_model(closing_frame, m_e1, f, focal_fixed=False):
-            return build_rotation_model(
-                to_prev,
-                sim_links,
+            def rotation_model(
                 closing_frame,
                 m_e1,
                 f,
-                w,
-                h,
-                pair_info,
-                link_info,
-                focal_fixed=focal_fixed,
-                pair_ok=ok,
-            )
+                focal_fixed=False,
+                links_=sim_links,
+                info=(pair_info, link_info),
+            ):
+                return build_rotation_model(
+                    to_prev,
+                    links_,
+                    closing_frame,
+                    m_e1,
+                    f,
+                    w,
+                    h,
+                    *info,
+                    focal_fixed=focal_fixed,
+                    pair_ok=ok,
+                )
 
-        model = rotation_model(
-            None if closure is None else closure.frame,
-            None if closure is None else _closing_motion(closure),
-            geo.focal,
-        )
-        if sim_links and config.mosaic.remeasure_links:
-            # the links once more, as rotations from these cameras; then the solve again
-            zoomed = frame_scales(spans, len(motions)) != 1.0
-            pairs_ij = [(i, j) for i, j, _ in sim_links if not (zoomed[i] or zoomed[j])]
-            again = _read_again(source, cache, [m.index for m in motions])
-            try:
-                measured = remeasure_on_rotation(again, pairs_ij, model.homography, config.motion)
-            finally:
-                again.close()
-            model = build_rotation_model(
-                to_prev,
-                sim_links,
+            model = rotation_model(
                 None if closure is None else closure.frame,
                 None if closure is None else _closing_motion(closure),
-                model.focal,
-                w,
-                h,
-                pair_info,
-                link_info,
-                pair_ok=ok,
-                start=model,
-                link_homographies=measured,
+                geo.focal,
             )
-        cylinder = plan_cylinder(model, wraps=closure is not None)
-        span = math.degrees(cylinder.width / model.focal)
-        if closure is None and span > MAX_OPEN_SPAN_DEG:
-            # more than a turn that never closed: the evidence for the focal length was
-            # wrong (no closing frame matched); the span is capped at a full turn
-            focal0 = model.focal
-            for _ in range(8):
-                f_new = model.focal * span / MAX_OPEN_SPAN_DEG
-                model = rotation_model(None, None, f_new, focal_fixed=True)
-                cylinder = plan_cylinder(model, wraps=False)
-                span = math.degrees(cylinder.width / model.focal)
-                if span <= MAX_OPEN_SPAN_DEG + 1.0:
-                    break
-            focal_source += (
-                f", lengthened {model.focal / focal0:.2f}x: the pan covers more than a turn "
-                "but no frame matched frame 0, so the span is capped at 360°"
-            )
-        elif closure is None:
-            # the solve's formal error is a pixel or so; the pans' perspective reads the
-            # focal length some 2 % long (synthetic partial pans), which dominates
-            sigma = math.hypot(model.focal_sigma, OPEN_FOCAL_BIAS * model.focal)
-            focal_source = f"camera solve of the open pan (start: {focal_source}), ± {sigma:.0f} px"
-        geo.rotations = model
-        geo.cylinder = cylinder
-        geo.focal = model.focal
+            if sim_links and config.mosaic.remeasure_links:
+                # the links once more, as rotations from these cameras; then the solve again
+                zoomed = frame_scales(spans, len(motions)) != 1.0
+                pairs_ij = [(i, j) for i, j, _ in sim_links if not (zoomed[i] or zoomed[j])]
+                again = _read_again(source, cache, [m.index for m in motions])
+                try:
+                    measured = remeasure_on_rotation(
+                        again, pairs_ij, model.homography, config.motion
+                    )
+                finally:
+                    again.close()
+                model = build_rotation_model(
+                    to_prev,
+                    sim_links,
+                    None if closure is None else closure.frame,
+                    None if closure is None else _closing_motion(closure),
+                    model.focal,
+                    w,
+                    h,
+                    pair_info,
+                    link_info,
+                    pair_ok=ok,
+                    start=model,
+                    link_homographies=measured,
+                )
+            if closure is not None and links_focal is not None:
+                off = abs(math.log(model.focal / links_focal))
+                if off > MAX_CLOSURE_FOCAL_OFF:
+                    # a repetitive scene can match frame 0 a grid cell off: the loop it closes
+                    # implies a focal length the pans' own perspective refutes
+                    log.warning(
+                        "the closing match at frame %d implies a focal length of %.0f px, %.0f %% "
+                        "from the %.0f px the pans' perspective gives: taken as a false match, "
+                        "the panorama is left open",
+                        closure.frame,
+                        model.focal,
+                        100 * off,
+                        links_focal,
+                    )
+                    closure = None
+                    focal, focal_source = focal_start, source_start
+                    continue
+            cylinder = plan_cylinder(model, wraps=closure is not None)
+            span = math.degrees(cylinder.width / model.focal)
+            if closure is None and span > MAX_OPEN_SPAN_DEG:
+                # more than a turn that never closed: the evidence for the focal length was
+                # wrong (no closing frame matched); the span is capped at a full turn
+                focal0 = model.focal
+                for _ in range(8):
+                    f_new = model.focal * span / MAX_OPEN_SPAN_DEG
+                    model = rotation_model(None, None, f_new, focal_fixed=True)
+                    cylinder = plan_cylinder(model, wraps=False)
+                    span = math.degrees(cylinder.width / model.focal)
+                    if span <= MAX_OPEN_SPAN_DEG + 1.0:
+                        break
+                focal_source += (
+                    f", lengthened {model.focal / focal0:.2f}x: the pan covers more than a turn "
+                    "but no frame matched frame 0, so the span is capped at 360°"
+                )
+            elif closure is None:
+                # the solve's formal error is a pixel or so; the pans' perspective reads the
+                # focal length some 2 % long (synthetic partial pans), which dominates
+                sigma = math.hypot(model.focal_sigma, OPEN_FOCAL_BIAS * model.focal)
+                focal_source = (
+                    f"camera solve of the open pan (start: {focal_source}), ± {sigma:.0f} px"
+                )
+            geo.rotations = model
+            geo.cylinder = cylinder
+            geo.focal = model.focal
+        break
     if geo.wraps:
         focal_source = "length of the closed turn"
     geo.extra["focal_source"] = focal_source
