@@ -153,7 +153,9 @@ def test_rezooming_registers_scale_steps_up_to_1_15(built):
     frames = list(open_frames(d / "frames", start=a, stop=seg.last + 1))
     steps = truth.focal[a + 1 : seg.last + 1] / truth.focal[a : seg.last]
     for rezoom in (True, False):
-        ms = list(estimate_motion(frames, MotionConfig(rezoom=rezoom)))
+        # the control has the wide-baseline start off too: its features also register a
+        # zoom step the blocks miss
+        ms = list(estimate_motion(frames, MotionConfig(rezoom=rezoom, wide_init=rezoom)))
         est = np.array([m.result.theta.s for m in ms[1:]])
         ok = np.array([m.result.ok for m in ms[1:]])
         err = np.abs(est / steps - 1)

@@ -198,40 +198,18 @@ class ClosureSearch:
 
     def _match(self, items: list, max_residual: float) -> Closure | None:
         tried = []
-        h, w = self.first.shape[:2]
+        hint = None if self.focal_hint is None else self.focal_hint()
         for _, position, pan, image in sorted(items, key=lambda it: -it[0]):
-            spec = match_histogram(image, self.first)
-            # the pyramid match starts from the features' estimate (a drifted tilt puts the
-            # return far outside its search from no motion), else from no motion
-            start, _ = feature_seed(prepare(spec, self.config), self._first, self.config)
-            init = None if start is None else start.theta
-            seed = None if init is None else init.pixel_matrix(w, h)
-            r = register_pair(spec, self.first, self.config, init=init)  # 0 px -> E px
-            if not (r.ok and _plausible(r.theta, self.max_log_scale)) and init is None:
-                continue
-            if r.ok and _plausible(r.theta, self.max_log_scale):
-                found = Closure(position, r.to_prev, r.residual_sad, (), image)
-            elif _plausible(init, self.max_log_scale):
-                # a keystone too strong for the similarity (a sparse or repetitive scene
-                # a third of a frame apart in tilt): the rotation below may still hold
-                found = Closure(position, seed, math.inf, (), image)
-            else:
-                continue
-            # verified as a camera rotation: if E closes the turn, the pan so far is about
-            # one turn, 2 pi f (the similarity's residual keeps a drifted tilt's keystone)
+            # if E closes the turn, the pan so far is about one turn, 2 pi f; pairs that
+            # failed to register (a blank stretch) falsify it: the links' focal length,
+            # then a quarter either way
             guess = pan / (2 * math.pi)
-            hint = None if self.focal_hint is None else self.focal_hint()
-            read = refine_on_rotation(found, self.first, guess, self.config)
-            # pairs that failed to register (a blank stretch) falsify the pan: the links'
-            # focal length, then a quarter either way, before giving up on the rotation
-            for f in [hint] * (hint is not None) + [0.8 * guess, 1.25 * guess]:
-                if read.homography is not None:
-                    break
-                read = refine_on_rotation(found, self.first, f, self.config)
-            found = read
-            if found.homography is None and not math.isfinite(found.residual_sad):
-                continue
-            tried.append((found.residual_sad, position, found))
+            focals = [guess] + [hint] * (hint is not None) + [0.8 * guess, 1.25 * guess]
+            found = match_return(
+                self.first, image, position, focals, self.config, self.max_log_scale, self._first
+            )
+            if found is not None:
+                tried.append((found.residual_sad, position, found))
         tried.sort(key=lambda it: it[0])
         if not tried or tried[0][0] > max_residual:
             return None
@@ -244,6 +222,62 @@ class ClosureSearch:
             self.closure = self._match(self._heap, self.max_residual())
             self._heap = []
         return self.closure
+
+
+def match_return(
+    first: np.ndarray,
+    image: np.ndarray,
+    position: int,
+    focals: list[float],
+    config: MotionConfig = MotionConfig(),
+    max_log_scale: float = 0.08,
+    first_prepared=None,
+) -> Closure | None:
+    """Frame 0 matched against a returning frame, and the match read as a rotation.
+
+    The pyramid match (after histogram specification, §3.3) starts from the features'
+    estimate (a drifted tilt puts the return far outside its search from no motion), else
+    from no motion; a match of implausible scale fails. It is then read as a rotation
+    (:func:`refine_on_rotation`) with the first of ``focals`` that gives one.
+
+    Parameters
+    ----------
+    first, image : ndarray, shape (H, W[, 3]), uint8
+        Frame 0 and the returning frame, as read.
+    position : int
+        The returning frame's position.
+    focals : list of float
+        Focal lengths (px) to read the rotation with, in order.
+    first_prepared : Prepared, optional
+        Frame 0 prepared for matching (saves preparing it again).
+
+    Returns
+    -------
+    Closure or None
+        None when neither the similarity nor the rotation registers.
+    """
+    h, w = first.shape[:2]
+    spec = match_histogram(image, first)
+    ref0 = first_prepared if first_prepared is not None else prepare(first, config)
+    start, _ = feature_seed(prepare(spec, config), ref0, config)
+    init = None if start is None else start.theta
+    r = register_pair(spec, first, config, init=init)  # frame 0 pixel -> frame E pixel
+    if r.ok and _plausible(r.theta, max_log_scale):
+        found = Closure(position, r.to_prev, r.residual_sad, (), image)
+    elif init is not None and _plausible(init, max_log_scale):
+        # a keystone too strong for the similarity (a sparse or repetitive scene a third
+        # of a frame apart in tilt): the rotation may still hold
+        found = Closure(position, init.pixel_matrix(w, h), math.inf, (), image)
+    else:
+        return None
+    read = found
+    for f in focals:
+        read = refine_on_rotation(found, first, f, config)
+        if read.homography is not None:
+            break
+    if read.homography is None and not math.isfinite(read.residual_sad):
+        return None
+    return read
 
 
 def _plausible(theta: Similarity, max_log_scale: float) -> bool:

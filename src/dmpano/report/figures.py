@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -20,7 +21,7 @@ import numpy as np
 
 from dmpano.errors import InputError
 from dmpano.io import atomic_write_text, imread, imwrite
-from dmpano.mosaic.closure import match_histogram
+from dmpano.mosaic.closure import match_histogram, match_return
 from dmpano.motion import MotionConfig, register_pair
 from dmpano.motion.debug import diff_image, draw_block_vectors, initial_motion, to_bgr
 from dmpano.motion.pair import Prepared, prepare, residual
@@ -227,15 +228,17 @@ class Thumbnails:
             late = self._read(int(e))
             spec = match_histogram(late, first)
             cfg = _motion_config(manifest)
-            match = register_pair(spec, first, cfg)  # frame 0 pixel -> frame E pixel
-            images, meta = pair_images(
-                spec, first, match.to_prev, cfg, config.thumb_width, ref_shown=late
-            )
+            # matched as the build matched it (from the features, read as a rotation)
+            focal = float(manifest["panorama"]["focal_px"])
+            match = match_return(first, late, int(e), [focal], cfg)
+            m_e1 = np.eye(3) if match is None else match.m_e1  # frame 0 px -> frame E px
+            images, meta = pair_images(spec, first, m_e1, cfg, config.thumb_width, ref_shown=late)
         except Exception as exc:
             return {"missing": f"cannot make its images: {' '.join(str(exc).split())}"}
         meta["made_for"] = made_for
-        meta["match_status"] = match.status.value
-        meta["match_residual_sad"] = float(match.residual_sad) if match.ok else None
+        meta["match_status"] = "no_overlap" if match is None else "ok"
+        ok = match is not None and math.isfinite(match.residual_sad)
+        meta["match_residual_sad"] = float(match.residual_sad) if ok else None
         self._save(paths, images, config.jpeg_quality)
         self.index["closure"] = meta
         return {"images": paths, **meta}
