@@ -21,6 +21,7 @@ import enum
 import importlib
 import logging
 import math
+import signal
 import sys
 import types
 import typing
@@ -53,6 +54,46 @@ STAGE_MODULES: tuple[str, ...] = (
 
 #: exit code after Ctrl-C (128 + SIGINT, as shells report it)
 EXIT_INTERRUPTED = 130
+#: exit code after SIGTERM (128 + SIGTERM: ``timeout``, systemd and ``docker stop`` send it)
+EXIT_TERMINATED = 143
+
+
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread on SIGTERM: a ``KeyboardInterrupt`` so that every cleanup
+    written for Ctrl-C (temporary folders and files, the viewer's site) runs for it too."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def handle_sigterm() -> object:
+    """Make SIGTERM raise :class:`Terminated` in the main thread (as SIGINT raises
+    ``KeyboardInterrupt``); without it the process dies at once and leaves its temporary
+    folders behind. Does nothing outside the main thread or where SIGTERM is ignored.
+
+    Returns
+    -------
+    object
+        The previous handler, for ``signal.signal`` to restore; None if nothing changed.
+    """
+    try:
+        previous = signal.getsignal(signal.SIGTERM)
+        if previous is signal.SIG_IGN:
+            return None  # started with SIGTERM ignored (nohup-like): keep it so
+        signal.signal(signal.SIGTERM, _raise_terminated)
+    except (ValueError, OSError, AttributeError):
+        return None  # not the main thread, or a platform without SIGTERM
+    return previous
+
+
+def _interrupted(exc: KeyboardInterrupt) -> int:
+    if isinstance(exc, Terminated):
+        print("dmpano: terminated", file=sys.stderr, flush=True)
+        return EXIT_TERMINATED
+    print("dmpano: interrupted", file=sys.stderr, flush=True)
+    return EXIT_INTERRUPTED
+
 
 _RUN = "_dmpano_run"
 
@@ -81,16 +122,16 @@ def run_command(func: Callable[[argparse.Namespace], int], args: argparse.Namesp
     -------
     int
         ``func``'s result; ``error.exit_code`` (2) for a :class:`DmpanoError`; 130 for
-        ``KeyboardInterrupt``. Other exceptions propagate with their traceback.
+        ``KeyboardInterrupt``, 143 for SIGTERM (see :func:`handle_sigterm`). Other
+        exceptions propagate with their traceback.
     """
     try:
         code = func(args)
     except DmpanoError as exc:
         print(f"dmpano: error: {one_line(exc)}", file=sys.stderr, flush=True)
         return int(getattr(exc, "exit_code", 2))
-    except KeyboardInterrupt:
-        print("dmpano: interrupted", file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        return _interrupted(exc)
     return 0 if code is None else int(code)
 
 
@@ -122,13 +163,17 @@ def setup_logging() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``dmpano`` and ``python -m dmpano``; returns the process exit code."""
     setup_logging()
+    previous = handle_sigterm()
     try:
-        parser = build_parser()
-        args = parser.parse_args(argv)
-    except KeyboardInterrupt:
-        print("dmpano: interrupted", file=sys.stderr, flush=True)
-        return EXIT_INTERRUPTED
-    return run_command(getattr(args, _RUN), args)
+        try:
+            parser = build_parser()
+            args = parser.parse_args(argv)
+        except KeyboardInterrupt as exc:
+            return _interrupted(exc)
+        return run_command(getattr(args, _RUN), args)
+    finally:
+        if previous is not None:  # main() called in-process (tests) leaves no trace
+            signal.signal(signal.SIGTERM, previous)
 
 
 # --- options generated from a config dataclass --------------------------------------------

@@ -23,6 +23,7 @@ import numpy as np
 
 from dmpano.errors import BundleError, DmpanoError, check_param
 from dmpano.geometry import apply_homography
+from dmpano.io.atomic import is_incomplete
 from dmpano.mosaic.cone import ConeGeometry
 
 from .manifest import _ADVICE, MANIFEST_NAME, validate_manifest
@@ -90,6 +91,11 @@ class Bundle:
         if not root.is_dir():
             raise BundleError(
                 f"{root} is not a folder; pass a bundle folder made by `dmpano build`"
+            )
+        if is_incomplete(root):
+            raise BundleError(
+                f"{root} is the unfinished output of a build that was stopped, not a bundle; "
+                "delete it and run `dmpano build` again"
             )
         file = root / MANIFEST_NAME
         if not file.is_file():

@@ -11,7 +11,6 @@ import contextlib
 import json
 import math
 import os
-import secrets
 import shutil
 from collections.abc import Iterable
 from pathlib import Path, PurePosixPath
@@ -26,7 +25,11 @@ from dmpano.io.atomic import (
     check_apart,
     check_replaceable,
     created_parents,
+    make_incomplete_folder,
+    mark_complete,
     remove_empty_folders,
+    remove_stale_folders,
+    temporary_folder,
 )
 from dmpano.io.image import imwrite
 
@@ -128,12 +131,16 @@ def check_referenced_files(root: Path, manifest: dict) -> str | None:
 class BundleWriter:
     """Context manager that writes a bundle folder atomically.
 
-    On entry a temporary sibling folder ``.NAME.tmp-<hex>`` is created; write every file
-    into :attr:`path` (with :meth:`write_image`, :meth:`write_json` or any writer). When
-    the ``with`` body ends without an exception, ``manifest.json`` is read back and
-    validated (schema, cross-field rules and that the images it names exist); then the
-    folder is renamed to ``out_dir``. An existing ``out_dir`` (allowed only with
-    ``force``, and only when it is a bundle or empty) is first renamed away, and removed
+    At construction the leftovers of earlier runs on ``out_dir`` that were killed (their
+    process is gone) are cleaned up. On entry a temporary sibling folder
+    ``.NAME.tmp-<pid>-<hex>`` is created, holding the marker ``.dmpano-incomplete`` until
+    just before its rename (so that :meth:`Bundle.open` refuses it: a run killed midway
+    never leaves a folder that opens as a bundle); write every file into :attr:`path`
+    (with :meth:`write_image`, :meth:`write_json` or any writer). When the ``with``
+    body ends without an exception, ``manifest.json`` is read back and validated (schema,
+    cross-field rules and that the images it names exist); then the folder is renamed to
+    ``out_dir``. An existing ``out_dir`` (allowed only with ``force``, and only when it is
+    a bundle or empty) is first renamed away, and removed
     once the new bundle is in place.
 
     If the body raises (``KeyboardInterrupt`` included), or validation fails, the
@@ -180,6 +187,7 @@ class BundleWriter:
         self._protect = [Path(p) for p in protect]
         check_apart(out, self._protect)
         check_param(out.name not in ("", ".", ".."), "out_dir", "a folder name", str(out_dir))
+        remove_stale_folders(out, "tmp", "old")
         check_replaceable(out, force, is_bundle_folder, "a dmpano bundle")
         self._out = out
         self._force = force
@@ -209,11 +217,12 @@ class BundleWriter:
             raise OutputError("a BundleWriter can be entered once; create a new one")
         parent = self._out.parent
         self._made = created_parents(self._out)
+        tmp = temporary_folder(self._out, "tmp")
         try:
             parent.mkdir(parents=True, exist_ok=True)
-            tmp = parent / f".{self._out.name}.tmp-{secrets.token_hex(6)}"
-            tmp.mkdir()
+            make_incomplete_folder(tmp)
         except OSError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
             remove_empty_folders(self._made)
             raise OutputError(
                 f"cannot create a folder in {parent}: {exc.strerror or exc}; "
@@ -275,8 +284,9 @@ class BundleWriter:
         check_apart(out, self._protect)
         check_replaceable(out, self._force, is_bundle_folder, "a dmpano bundle")
         try:
+            mark_complete(tmp)
             if out.exists() or out.is_symlink():
-                trash = out.parent / f".{out.name}.old-{secrets.token_hex(6)}"
+                trash = temporary_folder(out, "old")
                 out.rename(trash)
                 try:
                     tmp.rename(out)

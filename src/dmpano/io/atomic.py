@@ -8,13 +8,22 @@ destination is left as it was.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
+import re
 import secrets
+import shutil
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from dmpano.errors import OutputError, check_param
 from dmpano.io.names import display_path
+
+_log = logging.getLogger(__name__)
+
+#: written first into every temporary output folder and removed just before its rename:
+#: a folder holding it is an unfinished output (a killed run), never a bundle or a site
+INCOMPLETE_MARKER = ".dmpano-incomplete"
 
 
 def check_output_path(path: str | os.PathLike) -> Path:
@@ -304,3 +313,93 @@ def remove_empty_folders(folders: Iterable[Path]) -> None:
     for folder in sorted(folders, key=lambda p: len(p.parts), reverse=True):
         with contextlib.suppress(OSError):
             folder.rmdir()
+
+
+# --- temporary output folders: named after their process, marked until renamed ------------
+
+
+def temporary_folder(out: Path, kind: str) -> Path:
+    """A fresh hidden sibling name of the output folder ``out``, carrying this process id.
+
+    ``out/../.NAME.<kind>-<pid>-<hex>``: the pid lets a later run on the same output tell a
+    dead run's leftovers (:func:`remove_stale_folders`) from a running build's.
+    """
+    return out.with_name(f".{out.name}.{kind}-{os.getpid()}-{secrets.token_hex(6)}")
+
+
+def make_incomplete_folder(path: Path) -> Path:
+    """Create the folder ``path`` holding :data:`INCOMPLETE_MARKER` (raises ``OSError``).
+
+    The marker is written first so that no later file makes the folder look finished;
+    :func:`mark_complete` removes it just before the rename into place.
+    """
+    path.mkdir()
+    (path / INCOMPLETE_MARKER).write_bytes(
+        b"an unfinished dmpano output (its run was stopped); safe to delete\n"
+    )
+    return path
+
+
+def mark_complete(path: Path) -> None:
+    """Remove :data:`INCOMPLETE_MARKER` from ``path`` (raises ``OSError``)."""
+    (path / INCOMPLETE_MARKER).unlink(missing_ok=True)
+
+
+def is_incomplete(folder: Path) -> bool:
+    """Whether ``folder`` is an unfinished output (holds :data:`INCOMPLETE_MARKER`)."""
+    return (Path(folder) / INCOMPLETE_MARKER).is_file()
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this machine (True when it cannot be told, so
+    that nothing of a running process is ever removed)."""
+    if pid <= 0 or os.name != "posix":
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: it exists, run by another user
+        return True
+    return True
+
+
+def stale_folders(out: Path, kind: str) -> list[Path]:
+    """The folders next to ``out`` named by :func:`temporary_folder` for ``kind`` whose
+    process is no longer alive (a run killed by SIGKILL, a power cut, ...)."""
+    out = Path(out)
+    pattern = re.compile(re.escape(f".{out.name}.{kind}-") + r"(\d+)-[0-9a-f]{12}")
+    found = []
+    try:
+        with os.scandir(out.parent) as entries:
+            for entry in entries:
+                m = pattern.fullmatch(entry.name)
+                if m and entry.is_dir(follow_symlinks=False) and not pid_alive(int(m[1])):
+                    found.append(Path(entry.path))
+    except OSError:
+        return []
+    return sorted(found)
+
+
+def remove_stale_folders(out: Path, temporary: str, old: str) -> None:
+    """Clean up after runs on the output ``out`` that were killed before they could.
+
+    Their temporary folders (``temporary`` kind) are removed. An old output they had moved
+    away (``old`` kind) is moved back to ``out`` when ``out`` is missing (the run died
+    between its two renames), and removed when ``out`` exists (it died after the new output
+    was in place). Only folders of processes no longer alive are touched.
+    """
+    out = Path(out)
+    for tmp in stale_folders(out, temporary):
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not tmp.exists():
+            _log.info("removed %s, left by a run that was stopped", display_path(tmp))
+    for trash in stale_folders(out, old):
+        if out.exists() or out.is_symlink():
+            shutil.rmtree(trash, ignore_errors=True)
+            continue
+        try:
+            trash.rename(out)
+        except OSError:
+            continue  # left where it is: it may be the user's only copy of the old output
+        _log.warning("restored %s, which a stopped run had moved away", display_path(out))

@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import os
-import secrets
 import shutil
 from collections.abc import Iterable
 from pathlib import Path
 
 from dmpano.errors import OutputError
-from dmpano.io.atomic import check_apart, check_replaceable
+from dmpano.io.atomic import (
+    check_apart,
+    check_replaceable,
+    make_incomplete_folder,
+    mark_complete,
+    remove_stale_folders,
+    temporary_folder,
+)
 from dmpano.view.site import Site
 
 
@@ -53,13 +59,14 @@ def export_site(
     if site.map_file is not None:
         inputs.append(site.map_file)
     check_apart(out, inputs)
+    remove_stale_folders(out, "site-tmp", "site-old")
     check_replaceable(out, force, is_site_folder, "an exported site")
     if not out.parent.is_dir():
         raise OutputError(f"cannot write {out}: the folder {out.parent} does not exist")
-    tmp = out.with_name(f".{out.name}.site-tmp-{secrets.token_hex(4)}")
-    old = out.with_name(f".{out.name}.site-old-{secrets.token_hex(4)}")
+    tmp = temporary_folder(out, "site-tmp")
+    old = temporary_folder(out, "site-old")
     try:
-        tmp.mkdir()
+        make_incomplete_folder(tmp)
         for url, src in site.files():
             dest = tmp.joinpath(*url.lstrip("/").split("/"))
             dest.parent.mkdir(parents=True, exist_ok=True)
@@ -68,6 +75,7 @@ def export_site(
             else:
                 shutil.copyfile(src, dest)
         check_replaceable(out, force, is_site_folder, "an exported site")  # changed meanwhile?
+        mark_complete(tmp)
         if out.exists():
             os.replace(out, old)
         os.replace(tmp, out)

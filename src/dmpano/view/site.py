@@ -243,6 +243,29 @@ def _ensure_tiles(pano: Panorama, tmp_root: Path) -> dict:
     return manifest
 
 
+#: prefix of the temporary folders where ``view`` makes missing tile pyramids
+_SITE_PREFIX = "dmpano-site-"
+
+
+def _remove_stale_site_folders() -> None:
+    """Remove the temporary site folders of ``dmpano view`` runs that were killed
+    (SIGKILL: no cleanup ran) and whose process is gone."""
+    import shutil
+
+    from dmpano.io.atomic import pid_alive
+
+    root = Path(tempfile.gettempdir())
+    pattern = re.compile(re.escape(_SITE_PREFIX) + r"(\d+)-[A-Za-z0-9_]+")
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return
+    for entry in entries:
+        m = pattern.fullmatch(entry.name)
+        if m and entry.is_dir(follow_symlinks=False) and not pid_alive(int(m[1])):
+            shutil.rmtree(entry.path, ignore_errors=True)
+
+
 def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
     """The site of a bundle folder or a tour (a folder with ``tour.json``, or that file).
 
@@ -298,7 +321,9 @@ def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
         # served in part
         tour = read_tour(tour_path)[1]
         base = tour_path.parent
-    tmp = tempfile.TemporaryDirectory(prefix="dmpano-site-")
+    _remove_stale_site_folders()
+    # named after this process so that a later run can tell a killed one's leftovers
+    tmp = tempfile.TemporaryDirectory(prefix=f"{_SITE_PREFIX}{os.getpid()}-")
     site = Site(dist=dist, site_doc={}, panoramas={}, _tmp=tmp)
     try:
         doc = {k: v for k, v in tour.items() if k not in ("panoramas", "map")}
