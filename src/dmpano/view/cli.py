@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import webbrowser
 
 from dmpano.errors import ParameterError
+
+#: the port tried first when --port is not given
+DEFAULT_PORT = 8765
+#: ports tried from DEFAULT_PORT on (another `dmpano view` may hold the first)
+PORT_TRIES = 20
 
 _SOURCE_HELP = "a bundle folder (with manifest.json), a tour folder or its tour.json"
 
@@ -20,7 +26,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "print its URL (Ctrl-C stops it). Only the site tree is served.",
     )
     v.add_argument("source", metavar="BUNDLE_OR_TOUR", help=_SOURCE_HELP)
-    v.add_argument("--port", type=int, default=8765, help="TCP port (0: any free one)")
+    v.add_argument(
+        "--port",
+        type=int,
+        default=None,
+        help=f"TCP port (0: any free one; default {DEFAULT_PORT}, or the next free one of "
+        f"the {PORT_TRIES - 1} after it)",
+    )
     v.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     v.add_argument("--open", action="store_true", help="open the URL in the default browser")
     e = subparsers.add_parser(
@@ -39,7 +51,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``dmpano view`` or ``dmpano export``; returns the exit code."""
     from dmpano.view.export import export_site
-    from dmpano.view.server import make_server
     from dmpano.view.site import assemble
 
     site = assemble(args.source)
@@ -48,9 +59,7 @@ def run(args: argparse.Namespace) -> int:
             out = export_site(site, args.output, force=args.force, protect=[args.source])
             print(f"wrote {out}")
             return 0
-        if not 0 <= args.port <= 65535:
-            raise ParameterError(f"--port: expected an int in [0, 65535], got {args.port}")
-        server = make_server(site, args.host, args.port, quiet=False)
+        server = _listen(site, args.host, args.port)
         host, port = server.server_address[:2]
         url = f"http://{host}:{port}/"
         print(f"serving {args.source} at {url} (Ctrl-C stops)", flush=True)
@@ -64,3 +73,22 @@ def run(args: argparse.Namespace) -> int:
         return 0
     finally:
         site.close()
+
+
+def _listen(site, host: str, port: int | None):
+    """The server on ``--host``/``--port``: without ``--port``, the first free one of
+    ``DEFAULT_PORT`` and the ``PORT_TRIES - 1`` after it. Errors name the option."""
+    from dmpano.view.server import PortInUseError, make_server
+
+    try:
+        if port is not None:
+            return make_server(site, host, port, quiet=False)
+        for candidate in range(DEFAULT_PORT, DEFAULT_PORT + PORT_TRIES):
+            with contextlib.suppress(PortInUseError):
+                return make_server(site, host, candidate, quiet=False)
+    except ParameterError as exc:  # "port: ..." or "host: ...": spelled as the options
+        raise ParameterError(f"--{exc}") from None
+    raise ParameterError(
+        f"--port: the ports {DEFAULT_PORT} to {DEFAULT_PORT + PORT_TRIES - 1} are all in use "
+        f"on {host}; pass another --port, or --port 0 for any free one"
+    )

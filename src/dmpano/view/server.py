@@ -1,17 +1,35 @@
 """A small local HTTP server for a :class:`~dmpano.view.site.Site` (``dmpano view``).
 
 GET and HEAD only; every path the site does not define is 404, so nothing but the site
-tree can be read (no directory listings, no path traversal: see ``Site.resolve``).
+tree can be read (no directory listings, no path traversal: see ``Site.resolve``). A
+request target longer than :data:`MAX_TARGET` is 414, and a connection that sends nothing
+for ``timeout`` seconds is closed, so neither odd requests nor idle connections can use up
+the server.
 """
 
 from __future__ import annotations
 
+import errno
 import http.server
 import shutil
+import socket
 import urllib.parse
 from pathlib import Path
 
+from dmpano.errors import ParameterError
 from dmpano.view.site import Site, content_type
+
+#: longest request target answered (characters); no URL of a site comes near it, and
+#: a longer one would only reach the file system to fail there
+MAX_TARGET = 2048
+
+
+class PortInUseError(ParameterError):
+    """The port asked for is taken (by another server, or another ``dmpano view``)."""
+
+
+#: seconds a connection may stay silent (while sending its request) before it is closed
+READ_TIMEOUT = 30.0
 
 #: sent with every answer: the page may run only its own script and load its own files
 #: (media hot spots may also stream from http(s) URLs)
@@ -27,10 +45,13 @@ SECURITY_HEADERS = {
 }
 
 
-def _handler(site: Site, quiet: bool):
+def _handler(site: Site, quiet: bool, read_timeout: float):
     class Handler(http.server.BaseHTTPRequestHandler):
         server_version = "dmpano-view"
         sys_version = ""
+        # a socket timeout on every read: a half-open or idle connection is dropped
+        # instead of holding its thread forever
+        timeout = read_timeout
 
         def log_message(self, format, *args):
             if not quiet:
@@ -38,6 +59,9 @@ def _handler(site: Site, quiet: bool):
 
         def _answer(self, body: bool) -> None:
             raw = self.path
+            if len(raw) > MAX_TARGET:
+                self.send_error(414, f"request target longer than {MAX_TARGET} characters")
+                return
             # an absolute-form request target (http://host/...) is refused like any other
             target = urllib.parse.urlsplit(raw).path if raw.startswith("/") else ""
             found = site.resolve(target) if target else None
@@ -45,12 +69,16 @@ def _handler(site: Site, quiet: bool):
                 self.send_error(404, "not part of this site")
                 return
             if isinstance(found, bytes):
-                data, name = found, "site.json"
+                data, name, size = found, "site.json", len(found)
             else:
                 data, name = None, found.name
+                try:
+                    size = Path(found).stat().st_size
+                except OSError:  # removed since it was resolved
+                    self.send_error(404, "not part of this site")
+                    return
             self.send_response(200)
             self.send_header("Content-Type", content_type(name))
-            size = len(data) if data is not None else Path(found).stat().st_size
             self.send_header("Content-Length", str(size))
             self.send_header("Cache-Control", "no-cache")
             for k, v in SECURITY_HEADERS.items():
@@ -58,11 +86,14 @@ def _handler(site: Site, quiet: bool):
             self.end_headers()
             if not body:
                 return
-            if data is not None:
-                self.wfile.write(data)
-            else:
-                with open(found, "rb") as f:
-                    shutil.copyfileobj(f, self.wfile)
+            try:
+                if data is not None:
+                    self.wfile.write(data)
+                else:
+                    with open(found, "rb") as f:
+                        shutil.copyfileobj(f, self.wfile)
+            except (ConnectionError, TimeoutError):
+                self.close_connection = True  # the browser went away: nothing to answer
 
         def do_GET(self):
             self._answer(True)
@@ -73,14 +104,72 @@ def _handler(site: Site, quiet: bool):
     return Handler
 
 
+class _Server(http.server.ThreadingHTTPServer):
+    # a page loads its tiles in bursts: a listen backlog of 5 (the default) drops
+    # connections and the browser waits a second before it tries again
+    request_queue_size = 128
+    daemon_threads = True
+
+
 def make_server(
-    site: Site, host: str = "127.0.0.1", port: int = 0, quiet: bool = True
+    site: Site,
+    host: str = "127.0.0.1",
+    port: int = 0,
+    quiet: bool = True,
+    timeout: float = READ_TIMEOUT,
 ) -> http.server.ThreadingHTTPServer:
     """A threading HTTP server for ``site`` bound to ``host:port`` (0: any free port).
 
     Call ``serve_forever()`` on it (and ``shutdown()`` from another thread to stop);
     ``server.server_address`` gives the port actually bound.
+
+    Parameters
+    ----------
+    site : Site
+        What to serve.
+    host : str
+        Address (or name) of this machine to listen on.
+    port : int
+        TCP port in [0, 65535]; 0 picks a free one.
+    quiet : bool
+        Log no request lines.
+    timeout : float
+        Seconds a connection may stay silent before it is closed.
+
+    Raises
+    ------
+    PortInUseError
+        The port is in use (a :class:`ParameterError`).
+    ParameterError
+        ``port`` is out of range or not allowed (``port`` in the
+        message), or ``host`` is unknown or not an address of this machine (``host``).
     """
-    server = http.server.ThreadingHTTPServer((host, port), _handler(site, quiet))
-    server.daemon_threads = True
+    ok = isinstance(port, int) and not isinstance(port, bool) and 0 <= port <= 65535
+    if not ok:
+        raise ParameterError(f"port: expected an int in [0, 65535], got {port!r}")
+    ok = isinstance(timeout, int | float) and not isinstance(timeout, bool) and timeout > 0
+    if not ok:
+        raise ParameterError(f"timeout: expected a number of seconds > 0, got {timeout!r}")
+    try:
+        server = _Server((host, port), _handler(site, quiet, timeout))
+    except socket.gaierror as exc:
+        raise ParameterError(
+            f"host: cannot listen on {host!r}: {exc.strerror or exc}; pass an address of "
+            "this machine, such as 127.0.0.1"
+        ) from exc
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        if exc.errno == errno.EADDRINUSE:
+            raise PortInUseError(
+                f"port: {port} is in use on {host}; pass another port, or 0 for any free one"
+            ) from exc
+        if exc.errno == errno.EACCES:
+            raise ParameterError(
+                f"port: cannot listen on port {port} ({reason}); pass a port above 1023, "
+                "or 0 for any free one"
+            ) from exc
+        raise ParameterError(
+            f"host: cannot listen on {host}:{port} ({reason}); pass an address of this "
+            "machine, such as 127.0.0.1"
+        ) from exc
     return server

@@ -137,6 +137,14 @@ class Site:
         if not url_path.startswith("/"):
             return None
         try:
+            return self._resolve(url_path)
+        except (OSError, RuntimeError, ValueError):
+            # a name too long for the file system (ENAMETOOLONG), a symbolic link loop
+            # (ELOOP, or RuntimeError from Path.resolve before 3.13): nothing is served
+            return None
+
+    def _resolve(self, url_path: str) -> Path | bytes | None:
+        try:
             path = urllib.parse.unquote(url_path, errors="strict")
         except UnicodeDecodeError:
             return None
