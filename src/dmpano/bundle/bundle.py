@@ -120,6 +120,8 @@ class Bundle:
             ) from exc
         except ValueError as exc:
             raise BundleError(f"{file} is not valid JSON ({exc}); {_ADVICE}") from exc
+        except RecursionError as exc:
+            raise BundleError(f"{file} is nested too deeply to be a manifest; {_ADVICE}") from exc
         validate_manifest(doc, where=str(file))
         missing = check_referenced_files(root, doc)
         if missing is not None:

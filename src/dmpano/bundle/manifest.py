@@ -237,6 +237,35 @@ def _objects_problem(doc: Mapping) -> tuple[list, str] | None:
     return None
 
 
+#: deepest nesting a manifest may have (a valid one nests about 8 deep); deeper input
+#: would only exhaust the recursion of the schema validator and of the consumers
+MAX_DEPTH = 32
+#: largest integer a manifest may hold: anything larger overflows a float or an int64
+MAX_INT = 2**63 - 1
+
+
+def _value_problem(doc: object) -> tuple[list, str] | None:
+    """The first value no field can hold: nesting deeper than :data:`MAX_DEPTH`, an
+    integer beyond :data:`MAX_INT` or a number that is not finite (``1e400`` parses as
+    infinity). Iterative, so that any depth is reported rather than overflowing."""
+    stack = [(doc, [])]
+    while stack:
+        value, where = stack.pop()
+        if len(where) > MAX_DEPTH:
+            return where, f"nested deeper than {MAX_DEPTH} levels"
+        if isinstance(value, bool) or value is None or isinstance(value, str):
+            continue
+        if isinstance(value, int) and abs(value) > MAX_INT:
+            return where, f"an integer of {value.bit_length()} bits is too large (at most 63)"
+        if isinstance(value, float) and not math.isfinite(value):
+            return where, f"{value} is not a finite number"
+        if isinstance(value, dict):
+            stack.extend((v, [*where, k]) for k, v in reversed(value.items()))
+        elif isinstance(value, list):
+            stack.extend((v, [*where, i]) for i, v in reversed(list(enumerate(value))))
+    return None
+
+
 def manifest_problem(doc: object) -> str | None:
     """The first problem of ``doc`` as ``"<json path>: <problem>"``, or None if it is valid.
 
@@ -254,6 +283,9 @@ def manifest_problem(doc: object) -> str | None:
                 f"$.version: bundle version {version} is newer than this dmpano reads ({VERSION})"
             )
         return f"$.version: expected {VERSION}, got {_short(version)}"
+    value = _value_problem(doc)
+    if value is not None:
+        return f"{json_path(value[0])}: {value[1]}"
     import jsonschema
 
     error = jsonschema.exceptions.best_match(_validator().iter_errors(doc))

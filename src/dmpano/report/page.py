@@ -175,7 +175,7 @@ def render(
                     "focal length",
                     f"{_fmt(pano['focal_px'], 1)} px ({escape(pano.get('focal_source', ''))})",
                 ),
-                ("projection", escape(pano["projection"]["kind"])),
+                ("projection", escape((pano.get("projection") or {}).get("kind", "cone"))),
                 ("moving objects", f"{len(data['object_frames'])} tracks"),
                 ("zoom spots", str(len(data["zoom_segments"]))),
             ]
@@ -223,7 +223,7 @@ def render(
     # the head-tail closure
     h.append('<h2 id="closure-title">Head-tail closure (§3.3)</h2><section id="closure">')
     cone = pano.get("cone")
-    proj = pano["projection"]
+    proj = pano.get("projection") or {"kind": "cone" if cone else "mosaic"}
     rows = [
         ("closing frame", _fmt(closure["frame"])),
         ("match residual (grey levels)", _fmt(closure.get("residual_sad"), 2)),

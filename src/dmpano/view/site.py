@@ -177,9 +177,12 @@ class Site:
             return None
         if rel in pano.overrides:
             return pano.overrides[rel]
-        root = pano.bundle.resolve()
-        p = root.joinpath(*inner.parts).resolve()
-        if not p.is_relative_to(root) or not p.is_file():
+        try:
+            root = pano.bundle.resolve()
+            p = root.joinpath(*inner.parts).resolve()
+            if not p.is_relative_to(root) or not p.is_file():
+                return None
+        except (OSError, RuntimeError):  # a link loop (RuntimeError before 3.13), ENAMETOOLONG
             return None
         return p
 
