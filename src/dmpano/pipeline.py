@@ -305,7 +305,7 @@ def run_pipeline(
     seconds["motion"] = time.perf_counter() - t0
     memory.done("motion")
     warn_shortfall(source)  # frames skipped or missing: said once, recorded in the manifest
-    _check_input(motions, w)
+    _check_input(motions, w, h, getattr(source, "orientation_deg", 0))
 
     # 1b. moving objects (§4): the frames read again in a window, the objects found, and
     # every pair with objects registered again without them (register -> detect -> mask
@@ -723,10 +723,12 @@ def _failed_pairs(motions: list, then: str = "") -> str | None:
     )
 
 
-def _check_input(motions: list, width: int) -> None:
+def _check_input(motions: list, width: int, height: int = 0, orientation: int = 0) -> None:
     """A blank video, a sequence whose pairs mostly do not register or a static camera is
     an error; a short pan is a partial result (failed pairs among registered ones are
-    bridged by the chain, and counted in the summary)."""
+    bridged by the chain, and counted in the summary). ``orientation`` is the rotation a
+    video's metadata applied to its frames: a sideways pan it turned into an up-down
+    one is said to be so, with the fix, rather than blamed on a still camera."""
     pairs = [m.result for m in motions[1:]]
     if all(r.status.value == "low_texture" for r in pairs):
         raise InputError(
@@ -739,6 +741,21 @@ def _check_input(motions: list, width: int) -> None:
         failed = _failed_pairs(motions, ", so the camera's motion is unknown")
         if failed is not None and len(tu) < 0.5 * len(pairs):
             raise InputError(failed)  # not a static camera: an unknown motion
+        rise = float(np.sum([abs(r.theta.tv) for r in pairs if r.ok])) if tu else 0.0
+        if rise >= 0.25 * height > 0:
+            tilted = f"{travel:.0f} px sideways but {rise:.0f} px up or down"
+            if orientation in (90, 270):
+                raise InputError(
+                    f"the frames move {tilted}: the video's metadata rotates them by "
+                    f"{orientation}°, which turned a sideways pan into an up-down one; if "
+                    "the picture was not filmed upright, remove the rotation (ffmpeg -i IN "
+                    "-c copy -metadata:s:v:0 rotate=0 OUT.mp4; from FFmpeg 6 on, ffmpeg "
+                    "-display_rotation 0 -i IN -c copy OUT.mp4) and build OUT.mp4"
+                )
+            raise InputError(
+                f"the frames move {tilted}: dmpano builds a panorama from a sideways pan; "
+                "rotate the frames so that the camera pans left or right"
+            )
         raise InputError(
             f"the camera hardly moves (it pans {travel:.0f} px over {len(motions)} frames, "
             f"a quarter frame width is needed): film a turn around you, panning steadily"

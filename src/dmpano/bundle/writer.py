@@ -8,6 +8,7 @@ sees a folder that looks like a complete bundle but is not.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import math
 import os
@@ -19,7 +20,7 @@ from types import TracebackType
 import cv2
 import numpy as np
 
-from dmpano.errors import BundleError, OutputError, ParameterError, check_param
+from dmpano.errors import BundleError, DmpanoError, OutputError, ParameterError, check_param
 from dmpano.io.atomic import (
     atomic_write_text,
     check_apart,
@@ -30,6 +31,7 @@ from dmpano.io.atomic import (
     remove_empty_folders,
     remove_stale_folders,
     temporary_folder,
+    write_fix,
 )
 from dmpano.io.image import imwrite
 
@@ -241,12 +243,34 @@ class BundleWriter:
         try:
             if exc_type is None:
                 self._finish(tmp)
-        except BaseException:
+        except BaseException as error:
             self._discard(tmp)
-            raise
+            renamed = self._named_as_output(error, tmp)
+            if renamed is None:
+                raise
+            raise renamed from error
         if exc_type is not None:
             self._discard(tmp)
+            renamed = self._named_as_output(exc, tmp)
+            if renamed is not None:
+                raise renamed from exc
         return False
+
+    def _named_as_output(self, error: BaseException | None, tmp: Path) -> DmpanoError | None:
+        """``error`` reworded to name the output instead of the hidden temporary folder
+        (which is gone by then: a full disk must say ``out/panorama.jpg``), or None when
+        it names no file in ``tmp``. An ``OSError`` becomes an :class:`OutputError`."""
+        hidden, shown = str(tmp), str(self._out)
+        if isinstance(error, DmpanoError) and hidden in str(error):
+            # the same class, so that callers (and exit codes) see no difference
+            renamed = copy.copy(error)
+            renamed.args = (str(error).replace(hidden, shown),)
+            return renamed
+        if isinstance(error, OSError) and hidden in str(error.filename or ""):
+            name = str(error.filename).replace(hidden, shown)
+            reason = error.strerror or str(error)
+            return OutputError(f"cannot write {name}: {reason}; {write_fix(error)}")
+        return None
 
     def _discard(self, tmp: Path) -> None:
         shutil.rmtree(tmp, ignore_errors=True)

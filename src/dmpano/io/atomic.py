@@ -8,6 +8,7 @@ destination is left as it was.
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
 import re
@@ -24,6 +25,14 @@ _log = logging.getLogger(__name__)
 #: written first into every temporary output folder and removed just before its rename:
 #: a folder holding it is an unfinished output (a killed run), never a bundle or a site
 INCOMPLETE_MARKER = ".dmpano-incomplete"
+
+
+def write_fix(exc: OSError) -> str:
+    """The fix to suggest for a failed write: room on the disk for ``ENOSPC`` (and a full
+    quota), else the path and its permissions."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "free some space or choose an output on another disk"
+    return "check the output path and its permissions"
 
 
 def check_output_path(path: str | os.PathLike) -> Path:
@@ -105,7 +114,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
             os.replace(tmp, dest)
         except OSError as exc:
             raise OutputError(
-                f"cannot write {dest}: {exc.strerror or exc}; check the output path"
+                f"cannot write {dest}: {exc.strerror or exc}; {write_fix(exc)}"
             ) from exc
     except BaseException:
         _remove_quietly(tmp)
@@ -162,7 +171,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
                 fh.write(data)
         except OSError as exc:
             raise OutputError(
-                f"cannot write {path}: {exc.strerror or exc}; check the output path"
+                f"cannot write {path}: {exc.strerror or exc}; {write_fix(exc)}"
             ) from exc
     return Path(path)
 

@@ -198,7 +198,8 @@ class FrameSource:
             ``frame_count`` (selected, as the container announces; None when it does
             not), ``input_count``, ``start``, ``stop``, ``step``, and, once the frames
             have been read to the end, ``frames_announced`` (= ``frame_count``),
-            ``frames_read`` (decoded) and ``frames_undecodable`` (skipped).
+            ``frames_read`` (decoded) and ``frames_undecodable`` (skipped); a video whose
+            metadata rotates its frames (applied on reading) adds ``orientation_deg``.
         """
         doc = {
             "path": display_path(self.path),
@@ -217,6 +218,8 @@ class FrameSource:
             "stop": self.stop,
             "step": self.step,
         }
+        if getattr(self, "orientation_deg", 0):
+            doc["orientation_deg"] = self.orientation_deg
         if self.frames_read is not None:
             doc["frames_announced"] = self.frame_count
             doc["frames_read"] = self.frames_read
@@ -303,6 +306,9 @@ class VideoSource(FrameSource):
                 )
             reported = cap.get(cv2.CAP_PROP_FRAME_COUNT)
             fps = cap.get(cv2.CAP_PROP_FPS)
+            # the display rotation the container asks for (a phone held upright); OpenCV
+            # applies it (CAP_PROP_ORIENTATION_AUTO), so the frames come out as shown
+            orientation = cap.get(cv2.CAP_PROP_ORIENTATION_META)
         finally:
             cap.release()
         first = _as_bgr(first)
@@ -319,6 +325,9 @@ class VideoSource(FrameSource):
             stop=stop,
             step=step,
         )
+        #: the rotation (degrees, 0, 90, 180 or 270) the video's metadata asks for and
+        #: that OpenCV applied to every frame
+        self.orientation_deg = int(orientation) % 360 if math.isfinite(orientation) else 0
         self._cap: cv2.VideoCapture | None = None
         self._cap_next = 0  #: input index the random-access capture reads next
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from dmpano.errors import InputError, OutputError, check_param
 from dmpano.io._cvlog import quiet_opencv
-from dmpano.io.atomic import atomic_path
+from dmpano.io.atomic import atomic_path, write_fix
 
 #: image file extensions read from folders and globs (compared case-insensitively)
 IMAGE_EXTENSIONS: tuple[str, ...] = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
@@ -136,9 +136,7 @@ def imwrite(path: str | os.PathLike, image: np.ndarray, params: list[int] | None
         try:
             buf.tofile(tmp)
         except OSError as exc:
-            raise OutputError(
-                f"cannot write {p}: {exc.strerror or exc}; check the output path"
-            ) from exc
+            raise OutputError(f"cannot write {p}: {exc.strerror or exc}; {write_fix(exc)}") from exc
     return p
 
 
