@@ -23,6 +23,7 @@ import numpy as np
 
 from dmpano.errors import BundleError, DmpanoError, check_param
 from dmpano.geometry import apply_homography
+from dmpano.io.atomic import is_incomplete
 from dmpano.mosaic.cone import ConeGeometry
 
 from .manifest import _ADVICE, MANIFEST_NAME, validate_manifest
@@ -91,6 +92,11 @@ class Bundle:
             raise BundleError(
                 f"{root} is not a folder; pass a bundle folder made by `dmpano build`"
             )
+        if is_incomplete(root):
+            raise BundleError(
+                f"{root} is the unfinished output of a build that was stopped, not a bundle; "
+                "delete it and run `dmpano build` again"
+            )
         file = root / MANIFEST_NAME
         if not file.is_file():
             raise BundleError(
@@ -114,6 +120,8 @@ class Bundle:
             ) from exc
         except ValueError as exc:
             raise BundleError(f"{file} is not valid JSON ({exc}); {_ADVICE}") from exc
+        except RecursionError as exc:
+            raise BundleError(f"{file} is nested too deeply to be a manifest; {_ADVICE}") from exc
         validate_manifest(doc, where=str(file))
         missing = check_referenced_files(root, doc)
         if missing is not None:

@@ -8,10 +8,10 @@ sees a folder that looks like a complete bundle but is not.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import math
 import os
-import secrets
 import shutil
 from collections.abc import Iterable
 from pathlib import Path, PurePosixPath
@@ -20,13 +20,18 @@ from types import TracebackType
 import cv2
 import numpy as np
 
-from dmpano.errors import BundleError, OutputError, ParameterError, check_param
+from dmpano.errors import BundleError, DmpanoError, OutputError, ParameterError, check_param
 from dmpano.io.atomic import (
     atomic_write_text,
     check_apart,
     check_replaceable,
     created_parents,
+    make_incomplete_folder,
+    mark_complete,
     remove_empty_folders,
+    remove_stale_folders,
+    temporary_folder,
+    write_fix,
 )
 from dmpano.io.image import imwrite
 
@@ -128,12 +133,16 @@ def check_referenced_files(root: Path, manifest: dict) -> str | None:
 class BundleWriter:
     """Context manager that writes a bundle folder atomically.
 
-    On entry a temporary sibling folder ``.NAME.tmp-<hex>`` is created; write every file
-    into :attr:`path` (with :meth:`write_image`, :meth:`write_json` or any writer). When
-    the ``with`` body ends without an exception, ``manifest.json`` is read back and
-    validated (schema, cross-field rules and that the images it names exist); then the
-    folder is renamed to ``out_dir``. An existing ``out_dir`` (allowed only with
-    ``force``, and only when it is a bundle or empty) is first renamed away, and removed
+    At construction the leftovers of earlier runs on ``out_dir`` that were killed (their
+    process is gone) are cleaned up. On entry a temporary sibling folder
+    ``.NAME.tmp-<pid>-<hex>`` is created, holding the marker ``.dmpano-incomplete`` until
+    just before its rename (so that :meth:`Bundle.open` refuses it: a run killed midway
+    never leaves a folder that opens as a bundle); write every file into :attr:`path`
+    (with :meth:`write_image`, :meth:`write_json` or any writer). When the ``with``
+    body ends without an exception, ``manifest.json`` is read back and validated (schema,
+    cross-field rules and that the images it names exist); then the folder is renamed to
+    ``out_dir``. An existing ``out_dir`` (allowed only with ``force``, and only when it is
+    a bundle or empty) is first renamed away, and removed
     once the new bundle is in place.
 
     If the body raises (``KeyboardInterrupt`` included), or validation fails, the
@@ -180,6 +189,7 @@ class BundleWriter:
         self._protect = [Path(p) for p in protect]
         check_apart(out, self._protect)
         check_param(out.name not in ("", ".", ".."), "out_dir", "a folder name", str(out_dir))
+        remove_stale_folders(out, "tmp", "old")
         check_replaceable(out, force, is_bundle_folder, "a dmpano bundle")
         self._out = out
         self._force = force
@@ -209,11 +219,12 @@ class BundleWriter:
             raise OutputError("a BundleWriter can be entered once; create a new one")
         parent = self._out.parent
         self._made = created_parents(self._out)
+        tmp = temporary_folder(self._out, "tmp")
         try:
             parent.mkdir(parents=True, exist_ok=True)
-            tmp = parent / f".{self._out.name}.tmp-{secrets.token_hex(6)}"
-            tmp.mkdir()
+            make_incomplete_folder(tmp)
         except OSError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
             remove_empty_folders(self._made)
             raise OutputError(
                 f"cannot create a folder in {parent}: {exc.strerror or exc}; "
@@ -232,12 +243,34 @@ class BundleWriter:
         try:
             if exc_type is None:
                 self._finish(tmp)
-        except BaseException:
+        except BaseException as error:
             self._discard(tmp)
-            raise
+            renamed = self._named_as_output(error, tmp)
+            if renamed is None:
+                raise
+            raise renamed from error
         if exc_type is not None:
             self._discard(tmp)
+            renamed = self._named_as_output(exc, tmp)
+            if renamed is not None:
+                raise renamed from exc
         return False
+
+    def _named_as_output(self, error: BaseException | None, tmp: Path) -> DmpanoError | None:
+        """``error`` reworded to name the output instead of the hidden temporary folder
+        (which is gone by then: a full disk must say ``out/panorama.jpg``), or None when
+        it names no file in ``tmp``. An ``OSError`` becomes an :class:`OutputError`."""
+        hidden, shown = str(tmp), str(self._out)
+        if isinstance(error, DmpanoError) and hidden in str(error):
+            # the same class, so that callers (and exit codes) see no difference
+            renamed = copy.copy(error)
+            renamed.args = (str(error).replace(hidden, shown),)
+            return renamed
+        if isinstance(error, OSError) and hidden in str(error.filename or ""):
+            name = str(error.filename).replace(hidden, shown)
+            reason = error.strerror or str(error)
+            return OutputError(f"cannot write {name}: {reason}; {write_fix(error)}")
+        return None
 
     def _discard(self, tmp: Path) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -275,8 +308,9 @@ class BundleWriter:
         check_apart(out, self._protect)
         check_replaceable(out, self._force, is_bundle_folder, "a dmpano bundle")
         try:
+            mark_complete(tmp)
             if out.exists() or out.is_symlink():
-                trash = out.parent / f".{out.name}.old-{secrets.token_hex(6)}"
+                trash = temporary_folder(out, "old")
                 out.rename(trash)
                 try:
                     tmp.rename(out)

@@ -137,6 +137,14 @@ class Site:
         if not url_path.startswith("/"):
             return None
         try:
+            return self._resolve(url_path)
+        except (OSError, RuntimeError, ValueError):
+            # a name too long for the file system (ENAMETOOLONG), a symbolic link loop
+            # (ELOOP, or RuntimeError from Path.resolve before 3.13): nothing is served
+            return None
+
+    def _resolve(self, url_path: str) -> Path | bytes | None:
+        try:
             path = urllib.parse.unquote(url_path, errors="strict")
         except UnicodeDecodeError:
             return None
@@ -169,9 +177,12 @@ class Site:
             return None
         if rel in pano.overrides:
             return pano.overrides[rel]
-        root = pano.bundle.resolve()
-        p = root.joinpath(*inner.parts).resolve()
-        if not p.is_relative_to(root) or not p.is_file():
+        try:
+            root = pano.bundle.resolve()
+            p = root.joinpath(*inner.parts).resolve()
+            if not p.is_relative_to(root) or not p.is_file():
+                return None
+        except (OSError, RuntimeError):  # a link loop (RuntimeError before 3.13), ENAMETOOLONG
             return None
         return p
 
@@ -243,6 +254,29 @@ def _ensure_tiles(pano: Panorama, tmp_root: Path) -> dict:
     return manifest
 
 
+#: prefix of the temporary folders where ``view`` makes missing tile pyramids
+_SITE_PREFIX = "dmpano-site-"
+
+
+def _remove_stale_site_folders() -> None:
+    """Remove the temporary site folders of ``dmpano view`` runs that were killed
+    (SIGKILL: no cleanup ran) and whose process is gone."""
+    import shutil
+
+    from dmpano.io.atomic import pid_alive
+
+    root = Path(tempfile.gettempdir())
+    pattern = re.compile(re.escape(_SITE_PREFIX) + r"(\d+)-[A-Za-z0-9_]+")
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return
+    for entry in entries:
+        m = pattern.fullmatch(entry.name)
+        if m and entry.is_dir(follow_symlinks=False) and not pid_alive(int(m[1])):
+            shutil.rmtree(entry.path, ignore_errors=True)
+
+
 def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
     """The site of a bundle folder or a tour (a folder with ``tour.json``, or that file).
 
@@ -298,7 +332,9 @@ def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
         # served in part
         tour = read_tour(tour_path)[1]
         base = tour_path.parent
-    tmp = tempfile.TemporaryDirectory(prefix="dmpano-site-")
+    _remove_stale_site_folders()
+    # named after this process so that a later run can tell a killed one's leftovers
+    tmp = tempfile.TemporaryDirectory(prefix=f"{_SITE_PREFIX}{os.getpid()}-")
     site = Site(dist=dist, site_doc={}, panoramas={}, _tmp=tmp)
     try:
         doc = {k: v for k, v in tour.items() if k not in ("panoramas", "map")}
