@@ -7,6 +7,7 @@ from __future__ import annotations
 import http.client
 import socket
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -81,6 +82,7 @@ def test_odd_requests_are_answered(server, target, status):
 def test_load_with_idle_connections(server):
     srv, thread = server
     port = srv.server_address[1]
+    threads_before = threading.active_count()
     idle = []
     try:
         for i in range(IDLE):  # half-open: connected, a request begun and never ended
@@ -101,6 +103,13 @@ def test_load_with_idle_connections(server):
         for s in idle:
             s.close()
     assert get(port, "/p/x/a.jpg") == (200, b"jpeg")
+    # what the connections held is given back: their threads end (memory stays bounded,
+    # not one thread per half-open connection for ever)
+    for _ in range(100):
+        if threading.active_count() <= threads_before + 2:
+            break
+        time.sleep(0.05)
+    assert threading.active_count() <= threads_before + 2, threading.active_count()
 
 
 def free_port_pair() -> tuple[socket.socket, socket.socket]:
