@@ -12,6 +12,12 @@
 5. the bundle, written atomically;
 6. the build report (``report.html``, issue 7): a separate step whose failure is logged,
    never the build's.
+
+Each stage is a function with a typed result (:func:`_motion` -> :class:`MotionStage`,
+:func:`_moving_objects`, :func:`_chain` -> :class:`Chain`, :func:`_cameras` ->
+:class:`Cameras`, :func:`_mosaic`); :func:`run_pipeline` calls them in this order, and the
+focal length is decided in :func:`_cameras` alone (the pans' perspective in :class:`Chain`
+is its start).
 """
 
 from __future__ import annotations
@@ -219,6 +225,10 @@ def run_pipeline(
 ) -> BuildResult:
     """Run stages 1-4 on an opened frame source (see :func:`dmpano.io.open_frames`).
 
+    Each stage is a function with a typed result (:class:`MotionStage`, the objects,
+    :class:`Chain`, :class:`Cameras`, the mosaic); this one only calls them in the paper's
+    order and times them.
+
     Parameters
     ----------
     progress : callable(stage, advance, total), optional
@@ -229,48 +239,159 @@ def run_pipeline(
     memory : PeakMemory, optional
         Records the peak memory of each stage (default: one that resets nothing).
     """
-    check_param(
-        isinstance(config.frame_cache_mb, int | float)
-        and not isinstance(config.frame_cache_mb, bool)
-        and math.isfinite(config.frame_cache_mb)
-        and config.frame_cache_mb >= 0,
-        "frame_cache_mb",
-        "a finite number of MiB >= 0",
-        config.frame_cache_mb,
+    run = _Run.start(source, config, progress, memory)
+    with run.stage("motion"):  # 1. pairs, long links, closing-frame candidates
+        motion = _motion(run, None if debug_dir is None else Path(debug_dir) / "1_motion")
+    objects = None
+    if config.objects.enabled:  # 1b. moving objects (§4), their pairs registered again
+        with run.stage("objects"):
+            objects, motion = _moving_objects(run, motion)
+    with run.stage("closure"):  # 2-3. the chain, the closure, the one camera solve
+        chain = _chain(motion, config, *run.size)
+        cameras = _cameras(run, motion, chain)
+    with run.stage("zoom", peak=False):  # 3b. zooming hot spots (§5)
+        spots = plan_zoom_spots(chain.spans, chain.registered, *run.size, config.multires)
+    with run.stage("mosaic"):  # 4. strips and the temporal median (§3.2, §3.4)
+        mosaic, panorama, zoom_images = _mosaic(run, motion, cameras, spots, objects)
+    with run.stage("zoom"):
+        _place_levels(spots, zoom_images, cameras.geometry, config.motion, *run.size)
+    dynamic = None
+    if objects is not None:  # §4 step (4): the objects in the panorama, tracked
+        with run.stage("objects", peak=False):
+            dynamic = _track_objects(objects, cameras.geometry, panorama, config.objects)
+    result = BuildResult(
+        source=source.info(),
+        motions=motion.motions,
+        geometry=cameras.geometry,
+        panorama=panorama,
+        mosaic=mosaic,
+        seconds=run.seconds,
+        config=config,
+        zoom_spots=spots,
+        zoom_images=zoom_images,
+        in_panorama=cameras.keep,
+        objects=objects,
+        dynamic_mosaic=dynamic,
+        peak_mb=run.memory.stages,
     )
-    check_param(
-        isinstance(config.frame_max_side, int) and config.frame_max_side >= 0,
-        "frame_max_side",
-        "an integer number of pixels >= 0",
-        config.frame_max_side,
-    )
-    tick = progress or (lambda stage, n, total: None)
-    seconds: dict[str, float] = {}
-    memory = memory if memory is not None else PeakMemory()
-    size = working_size(*source.decoded_size, config.frame_max_side)
-    if size != (source.width, source.height):
-        log.info(
-            "the frames are %dx%d: the build reads them shrunk to %dx%d (frame_max_side %d)",
-            *source.decoded_size,
-            *size,
+    if debug_dir is not None:
+        debug_images(result, Path(debug_dir) / "2_mosaic")
+    return result
+
+
+@dataclass
+class _Run:
+    """What the stages of one build share: the frames (read at the build's size), the
+    cache of decoded frames, the progress callback and the per-stage clocks."""
+
+    source: object
+    config: BuildConfig
+    cache: FrameCache
+    tick: Callable[[str, int, int | None], None]
+    memory: PeakMemory
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def start(cls, source, config: BuildConfig, progress, memory: PeakMemory | None) -> _Run:
+        """Check the build's own parameters and set the size every pass reads frames at."""
+        check_param(
+            isinstance(config.frame_cache_mb, int | float)
+            and not isinstance(config.frame_cache_mb, bool)
+            and math.isfinite(config.frame_cache_mb)
+            and config.frame_cache_mb >= 0,
+            "frame_cache_mb",
+            "a finite number of MiB >= 0",
+            config.frame_cache_mb,
+        )
+        check_param(
+            isinstance(config.frame_max_side, int) and config.frame_max_side >= 0,
+            "frame_max_side",
+            "an integer number of pixels >= 0",
             config.frame_max_side,
         )
-        source.read_at(size)  # every pass, the bundle and the report see these frames
-    w, h = source.width, source.height
+        size = working_size(*source.decoded_size, config.frame_max_side)
+        if size != (source.width, source.height):
+            log.info(
+                "the frames are %dx%d: the build reads them shrunk to %dx%d (frame_max_side %d)",
+                *source.decoded_size,
+                *size,
+                config.frame_max_side,
+            )
+            source.read_at(size)  # every pass, the bundle and the report see these frames
+        return cls(
+            source,
+            config,
+            FrameCache(int(config.frame_cache_mb * 2**20)),
+            progress or (lambda stage, n, total: None),
+            memory if memory is not None else PeakMemory(),
+        )
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the frames as the build reads them."""
+        return self.source.width, self.source.height
+
+    @contextlib.contextmanager
+    def stage(self, name: str, peak: bool = True):
+        """Time a stage (its seconds add up over several blocks); with ``peak``, record
+        its peak memory at the end."""
+        t = time.perf_counter()
+        yield
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t
+        if peak:
+            self.memory.done(name)
+
+    def frames_again(self, motions: list):
+        """The frames the first pass read, once more (see :func:`_read_again`)."""
+        return _read_again(self.source, self.cache, [m.index for m in motions])
+
+
+@dataclass(frozen=True)
+class MotionStage:
+    """Stage 1 (§2, §3.1): every frame's motion, the long-range links and the closing-frame
+    search that the frames were offered to on the way.
+
+    Attributes
+    ----------
+    motions : list of FrameMotion
+        Frame t -> frame t-1 (frame 0's is the identity), in input order.
+    links : list of (i, j, m, info)
+        Long-range links: the pixel similarity frame i -> frame j (j < i - 1) and where
+        its band fit had its information (``info["band_info"]``).
+    search : ClosureSearch
+        The closing-frame candidates, resolved by the cameras stage.
+    first : PreparedFrame
+        Frame 0 as prepared for matching (the closing match's exposure is read on it).
+    first_focal : float or None
+        A first focal length (px) for the objects' motion compensation and the zoom's pan
+        scale: the long links' pan-induced scale, else the pairs'.
+    """
+
+    motions: list
+    links: list
+    search: ClosureSearch
+    first: object
+    first_focal: float | None
+
+
+def _motion(run: _Run, debug_dir: Path | None) -> MotionStage:
+    """Stage 1: the pairs' motion (streaming; decoding overlaps the matching and the frames
+    are cached for the later passes), with the closing-frame search and the long-range
+    links fed on the fly; then the input checked (skipped frames said, a static or blank
+    video refused)."""
+    config, source = run.config, run.source
+    w, h = run.size
     cx, cy = image_centre(w, h)
-    t0 = time.perf_counter()
-    # 1. motion, with the closing-frame search and the long-range links fed on the fly
-    # decoding overlaps the matching; the decoded frames are kept for the later passes
-    cache = FrameCache(int(config.frame_cache_mb * 2**20))
-    tee = _Tee(prefetch(cache.tap(require_frames(source, 2))))
-    search = None
+    tee = _Tee(prefetch(run.cache.tap(require_frames(source, 2))))
+    search = first = None
     p_t = np.eye(3)
-    motions = []
+    motions: list = []
     links: list = []
     recent: deque = deque(maxlen=config.mosaic.link_max + 1)  # (pos, prepared, P_t, pan)
-    total = source.frame_count
-    motion_debug = None if debug_dir is None else Path(debug_dir) / "1_motion"
-    for pos, fm in enumerate(estimate_motion(tee, config.motion, debug_dir=motion_debug)):
+    # frames further back than any link reaches are dropped: at 1280x720 each holds some
+    # 5 MB of pyramid, and a fast pan needs a few, not link_max
+    far = (max(config.mosaic.link_fracs, default=0.0) + _LINK_SLACK) * w
+    for pos, fm in enumerate(estimate_motion(tee, config.motion, debug_dir=debug_dir)):
         image = tee.current.image
         if pos == 0:
             search = ClosureSearch(
@@ -295,75 +416,179 @@ def run_pipeline(
                     if link is not None:
                         links.append(link)
         recent.append((pos, fm.frame, p_t.copy(), pan))
-        # frames further back than any link reaches are dropped: at 1280x720 each holds
-        # some 5 MB of pyramid, and a fast pan needs a few, not link_max
-        far = (max(config.mosaic.link_fracs, default=0.0) + _LINK_SLACK) * w
         while len(recent) > 2 and abs(pan - recent[1][3]) > far:
             recent.popleft()
         motions.append(FrameMotion(index=fm.index, result=fm.result))  # drop the frame
-        tick("motion", 1, total)
-    seconds["motion"] = time.perf_counter() - t0
-    memory.done("motion")
+        run.tick("motion", 1, source.frame_count)
     warn_shortfall(source)  # frames skipped or missing: said once, recorded in the manifest
     _check_input(motions, w, h, getattr(source, "orientation_deg", 0))
-
-    # 1b. moving objects (§4): the frames read again in a window, the objects found, and
-    # every pair with objects registered again without them (register -> detect -> mask
-    # -> re-register), before the transforms are accumulated
-    objects = None
-    # a first focal length for the motion compensation of the objects and the zoom's pan
-    # scale: from the long links (their pan-induced scale is some 2 %), else the pairs
     first_focal = estimate_focal_links(links, w, h) or estimate_focal(
         np.array([m.result.to_prev for m in motions]),
         np.array([m.result.ok for m in motions]),
         w,
         h,
     )
-    if config.objects.enabled:
-        t_obj = time.perf_counter()
-        objects, motions = _moving_objects(source, cache, motions, first_focal, config, tick)
-        seconds["objects"] = time.perf_counter() - t_obj
-        memory.done("objects")
+    return MotionStage(motions, links, search, first, first_focal)
 
-    # 2. accumulated transforms and exposure (eq. 19)
-    t1 = time.perf_counter()
-    to_prev = np.array([m.result.to_prev for m in motions])
-    ok = np.array([m.result.ok for m in motions])
-    to_prev = fill_failed(to_prev, ok, w, h)
-    gains = np.array([m.result.gain if m.result.ok else 1.0 for m in motions])
-    gains = accumulate_gains(gains) if config.mosaic.gain_compensation else np.ones(len(motions))
 
-    # 2b. zoom segments (§5), from the accumulated scale factor: the rest of the pipeline
-    # sees every zoomed frame as its camera at base scale, and the mosaic leaves it out
-    registered = to_prev
-    spans, keep = [], np.ones(len(motions), bool)
+def _moving_objects(run: _Run, motion: MotionStage) -> tuple[object, MotionStage]:
+    """Stage 1b (§4): the frames read again in a window, the objects found, and every pair
+    with objects registered again without them (register -> detect -> mask ->
+    re-register), before the transforms are accumulated."""
+    from dmpano.dynamic import find_objects
+
+    config = run.config
+    focal = motion.first_focal or config.mosaic.assumed_focal(run.size[0])
+    frames = run.frames_again(motion.motions)
+    try:
+        objects, motions = find_objects(
+            frames,
+            motion.motions,
+            focal,
+            config.objects,
+            config.motion,
+            progress=lambda n: run.tick("objects", n, len(motion.motions)),
+        )
+    finally:
+        frames.close()  # stops the reader of the frames past the cache
+    return objects, replace(motion, motions=motions)
+
+
+@dataclass(frozen=True)
+class Chain:
+    """Stage 2 (eq. 19, §5): the pair motions ready to be chained.
+
+    Attributes
+    ----------
+    registered : ndarray (N, 3, 3)
+        Pixel similarity frame t -> t-1 as registered, failed pairs filled in.
+    to_prev : ndarray (N, 3, 3)
+        The same with every zoomed frame read as its camera at base scale (§5).
+    ok : ndarray (N,) bool
+        The pairs that registered.
+    gains : ndarray (N,)
+        Exposure factor bringing each frame to frame 0's.
+    spans : list
+        The zoom segments (:func:`dmpano.multires.zoom.find_zoom_spans`).
+    keep : ndarray (N,) bool
+        The frames that may enter the panorama (the zoomed ones do not).
+    links : list of (i, j, m, info)
+        The long links at base scale, links to zoomed frames dropped.
+    focal, focal_source : float or None, str
+        The focal length (px) the pans' perspective gives and what gave it (None: none).
+    links_focal : float or None
+        The long links' reading of it alone (a closure is checked against it).
+    """
+
+    registered: np.ndarray
+    to_prev: np.ndarray
+    ok: np.ndarray
+    gains: np.ndarray
+    spans: list
+    keep: np.ndarray
+    links: list
+    focal: float | None
+    focal_source: str
+    links_focal: float | None
+
+    @property
+    def zooms(self) -> np.ndarray:
+        """(N,) magnification of each frame relative to the base scale (§5)."""
+        return frame_scales(self.spans, len(self.to_prev))
+
+
+def _chain(motion: MotionStage, config: BuildConfig, w: int, h: int) -> Chain:
+    """Stage 2: accumulated exposure (eq. 19) and the zoom segments (§5), found from the
+    accumulated scale factor; the focal length of the pans' perspective."""
+    n = len(motion.motions)
+    ok = np.array([m.result.ok for m in motion.motions])
+    registered = fill_failed(np.array([m.result.to_prev for m in motion.motions]), ok, w, h)
+    gains = np.array([m.result.gain if m.result.ok else 1.0 for m in motion.motions])
+    gains = accumulate_gains(gains) if config.mosaic.gain_compensation else np.ones(n)
+    to_prev, links = registered, motion.links
+    spans, keep = [], np.ones(n, bool)
     if config.multires.zoom_spots:
         # the pan's own scale (cos of the step's angle) is divided out with the first focal
         # length: a large step (stills taken while turning) shrinks the similarity by a few
         # per cent a pair, which would read as one long zoom
-        spans = find_zoom_spans(to_prev, ok, w, h, config.multires, focal=first_focal)
-        keep = in_panorama(spans, len(motions), config.multires)
-        to_prev = rebase_motions(to_prev, frame_scales(spans, len(motions)), w, h)
+        spans = find_zoom_spans(registered, ok, w, h, config.multires, focal=motion.first_focal)
+        keep = in_panorama(spans, n, config.multires)
+        to_prev = rebase_motions(registered, frame_scales(spans, n), w, h)
         links = rebase_links(links, keep)
     focal = links_focal = estimate_focal_links(links, w, h)
     focal_source = "pan-induced scale of the long links"
     if focal is None:
         focal = estimate_focal(to_prev, ok & keep, w, h)
         focal_source = "pan-induced scale of the pairs"
+    return Chain(
+        registered, to_prev, ok, gains, spans, keep, links, focal, focal_source, links_focal
+    )
 
-    # 3. head-tail closure (§3.3)
-    closure = search.resolve()
-    if closure is not None and config.mosaic.rectify == "rotations":
+
+@dataclass(frozen=True)
+class Cameras:
+    """Stage 3: where every frame goes (the cameras' one solve and its projections), the
+    closing match it holds, and the frames that enter the panorama."""
+
+    geometry: MosaicGeometry
+    closure: Closure | None
+    keep: np.ndarray  #: (N,) bool: not zoomed, and not past the closing frame
+
+
+def _cameras(run: _Run, motion: MotionStage, chain: Chain) -> Cameras:
+    """Stage 3: the head-tail closure (§3.3), the chain on the cylinder and its cone (eq.
+    21-29), then (``rectify`` 'rotations') the cameras' one solve over the pairs, the links
+    and the closure. A closing match that the solve's focal length refutes is dropped and
+    the turn solved again as an open pan."""
+    config = run.config
+    w, h = run.size
+    closure, closure_gain = _closing_match(motion, chain, config, w, h)
+    focal, focal_source = chain.focal, chain.focal_source
+    if focal is None:
+        focal = config.mosaic.assumed_focal(w)
+        focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
+    for _attempt in range(2):  # a second time when the closing match is refuted
+        geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
+        if config.mosaic.rectify != "rotations":
+            break
+        problem, model = _solve_rotations(run, motion, chain, closure, geo.focal)
+        if _refuted(closure, model, chain.links_focal):
+            closure = None
+            continue
+        cylinder, model, focal_source = _project(problem, model, closure, focal_source)
+        geo.rotations, geo.cylinder, geo.focal = model, cylinder, model.focal
+        break
+    geo.extra["focal_source"] = "length of the closed turn" if geo.wraps else focal_source
+    keep = chain.keep
+    if closure is not None:
+        # frames after the closing one go round again: the turn is 0..E (§3.3), and a
+        # second turn, not held by a closure of its own, would blur it with its drift
+        keep = keep & (np.arange(len(keep)) <= closure.frame)
+    geo.excluded = None if keep.all() else ~keep
+    geo.zoom = chain.zooms if chain.spans else None
+    return Cameras(geo, closure, keep)
+
+
+def _closing_match(
+    motion: MotionStage, chain: Chain, config: BuildConfig, w: int, h: int
+) -> tuple[Closure | None, float]:
+    """The closing match (§3.3), read as a camera rotation when the panorama is rectified
+    by rotations, with frames 0 and E at base scale (§5); and the exposure factor of frame
+    0 seen through frame E (1 without gain compensation)."""
+    closure = motion.search.resolve()
+    if closure is None:
+        return None, 1.0
+    if config.mosaic.rectify == "rotations":
         # the match read as a camera rotation (a drifted tilt's keystone removed)
-        f_read = focal or first_focal or config.mosaic.assumed_focal(w)
-        closure = refine_on_rotation(closure, search.first, f_read, config.motion)
-    closure_gain = 1.0
-    if closure is not None and config.mosaic.gain_compensation:
-        # frame 0 seen through frame E: mean(frame 0) / mean(frame E) over the overlap
-        _, _, ratio = residual(prepare(closure.image), first, closure.m_e1)
-        closure_gain = 1.0 / (ratio * gains[closure.frame])
-    if closure is not None and spans:  # frames 0 and E read at base scale, as the chain (§5)
-        zs = frame_scales(spans, len(motions))
+        f_read = chain.focal or motion.first_focal or config.mosaic.assumed_focal(w)
+        closure = refine_on_rotation(closure, motion.search.first, f_read, config.motion)
+    gain = 1.0
+    if config.mosaic.gain_compensation:
+        # mean(frame 0) / mean(frame E) over the overlap
+        _, _, ratio = residual(prepare(closure.image), motion.first, closure.m_e1)
+        gain = 1.0 / (ratio * chain.gains[closure.frame])
+    if chain.spans:
+        zs = chain.zooms
         z_e, z_0 = unzoom_matrix(zs[closure.frame], w, h), unzoom_matrix(zs[0], w, h)
         closure = replace(
             closure,
@@ -372,210 +597,197 @@ def run_pipeline(
             if closure.homography is None
             else z_e @ closure.homography @ np.linalg.inv(z_0),
         )
-    # the chain is accumulated on the cylinder (see to_cylindrical), whose focal length the
-    # closure measures: a few rounds settle both
-    if focal is None:
-        focal = config.mosaic.assumed_focal(w)
-        focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
-    # (with rectify 'rotations' the rotation model measures the focal length itself, and
-    # the cone only draws the conic mosaic: two rounds are plenty there)
-    focal_start, source_start = focal, focal_source
-    for _attempt in range(2):  # a second time when the closing match is refuted
-        rounds = 1 if closure is None else (4 if config.mosaic.rectify == "cone" else 2)
-        for _ in range(rounds):
-            cyl = to_cylindrical(to_prev, focal, w, h)
-            cyl[0] = np.eye(3)
-            closing = None
-            if closure is not None:
-                closing = replace(closure, m_e1=to_cylindrical(closure.m_e1, focal, w, h))
-            cyl_links = [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m, _ in links]
-            chain = solve_chain(cyl, cyl_links, w, h)
-            geo = plan_geometry(
-                chain, cyl, gains, closing, w, h, config.mosaic, closure_gain, focal
-            )
-            if abs(geo.focal - focal) < 1e-4 * focal:
-                break
-            focal = geo.focal
-        if config.mosaic.rectify == "rotations":
-            # where each band fit had its information: the rotations undo its keystone
-            # (a zoomed pair's band lies in the zoomed frames: read it as a plain similarity)
-            zs = frame_scales(spans, len(motions))
-            zoomed = (zs != 1.0) | (np.roll(zs, 1) != 1.0)
-            pair_info = stack_band_info(
-                [
-                    m.result.diagnostics.get("band_info") if m.result.ok and not z else None
-                    for m, z in zip(motions, zoomed, strict=True)
-                ],
-                w,
-                h,
-            )
-            link_info = stack_band_info([info for *_, info in links], w, h) if links else None
-            sim_links = [(i, j, m) for i, j, m, _ in links]
+    return closure, gain
 
-            def rotation_model(
-                closing_frame,
-                m_e1,
-                f,
-                focal_fixed=False,
-                links_=sim_links,
-                info=(pair_info, link_info),
-            ):
-                return build_rotation_model(
-                    to_prev,
-                    links_,
-                    closing_frame,
-                    m_e1,
-                    f,
-                    w,
-                    h,
-                    *info,
-                    focal_fixed=focal_fixed,
-                    pair_ok=ok,
-                )
 
-            model = rotation_model(
-                None if closure is None else closure.frame,
-                None if closure is None else _closing_motion(closure),
-                geo.focal,
-            )
-            if sim_links and config.mosaic.remeasure_links:
-                # the links once more, as rotations from these cameras; then the solve again
-                zoomed = frame_scales(spans, len(motions)) != 1.0
-                pairs_ij = [(i, j) for i, j, _ in sim_links if not (zoomed[i] or zoomed[j])]
-                again = _read_again(source, cache, [m.index for m in motions])
-                try:
-                    measured = remeasure_on_rotation(
-                        again, pairs_ij, model.homography, config.motion
-                    )
-                finally:
-                    again.close()
-                model = build_rotation_model(
-                    to_prev,
-                    sim_links,
-                    None if closure is None else closure.frame,
-                    None if closure is None else _closing_motion(closure),
-                    model.focal,
-                    w,
-                    h,
-                    pair_info,
-                    link_info,
-                    pair_ok=ok,
-                    start=model,
-                    link_homographies=measured,
-                )
-            if closure is not None and links_focal is not None:
-                off = abs(math.log(model.focal / links_focal))
-                if off > MAX_CLOSURE_FOCAL_OFF:
-                    # a repetitive scene can match frame 0 a grid cell off: the loop it closes
-                    # implies a focal length the pans' own perspective refutes
-                    log.warning(
-                        "the closing match at frame %d implies a focal length of %.0f px, %.0f %% "
-                        "from the %.0f px the pans' perspective gives: taken as a false match, "
-                        "the panorama is left open",
-                        closure.frame,
-                        model.focal,
-                        100 * off,
-                        links_focal,
-                    )
-                    closure = None
-                    focal, focal_source = focal_start, source_start
-                    continue
-            cylinder = plan_cylinder(model, wraps=closure is not None)
-            span = math.degrees(cylinder.width / model.focal)
-            if closure is None and span > MAX_OPEN_SPAN_DEG:
-                # more than a turn that never closed: the evidence for the focal length was
-                # wrong (no closing frame matched); the span is capped at a full turn
-                focal0 = model.focal
-                for _ in range(8):
-                    f_new = model.focal * span / MAX_OPEN_SPAN_DEG
-                    model = rotation_model(None, None, f_new, focal_fixed=True)
-                    cylinder = plan_cylinder(model, wraps=False)
-                    span = math.degrees(cylinder.width / model.focal)
-                    if span <= MAX_OPEN_SPAN_DEG + 1.0:
-                        break
-                focal_source += (
-                    f", lengthened {model.focal / focal0:.2f}x: the pan covers more than a turn "
-                    "but no frame matched frame 0, so the span is capped at 360°"
-                )
-            elif closure is None:
-                # the solve's formal error is a pixel or so; the pans' perspective reads the
-                # focal length some 2 % long (synthetic partial pans), which dominates
-                sigma = math.hypot(model.focal_sigma, OPEN_FOCAL_BIAS * model.focal)
-                focal_source = (
-                    f"camera solve of the open pan (start: {focal_source}), ± {sigma:.0f} px"
-                )
-            geo.rotations = model
-            geo.cylinder = cylinder
-            geo.focal = model.focal
-        break
-    if geo.wraps:
-        focal_source = "length of the closed turn"
-    geo.extra["focal_source"] = focal_source
+def _cone(
+    chain: Chain,
+    closure: Closure | None,
+    closure_gain: float,
+    focal: float,
+    config: MosaicConfig,
+    w: int,
+    h: int,
+) -> MosaicGeometry:
+    """The chain accumulated on the cylinder (see to_cylindrical), whose focal length the
+    closure measures, and the cone (eq. 21-29): a few rounds settle both (with rectify
+    'rotations' the rotation model measures the focal length itself, and the cone only
+    draws the conic mosaic: two rounds are plenty there)."""
+    rounds = 1 if closure is None else (4 if config.rectify == "cone" else 2)
+    for _ in range(rounds):
+        cyl = to_cylindrical(chain.to_prev, focal, w, h)
+        cyl[0] = np.eye(3)
+        closing = None
+        if closure is not None:
+            closing = replace(closure, m_e1=to_cylindrical(closure.m_e1, focal, w, h))
+        cyl_links = [(i, j, to_cylindrical(m, focal, w, h)) for i, j, m, _ in chain.links]
+        geo = plan_geometry(
+            solve_chain(cyl, cyl_links, w, h),
+            cyl,
+            chain.gains,
+            closing,
+            w,
+            h,
+            config,
+            closure_gain,
+            focal,
+        )
+        if abs(geo.focal - focal) < 1e-4 * focal:
+            break
+        focal = geo.focal
+    return geo
+
+
+@dataclass(frozen=True)
+class _RotationProblem:
+    """The constraints of the cameras' solve (:func:`build_rotation_model`): the pairs and
+    the long links, with where each fit had its information."""
+
+    pairs: np.ndarray
+    links: list
+    pair_info: tuple | None
+    link_info: tuple | None
+    pair_ok: np.ndarray
+    width: int
+    height: int
+
+    def solve(self, closure: Closure | None, focal: float, **kw):
+        return build_rotation_model(
+            self.pairs,
+            self.links,
+            None if closure is None else closure.frame,
+            None if closure is None else _closing_motion(closure),
+            focal,
+            self.width,
+            self.height,
+            self.pair_info,
+            self.link_info,
+            pair_ok=self.pair_ok,
+            **kw,
+        )
+
+
+def _solve_rotations(
+    run: _Run, motion: MotionStage, chain: Chain, closure: Closure | None, focal: float
+):
+    """The cameras' one solve, then (``remeasure_links``) the long links measured again as
+    rotations from those cameras and the solve once more. Returns the problem and the
+    :class:`~dmpano.mosaic.rotations.RotationModel`."""
+    w, h = run.size
+    # where each band fit had its information: the rotations undo its keystone (a zoomed
+    # pair's band lies in the zoomed frames: read it as a plain similarity)
+    zs = chain.zooms
+    zoomed = (zs != 1.0) | (np.roll(zs, 1) != 1.0)
+    pair_info = stack_band_info(
+        [
+            m.result.diagnostics.get("band_info") if m.result.ok and not z else None
+            for m, z in zip(motion.motions, zoomed, strict=True)
+        ],
+        w,
+        h,
+    )
+    link_info = stack_band_info([info for *_, info in chain.links], w, h) if chain.links else None
+    sim_links = [(i, j, m) for i, j, m, _ in chain.links]
+    problem = _RotationProblem(chain.to_prev, sim_links, pair_info, link_info, chain.ok, w, h)
+    model = problem.solve(closure, focal)
+    if sim_links and run.config.mosaic.remeasure_links:
+        pairs_ij = [(i, j) for i, j, _ in sim_links if not (zs[i] != 1.0 or zs[j] != 1.0)]
+        again = run.frames_again(motion.motions)
+        try:
+            measured = remeasure_on_rotation(again, pairs_ij, model.homography, run.config.motion)
+        finally:
+            again.close()
+        model = problem.solve(closure, model.focal, start=model, link_homographies=measured)
+    return problem, model
+
+
+def _refuted(closure: Closure | None, model, links_focal: float | None) -> bool:
+    """Whether the loop a closing match closes implies a focal length the pans' own
+    perspective refutes (a repetitive scene can match frame 0 a grid cell off)."""
+    if closure is None or links_focal is None:
+        return False
+    off = abs(math.log(model.focal / links_focal))
+    if off <= MAX_CLOSURE_FOCAL_OFF:
+        return False
+    log.warning(
+        "the closing match at frame %d implies a focal length of %.0f px, %.0f %% from the "
+        "%.0f px the pans' perspective gives: taken as a false match, the panorama is left "
+        "open",
+        closure.frame,
+        model.focal,
+        100 * off,
+        links_focal,
+    )
+    return True
+
+
+def _project(problem: _RotationProblem, model, closure: Closure | None, focal_source: str):
+    """The cylinder of the solved cameras; for an open pan, the focal length's source and
+    uncertainty said, and a pan of more than a turn that never closed capped at 360°.
+    Returns the cylinder, the (perhaps re-solved) model and the focal length's source."""
+    cylinder = plan_cylinder(model, wraps=closure is not None)
     if closure is not None:
-        # frames after the closing one go round again: the turn is 0..E (§3.3), and a
-        # second turn, not held by a closure of its own, would blur it with its drift
-        keep = keep & (np.arange(len(motions)) <= closure.frame)
-    geo.excluded = None if keep.all() else ~keep
-    geo.zoom = frame_scales(spans, len(motions)) if spans else None
-    seconds["closure"] = time.perf_counter() - t1
-    memory.done("closure")
+        return cylinder, model, focal_source
+    span = math.degrees(cylinder.width / model.focal)
+    if span <= MAX_OPEN_SPAN_DEG:
+        # the solve's formal error is a pixel or so; the pans' perspective reads the focal
+        # length some 2 % long (synthetic partial pans), which dominates
+        sigma = math.hypot(model.focal_sigma, OPEN_FOCAL_BIAS * model.focal)
+        return (
+            cylinder,
+            model,
+            f"camera solve of the open pan (start: {focal_source}), ± {sigma:.0f} px",
+        )
+    # more than a turn that never closed: the evidence for the focal length was wrong (no
+    # closing frame matched); the span is capped at a full turn
+    focal0 = model.focal
+    for _ in range(8):
+        model = problem.solve(None, model.focal * span / MAX_OPEN_SPAN_DEG, focal_fixed=True)
+        cylinder = plan_cylinder(model, wraps=False)
+        span = math.degrees(cylinder.width / model.focal)
+        if span <= MAX_OPEN_SPAN_DEG + 1.0:
+            break
+    return (
+        cylinder,
+        model,
+        f"{focal_source}, lengthened {model.focal / focal0:.2f}x: the pan covers more than a "
+        "turn but no frame matched frame 0, so the span is capped at 360°",
+    )
 
-    # 3b. zooming hot spots (§5): levels about level_ratio apart, placed in the panorama
-    t_zoom = time.perf_counter()
-    spots = plan_zoom_spots(spans, registered, w, h, config.multires)
+
+def _mosaic(run: _Run, motion: MotionStage, cameras: Cameras, spots: list, objects):
+    """Stage 4: the mosaic pass over the frames again (from the cache, the rest decoded
+    again), keeping the zoom levels' images; the median ignores the moving objects.
+    Returns the conic mosaic, the panorama and the levels' images (position -> BGR)."""
+    keep = cameras.keep
     wanted = {lv.pos for spot in spots for lv in spot.levels}
     zoom_images: dict[int, np.ndarray] = {}
-    zoom_seconds = time.perf_counter() - t_zoom
-
-    # 4. the mosaic pass (the frames again: from the cache, the rest decoded again)
-    t2 = time.perf_counter()
-    again = _read_again(source, cache, [m.index for m in motions])
+    total = run.source.frame_count
+    again = run.frames_again(motion.motions)
     # the frames after the last one the pass uses (a second turn) are not read at all
     used = max([int(np.flatnonzero(keep).max()) if keep.any() else 0, *wanted]) + 1
     try:
         mosaic, _, panorama = build_panorama(
             _keep_frames(itertools.islice(again, used), wanted, zoom_images),
-            geo,
-            config.mosaic,
-            progress=lambda n: tick("mosaic", n, total),
-            exclude=None if objects is None else objects.mask,  # the median ignores movers
+            cameras.geometry,
+            run.config.mosaic,
+            progress=lambda n: run.tick("mosaic", n, total),
+            exclude=None if objects is None else objects.mask,
         )
     finally:
         again.close()
-        cache.clear()  # the last pass over the frames
-    tick("mosaic", len(motions) - used, total)
-    seconds["mosaic"] = time.perf_counter() - t2
-    memory.done("mosaic")
-    t_zoom = time.perf_counter()
-    if spots:  # the levels' images are read: each level measured against the previous
-        measure_levels(spots, zoom_images, config.motion)
+        run.cache.clear()  # the last pass over the frames
+    run.tick("mosaic", len(motion.motions) - used, total)
+    return mosaic, panorama, zoom_images
+
+
+def _place_levels(spots: list, images: dict, geo: MosaicGeometry, config: MotionConfig, w, h):
+    """Stage 3b's end (§5): each zoom level measured against the previous one from its
+    image, and placed in the panorama."""
+    if spots:
+        measure_levels(spots, images, config)
         pano_width = geo.panorama_size[0] if geo.wraps else None
         place_levels(spots, geo.frame_to_panorama, w, h, pano_width)
-    seconds["zoom"] = zoom_seconds + time.perf_counter() - t_zoom
-    memory.done("zoom")
-    dynamic = None
-    if objects is not None:  # §4 step (4): the objects located in the panorama, tracked
-        t3 = time.perf_counter()
-        dynamic = _track_objects(objects, geo, panorama, config.objects)
-        seconds["objects"] += time.perf_counter() - t3
-    result = BuildResult(
-        source=source.info(),
-        motions=motions,
-        geometry=geo,
-        panorama=panorama,
-        mosaic=mosaic,
-        seconds=seconds,
-        config=config,
-        zoom_spots=spots,
-        zoom_images=zoom_images,
-        in_panorama=keep,
-        objects=objects,
-        dynamic_mosaic=dynamic,
-        peak_mb=memory.stages,
-    )
-    if debug_dir is not None:
-        debug_images(result, Path(debug_dir) / "2_mosaic")
-    return result
 
 
 def _keep_frames(frames, wanted: set[int], store: dict):
@@ -628,28 +840,6 @@ def _same_frames(frames, indices: list[int], source):
                 "(the file is damaged or changed during the build); re-encode it or pass a "
                 "folder of images"
             )
-    finally:
-        frames.close()  # stops the reader of the frames past the cache
-
-
-def _moving_objects(
-    source, cache: FrameCache, motions: list, focal: float | None, config: BuildConfig, tick
-):
-    """Stage 1b: the moving objects, and the motions with their pairs re-registered."""
-    from dmpano.dynamic import find_objects
-
-    if focal is None:
-        focal = config.mosaic.assumed_focal(source.width)
-    frames = _read_again(source, cache, [m.index for m in motions])
-    try:
-        return find_objects(
-            frames,
-            motions,
-            focal,
-            config.objects,
-            config.motion,
-            progress=lambda n: tick("objects", n, len(motions)),
-        )
     finally:
         frames.close()  # stops the reader of the frames past the cache
 
@@ -860,7 +1050,6 @@ def write_result(
     q = result.config.jpeg_quality
     writer.write_image("panorama.jpg", result.panorama, quality=q)
     writer.write_image("mosaic_conic.jpg", result.mosaic, quality=q)
-    pw, ph = geo.panorama_size
     horizon = _horizon_row(geo)
     equirect = None
     if geo.wraps:
@@ -875,59 +1064,13 @@ def write_result(
     tiles = _write_tiles(writer, result, horizon)
     motion_doc = motion_to_json(result.motions, result.source)
     zoom_spots = _write_zoom_spots(writer, result)
-    frames = []
-    for k, (entry, p) in enumerate(zip(motion_doc["frames"], geo.to_mosaic, strict=True)):
-        zoom = 1.0 if geo.zoom is None else float(geo.zoom[k])
-        if zoom != 1.0:  # a frame of a zoom: placed as its camera at base scale (§5)
-            entry["zoom_scale"] = zoom
-            p = p @ unzoom_matrix(zoom, geo.width, geo.height)
-        entry["to_mosaic"] = [[float(x) for x in row] for row in p]
-        if geo.rotations is not None:
-            entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[k]]
-        entry["in_panorama"] = True if result.in_panorama is None else bool(result.in_panorama[k])
-        frames.append(entry)
-    projection = {"kind": "cone" if geo.cone is not None else "mosaic"}
-    if geo.cylinder is not None:
-        projection = {
-            "kind": "rotations",
-            "focal_px": geo.cylinder.focal,
-            "horizon_row": geo.cylinder.horizon,
-            "yaw0_rad": geo.cylinder.yaw0,
-            "wraps": geo.cylinder.wraps,
-        }
-    closure = geo.closure
+    frames = _frames_doc(result, motion_doc["frames"])
     manifest = {
         "format": "dmpano-bundle",
         "version": 1,
         "source": result.source,
         "frames": frames,
-        "panorama": {
-            "image": "panorama.jpg",
-            "width": pw,
-            "height": ph,
-            "wraps": geo.wraps,
-            "span_deg": geo.span_deg,
-            "focal_px": geo.focal,
-            "focal_assumed": not geo.wraps,  # not measured by a closed turn
-            "focal_source": geo.extra.get("focal_source", ""),
-            "horizon_row": horizon,
-            "projection": projection,
-            "cone": None if geo.cone is None else geo.cone.to_dict(),
-            "mosaic": {
-                "image": "mosaic_conic.jpg",
-                "width": geo.mosaic_size[0],
-                "height": geo.mosaic_size[1],
-                "origin": list(geo.mosaic_origin),
-            },
-            "equirect": equirect,
-            "tiles": tiles,
-            "closure": {
-                "frame": None if closure is None else int(result.motions[closure.frame].index),
-                "residual_sad": None if closure is None else closure.residual_sad,
-                "residual_before_px": _num(geo.residual_before),
-                "residual_after_px": _num(geo.residual_after),
-            },
-        },
+        "panorama": _panorama_doc(result, horizon, equirect, tiles),
         "objects": objects_doc,
         "zoom_spots": zoom_spots,
         "hotspots": [],
@@ -956,6 +1099,68 @@ def write_result(
         build["seconds_per_stage"]["report"] = time.perf_counter() - t_report
         build["peak_rss_mb_per_stage"].update(memory.stages)
         writer.write_json("manifest.json", manifest)
+
+
+def _frames_doc(result: BuildResult, entries: list[dict]) -> list[dict]:
+    """The manifest's frames: each motion entry with where the frame goes (its transform to
+    the conic mosaic, its rotation) and whether it entered the panorama."""
+    geo = result.geometry
+    frames = []
+    for k, (entry, p) in enumerate(zip(entries, geo.to_mosaic, strict=True)):
+        zoom = 1.0 if geo.zoom is None else float(geo.zoom[k])
+        if zoom != 1.0:  # a frame of a zoom: placed as its camera at base scale (§5)
+            entry["zoom_scale"] = zoom
+            p = p @ unzoom_matrix(zoom, geo.width, geo.height)
+        entry["to_mosaic"] = [[float(x) for x in row] for row in p]
+        if geo.rotations is not None:
+            entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[k]]
+        entry["in_panorama"] = True if result.in_panorama is None else bool(result.in_panorama[k])
+        frames.append(entry)
+    return frames
+
+
+def _panorama_doc(result: BuildResult, horizon: float, equirect: dict | None, tiles: dict):
+    """The manifest's ``panorama``: the image, its projection, the focal length and where it
+    came from, the conic mosaic, the closing match."""
+    geo = result.geometry
+    pw, ph = geo.panorama_size
+    projection = {"kind": "cone" if geo.cone is not None else "mosaic"}
+    if geo.cylinder is not None:
+        projection = {
+            "kind": "rotations",
+            "focal_px": geo.cylinder.focal,
+            "horizon_row": geo.cylinder.horizon,
+            "yaw0_rad": geo.cylinder.yaw0,
+            "wraps": geo.cylinder.wraps,
+        }
+    closure = geo.closure
+    return {
+        "image": "panorama.jpg",
+        "width": pw,
+        "height": ph,
+        "wraps": geo.wraps,
+        "span_deg": geo.span_deg,
+        "focal_px": geo.focal,
+        "focal_assumed": not geo.wraps,  # not measured by a closed turn
+        "focal_source": geo.extra.get("focal_source", ""),
+        "horizon_row": horizon,
+        "projection": projection,
+        "cone": None if geo.cone is None else geo.cone.to_dict(),
+        "mosaic": {
+            "image": "mosaic_conic.jpg",
+            "width": geo.mosaic_size[0],
+            "height": geo.mosaic_size[1],
+            "origin": list(geo.mosaic_origin),
+        },
+        "equirect": equirect,
+        "tiles": tiles,
+        "closure": {
+            "frame": None if closure is None else int(result.motions[closure.frame].index),
+            "residual_sad": None if closure is None else closure.residual_sad,
+            "residual_before_px": _num(geo.residual_before),
+            "residual_after_px": _num(geo.residual_after),
+        },
+    }
 
 
 def write_report_step(folder: Path, config: ReportConfig, read_frame: Callable | None) -> bool:
