@@ -3,7 +3,7 @@ step of `make demo`; or build and score the hard hand-held family.
 
 Usage: python bench/accuracy.py SWEEP_DIR BUNDLE_DIR_OR_MOTION_JSON
        python bench/accuracy.py --hard N [--seed0 S] [--video CODEC] [--bitrate RATE]
-                                [--keep DIR] [--no-objects]
+                                [--keep DIR [--reuse]] [--only I ...] [--no-objects]
 
 Prints the registration error over the central band against the true motion and, for a
 bundle, the panorama against the true cylinder (spread of local offsets, PSNR, wrap).
@@ -67,6 +67,12 @@ def hard(argv: list[str]) -> int:
     ap.add_argument("--bitrate", default="3.5M", help="with --video h264 (default 3.5M)")
     ap.add_argument("--keep", type=Path, help="keep the sweeps and panoramas here")
     ap.add_argument(
+        "--reuse",
+        action="store_true",
+        help="with --keep: build the sweeps already rendered there instead of rendering again",
+    )
+    ap.add_argument("--only", type=int, nargs="+", metavar="I", help="only these sweeps")
+    ap.add_argument(
         "--no-objects",
         action="store_true",
         help="moving-object stage off (the family has no movers: what it finds is false)",
@@ -76,11 +82,16 @@ def hard(argv: list[str]) -> int:
     work = a.keep or Path(tempfile.mkdtemp(prefix="dmpano-hard-"))
     rows = []
     for i, cfg in enumerate(family):
+        if a.only and i not in a.only:
+            continue
         pano = hard_panorama(i)
         d = work / f"hard-{i:02d}"
         t0 = time.perf_counter()
         bitrate = a.bitrate if a.video == "h264" else None
-        truth = write_sweep(pano, d, cfg, force=True, video=a.video, bitrate=bitrate)
+        if a.reuse and a.keep and (d / "truth.json").is_file():
+            truth = load_truth(d)
+        else:
+            truth = write_sweep(pano, d, cfg, force=True, video=a.video, bitrate=bitrate)
         t1 = time.perf_counter()
         cfg_build = BuildConfig()
         if a.no_objects:

@@ -168,8 +168,10 @@ def test_closing_match_of_a_drifted_return_is_verified_as_a_rotation():
 
 
 #: the hard hand-held family's sweeps built here (0: examplepano panning right, 1:
-#: puydesancy panning left); test-sphere's blank stretches are left to bench/accuracy.py
-HARD = (0, 1)
+#: puydesancy panning left, 6: examplepano whose long links read the focal length 7 % short,
+#: which once refuted its true closure); test-sphere's blank stretches are left to
+#: bench/accuracy.py
+HARD = (0, 1, 6)
 
 
 @pytest.mark.slow
@@ -207,3 +209,35 @@ def test_drifting_hand_held_turn_closes(tmp_path, i):
     assert score.spread <= 1.0, score.summary()
     assert score.psnr_db >= 30.0, score.summary()
     assert max(abs(score.wrap_dx), abs(score.wrap_dy)) <= 1.0, score.summary()
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_closing_match_a_grid_cell_off_is_refused(tmp_path, caplog):
+    """test-sphere is a grid every 45° over smooth gradients: on hard sweep 8 the return
+    is matched to frame 0 a cell off, and the loop it closes is a turn of the wrong length
+    (the closed turn's focal length 6 % short of the truth, 14 % from the one the same
+    cameras solved as an open pan give). The match is refused and the pan left open,
+    rather than a panorama torn apart (a spread of 2300 px when the match stood)."""
+    import logging
+    import shutil
+
+    from dmpano.dynamic.config import ObjectsConfig
+    from dmpano.io import open_frames
+    from dmpano.pipeline import BuildConfig, run_pipeline
+    from dmpano.synth import HARD_PANORAMAS, hard_family, write_sweep
+
+    if shutil.which("ffmpeg") is None:
+        pytest.skip("Debian's ffmpeg writes the H.264 sweep (apt-get install ffmpeg)")
+    i = 8
+    assert HARD_PANORAMAS[i % 3] == "test-sphere.jpg"
+    cfg = hard_family(i + 1)[i]
+    pano = shared_path("panoramas", "test-sphere.jpg")
+    write_sweep(pano, tmp_path / "s", cfg, video="h264", bitrate="3.5M")
+    with caplog.at_level(logging.WARNING, logger="dmpano.pipeline"):
+        res = run_pipeline(
+            open_frames(tmp_path / "s" / "sweep.mp4"),
+            BuildConfig(objects=ObjectsConfig(enabled=False)),
+        )
+    assert "taken as a false match" in caplog.text
+    assert not res.geometry.wraps and res.geometry.closure is None

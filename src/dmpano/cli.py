@@ -98,9 +98,18 @@ def _interrupted(exc: KeyboardInterrupt) -> int:
 _RUN = "_dmpano_run"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with a one-line error: a wrong option prints what was wrong and
+    where the options are, not the whole usage (``dmpano build``'s is some 60 lines)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``dmpano`` parser with every stage's subcommand registered."""
-    parser = argparse.ArgumentParser(
+    """The ``dmpano`` parser with every stage's subcommand registered (their parsers are
+    of the same class: one-line errors)."""
+    parser = _Parser(
         prog="dmpano",
         description="Dynamic and multi-resolution 360° panoramas from hand-held video.",
     )

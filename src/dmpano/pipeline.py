@@ -83,9 +83,10 @@ log = logging.getLogger(__name__)
 #: synthetic drifting partial pans of 120-260°: +2.1-2.2 %)
 OPEN_FOCAL_BIAS = 0.02
 
-#: largest |log| ratio of a closed turn's focal length to the long links' (these read it
-#: 1-2 % low): a closure beyond it is a false match (a repetitive scene a cell off)
-MAX_CLOSURE_FOCAL_OFF = 0.05
+#: largest |log| ratio of a closed turn's focal length to the one the same cameras solved
+#: as an open pan give (hard hand-held sweeps: 1.9-4.5 % for the true closures; 12-14 % for
+#: false ones, a repetitive scene matched a grid cell off): beyond it the match is false
+MAX_CLOSURE_FOCAL_OFF = 0.08
 
 #: widest span (degrees) a pan that never closed the circle may be given (a wider one has
 #: more than a turn of frames whose return was not matched: its focal length is capped)
@@ -247,7 +248,7 @@ def run_pipeline(
         with run.stage("objects"):
             objects, motion = _moving_objects(run, motion)
     with run.stage("closure"):  # 2-3. the chain, the closure, the one camera solve
-        chain = _chain(motion, config, *run.size)
+        chain = _chain(run, motion)
         cameras = _cameras(run, motion, chain)
     with run.stage("zoom", peak=False):  # 3b. zooming hot spots (§5)
         spots = plan_zoom_spots(chain.spans, chain.registered, *run.size, config.multires)
@@ -476,8 +477,6 @@ class Chain:
         The long links at base scale, links to zoomed frames dropped.
     focal, focal_source : float or None, str
         The focal length (px) the pans' perspective gives and what gave it (None: none).
-    links_focal : float or None
-        The long links' reading of it alone (a closure is checked against it).
     """
 
     registered: np.ndarray
@@ -489,7 +488,6 @@ class Chain:
     links: list
     focal: float | None
     focal_source: str
-    links_focal: float | None
 
     @property
     def zooms(self) -> np.ndarray:
@@ -497,9 +495,11 @@ class Chain:
         return frame_scales(self.spans, len(self.to_prev))
 
 
-def _chain(motion: MotionStage, config: BuildConfig, w: int, h: int) -> Chain:
+def _chain(run: _Run, motion: MotionStage) -> Chain:
     """Stage 2: accumulated exposure (eq. 19) and the zoom segments (§5), found from the
     accumulated scale factor; the focal length of the pans' perspective."""
+    config = run.config
+    w, h = run.size
     n = len(motion.motions)
     ok = np.array([m.result.ok for m in motion.motions])
     registered = fill_failed(np.array([m.result.to_prev for m in motion.motions]), ok, w, h)
@@ -515,14 +515,12 @@ def _chain(motion: MotionStage, config: BuildConfig, w: int, h: int) -> Chain:
         keep = in_panorama(spans, n, config.multires)
         to_prev = rebase_motions(registered, frame_scales(spans, n), w, h)
         links = rebase_links(links, keep)
-    focal = links_focal = estimate_focal_links(links, w, h)
+    focal = estimate_focal_links(links, w, h)
     focal_source = "pan-induced scale of the long links"
     if focal is None:
         focal = estimate_focal(to_prev, ok & keep, w, h)
         focal_source = "pan-induced scale of the pairs"
-    return Chain(
-        registered, to_prev, ok, gains, spans, keep, links, focal, focal_source, links_focal
-    )
+    return Chain(registered, to_prev, ok, gains, spans, keep, links, focal, focal_source)
 
 
 @dataclass(frozen=True)
@@ -552,7 +550,7 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain) -> Cameras:
         if config.mosaic.rectify != "rotations":
             break
         problem, model = _solve_rotations(run, motion, chain, closure, geo.focal)
-        if _refuted(closure, model, chain.links_focal):
+        if _refuted(closure, model, problem, chain.focal or geo.focal):
             closure = None
             continue
         cylinder, model, focal_source = _project(problem, model, closure, focal_source)
@@ -670,9 +668,9 @@ class _RotationProblem:
 def _solve_rotations(
     run: _Run, motion: MotionStage, chain: Chain, closure: Closure | None, focal: float
 ):
-    """The cameras' one solve, then (``remeasure_links``) the long links measured again as
-    rotations from those cameras and the solve once more. Returns the problem and the
-    :class:`~dmpano.mosaic.rotations.RotationModel`."""
+    """The cameras' one solve, then (``remeasure_rounds`` times) the consecutive pairs and
+    the long links measured again as rotations from those cameras and the solve once more.
+    Returns the problem and the :class:`~dmpano.mosaic.rotations.RotationModel`."""
     w, h = run.size
     # where each band fit had its information: the rotations undo its keystone (a zoomed
     # pair's band lies in the zoomed frames: read it as a plain similarity)
@@ -690,23 +688,30 @@ def _solve_rotations(
     sim_links = [(i, j, m) for i, j, m, _ in chain.links]
     problem = _RotationProblem(chain.to_prev, sim_links, pair_info, link_info, chain.ok, w, h)
     model = problem.solve(closure, focal)
-    if sim_links and run.config.mosaic.remeasure_links:
-        pairs_ij = [(i, j) for i, j, _ in sim_links if not (zs[i] != 1.0 or zs[j] != 1.0)]
-        again = run.frames_again(motion.motions)
+    # pairs and links measured again as rotations from the cameras, and solved again: each
+    # round removes what the similarities' keystone (then the last solve's error) left
+    again_ij = [(i, j) for i, j, _ in sim_links if not (zs[i] != 1.0 or zs[j] != 1.0)]
+    again_ij += [(t, t - 1) for t in range(1, len(zs)) if not zoomed[t]]
+    for _ in range(run.config.mosaic.remeasure_rounds):
+        frames = run.frames_again(motion.motions)
         try:
-            measured = remeasure_on_rotation(again, pairs_ij, model.homography, run.config.motion)
+            measured = remeasure_on_rotation(frames, again_ij, model.homography, run.config.motion)
         finally:
-            again.close()
+            frames.close()
         model = problem.solve(closure, model.focal, start=model, link_homographies=measured)
     return problem, model
 
 
-def _refuted(closure: Closure | None, model, links_focal: float | None) -> bool:
-    """Whether the loop a closing match closes implies a focal length the pans' own
-    perspective refutes (a repetitive scene can match frame 0 a grid cell off)."""
-    if closure is None or links_focal is None:
+def _refuted(closure: Closure | None, model, problem: _RotationProblem, focal: float) -> bool:
+    """Whether the closing match is refuted by the pans' own perspective: the cameras
+    solved without it, as an open pan from ``focal`` (the pans' reading, or the cone's),
+    give a focal length more than :data:`MAX_CLOSURE_FOCAL_OFF` from the closed turn's
+    (a repetitive scene can match frame 0 a grid cell off: the loop it closes is a turn
+    of the wrong length)."""
+    if closure is None:
         return False
-    off = abs(math.log(model.focal / links_focal))
+    f_open = problem.solve(None, focal).focal
+    off = abs(math.log(model.focal / f_open))
     if off <= MAX_CLOSURE_FOCAL_OFF:
         return False
     log.warning(
@@ -716,7 +721,7 @@ def _refuted(closure: Closure | None, model, links_focal: float | None) -> bool:
         closure.frame,
         model.focal,
         100 * off,
-        links_focal,
+        f_open,
     )
     return True
 

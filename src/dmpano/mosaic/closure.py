@@ -380,7 +380,8 @@ def refine_on_rotation(
 def remeasure_on_rotation(
     frames, links: list[tuple[int, int]], predict, config: MotionConfig = MotionConfig()
 ) -> dict[tuple[int, int], np.ndarray]:
-    """Long links measured again as rotations, from the cameras solved so far.
+    """Long links (and consecutive pairs) measured again as rotations, from the cameras
+    solved so far.
 
     Each link (frame ``i`` -> frame ``j``, a third to two thirds of a frame apart) was
     measured as a similarity starting from the chain's prediction: at a drifted tilt its
@@ -395,7 +396,7 @@ def remeasure_on_rotation(
     frames : iterable of Frame
         The sequence once more, in order (positions 0, 1, ...).
     links : list of (i, j)
-        With ``j < i``.
+        With ``j < i`` (``j = i - 1``: a pair).
     predict : callable (i, j) -> ndarray (3, 3)
         The solved cameras' homography frame ``i`` pixel -> frame ``j`` pixel.
 

@@ -55,10 +55,13 @@ class MosaicConfig:
         (0.2,), "how far back the long links reach, in frame widths of pan (one link each)"
     )
     link_max: int = _f(40, "most frames a long link may span (bounds the frames kept)")
-    remeasure_links: bool = _f(
-        True,
-        "measure the long links again as rotations from the solved cameras and solve once "
-        "more (rectify 'rotations')",
+    # 1280x720 sweeps (bundled, puydesancy): spread 0.79 / 1.48 px with the links alone
+    # measured again once, 0.61 / 0.56 px with the pairs too, 0.42 / 0.25 px twice (the
+    # pairs' similarity keystone, then the first solve's error, was what was left)
+    remeasure_rounds: int = _f(
+        2,
+        "times the pairs and long links are measured again as rotations from the solved "
+        "cameras, each time followed by the solve (rectify 'rotations'; 0: never)",
     )
     assumed_hfov_deg: float = _f(
         55.0, "horizontal field of view assumed for a pan that never closes the circle"
@@ -94,6 +97,12 @@ class MosaicConfig:
             self.median_step_frac,
         )
         check_param(self.link_every >= 1, "link_every", "an integer >= 1", self.link_every)
+        check_param(
+            isinstance(self.remeasure_rounds, int) and self.remeasure_rounds >= 0,
+            "remeasure_rounds",
+            "an integer >= 0",
+            self.remeasure_rounds,
+        )
         check_param(self.band >= 8, "band", "an integer >= 8", self.band)
         check_param(
             5.0 <= self.assumed_hfov_deg <= 170.0,

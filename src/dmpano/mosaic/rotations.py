@@ -271,6 +271,10 @@ class RotationModel:
     focal_sigma: float = float("nan")
     #: RMS whitened reprojection residual of the solve (about pixels)
     rms_px: float = float("nan")
+    #: the closing match's RMS residual at the solution (nan without a closure) and the
+    #: median of every measurement's: a false match is one the other measurements refuse
+    closure_rms_px: float = float("nan")
+    median_edge_rms_px: float = float("nan")
 
     def k(self) -> np.ndarray:
         cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
@@ -338,8 +342,8 @@ def build_rotation_model(
     start : RotationModel, optional
         A previous solve to start from (no search, no chain).
     link_homographies : dict (i, j) -> ndarray (3, 3), optional
-        Links measured again as rotations
-        (:func:`dmpano.mosaic.closure.remeasure_on_rotation`): these replace the links'
+        Links and pairs (``j = i - 1``) measured again as rotations
+        (:func:`dmpano.mosaic.closure.remeasure_on_rotation`): these replace their
         similarities.
     focal_fixed : bool
         Hold ``focal`` (else a closed turn measures it, and an open pan's is held near it
@@ -387,12 +391,12 @@ def build_rotation_model(
         w0 = start.v[0].T @ start.v  # back to the world of camera 0
         focal = start.focal
     n = len(pairs)
-    weight = None if pair_ok is None else np.where(pair_ok[1:], 1.0, FAILED_PAIR_WEIGHT)
-    info = None if pair_info is None else (pair_info[0][1:], pair_info[1][1:])
-    parts = [
-        from_similarities(np.arange(1, n), np.arange(n - 1), pairs[1:], width, height, info, weight)
-    ]
     again = link_homographies or {}
+    # the pairs measured again as rotations replace their similarities
+    t = np.array([k for k in range(1, n) if (k, k - 1) not in again], dtype=np.int64)
+    weight = None if pair_ok is None else np.where(pair_ok[t], 1.0, FAILED_PAIR_WEIGHT)
+    info = None if pair_info is None else (pair_info[0][t], pair_info[1][t])
+    parts = [from_similarities(t, t - 1, pairs[t], width, height, info, weight)]
     kept = [k for k, (i, j, _) in enumerate(links) if (i, j) not in again]
     if kept:
         parts.append(
@@ -433,6 +437,8 @@ def build_rotation_model(
         height=height,
         focal_sigma=solve.focal_sigma,
         rms_px=solve.rms_px,
+        closure_rms_px=float(solve.edge_rms[-1]) if closed else float("nan"),
+        median_edge_rms_px=float(np.median(solve.edge_rms)),
     )
 
 
