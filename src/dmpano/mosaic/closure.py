@@ -32,7 +32,7 @@ import numpy as np
 
 from dmpano.geometry import Similarity
 from dmpano.motion import MotionConfig, register_pair
-from dmpano.motion.pair import prepare
+from dmpano.motion.pair import prepare, refine_motion
 from dmpano.motion.wide import feature_seed
 
 _THUMB = 8  # thumbnail reduction factor
@@ -414,9 +414,10 @@ def remeasure_on_rotation(
     for pos, frame in enumerate(frames):
         grey = _grey(getattr(frame, "image", frame))
         window[pos] = grey
+        cur = prepare(grey, config) if back_to.get(pos) else None  # once for all its links
         for j in back_to.get(pos, []):
             if j in window:
-                m = _remeasure(grey, window[j], predict(pos, j), config)
+                m = _remeasure(grey, cur, window[j], predict(pos, j), config)
                 if m is not None:
                     out[(pos, j)] = m
         # keep only the frames a later link reaches back to
@@ -429,16 +430,23 @@ def remeasure_on_rotation(
 
 
 def _remeasure(
-    grey_i: np.ndarray, grey_j: np.ndarray, hom: np.ndarray, config: MotionConfig
+    grey_i: np.ndarray, cur, grey_j: np.ndarray, hom: np.ndarray, config: MotionConfig
 ) -> np.ndarray | None:
-    """The homography frame i px -> frame j px, ``hom`` corrected by registering frame j
-    warped back onto frame i; None when the remainder does not register or is large."""
+    """The homography frame i px -> frame j px, ``hom`` corrected by the direct refinement
+    of frame i (``grey_i``, and ``cur`` as prepared) against frame j warped back onto it
+    (the remainder is a pixel or so: no block matching, as for the long links); None when
+    the refinement fails or the remainder is large."""
     back, cover = _onto_first(grey_i, grey_j, hom)
-    r = register_pair(back, grey_i, config, init=Similarity(), exclude=~cover)
-    if not r.ok or not _plausible(r.theta, 0.01):
+    if cover.mean() < 0.1:
         return None
-    w = grey_i.shape[1]
-    if abs(r.theta.tu) + abs(r.theta.tv) + abs(r.theta.alpha) * w > 0.05 * w:
+    m, mad = refine_motion(prepare(back, config), cur, np.eye(3), config, exclude=~cover)
+    if not np.isfinite(mad) or not np.all(np.isfinite(m)):
+        return None
+    theta = Similarity.from_pixel_matrix(m, cur.width, cur.height)
+    if not _plausible(theta, 0.01):
+        return None
+    w = cur.width
+    if abs(theta.tu) + abs(theta.tv) + abs(theta.alpha) * w > 0.05 * w:
         return None  # the prediction was far off: not a small remainder
-    m = hom @ r.to_prev
+    m = hom @ m
     return m / m[2, 2]
