@@ -249,7 +249,7 @@ def run_pipeline(
             objects, motion = _moving_objects(run, motion)
     with run.stage("closure"):  # 2-3. the chain, the closure, the one camera solve
         chain = _chain(run, motion)
-        cameras = _cameras(run, motion, chain)
+        cameras = _cameras(run, motion, chain, objects)
     with run.stage("zoom", peak=False):  # 3b. zooming hot spots (§5)
         spots = plan_zoom_spots(chain.spans, chain.registered, *run.size, config.multires)
     with run.stage("mosaic"):  # 4. strips and the temporal median (§3.2, §3.4)
@@ -533,11 +533,12 @@ class Cameras:
     keep: np.ndarray  #: (N,) bool: not zoomed, and not past the closing frame
 
 
-def _cameras(run: _Run, motion: MotionStage, chain: Chain) -> Cameras:
+def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Cameras:
     """Stage 3: the head-tail closure (§3.3), the chain on the cylinder and its cone (eq.
     21-29), then (``rectify`` 'rotations') the cameras' one solve over the pairs, the links
     and the closure. A closing match that the solve's focal length refutes is dropped and
-    the turn solved again as an open pan."""
+    the turn solved again as an open pan. ``objects`` (stage 1b's, or None): their pixels
+    are left out when the pairs and links are measured again."""
     config = run.config
     w, h = run.size
     closure, closure_gain = _closing_match(motion, chain, config, w, h)
@@ -549,7 +550,7 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain) -> Cameras:
         geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
         if config.mosaic.rectify != "rotations":
             break
-        problem, model = _solve_rotations(run, motion, chain, closure, geo.focal)
+        problem, model = _solve_rotations(run, motion, chain, closure, geo.focal, objects)
         if _refuted(closure, model, problem, chain.focal or geo.focal):
             closure = None
             continue
@@ -666,7 +667,12 @@ class _RotationProblem:
 
 
 def _solve_rotations(
-    run: _Run, motion: MotionStage, chain: Chain, closure: Closure | None, focal: float
+    run: _Run,
+    motion: MotionStage,
+    chain: Chain,
+    closure: Closure | None,
+    focal: float,
+    objects=None,
 ):
     """The cameras' one solve, then (``remeasure_rounds`` times) the consecutive pairs and
     the long links measured again as rotations from those cameras and the solve once more.
@@ -695,7 +701,13 @@ def _solve_rotations(
     for _ in range(run.config.mosaic.remeasure_rounds):
         frames = run.frames_again(motion.motions)
         try:
-            measured = remeasure_on_rotation(frames, again_ij, model.homography, run.config.motion)
+            measured = remeasure_on_rotation(
+                frames,
+                again_ij,
+                model.homography,
+                run.config.motion,
+                exclude=None if objects is None else objects.mask,
+            )
         finally:
             frames.close()
         model = problem.solve(closure, model.focal, start=model, link_homographies=measured)

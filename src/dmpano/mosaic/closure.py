@@ -378,7 +378,11 @@ def refine_on_rotation(
 
 
 def remeasure_on_rotation(
-    frames, links: list[tuple[int, int]], predict, config: MotionConfig = MotionConfig()
+    frames,
+    links: list[tuple[int, int]],
+    predict,
+    config: MotionConfig = MotionConfig(),
+    exclude: Callable[[int], np.ndarray | None] | None = None,
 ) -> dict[tuple[int, int], np.ndarray]:
     """Long links (and consecutive pairs) measured again as rotations, from the cameras
     solved so far.
@@ -399,6 +403,9 @@ def remeasure_on_rotation(
         With ``j < i`` (``j = i - 1``: a pair).
     predict : callable (i, j) -> ndarray (3, 3)
         The solved cameras' homography frame ``i`` pixel -> frame ``j`` pixel.
+    exclude : callable (t) -> ndarray (H, W) bool or None, optional
+        Frame t's pixels to ignore (moving objects, §4): a walker in a tenth of the frame
+        would pull a pair's refinement by a pixel.
 
     Returns
     -------
@@ -415,9 +422,14 @@ def remeasure_on_rotation(
         grey = _grey(getattr(frame, "image", frame))
         window[pos] = grey
         cur = prepare(grey, config) if back_to.get(pos) else None  # once for all its links
+        masks = {} if exclude is None else {pos: exclude(pos)}
         for j in back_to.get(pos, []):
             if j in window:
-                m = _remeasure(grey, cur, window[j], predict(pos, j), config)
+                if exclude is not None:
+                    masks[j] = exclude(j)
+                m = _remeasure(
+                    grey, cur, window[j], predict(pos, j), config, masks.get(pos), masks.get(j)
+                )
                 if m is not None:
                     out[(pos, j)] = m
         # keep only the frames a later link reaches back to
@@ -430,16 +442,30 @@ def remeasure_on_rotation(
 
 
 def _remeasure(
-    grey_i: np.ndarray, cur, grey_j: np.ndarray, hom: np.ndarray, config: MotionConfig
+    grey_i: np.ndarray,
+    cur,
+    grey_j: np.ndarray,
+    hom: np.ndarray,
+    config: MotionConfig,
+    mask_i: np.ndarray | None = None,
+    mask_j: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """The homography frame i px -> frame j px, ``hom`` corrected by the direct refinement
     of frame i (``grey_i``, and ``cur`` as prepared) against frame j warped back onto it
-    (the remainder is a pixel or so: no block matching, as for the long links); None when
-    the refinement fails or the remainder is large."""
+    (the remainder is a pixel or so: no block matching, as for the long links), the
+    objects' pixels ``mask_i``, ``mask_j`` (H, W) bool left out; None when the refinement
+    fails or the remainder is large."""
     back, cover = _onto_first(grey_i, grey_j, hom)
     if cover.mean() < 0.1:
         return None
-    m, mad = refine_motion(prepare(back, config), cur, np.eye(3), config, exclude=~cover)
+    ignore = ~cover
+    if mask_i is not None:
+        ignore |= mask_i
+    if mask_j is not None:
+        h, w = grey_i.shape
+        moved = cv2.warpPerspective(mask_j.astype(np.uint8), hom, (w, h), flags=_INVERSE_LINEAR)
+        ignore |= moved > 0
+    m, mad = refine_motion(prepare(back, config), cur, np.eye(3), config, exclude=ignore)
     if not np.isfinite(mad) or not np.all(np.isfinite(m)):
         return None
     theta = Similarity.from_pixel_matrix(m, cur.width, cur.height)
