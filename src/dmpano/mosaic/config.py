@@ -56,8 +56,9 @@ class MosaicConfig:
     )
     link_max: int = _f(40, "most frames a long link may span (bounds the frames kept)")
     # 1280x720 sweeps (bundled, puydesancy): spread 0.79 / 1.48 px with the links alone
-    # measured again once, 0.61 / 0.56 px with the pairs too, 0.42 / 0.25 px twice (the
-    # pairs' similarity keystone, then the first solve's error, was what was left)
+    # measured again once (by block matching), 0.61 / 0.56 px with the pairs too; by the
+    # direct refinement 0.29 / 0.13 px once and 0.49 / 0.34 px twice; on the 14 hard
+    # 384x288 sweeps, median / max 0.39 / 0.65 px once and 0.23 / 0.41 px twice
     remeasure_rounds: int = _f(
         2,
         "times the pairs and long links are measured again as rotations from the solved "
