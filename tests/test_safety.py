@@ -422,5 +422,6 @@ def test_numbers_that_are_not_finite_are_refused_by_option(work, extra, message)
     proc = dmpano("build", "frames", "-o", "out", *extra, cwd=work)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.splitlines()[-1] == f"dmpano build: error: {message}"
+    # one line: the problem and where the options are, not argparse's 60-line usage
+    assert proc.stderr.splitlines() == [f"dmpano build: error: {message} (see dmpano build --help)"]
     assert tree_digest(work) == before and not (work / "out").exists()

@@ -84,7 +84,7 @@ log = logging.getLogger(__name__)
 OPEN_FOCAL_BIAS = 0.02
 
 #: largest |log| ratio of a closed turn's focal length to the one the same cameras solved
-#: as an open pan give (hard hand-held sweeps: 1.9-4.5 % for the true closures; 12-14 % for
+#: as an open pan give (hard hand-held sweeps: 1.9-4.5 % for the true closures; 12-15 % for
 #: false ones, a repetitive scene matched a grid cell off): beyond it the match is false
 MAX_CLOSURE_FOCAL_OFF = 0.08
 
@@ -250,7 +250,7 @@ def run_pipeline(
     with run.stage("closure"):  # 2-3. the chain, the closure, the one camera solve
         chain = _chain(run, motion)
         cameras = _cameras(run, motion, chain, objects)
-    with run.stage("zoom", peak=False):  # 3b. zooming hot spots (§5)
+        # 3b. zooming hot spots (§5): the levels chosen (a moment's work); measured below
         spots = plan_zoom_spots(chain.spans, chain.registered, *run.size, config.multires)
     with run.stage("mosaic"):  # 4. strips and the temporal median (§3.2, §3.4)
         mosaic, panorama, zoom_images = _mosaic(run, motion, cameras, spots, objects)

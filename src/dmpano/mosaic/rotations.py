@@ -271,10 +271,6 @@ class RotationModel:
     focal_sigma: float = float("nan")
     #: RMS whitened reprojection residual of the solve (about pixels)
     rms_px: float = float("nan")
-    #: the closing match's RMS residual at the solution (nan without a closure) and the
-    #: median of every measurement's: a false match is one the other measurements refuse
-    closure_rms_px: float = float("nan")
-    median_edge_rms_px: float = float("nan")
 
     def k(self) -> np.ndarray:
         cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
@@ -437,8 +433,6 @@ def build_rotation_model(
         height=height,
         focal_sigma=solve.focal_sigma,
         rms_px=solve.rms_px,
-        closure_rms_px=float(solve.edge_rms[-1]) if closed else float("nan"),
-        median_edge_rms_px=float(np.median(solve.edge_rms)),
     )
 
 
