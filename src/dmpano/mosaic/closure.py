@@ -416,20 +416,17 @@ def remeasure_on_rotation(
     for i, j in links:
         back_to.setdefault(i, []).append(j)
     oldest = {i: min(js) for i, js in back_to.items()}
-    window: dict[int, np.ndarray] = {}
+    window: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}  # pos -> (grey, objects)
     out: dict[tuple[int, int], np.ndarray] = {}
     for pos, frame in enumerate(frames):
         grey = _grey(getattr(frame, "image", frame))
-        window[pos] = grey
+        mask = None if exclude is None else exclude(pos)  # once a frame, kept with it
+        window[pos] = (grey, mask)
         cur = prepare(grey, config) if back_to.get(pos) else None  # once for all its links
-        masks = {} if exclude is None else {pos: exclude(pos)}
         for j in back_to.get(pos, []):
             if j in window:
-                if exclude is not None:
-                    masks[j] = exclude(j)
-                m = _remeasure(
-                    grey, cur, window[j], predict(pos, j), config, masks.get(pos), masks.get(j)
-                )
+                grey_j, mask_j = window[j]
+                m = _remeasure(grey, cur, grey_j, predict(pos, j), config, mask, mask_j)
                 if m is not None:
                     out[(pos, j)] = m
         # keep only the frames a later link reaches back to
