@@ -465,6 +465,25 @@ def test_gallery_lists_the_tour(page):
     assert sorted(names) == ["hall", "yard"]
 
 
+def test_a_deep_link_opens_on_its_panorama(browser, served, tmp_path):
+    # the tour starts on hall; a batch's index page links #pano=<id>
+    p = Page(browser, served.url + "#pano=yard", tmp_path)
+    try:
+        wait_for(p.page, "dmpano.current() === 'yard'")
+        assert p.js("dmpano.mapCenter()") == {"x": 300, "y": 150}
+        p.shot("deep_link_yard")
+        assert p.errors == []
+    finally:
+        p.close()
+    # an id that is no panorama falls back to the tour's start
+    p = Page(browser, served.url + "#pano=nowhere", tmp_path)
+    try:
+        wait_for(p.page, "dmpano.current() === 'hall'")
+        assert p.errors == []
+    finally:
+        p.close()
+
+
 @pytest.fixture(scope="module")
 def partial(tmp_path_factory):
     from viewer_fixtures import build_bundle

@@ -7,6 +7,8 @@ Public API
 ----------
 build(input, output, config=BuildConfig(), force=False, ...) -> Bundle : the whole
     pipeline (:func:`dmpano.pipeline.build`).
+batch(inputs, out_dir, client=None, ...) -> list of dict : many inputs built on Dask
+    (:func:`dmpano.many.batch`).
 Bundle.open(path) -> Bundle : a validated bundle folder (:class:`dmpano.bundle.Bundle`).
 BuildConfig : every stage's configuration.
 DmpanoError : the base of every error dmpano raises for users.
@@ -16,7 +18,7 @@ from dmpano.errors import DmpanoError
 
 __version__ = "0.1.0"
 
-__all__ = ["BuildConfig", "Bundle", "DmpanoError", "__version__", "build"]
+__all__ = ["BuildConfig", "Bundle", "DmpanoError", "__version__", "batch", "build"]
 
 
 def __getattr__(name: str):
@@ -26,6 +28,10 @@ def __getattr__(name: str):
         from dmpano import pipeline
 
         return getattr(pipeline, name)
+    if name == "batch":
+        from dmpano.many import batch
+
+        return batch
     if name == "Bundle":
         from dmpano.bundle import Bundle
 

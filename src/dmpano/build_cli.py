@@ -65,10 +65,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     argparse.ArgumentParser
         The ``build`` parser.
     """
-    from dmpano.dynamic import ObjectsConfig
-    from dmpano.mosaic.config import MosaicConfig
-    from dmpano.motion import MotionConfig
-
     parser = subparsers.add_parser(
         "build",
         help="build a panorama bundle (motion, closure, mosaic) from a video",
@@ -107,6 +103,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     sel.add_argument("--start", type=int, default=0, metavar="N", help="first frame (default 0)")
     sel.add_argument("--stop", type=int, default=None, metavar="N", help="end, exclusive")
     sel.add_argument("--step", type=int, default=1, metavar="N", help="use every N-th frame")
+    add_build_options(parser)
+    return parser
+
+
+def add_build_options(parser: argparse.ArgumentParser) -> None:
+    """The options of a build's :class:`~dmpano.pipeline.BuildConfig` (frame cache and
+    size, then every stage's tuning options), generated from the configs; read back with
+    :func:`build_config_from_args`. ``dmpano build`` and ``dmpano batch`` share them."""
+    from dmpano.dynamic import ObjectsConfig
+    from dmpano.mosaic.config import MosaicConfig
+    from dmpano.motion import MotionConfig
     from dmpano.pipeline import BuildConfig
 
     parser.add_argument(
@@ -153,7 +160,29 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_config_options(
         objects, ObjectsConfig, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
     )
-    return parser
+
+
+def build_config_from_args(args: argparse.Namespace):
+    """The :class:`~dmpano.pipeline.BuildConfig` of the options :func:`add_build_options`
+    added."""
+    from dmpano.dynamic import ObjectsConfig
+    from dmpano.mosaic.config import MosaicConfig
+    from dmpano.motion import MotionConfig
+    from dmpano.multires import MultiresConfig
+    from dmpano.pipeline import BuildConfig
+
+    return BuildConfig(
+        motion=config_from_args(MotionConfig, args, prefix=MOTION_PREFIX),
+        mosaic=config_from_args(
+            MosaicConfig, args, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
+        ),
+        multires=config_from_args(MultiresConfig, args, prefix=MULTIRES_PREFIX),
+        objects=config_from_args(
+            ObjectsConfig, args, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
+        ),
+        frame_cache_mb=args.frame_cache_mb,
+        frame_max_side=args.frame_max_side,
+    )
 
 
 #: namespace prefix of the ObjectsConfig options
@@ -186,25 +215,10 @@ def run(args: argparse.Namespace) -> int:
     int
         0 (a partial panorama included); errors are raised as DmpanoError.
     """
-    from dmpano.dynamic import ObjectsConfig
-    from dmpano.mosaic.config import MosaicConfig
-    from dmpano.motion import MotionConfig
-    from dmpano.multires import MultiresConfig
-    from dmpano.pipeline import BuildConfig, build
+    from dmpano.pipeline import build
 
     console = Console(stderr=True, quiet=args.quiet)
-    config = BuildConfig(
-        motion=config_from_args(MotionConfig, args, prefix=MOTION_PREFIX),
-        mosaic=config_from_args(
-            MosaicConfig, args, prefix=MOSAIC_PREFIX, option_names=mosaic_option_names()
-        ),
-        multires=config_from_args(MultiresConfig, args, prefix=MULTIRES_PREFIX),
-        objects=config_from_args(
-            ObjectsConfig, args, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
-        ),
-        frame_cache_mb=args.frame_cache_mb,
-        frame_max_side=args.frame_max_side,
-    )
+    config = build_config_from_args(args)
     bars = StageProgress(console, disable=args.quiet or not console.is_terminal)
     t0 = time.perf_counter()
     try:

@@ -46,6 +46,7 @@ STAGE_MODULES: tuple[str, ...] = (
     "dmpano.synth.cli",
     "dmpano.motion.cli",
     "dmpano.build_cli",
+    "dmpano.many.cli",
     "dmpano.report.cli",
     "dmpano.bundle.hotspot_cli",
     "dmpano.bundle.tour_cli",

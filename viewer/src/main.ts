@@ -148,7 +148,9 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       map: hasMap && sp.map_xy ? { x: sp.map_xy[0], y: sp.map_xy[1] } : false,
     } as VirtualTourNode;
   });
-  const start = loaded.get(site.start) ?? loaded.get(ids[0])!;
+  // a deep link #pano=<id> (a batch's index page links each panorama so) opens on it
+  const wanted = new URLSearchParams(location.hash.slice(1)).get('pano');
+  const start = (wanted ? loaded.get(wanted) : undefined) ?? loaded.get(site.start) ?? loaded.get(ids[0])!;
   // whether the move to the panorama being entered set its view (travel target_yaw_deg)
   let arrivalYawSet = false;
 

@@ -196,7 +196,9 @@ class FrameSource:
             ``path`` (str; bytes of a name that is not UTF-8 written ``\\xNN``, see
             :func:`display_path`), ``kind``, ``width``, ``height``, ``fps``,
             ``frame_count`` (selected, as the container announces; None when it does
-            not), ``input_count``, ``start``, ``stop``, ``step``, and, once the frames
+            not), ``input_count``, ``start``, ``stop``, ``step``, ``input_bytes`` and
+            ``input_mtime_ns`` (see :func:`input_stamp`: what a batch compares to tell
+            that a bundle is still the input's), and, once the frames
             have been read to the end, ``frames_announced`` (= ``frame_count``),
             ``frames_read`` (decoded) and ``frames_undecodable`` (skipped); a video whose
             metadata rotates its frames (applied on reading) adds ``orientation_deg``.
@@ -217,6 +219,7 @@ class FrameSource:
             "start": self.start,
             "stop": self.stop,
             "step": self.step,
+            **input_stamp(self.inputs()),
         }
         if getattr(self, "orientation_deg", 0):
             doc["orientation_deg"] = self.orientation_deg
@@ -618,6 +621,38 @@ class ImageSource(FrameSource):
         if self.path.is_dir() or (len(self.files) == 1 and self.files[0] == self.path):
             return [self.path]
         return list(self.files)
+
+
+def input_stamp(paths: list[Path]) -> dict:
+    """Size and modification time of the files an input is read from: a video file, or
+    the images of a folder (directly inside it) or of a glob.
+
+    Parameters
+    ----------
+    paths : list of Path
+        :meth:`FrameSource.inputs`: files and folders.
+
+    Returns
+    -------
+    dict
+        ``input_bytes`` (int, the files' total size) and ``input_mtime_ns`` (int, the
+        newest file's ``st_mtime_ns``); both 0 when nothing can be read.
+    """
+    size = newest = 0
+    for path in paths:
+        try:
+            files = (
+                [e for e in os.scandir(path) if e.is_file() and is_image_file(e.name)]
+                if os.path.isdir(path)
+                else [Path(path)]
+            )
+            for f in files:
+                st = f.stat()
+                size += st.st_size
+                newest = max(newest, st.st_mtime_ns)
+        except OSError:
+            continue  # gone or unreadable: the stamp then matches no later state
+    return {"input_bytes": size, "input_mtime_ns": newest}
 
 
 def _as_bgr(image: np.ndarray) -> np.ndarray:
