@@ -43,11 +43,15 @@ demo: $(SETUP_STAMP)
 
 # pytest exits 5 when it collects no test; make fails on any non-zero exit, so an
 # empty or mis-configured suite fails too.
+# one pytest process per core (pytest-xdist); a file's tests stay in one process, so that
+# its module fixtures (built sweeps, real clips, the browser) are made once
+XDIST := -n auto --dist loadfile
+
 test:
-	$(PYTHON) -m pytest -q
+	$(PYTHON) -m pytest -q $(XDIST)
 
 test-fast:
-	$(PYTHON) -m pytest -q -m "not slow"
+	$(PYTHON) -m pytest -q $(XDIST) -m "not slow"
 
 lint:
 	$(PYTHON) -m ruff check .
