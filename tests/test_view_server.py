@@ -12,6 +12,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dmpano.errors import ParameterError
 from dmpano.view import cli as view_cli
@@ -21,6 +23,8 @@ from dmpano.view.site import Panorama, Site
 HOST = "127.0.0.1"
 #: the load test: requests in all, requests at a time, idle connections held meanwhile
 REQUESTS, PARALLEL, IDLE = 400, 20, 200
+#: a media hot spot's file: 200 kB of distinct-looking bytes
+CLIP = bytes((i * 7 + i // 251) % 256 for i in range(200_000))
 
 
 @pytest.fixture
@@ -32,6 +36,7 @@ def site(tmp_path) -> Site:
     bundle = tmp_path / "bundle"
     (bundle / "sub").mkdir(parents=True)
     (bundle / "a.jpg").write_bytes(b"jpeg")
+    (bundle / "clip.mp4").write_bytes(CLIP)
     (bundle / "loop").symlink_to("loop")  # a symbolic link loop
     return Site(dist=dist, site_doc={"start": "x"}, panoramas={"x": Panorama("x", bundle)})
 
@@ -177,3 +182,73 @@ def test_site_resolve_never_raises(site):
         assert (found is not None) == (status == 200), target
     assert isinstance(site.resolve("/site.json"), bytes)
     assert site.resolve("/p/x/a.jpg") == (Path(site.panoramas["x"].bundle) / "a.jpg").resolve()
+
+
+def request(port: int, method: str, target: str, headers: dict) -> http.client.HTTPResponse:
+    conn = http.client.HTTPConnection(HOST, port, timeout=60)
+    conn.request(method, target, headers=headers)
+    r = conn.getresponse()
+    r.body = r.read()
+    conn.close()
+    return r
+
+
+@pytest.mark.parametrize(
+    ("spec", "first", "last"),
+    [
+        ("bytes=0-99", 0, 99),
+        ("bytes=150000-", 150000, len(CLIP) - 1),
+        ("bytes=-500", len(CLIP) - 500, len(CLIP) - 1),
+        ("bytes=199990-300000", 199990, len(CLIP) - 1),  # cut at the end
+        ("bytes=7-7", 7, 7),
+    ],
+)
+def test_a_range_request_gets_that_part_with_206(server, spec, first, last):
+    port = server[0].server_address[1]
+    r = request(port, "GET", "/p/x/clip.mp4", {"Range": spec})
+    assert r.status == 206
+    assert r.getheader("Content-Range") == f"bytes {first}-{last}/{len(CLIP)}"
+    assert r.getheader("Accept-Ranges") == "bytes"
+    assert int(r.getheader("Content-Length")) == last - first + 1
+    assert r.body == CLIP[first : last + 1]
+    h = request(port, "HEAD", "/p/x/clip.mp4", {"Range": spec})  # HEAD: the same headers
+    assert h.status == 206 and h.body == b""
+    assert h.getheader("Content-Range") == r.getheader("Content-Range")
+
+
+def test_a_range_past_the_end_is_416_and_an_odd_one_gets_the_whole_file(server):
+    port = server[0].server_address[1]
+    r = request(port, "GET", "/p/x/clip.mp4", {"Range": f"bytes={len(CLIP)}-"})
+    assert r.status == 416 and r.getheader("Content-Range") == f"bytes */{len(CLIP)}"
+    for odd in ("bytes=5-2", "items=0-3", "bytes=0-1,5-9", "bytes=x-", "bytes=-"):
+        r = request(port, "GET", "/p/x/clip.mp4", {"Range": odd})
+        assert (r.status, r.body) == (200, CLIP), odd
+    r = request(port, "GET", "/p/x/clip.mp4", {})
+    assert r.status == 200 and r.getheader("Accept-Ranges") == "bytes" and r.body == CLIP
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(0, 50),
+    st.one_of(st.none(), st.integers(0, 60)),
+    st.one_of(st.none(), st.integers(0, 60)),
+)
+def test_byte_range_agrees_with_slicing(size, a, b):
+    """Every single-range form against Python's slicing of a ``size``-byte file."""
+    from dmpano.view.server import byte_range
+
+    data = bytes(range(size))
+    spec = f"bytes={'' if a is None else a}-{'' if b is None else b}"
+    got = byte_range(spec, size)
+    if (a is None and b is None) or (a is not None and b is not None and b < a):
+        assert got is None
+    elif a is None:  # the last b bytes
+        if b == 0 or size == 0:
+            assert got == "unsatisfiable"
+        else:
+            assert data[got[0] : got[1] + 1] == data[-b:]
+    elif a >= size:
+        assert got == "unsatisfiable"
+    else:
+        end = size if b is None else min(b + 1, size)
+        assert data[got[0] : got[1] + 1] == data[a:end]

@@ -4,14 +4,14 @@ GET and HEAD only; every path the site does not define is 404, so nothing but th
 tree can be read (no directory listings, no path traversal: see ``Site.resolve``). A
 request target longer than :data:`MAX_TARGET` is 414, and a connection that sends nothing
 for ``timeout`` seconds is closed, so neither odd requests nor idle connections can use up
-the server.
+the server. A ``Range: bytes=...`` request gets that part (206, RFC 9110 §14): media
+players seek with it, and Safari plays no video without it.
 """
 
 from __future__ import annotations
 
 import errno
 import http.server
-import shutil
 import socket
 import urllib.parse
 from pathlib import Path
@@ -43,6 +43,49 @@ SECURITY_HEADERS = {
         "frame-ancestors 'none'; base-uri 'none'"
     ),
 }
+
+
+def byte_range(header: str | None, size: int) -> tuple[int, int] | str | None:
+    """The part of a ``size``-byte file that a ``Range`` header asks for.
+
+    Parameters
+    ----------
+    header : str or None
+        The request's ``Range`` header.
+    size : int
+        The file's length in bytes.
+
+    Returns
+    -------
+    (int, int), None or "unsatisfiable"
+        ``(first, last)`` byte offsets, inclusive, for one satisfiable range
+        (``bytes=a-b``, ``bytes=a-``, ``bytes=-n``); None when the whole file is to be
+        sent (no header, another unit, a malformed value, or several ranges, which a
+        server may answer in full); ``"unsatisfiable"`` when the range starts past the
+        end (416).
+    """
+    if not header:
+        return None
+    unit, _, spec = header.strip().partition("=")
+    if unit.strip().lower() != "bytes" or "," in spec:
+        return None
+    first, dash, last = spec.strip().partition("-")
+    first, last = first.strip(), last.strip()
+    if not dash or not (first.isdigit() or first == "") or not (last.isdigit() or last == ""):
+        return None
+    if first == "":
+        if last == "":
+            return None
+        n = int(last)  # the last n bytes
+        if n == 0:
+            return "unsatisfiable"
+        return (max(0, size - n), size - 1) if size else "unsatisfiable"
+    a = int(first)
+    if last != "" and int(last) < a:
+        return None  # malformed: the last byte before the first
+    if a >= size:
+        return "unsatisfiable"
+    return a, size - 1 if last == "" else min(int(last), size - 1)
 
 
 def _handler(site: Site, quiet: bool, read_timeout: float):
@@ -77,9 +120,20 @@ def _handler(site: Site, quiet: bool, read_timeout: float):
                 except OSError:  # removed since it was resolved
                     self.send_error(404, "not part of this site")
                     return
-            self.send_response(200)
+            part = byte_range(self.headers.get("Range"), size)
+            if part == "unsatisfiable":
+                self.send_response(416)
+                self.send_header("Content-Range", f"bytes */{size}")
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+                return
+            first, last = (0, size - 1) if part is None else part
+            self.send_response(200 if part is None else 206)
             self.send_header("Content-Type", content_type(name))
-            self.send_header("Content-Length", str(size))
+            self.send_header("Content-Length", str(last - first + 1))
+            self.send_header("Accept-Ranges", "bytes")
+            if part is not None:
+                self.send_header("Content-Range", f"bytes {first}-{last}/{size}")
             self.send_header("Cache-Control", "no-cache")
             for k, v in SECURITY_HEADERS.items():
                 self.send_header(k, v)
@@ -88,10 +142,11 @@ def _handler(site: Site, quiet: bool, read_timeout: float):
                 return
             try:
                 if data is not None:
-                    self.wfile.write(data)
+                    self.wfile.write(data[first : last + 1])
                 else:
                     with open(found, "rb") as f:
-                        shutil.copyfileobj(f, self.wfile)
+                        f.seek(first)
+                        _copy(f, self.wfile, last - first + 1)
             except (ConnectionError, TimeoutError):
                 self.close_connection = True  # the browser went away: nothing to answer
 
@@ -102,6 +157,16 @@ def _handler(site: Site, quiet: bool, read_timeout: float):
             self._answer(False)
 
     return Handler
+
+
+def _copy(src, dst, n: int, chunk: int = 1 << 16) -> None:
+    """Copy ``n`` bytes from ``src`` to ``dst`` (fewer if the file was cut meanwhile)."""
+    while n > 0:
+        data = src.read(min(chunk, n))
+        if not data:
+            return
+        dst.write(data)
+        n -= len(data)
 
 
 class _Server(http.server.ThreadingHTTPServer):
