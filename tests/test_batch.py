@@ -146,7 +146,7 @@ def test_a_local_cluster_builds_all_retries_a_killed_worker_and_resumes(videos, 
     page = (out / "index.html").read_text()
     for name in ("a", "b", "c", "turn", "stills"):
         assert f'href="{name}/report.html"' in page
-        assert f'href="_site/index.html#pano={name}"' in page
+        assert f'href="_site/index.html?pano={name}"' in page
         assert (out / "_thumbs" / f"{name}.jpg").is_file()
     assert (out / "_site" / "index.html").is_file()
     tour = json.loads((out / "tour.json").read_text())

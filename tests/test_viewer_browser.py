@@ -465,20 +465,50 @@ def test_gallery_lists_the_tour(page):
     assert sorted(names) == ["hall", "yard"]
 
 
-def test_a_deep_link_opens_on_its_panorama(browser, served, tmp_path):
-    # the tour starts on hall; a batch's index page links #pano=<id>
-    p = Page(browser, served.url + "#pano=yard", tmp_path)
+def test_a_deep_link_opens_its_view_and_the_url_follows_the_view(browser, served, tmp_path):
+    # the tour starts on hall, facing yaw 0; the link names yard and a view of it
+    p = Page(browser, served.url + "?pano=yard&yaw=40&pitch=2&zoom=30", tmp_path)
     try:
         wait_for(p.page, "dmpano.current() === 'yard'")
         assert p.js("dmpano.mapCenter()") == {"x": 300, "y": 150}
+        assert abs(yaw_diff(p.js("dmpano.yawDeg()"), 40.0)) < 0.5
+        assert abs(p.js("dmpano.pitchDeg()") - 2.0) < 0.5
+        assert abs(p.js("dmpano.zoom()") - 30.0) < 0.5
         p.shot("deep_link_yard")
+        # the address follows the view (debounced), ready to be copied
+        p.js("dmpano.rotateTo(-75, 1)")
+        wait_for(p.page, "location.search.includes('pitch=1.00')")
+        q = p.js("Object.fromEntries(new URLSearchParams(location.search))")
+        assert q["pano"] == "yard" and abs(float(q["pitch"]) - 1.0) < 0.05
+        assert abs(yaw_diff(float(q["yaw"]), -75.0)) < 0.05
+        assert abs(float(q["zoom"]) - 30.0) < 0.5
         assert p.errors == []
     finally:
         p.close()
-    # an id that is no panorama falls back to the tour's start
-    p = Page(browser, served.url + "#pano=nowhere", tmp_path)
+    # that address opens the same view again; the same after # (a batch's older links)
+    for url in (
+        served.url + "?" + "&".join(f"{k}={v}" for k, v in q.items()),
+        served.url + "#pano=yard",
+    ):
+        p = Page(browser, url, tmp_path)
+        try:
+            wait_for(p.page, "dmpano.current() === 'yard'")
+            if "?" in url:
+                assert abs(yaw_diff(p.js("dmpano.yawDeg()"), -75.0)) < 0.5
+        finally:
+            p.close()
+    # the objects' time: hall's sprites at input frame 6
+    p = Page(browser, served.url + "?pano=hall&t=6", tmp_path)
     try:
         wait_for(p.page, "dmpano.current() === 'hall'")
+        assert p.js("dmpano.dynamic.time()") == 6
+    finally:
+        p.close()
+    # an id that is no panorama, or values that are no numbers: the tour's start, as usual
+    p = Page(browser, served.url + "?pano=nowhere&yaw=abc&zoom=", tmp_path)
+    try:
+        wait_for(p.page, "dmpano.current() === 'hall'")
+        assert abs(yaw_diff(p.js("dmpano.yawDeg()"), 0.0)) < 0.5
         assert p.errors == []
     finally:
         p.close()

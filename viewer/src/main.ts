@@ -148,11 +148,15 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       map: hasMap && sp.map_xy ? { x: sp.map_xy[0], y: sp.map_xy[1] } : false,
     } as VirtualTourNode;
   });
-  // a deep link #pano=<id> (a batch's index page links each panorama so) opens on it
-  const wanted = new URLSearchParams(location.hash.slice(1)).get('pano');
-  const start = (wanted ? loaded.get(wanted) : undefined) ?? loaded.get(site.start) ?? loaded.get(ids[0])!;
-  // whether the move to the panorama being entered set its view (travel target_yaw_deg)
-  let arrivalYawSet = false;
+  // a deep link ?pano=&yaw=&pitch=&zoom=&t= (or the same after #) opens that view
+  const link = readViewLink();
+  const start = (link.pano ? loaded.get(link.pano) : undefined) ?? loaded.get(site.start) ?? loaded.get(ids[0])!;
+  const linkApplies = !!link.pano && link.pano === start.site.id;
+  // whether the move to the panorama being entered set its view (travel target_yaw_deg,
+  // or the deep link's yaw for the first one)
+  let arrivalYawSet = linkApplies && link.yaw !== null;
+  // the deep link's object time, set once the first panorama's objects are in place
+  let pendingT = linkApplies ? link.t : null;
 
   const plugins: unknown[] = [
     [VisibleRangePlugin, {}],
@@ -203,8 +207,9 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     keyboard: 'always',
     mousewheelCtrlKey: false,
     touchmoveTwoFingers: false,
-    defaultZoomLvl: 0,
-    defaultYaw: psvYaw(0),
+    defaultZoomLvl: linkApplies && link.zoom !== null ? link.zoom : 0,
+    defaultYaw: psvYaw((linkApplies && link.yaw !== null ? link.yaw : 0) * DEG),
+    defaultPitch: (linkApplies && link.pitch !== null ? link.pitch : 0) * DEG,
     minFov: 4,
     maxFov: fovLimit(start),
     loadingTxt: 'Loading…',
@@ -248,6 +253,8 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     }
     zoom.setPanorama(p.site.bundle, p.manifest);
     dynamic.setPanorama(p.site.bundle, p.manifest);
+    if (pendingT !== null) dynamic.setTime(pendingT);
+    pendingT = null;
     if (t.yaw_range_deg && (!arrivalYawSet || !inYawRange(t.yaw_range_deg))) {
       const mid = (t.yaw_range_deg[0] + t.yaw_range_deg[1]) / 2;
       viewer.rotate({ yaw: psvYaw(mid * DEG), pitch: 0 });
@@ -256,6 +263,24 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     map?.setActiveHotspot(null);
     log({ type: 'panorama', id: p.site.id });
   }
+
+  // the URL follows the view (replaceState, debounced): a view can be copied and shared
+  let urlTimer: number | undefined;
+  function followInUrl(): void {
+    window.clearTimeout(urlTimer);
+    urlTimer = window.setTimeout(() => {
+      const q = new URLSearchParams();
+      q.set('pano', current.site.id);
+      q.set('yaw', (fromPsvYaw(viewer.getPosition().yaw) / DEG).toFixed(2));
+      q.set('pitch', (viewer.getPosition().pitch / DEG).toFixed(2));
+      q.set('zoom', viewer.getZoomLevel().toFixed(1));
+      if (dynamic.range()[1] > dynamic.range()[0]) q.set('t', dynamic.time().toFixed(1));
+      history.replaceState(null, '', `${location.pathname}?${q.toString()}`);
+    }, 300);
+  }
+  viewer.addEventListener(psvEvents.PositionUpdatedEvent.type, followInUrl);
+  viewer.addEventListener(psvEvents.ZoomUpdatedEvent.type, followInUrl);
+  tour.addEventListener('node-changed', followInUrl);
 
   viewer.addEventListener(psvEvents.ReadyEvent.type, () => {
     requestAnimationFrame(() => {
@@ -326,6 +351,27 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     goto: (id: string) => tour.setCurrentNode(id),
   };
   (window as unknown as { dmpano: unknown }).dmpano = hook;
+}
+
+/** A view named by the page's URL: ``?pano=ID&yaw=DEG&pitch=DEG&zoom=0-100&t=FRAME`` (or
+ * the same after ``#``): yaw and pitch in the bundle's degrees, PSV's zoom level, the
+ * moving objects' time as an input frame number. Missing or non-finite values are null. */
+function readViewLink(): { pano: string | null; yaw: number | null; pitch: number | null; zoom: number | null; t: number | null } {
+  const q = new URLSearchParams(location.search);
+  const h = new URLSearchParams(location.hash.slice(1));
+  const get = (k: string) => q.get(k) ?? h.get(k);
+  const num = (k: string, lo: number, hi: number) => {
+    const v = get(k);
+    const x = v === null || v.trim() === '' ? NaN : Number(v);
+    return Number.isFinite(x) ? Math.min(hi, Math.max(lo, x)) : null;
+  };
+  return {
+    pano: get('pano'),
+    yaw: num('yaw', -1e6, 1e6),
+    pitch: num('pitch', -90, 90),
+    zoom: num('zoom', 0, 100),
+    t: num('t', 0, 1e9),
+  };
 }
 
 /** The media hot spot's player: an <audio> or <video> element in a closable panel. */

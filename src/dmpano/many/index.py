@@ -6,7 +6,7 @@ links a user added by hand are kept while both ends remain, and ``tour`` asks
 ``dmpano tour autolink`` for travel links between the panoramas that see a common
 region. ``_site/`` is that tour's viewer, exported (``dmpano export``), so that
 ``index.html`` opens straight in any static web server; each card links
-``_site/index.html#pano=<id>``, which the viewer opens on that panorama.
+``_site/index.html?pano=<id>``, which the viewer opens on that panorama.
 """
 
 from __future__ import annotations
@@ -140,7 +140,7 @@ def _page(out: Path, records: list[dict], thumbs: dict, has_site: bool, note: st
         links = []
         if r["status"] != "failed":
             if has_site:
-                links.append(f'<a href="{SITE}/index.html#pano={esc(name)}">view</a>')
+                links.append(f'<a href="{SITE}/index.html?pano={esc(name)}">view</a>')
             if (out / name / "report.html").is_file():
                 links.append(f'<a href="{esc(name)}/report.html">report</a>')
             links.append(f'<a href="{esc(name)}/">bundle</a>')
