@@ -389,6 +389,45 @@ def test_media_hotspot_plays(page, tour):
     page.shot("media")
 
 
+def test_travel_closes_the_media_panel(page, tour):
+    h = _hotspot(tour, "radio")
+    _face(page, tour, h)
+    page.click_pano(*h["panorama_xy"])
+    wait_for(page.page, "dmpano.media.element && !dmpano.media.element.paused")
+    page.js("dmpano.goto('yard')")
+    wait_for(page.page, "dmpano.current() === 'yard'")
+    assert page.js("document.getElementById('media').hidden") is True
+    assert page.js("dmpano.media.element") is None
+    assert page.js("document.querySelectorAll('#media audio, #media video').length") == 0
+
+
+def test_fullscreen_takes_the_whole_application(page):
+    page.page.click(".psv-fullscreen-button")
+    wait_for(page.page, "document.fullscreenElement === document.body")
+    page.settle(0.5)
+    page.shot("fullscreen")
+    # the title and hall's object timeline are still on screen, over the panorama
+    for sel in ("#title", "#dynamic"):
+        box = page.page.locator(sel).bounding_box()
+        assert box is not None and box["width"] > 0 and box["height"] > 0, sel
+    assert page.js("document.getElementById('dynamic').hidden") is False
+    assert page.js("dmpano.viewer.isFullscreenEnabled()") is True
+    page.page.click(".psv-fullscreen-button")
+    wait_for(page.page, "document.fullscreenElement === null")
+    assert page.errors == []
+
+
+def test_space_plays_and_pauses_the_objects(page):
+    assert page.js("dmpano.dynamic.isPlaying()") is False
+    page.page.keyboard.press(" ")
+    wait_for(page.page, "dmpano.dynamic.isPlaying()")
+    t0 = page.js("dmpano.dynamic.time()")
+    page.settle(0.6)
+    assert page.js("dmpano.dynamic.time()") != t0  # it plays
+    page.page.keyboard.press(" ")
+    wait_for(page.page, "!dmpano.dynamic.isPlaying()")
+
+
 def test_travel_hotspot_switches_panorama_and_map(page, tour):
     h = _hotspot(tour, "to-yard")
     assert page.js("dmpano.mapCenter()") == {"x": 100, "y": 150}

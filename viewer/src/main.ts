@@ -3,7 +3,7 @@
 // the tiled panorama with its zoom spots (multi-resolution), moving objects (dynamic) and
 // authored hot spots, linked as a virtual tour with a map and a gallery.
 
-import { Viewer, events as psvEvents } from '@photo-sphere-viewer/core';
+import { DEFAULTS, Viewer, events as psvEvents } from '@photo-sphere-viewer/core';
 import { EquirectangularTilesAdapter } from '@photo-sphere-viewer/equirectangular-tiles-adapter';
 import { GalleryPlugin } from '@photo-sphere-viewer/gallery-plugin';
 import { MapPlugin } from '@photo-sphere-viewer/map-plugin';
@@ -205,6 +205,11 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     plugins: plugins as never,
     navbar,
     keyboard: 'always',
+    // Space plays and pauses the moving objects (the arrows, +/- and PageUp/Down as PSV's)
+    keyboardActions: {
+      ...DEFAULTS.keyboardActions,
+      ' ': () => (dynamic.isPlaying() ? dynamic.pause() : dynamic.play()),
+    },
     mousewheelCtrlKey: false,
     touchmoveTwoFingers: false,
     defaultZoomLvl: linkApplies && link.zoom !== null ? link.zoom : 0,
@@ -214,6 +219,18 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     maxFov: fovLimit(start),
     loadingTxt: 'Loading…',
   });
+  // fullscreen takes the whole application (title, timeline, media panel), not the
+  // panorama alone; where an element cannot go fullscreen (an iPhone) PSV's fallback stays
+  const app = document.body;
+  if (typeof app.requestFullscreen === 'function') {
+    viewer.isFullscreenEnabled = () => document.fullscreenElement === app;
+    viewer.enterFullscreen = () => {
+      if (!document.fullscreenElement) app.requestFullscreen().catch((err) => errors.push(String(err)));
+    };
+    viewer.exitFullscreen = () => {
+      if (document.fullscreenElement) document.exitFullscreen().catch(() => undefined);
+    };
+  }
   const markers = viewer.getPlugin(MarkersPlugin) as MarkersPlugin;
   const tour = viewer.getPlugin(VirtualTourPlugin) as VirtualTourPlugin;
   const range = viewer.getPlugin(VisibleRangePlugin) as VisibleRangePlugin;
@@ -289,6 +306,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   }, { once: true });
 
   tour.addEventListener('node-changed', (e) => {
+    media.close(); // a clip belongs to the panorama it was opened in
     const id = (e as unknown as { node: VirtualTourNode }).node.id;
     const p = loaded.get(id);
     if (p) enter(p);
