@@ -389,6 +389,25 @@ def test_media_hotspot_plays(page, tour):
     page.shot("media")
 
 
+def test_an_export_opened_as_a_file_says_how_to_open_it(browser, tour, tmp_path):
+    from dmpano.view.export import export_site
+
+    site = assemble(tour)
+    try:
+        out = export_site(site, tmp_path / "site")
+    finally:
+        site.close()
+    context = browser.new_context(viewport={"width": 1000, "height": 600})
+    try:
+        page = context.new_page()
+        page.goto((out / "index.html").resolve().as_uri())
+        text = wait_for(page, "document.getElementById('title').textContent")
+        assert "served over HTTP" in text and "python3 -m http.server" in text
+        page.screenshot(path=str(tmp_path / "file_url.png"))
+    finally:
+        context.close()
+
+
 def test_travel_closes_the_media_panel(page, tour):
     h = _hotspot(tour, "radio")
     _face(page, tour, h)

@@ -1,4 +1,4 @@
-// Bundle the viewer into dist/ (index.html, app.js, app.css): `npm run build`.
+// Bundle the viewer into dist/ (index.html, app.js, app.css, filecheck.js): `npm run build`.
 import { build } from 'esbuild';
 import { copyFileSync, mkdirSync, rmSync } from 'node:fs';
 
@@ -13,6 +13,16 @@ await build({
   sourcemap: true,
   outdir: 'dist',
   loader: { '.svg': 'dataurl', '.png': 'dataurl' },
+  logLevel: 'warning',
+});
+// a classic script, so that it runs where the module cannot load (a page opened as a file)
+await build({
+  entryPoints: { filecheck: 'src/filecheck.ts' },
+  bundle: true,
+  format: 'iife',
+  target: 'es2020',
+  minify: true,
+  outdir: 'dist',
   logLevel: 'warning',
 });
 copyFileSync('index.html', 'dist/index.html');
