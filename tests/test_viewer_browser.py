@@ -408,6 +408,32 @@ def test_an_export_opened_as_a_file_says_how_to_open_it(browser, tour, tmp_path)
         context.close()
 
 
+def test_the_info_button_shows_the_build_summary_and_links_the_report(page, tour):
+    m = manifest(tour)
+    page.page.click(".psv-custom-button[title^='About this panorama']")
+    wait_for(page.page, "dmpano.info.isOpen() && dmpano.info.reportUrl")
+    text = page.js("document.getElementById('info').textContent")
+    assert f"{len(m['frames'])} frames" in text and "closed 360° turn" in text
+    assert f"{m['panorama']['width']} × {m['panorama']['height']} px" in text
+    n = len(m["objects"]["tracks"])
+    assert f"{n} moving object{'' if n == 1 else 's'}," in text
+    href = page.js("document.querySelector('#info a').href")
+    assert href.endswith("/p/hall/report.html")
+    status = page.js(f"fetch({json.dumps(href)}).then(r => r.status)")
+    assert status == 200
+    page.shot("info")
+    # the panel follows the panorama (yard's title and report), and the button closes it
+    hall_title = page.js("document.querySelector('.dmp-info-title').textContent")
+    page.js("dmpano.goto('yard')")
+    wait_for(page.page, "dmpano.current() === 'yard'")
+    wait_for(page.page, "(dmpano.info.reportUrl || '').endsWith('p/yard/report.html')")
+    yard_title = page.js("document.querySelector('.dmp-info-title').textContent")
+    assert yard_title != hall_title and yard_title == "Yard"
+    page.page.click(".psv-custom-button[title^='About this panorama']")
+    wait_for(page.page, "!dmpano.info.isOpen()")
+    assert page.errors == []
+
+
 def test_travel_closes_the_media_panel(page, tour):
     h = _hotspot(tour, "radio")
     _face(page, tour, h)

@@ -198,7 +198,20 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
         : undefined,
     },
   ]);
-  const navbar = ['zoom', 'move', ...(site.panoramas.length > 1 ? ['gallery'] : []), 'caption', 'fullscreen'];
+  const infoButton = {
+    id: 'dmp-info',
+    title: 'About this panorama (build summary and report)',
+    content: '<span aria-hidden="true" style="font:bold 18px serif">i</span>',
+    onClick: () => info.toggle(),
+  };
+  const navbar = [
+    'zoom',
+    'move',
+    ...(site.panoramas.length > 1 ? ['gallery'] : []),
+    'caption',
+    infoButton,
+    'fullscreen',
+  ];
   const viewer = new Viewer({
     container,
     adapter: [EquirectangularTilesAdapter, { showErrorTile: false, baseBlur: false }],
@@ -238,6 +251,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const zoom = new ZoomSpots(viewer, markers);
   const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log);
   const media = new MediaPanel(document.getElementById('media')!, log);
+  const info = new InfoPanel(document.getElementById('info')!);
   let current: Loaded = start;
   let firstViewMs: number | null = null;
   /** Whether the view's yaw is inside a partial panorama's span (bundle degrees). */
@@ -269,6 +283,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       range.setHorizontalRange(null);
     }
     zoom.setPanorama(p.site.bundle, p.manifest);
+    info.setPanorama(p);
     dynamic.setPanorama(p.site.bundle, p.manifest);
     if (pendingT !== null) dynamic.setTime(pendingT);
     pendingT = null;
@@ -366,6 +381,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     dynamic,
     zoomSpots: zoom,
     media,
+    info,
     goto: (id: string) => tour.setCurrentNode(id),
   };
   (window as unknown as { dmpano: unknown }).dmpano = hook;
@@ -390,6 +406,78 @@ function readViewLink(): { pano: string | null; yaw: number | null; pitch: numbe
     zoom: num('zoom', 0, 100),
     t: num('t', 0, 1e9),
   };
+}
+
+function plural(n: number, what: string): string {
+  return `${n} ${what}${n === 1 ? '' : 's'}`;
+}
+
+/** The build's summary of the panorama shown (frames, span, focal length, date) and a link
+ * to its build report, in a panel the navbar's "i" button opens and closes. */
+class InfoPanel {
+  private current: Loaded | null = null;
+  /** the report's URL once it is known to be there (null: none, or not checked yet) */
+  reportUrl: string | null = null;
+  constructor(private readonly panel: HTMLElement) {}
+
+  setPanorama(p: Loaded): void {
+    this.current = p;
+    this.reportUrl = null;
+    if (!this.panel.hidden) this.render();
+  }
+
+  toggle(): void {
+    if (this.panel.hidden) this.render();
+    else this.panel.hidden = true;
+  }
+
+  isOpen(): boolean {
+    return !this.panel.hidden;
+  }
+
+  private render(): void {
+    const p = this.current;
+    if (!p) return;
+    const m = p.manifest;
+    const span = m.panorama.wraps ? 'a closed 360° turn' : `a partial pan of ${m.panorama.span_deg.toFixed(0)}°`;
+    const lines = [
+      `${m.frames.length} frames, ${span}`,
+      `panorama ${m.panorama.width} × ${m.panorama.height} px, focal length ${m.panorama.focal_px.toFixed(0)} px`,
+      `${plural(m.objects.tracks.length, 'moving object')}, ${plural(m.zoom_spots.length, 'zoom spot')}`,
+    ];
+    if (m.build?.created) lines.push(`built ${m.build.created}${m.build.dmpano_version ? ` by dmpano ${m.build.dmpano_version}` : ''}`);
+    const title = document.createElement('div');
+    title.className = 'dmp-info-title';
+    title.textContent = p.site.title ?? p.site.id;
+    const close = document.createElement('button');
+    close.textContent = '×';
+    close.title = 'Close';
+    close.setAttribute('aria-label', 'Close');
+    close.addEventListener('click', () => (this.panel.hidden = true));
+    const list = document.createElement('ul');
+    for (const text of lines) {
+      const li = document.createElement('li');
+      li.textContent = text;
+      list.append(li);
+    }
+    this.panel.replaceChildren(close, title, list);
+    this.panel.hidden = false;
+    // the report is linked only once it is known to be there (old bundles have none)
+    const url = bundleFile(p.site.bundle, 'report.html');
+    if (!url) return;
+    fetch(url, { method: 'HEAD' })
+      .then((r) => {
+        if (!r.ok || this.current !== p) return;
+        const a = document.createElement('a');
+        a.href = url;
+        a.target = '_blank';
+        a.rel = 'noopener';
+        a.textContent = 'Build report';
+        this.panel.append(a);
+        this.reportUrl = url;
+      })
+      .catch(() => undefined);
+  }
 }
 
 /** The media hot spot's player: an <audio> or <video> element in a closable panel. */

@@ -72,6 +72,7 @@ export interface Manifest {
   };
   objects: { tracks: { id: number; frames: TrackFrame[] }[] };
   zoom_spots: ZoomSpot[];
+  build?: { created?: string; dmpano_version?: string };
 }
 
 export interface Hotspot {
