@@ -416,6 +416,7 @@ function plural(n: number, what: string): string {
  * to its build report, in a panel the navbar's "i" button opens and closes. */
 class InfoPanel {
   private current: Loaded | null = null;
+  private renders = 0; // a report check answering after a newer render is dropped
   /** the report's URL once it is known to be there (null: none, or not checked yet) */
   reportUrl: string | null = null;
   constructor(private readonly panel: HTMLElement) {}
@@ -465,9 +466,10 @@ class InfoPanel {
     // the report is linked only once it is known to be there (old bundles have none)
     const url = bundleFile(p.site.bundle, 'report.html');
     if (!url) return;
+    const render = ++this.renders;
     fetch(url, { method: 'HEAD' })
       .then((r) => {
-        if (!r.ok || this.current !== p) return;
+        if (!r.ok || render !== this.renders || this.panel.hidden) return;
         const a = document.createElement('a');
         a.href = url;
         a.target = '_blank';
