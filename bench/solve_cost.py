@@ -34,25 +34,23 @@ def main(argv: list[str]) -> int:
     from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
 
     work = a.work or Path(tempfile.mkdtemp(prefix="dmpano-solve-"))
-    spent = {"solve": 0.0, "solves": 0, "remeasure": 0.0}
-    build_model, remeasure = pl.build_rotation_model, pl.remeasure_on_rotation
+    spent = {"solve": 0.0, "solves": 0, "remeasure": 0.0, "remeasures": 0}
 
-    def timed_model(*args, **kw):
-        t0 = time.perf_counter()
-        try:
-            return build_model(*args, **kw)
-        finally:
-            spent["solve"] += time.perf_counter() - t0
-            spent["solves"] += 1
+    def timed(fn, key):
+        """``fn`` adding its seconds to ``spent[key]`` and its calls to ``spent[key + 's']``."""
 
-    def timed_remeasure(*args, **kw):
-        t0 = time.perf_counter()
-        try:
-            return remeasure(*args, **kw)
-        finally:
-            spent["remeasure"] += time.perf_counter() - t0
+        def wrapper(*args, **kw):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kw)
+            finally:
+                spent[key] += time.perf_counter() - t0
+                spent[key + "s"] += 1
 
-    pl.build_rotation_model, pl.remeasure_on_rotation = timed_model, timed_remeasure
+        return wrapper
+
+    pl.build_rotation_model = timed(pl.build_rotation_model, "solve")
+    pl.remeasure_on_rotation = timed(pl.remeasure_on_rotation, "remeasure")
     config = replace(pl.BuildConfig(), objects=replace(pl.BuildConfig().objects, enabled=False))
     print(
         "| turns | frames | links | build s | closure stage s | solves | solve s | remeasure s "
@@ -63,7 +61,7 @@ def main(argv: list[str]) -> int:
         d = work / f"turns{turns}"
         if not (d / "sweep.mp4").is_file():
             write_sweep(bundled_panorama(), d, SweepConfig(pan_deg=360.0 * turns), cylinder=False)
-        spent.update(solve=0.0, solves=0, remeasure=0.0)
+        spent.update(solve=0.0, solves=0, remeasure=0.0, remeasures=0)
         links = []
         chain = pl._chain
 

@@ -110,6 +110,12 @@ def _thumbnail(out: Path, name: str) -> str | None:
     from dmpano.io.atomic import atomic_write_bytes
 
     pano = out / name / "panorama.jpg"
+    thumb = out / THUMBS / f"{name}.jpg"
+    try:
+        if thumb.stat().st_mtime_ns >= pano.stat().st_mtime_ns:
+            return f"{THUMBS}/{name}.jpg"  # made by an earlier batch from this panorama
+    except OSError:
+        pass
     image = cv2.imread(str(pano), cv2.IMREAD_REDUCED_COLOR_2)
     if image is None:
         return None
@@ -118,7 +124,7 @@ def _thumbnail(out: Path, name: str) -> str | None:
         image = cv2.resize(image, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))), cv2.INTER_AREA)
     (out / THUMBS).mkdir(exist_ok=True)
     _, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 85])
-    atomic_write_bytes(out / THUMBS / f"{name}.jpg", data.tobytes())
+    atomic_write_bytes(thumb, data.tobytes())
     return f"{THUMBS}/{name}.jpg"
 
 
