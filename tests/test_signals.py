@@ -92,7 +92,11 @@ def out(tmp_path, old_bundle) -> Path:
 def wait_for_temporary(proc: subprocess.Popen, out: Path) -> Path:
     """The build's temporary folder once it exists (the build is then under way)."""
     for _ in range(POLLS):
-        found = [p for p in out.parent.glob(f".{out.name}.tmp-*") if p.is_dir()]
+        found = [
+            p
+            for p in out.parent.glob(f".{out.name}.tmp-*")
+            if p.is_dir() and not p.name.endswith(".new")  # staging: renamed once marked
+        ]
         if found:
             return found[0]
         assert proc.poll() is None, proc.communicate(timeout=60)
@@ -109,10 +113,15 @@ def test_sigterm_stops_a_build_like_ctrl_c(frames, out):
         stderr=subprocess.PIPE,
         text=True,
     )
-    tmp = wait_for_temporary(proc, out)
-    assert (tmp / INCOMPLETE_MARKER).is_file()  # marked from the start
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
+    try:
+        tmp = wait_for_temporary(proc, out)
+        assert (tmp / INCOMPLETE_MARKER).is_file()  # marked from the start
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:  # a failed check above: leave no build running
+            proc.kill()
+            proc.communicate(timeout=60)
     assert proc.returncode == 143, err
     assert "Traceback" not in err
     assert err.splitlines()[-1] == "dmpano: terminated"
@@ -162,8 +171,9 @@ def test_only_a_dead_process_leftovers_are_removed(tmp_path, old_bundle):
     dead = _spawned_pid()
     mine = tmp_path / f".b.tmp-{os.getpid()}-{'a' * 12}"  # a live run's (this process)
     stale = tmp_path / f".b.tmp-{dead}-{'b' * 12}"
+    staged = tmp_path / f".b.tmp-{dead}-{'d' * 12}.new"  # killed before it was marked
     other = tmp_path / f".b.tmp-{dead}-notours"  # not a name dmpano makes
-    for folder in (mine, stale, other):
+    for folder in (mine, stale, staged, other):
         folder.mkdir()
     BundleWriter(out, force=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["b", mine.name, other.name])

@@ -336,16 +336,27 @@ def temporary_folder(out: Path, kind: str) -> Path:
     return out.with_name(f".{out.name}.{kind}-{os.getpid()}-{secrets.token_hex(6)}")
 
 
+_STAGING = ".new"  # suffix of a temporary folder not yet marked incomplete
+
+
 def make_incomplete_folder(path: Path) -> Path:
     """Create the folder ``path`` holding :data:`INCOMPLETE_MARKER` (raises ``OSError``).
 
-    The marker is written first so that no later file makes the folder look finished;
-    :func:`mark_complete` removes it just before the rename into place.
+    The folder is made under a staging name, marked, then renamed to ``path``, so that
+    ``path`` never exists unmarked (a run killed in between leaves the staging folder,
+    which :func:`stale_folders` also finds). :func:`mark_complete` removes the marker just
+    before the rename into place.
     """
-    path.mkdir()
-    (path / INCOMPLETE_MARKER).write_bytes(
-        b"an unfinished dmpano output (its run was stopped); safe to delete\n"
-    )
+    staging = path.with_name(path.name + _STAGING)
+    staging.mkdir()
+    try:
+        (staging / INCOMPLETE_MARKER).write_bytes(
+            b"an unfinished dmpano output (its run was stopped); safe to delete\n"
+        )
+        staging.rename(path)
+    except OSError:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     return path
 
 
@@ -377,7 +388,9 @@ def stale_folders(out: Path, kind: str) -> list[Path]:
     """The folders next to ``out`` named by :func:`temporary_folder` for ``kind`` whose
     process is no longer alive (a run killed by SIGKILL, a power cut, ...)."""
     out = Path(out)
-    pattern = re.compile(re.escape(f".{out.name}.{kind}-") + r"(\d+)-[0-9a-f]{12}")
+    pattern = re.compile(
+        re.escape(f".{out.name}.{kind}-") + r"(\d+)-[0-9a-f]{12}" + f"(?:{re.escape(_STAGING)})?"
+    )
     found = []
     try:
         with os.scandir(out.parent) as entries:
