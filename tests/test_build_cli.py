@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
+from cli_helpers import assert_one_error_line, other_lines
 from dmpano.build_cli import mosaic_option_names, partial_line
 from dmpano.bundle import Bundle
 from dmpano.cli import EXIT_INTERRUPTED, add_config_options, build_parser, config_from_args
@@ -68,16 +69,6 @@ def leftovers(folder: Path, name: str) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if p.name == name or f".{name}." in p.name)
 
 
-def assert_one_error_line(proc: subprocess.CompletedProcess, fragment: str) -> None:
-    assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith("dmpano: error: ")
-    assert fragment in lines[0]
-    assert proc.stdout == ""
-
-
 def write_video(path: Path, frame: np.ndarray, n: int = 20) -> Path:
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (W, H))
     assert writer.isOpened(), "test setup: VideoWriter could not open"
@@ -114,6 +105,9 @@ def test_closing_sweep_builds_a_360_bundle(tmp_path, sweeps):
         assert row in err
     assert re.search(r"wraps\s*│\s*yes", err), err
     assert str(Path("out") / "manifest.json") in err
+    # stderr is a pipe, not a terminal: each stage's progress as plain lines, in order
+    done = [m[1] for ln in err.splitlines() if (m := re.fullmatch(r"dmpano: ([a-z]+): done.*", ln))]
+    assert done == ["motion", "objects", "closure", "mosaic", "zoom", "objects", "write", "report"]
     assert "partial panorama" not in err
 
 
@@ -284,7 +278,7 @@ def test_interrupt_leaves_no_bundle(tmp_path, sweeps, existing):
         cmd.append("--force")
     proc = _interrupt(cmd, tmp_path, "out")
     assert proc.returncode == EXIT_INTERRUPTED, proc.stderr
-    assert proc.stderr.splitlines() == ["dmpano: interrupted"]
+    assert other_lines(proc.stderr) == ["dmpano: interrupted"]
     assert "Traceback" not in proc.stderr
     if existing:
         assert leftovers(tmp_path, "out") == ["out"]

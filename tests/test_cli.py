@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
+from cli_helpers import assert_one_error_line
 from dmpano import __version__
 from dmpano.cli import (
     EXIT_INTERRUPTED,
@@ -90,16 +91,6 @@ BAD = [
     "mixed_sizes",
     "corrupt_image",
 ]
-
-
-def assert_one_error_line(proc: subprocess.CompletedProcess, fragment: str) -> None:
-    assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith("dmpano: error: ")
-    assert fragment in lines[0]
-    assert proc.stdout == ""
 
 
 @pytest.mark.parametrize("case", BAD)

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
+from cli_helpers import assert_one_error_line
 from dmpano.bundle import Bundle, BundleWriter
 from dmpano.errors import OutputError
 from dmpano.io import open_frames
@@ -60,15 +61,6 @@ def tree_digest(root: Path) -> dict[str, str]:
         if p.is_file():
             out[p.relative_to(root).as_posix()] = hashlib.sha256(p.read_bytes()).hexdigest()
     return out
-
-
-def assert_one_error_line(proc: subprocess.CompletedProcess, fragment: str) -> None:
-    assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr
-    lines = proc.stderr.splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith("dmpano: error: ")
-    assert fragment in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
+from cli_helpers import other_lines
 from dmpano.bundle import BundleWriter
 from dmpano.errors import OutputError
 from dmpano.io import open_frames
@@ -98,7 +99,7 @@ def test_a_rotated_video_says_its_frames_are_rotated(tmp_path, rotated):
         env={**os.environ, "PYTHONPATH": str(SRC)},
     )
     assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.splitlines()
+    lines = other_lines(proc.stderr)
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert "the video's metadata rotates them by" in lines[0], lines[0]
     assert "rotate=0" in lines[0] and "hardly moves" not in lines[0]

@@ -19,7 +19,13 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from dmpano.cli import StageProgress, add_config_options, config_from_args, finite_float
+from dmpano.cli import (
+    StageProgress,
+    add_config_options,
+    command_help,
+    config_from_args,
+    finite_float,
+)
 from dmpano.errors import ParameterError
 
 #: namespace prefixes of the generated options (``args.motion_block_size`` ...)
@@ -67,7 +73,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     """
     parser = subparsers.add_parser(
         "build",
-        help="build a panorama bundle (motion, closure, mosaic) from a video",
+        help=command_help("build"),
         description=(
             "Estimate the inter-frame motion, find the frame that closes the circle, "
             "rectify the conic mosaic onto a 360° cylinder (or keep a partial panorama "
@@ -219,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
 
     console = Console(stderr=True, quiet=args.quiet)
     config = build_config_from_args(args)
-    bars = StageProgress(console, disable=args.quiet or not console.is_terminal)
+    bars = StageProgress(console, quiet=args.quiet)
     t0 = time.perf_counter()
     try:
         with bars:
@@ -362,6 +368,10 @@ def summary_table(stats: dict) -> Table:
     table.add_row("moving objects", moving if tracks else "none")
     for stage, seconds in stats["seconds"].items():
         table.add_row(f"time: {stage}", f"{seconds:.2f} s")
+    # what no stage timed, so that the rows add up to the total
+    other = stats["total_seconds"] - sum(stats["seconds"].values())
+    if other >= 0.005:
+        table.add_row("time: other (opening, checks, rename)", f"{other:.2f} s")
     table.add_row("time: total", f"{stats['total_seconds']:.2f} s")
     fps = stats["frames_per_second"]
     table.add_row("frames/s", "—" if not math.isfinite(fps) else f"{fps:.1f}")

@@ -27,31 +27,57 @@ import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
 
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TaskID,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
-
 from dmpano import __version__
 from dmpano.errors import DmpanoError, ParameterError
 
-#: modules providing ``add_parser(subparsers)`` and ``run(args)``, in ``--help`` order
-STAGE_MODULES: tuple[str, ...] = (
-    "dmpano.synth.cli",
-    "dmpano.motion.cli",
-    "dmpano.build_cli",
-    "dmpano.many.cli",
-    "dmpano.report.cli",
-    "dmpano.bundle.hotspot_cli",
-    "dmpano.bundle.tour_cli",
-    "dmpano.view.cli",
-)
+if typing.TYPE_CHECKING:
+    from rich.console import Console
+
+#: every subcommand, in ``--help`` order: the module providing its ``add_parser(subparsers)``
+#: and ``run(args)``, and its line in ``dmpano --help``. Only the command being run has its
+#: module imported (the others are listed from here), so that ``dmpano --help`` and a
+#: command's start do not pay for every stage's imports (NumPy, OpenCV, SciPy, ...).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "synth": (
+        "dmpano.synth.cli",
+        "render a ground-truth hand-held 360° sweep from an equirectangular panorama",
+    ),
+    "motion": (
+        "dmpano.motion.cli",
+        "estimate inter-frame motion of a video and write motion.json",
+    ),
+    "build": (
+        "dmpano.build_cli",
+        "build a panorama bundle (motion, closure, mosaic) from a video",
+    ),
+    "batch": (
+        "dmpano.many.cli",
+        "build many videos or still folders at once, on a Dask cluster",
+    ),
+    "report": (
+        "dmpano.report.cli",
+        "write a bundle's report.html again (plots, chosen frames, closure, outputs)",
+    ),
+    "hotspot": (
+        "dmpano.bundle.hotspot_cli",
+        "add, list or remove the hot spots of a bundle (links, media, travel)",
+    ),
+    "tour": (
+        "dmpano.bundle.tour_cli",
+        "make a tour of several bundles: a map, travel links between them",
+    ),
+    "view": ("dmpano.view.cli", "show a bundle or a tour in the browser (local server)"),
+    "export": (
+        "dmpano.view.cli",
+        "write the viewer site of a bundle or a tour as a static folder",
+    ),
+}
+
+
+def command_help(name: str) -> str:
+    """The ``dmpano --help`` line of the subcommand ``name`` (for its ``add_parser``)."""
+    return COMMANDS[name][1]
+
 
 #: exit code after Ctrl-C (128 + SIGINT, as shells report it)
 EXIT_INTERRUPTED = 130
@@ -107,21 +133,39 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``dmpano`` parser with every stage's subcommand registered (their parsers are
-    of the same class: one-line errors)."""
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``dmpano`` parser (its parsers are of one class: one-line errors).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments it will parse. Only the command they name gets its options (its
+        module imported); the others are listed by name and help line. None registers
+        every command in full (for the docs and the tests).
+    """
     parser = _Parser(
         prog="dmpano",
         description="Dynamic and multi-resolution 360° panoramas from hand-held video.",
     )
     parser.add_argument("--version", action="version", version=f"dmpano {__version__}")
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND", required=True)
-    for name in STAGE_MODULES:
-        module = importlib.import_module(name)
+    # the top level has no option taking a value: the first other word names the command
+    chosen = None if argv is None else next((a for a in argv if not a.startswith("-")), "")
+    full = None if chosen is None else COMMANDS.get(chosen, ("", ""))[0]
+    registered: set[str] = set()
+    for name, (module_name, help_text) in COMMANDS.items():
+        if name in registered:
+            continue  # added with an earlier command of the same module
+        if full is not None and module_name != full:
+            subparsers.add_parser(name, help=help_text, add_help=False)
+            registered.add(name)
+            continue
+        module = importlib.import_module(module_name)
         before = set(subparsers.choices)
         module.add_parser(subparsers)
         for command in set(subparsers.choices) - before:
             subparsers.choices[command].set_defaults(**{_RUN: module.run})
+            registered.add(command)
     return parser
 
 
@@ -176,8 +220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = handle_sigterm()
     try:
         try:
-            parser = build_parser()
-            args = parser.parse_args(argv)
+            argv = sys.argv[1:] if argv is None else list(argv)
+            args = build_parser(argv).parse_args(argv)
         except KeyboardInterrupt as exc:
             return _interrupted(exc)
         return run_command(getattr(args, _RUN), args)
@@ -434,45 +478,137 @@ def refresh_docs(path: str = "docs/cli.md") -> None:
 
 
 class StageProgress:
-    """One rich progress bar per stage, fed by the pipeline's ``progress`` callback.
+    """The progress of a run's stages, fed by the pipeline's ``progress`` callback.
+
+    On a terminal, one rich bar per stage. Anywhere else (standard error sent to a file, a
+    CI log, a server) rich draws nothing, so plain lines are written instead::
+
+        dmpano: motion: 120 / 246 frames, 35.2 frames/s, 3.4 s
+        dmpano: motion: done, 246 frames in 7.0 s (35.1 frames/s)
+
+    one when a stage starts, then at most every ``interval`` seconds, and one when it ends.
 
     Parameters
     ----------
     console : rich.console.Console
-        Where the bars are drawn (stderr).
-    disable : bool
-        Draw nothing (``--quiet``, or stderr is not a terminal).
+        Where the progress goes (stderr).
+    quiet : bool
+        Write nothing (``--quiet``).
+    interval : float
+        Seconds between two plain lines of one stage.
+    clock : callable, optional
+        The time in seconds (``time.monotonic``; tests pass their own).
     """
 
-    def __init__(self, console: Console, *, disable: bool) -> None:
-        self._progress = Progress(
-            TextColumn("{task.description:<7}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("frames"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=console,
-            disable=disable,
-        )
-        self._tasks: dict[str, TaskID] = {}
+    def __init__(
+        self,
+        console: Console,
+        *,
+        quiet: bool,
+        interval: float = 5.0,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        import time
+
+        self._console = console
+        self._plain = not quiet and not console.is_terminal
+        self._quiet = quiet
+        self._interval = float(interval)
+        self._clock = time.monotonic if clock is None else clock
+        self._progress = None
+        self._tasks: dict[str, object] = {}
+        # plain lines: the running stage and its figures
+        self._stage: str | None = None
+        self._done = 0
+        self._total: int | None = None
+        self._started = self._last_line = 0.0
+        if not quiet and not self._plain:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._progress = Progress(
+                TextColumn("{task.description:<7}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("frames"),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=console,
+            )
 
     def __enter__(self) -> StageProgress:
-        self._progress.__enter__()
+        if self._progress is not None:
+            self._progress.__enter__()
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self._progress.__exit__(*exc)
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if self._progress is not None:
+            self._progress.__exit__(exc_type, *exc)
+        elif self._plain and exc_type is None:
+            self._end_stage()
 
     def update(self, stage: str, advance: int, total: int | None) -> None:
         """The pipeline's ``progress(stage, advance, total)`` callback.
 
-        The first call of a stage adds its bar and completes the bars of earlier stages
-        (their frame count may have been an estimate, as a video's often is).
+        The first call of a stage starts it and ends the earlier stages (their frame count
+        may have been an estimate, as a video's often is: a bar is completed at the count
+        reached). ``advance`` 0 with ``total`` None announces a stage that counts no frames
+        (a plain line, no bar).
         """
-        if stage not in self._tasks:
-            for task in self._tasks.values():
-                done = self._progress.tasks[task].completed
-                self._progress.update(task, total=done, completed=done)
-            self._tasks[stage] = self._progress.add_task(stage, total=total)
-        self._progress.advance(self._tasks[stage], advance)
+        if self._plain:
+            self._plain_update(stage, advance, total)
+        elif self._progress is not None:
+            bars = self._progress
+            if stage not in self._tasks:
+                for task in self._tasks.values():
+                    done = bars.tasks[task].completed
+                    bars.update(task, total=done, completed=done)
+                if total is None and not advance:
+                    return  # a stage only announced (it counts no frames): no bar
+                self._tasks[stage] = bars.add_task(stage, total=total)
+            bars.advance(self._tasks[stage], advance)
+
+    # --- plain lines -------------------------------------------------------------------
+
+    def _line(self, text: str) -> None:
+        print(f"dmpano: {text}", file=self._console.file, flush=True)
+
+    def _rate(self, now: float) -> str:
+        seconds = now - self._started
+        rate = self._done / seconds if seconds > 0 else math.nan
+        return "—" if not math.isfinite(rate) else f"{rate:.1f}"
+
+    def _plain_update(self, stage: str, advance: int, total: int | None) -> None:
+        now = self._clock()
+        if stage != self._stage:
+            self._end_stage()
+            self._stage, self._done, self._started = stage, 0, now
+            self._line(f"{stage}: started" + ("" if total is None else f", {total} frames"))
+            self._last_line = now
+        self._done += int(advance)
+        self._total = total
+        if now - self._last_line >= self._interval:
+            of = "" if total is None else f" / {total}"
+            self._line(
+                f"{stage}: {self._done}{of} frames, {self._rate(now)} frames/s, "
+                f"{now - self._started:.1f} s"
+            )
+            self._last_line = now
+
+    def _end_stage(self) -> None:
+        if self._stage is None:
+            return
+        now = self._clock()
+        seconds = f"{now - self._started:.1f} s"
+        if self._done:
+            self._line(f"{self._stage}: done, {self._done} frames in {seconds} "
+                       f"({self._rate(now)} frames/s)")  # fmt: skip
+        else:  # a stage that counts no frames (the camera solve, the writing)
+            self._line(f"{self._stage}: done in {seconds}")
+        self._stage = None

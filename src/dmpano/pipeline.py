@@ -336,6 +336,7 @@ class _Run:
     def stage(self, name: str, peak: bool = True):
         """Time a stage (its seconds add up over several blocks); with ``peak``, record
         its peak memory at the end."""
+        self.tick(name, 0, None)  # announced, for the progress lines of stages without frames
         t = time.perf_counter()
         yield
         self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t
@@ -1028,7 +1029,11 @@ def build(
         memory = PeakMemory(reset=True)  # per-stage peaks (see PeakMemory)
         result = run_pipeline(source, config, progress, debug_dir=debug, memory=memory)
         write_result(
-            writer, result, read_frame=lambda index: source.read_frame(index).image, memory=memory
+            writer,
+            result,
+            read_frame=lambda index: source.read_frame(index).image,
+            memory=memory,
+            progress=progress,
         )
     return Bundle.open(output)
 
@@ -1048,6 +1053,7 @@ def write_result(
     result: BuildResult,
     read_frame: Callable | None = None,
     memory: PeakMemory | None = None,
+    progress: Callable[[str, int, int | None], None] | None = None,
 ) -> None:
     """Write the images, the manifest and the report of a build into an open BundleWriter.
 
@@ -1058,10 +1064,14 @@ def write_result(
         :func:`write_report_step`); without it the report shows no frames.
     memory : PeakMemory, optional
         Records the peak memory of the write and report steps (as in :func:`run_pipeline`).
+    progress : callable(stage, advance, total), optional
+        Told when the write and the report steps start (``advance`` 0, ``total`` None).
     """
     from dmpano.bundle import cylinder_to_equirect, write_jpeg_with_xmp
 
     memory = memory if memory is not None else PeakMemory()
+    tell = progress or (lambda stage, n, total: None)
+    tell("write", 0, None)
     t_write = time.perf_counter()
     geo = result.geometry
     q = result.config.jpeg_quality
@@ -1109,10 +1119,13 @@ def write_result(
     writer.write_json("manifest.json", manifest)
 
     # 6. the build report: its own step, after the bundle is complete (see write_report_step)
+    tell("report", 0, None)
     t_report = time.perf_counter()
     if write_report_step(writer.path, result.config.report, read_frame):
         memory.done("report")
         build = manifest["build"]
+        # the write step's time now includes the manifest's first writing
+        build["seconds_per_stage"]["write"] = t_report - t_write
         build["seconds_per_stage"]["report"] = time.perf_counter() - t_report
         build["peak_rss_mb_per_stage"].update(memory.stages)
         writer.write_json("manifest.json", manifest)

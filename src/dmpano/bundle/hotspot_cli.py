@@ -13,6 +13,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from dmpano.cli import command_help
 from dmpano.errors import InputError, ParameterError
 
 from .jsonfile import ID_PATTERN, is_http_url, slug, unique_id
@@ -25,7 +26,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     """Register ``dmpano hotspot`` (with its actions add, list, remove) on ``subparsers``."""
     parser = subparsers.add_parser(
         "hotspot",
-        help="add, list or remove the hot spots of a bundle (links, media, travel)",
+        help=command_help("hotspot"),
         description=(
             "The authored hot spots of a bundle's panorama (BUNDLE/hotspots.json, §6 of the "
             "paper): a link to a web site, an audio or video clip, or a travel link to "

@@ -15,6 +15,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from dmpano.cli import command_help
 from dmpano.errors import InputError, OutputError, ParameterError
 
 from .hotspot_cli import check_id, parse_xy, table_console
@@ -32,7 +33,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
     parser = subparsers.add_parser(
         "tour",
-        help="make a tour of several bundles: a map, travel links between them",
+        help=command_help("tour"),
         description=(
             "A tour (TOUR_DIR/tour.json, §6 of the paper): panoramas (bundle folders), their "
             "places on a map image, and the travel links between them, set by hand or "

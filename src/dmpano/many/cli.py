@@ -16,6 +16,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from dmpano.cli import command_help
 from dmpano.many.run import BatchConfig
 
 
@@ -25,7 +26,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
     parser = subparsers.add_parser(
         "batch",
-        help="build many videos or still folders at once, on a Dask cluster",
+        help=command_help("batch"),
         description=(
             "Build every video and still folder among the inputs into OUTDIR/<name>/ (a "
             "bundle each), on a local Dask cluster or on a running scheduler. A failing "

@@ -20,7 +20,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from dmpano.cli import StageProgress, add_config_options, config_from_args
+from dmpano.cli import StageProgress, add_config_options, command_help, config_from_args
 from dmpano.errors import ParameterError
 from dmpano.io import (
     atomic_write_text,
@@ -44,7 +44,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
     parser = subparsers.add_parser(
         "motion",
-        help="estimate inter-frame motion of a video and write motion.json",
+        help=command_help("motion"),
         description=(
             "Register every selected frame to the previous one (pyramid block matching, "
             "robust similarity fit, centre-band refinement, match correction) and write the "
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     motions = []
-    with StageProgress(console, disable=args.quiet or not console.is_terminal) as bars:
+    with StageProgress(console, quiet=args.quiet) as bars:
         # estimate_motion calls it with 1 after every frame
         def advance(n: int) -> None:
             bars.update("motion", n, source.frame_count)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from dmpano.cli import add_config_options, config_from_args
+from dmpano.cli import add_config_options, command_help, config_from_args
 from dmpano.io.names import display_path
 
 PREFIX = "report_"
@@ -25,7 +25,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
     parser = subparsers.add_parser(
         "report",
-        help="write a bundle's report.html again (plots, chosen frames, closure, outputs)",
+        help=command_help("report"),
         description=(
             "Write BUNDLE/report.html, one self-contained page about the build: the motion "
             "over the frames, the pairs of largest residual, the corrections and failures "

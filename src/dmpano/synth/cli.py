@@ -11,6 +11,7 @@ import dataclasses
 import time
 from pathlib import Path
 
+from dmpano.cli import command_help
 from dmpano.errors import ParameterError
 
 #: the PANORAMA argument that selects the bundled panorama
@@ -82,7 +83,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     defaults = {f.name: f.default for f in dataclasses.fields(SweepConfig)}
     parser = subparsers.add_parser(
         "synth",
-        help="render a ground-truth hand-held 360° sweep from an equirectangular panorama",
+        help=command_help("synth"),
         description=(
             "Render a synthetic hand-held 360° sweep (exact pinhole views of an "
             "equirectangular panorama: smooth pan, tilt/roll wobble or drift, optional "

@@ -7,6 +7,7 @@ import contextlib
 import sys
 import webbrowser
 
+from dmpano.cli import command_help
 from dmpano.errors import ParameterError
 
 #: the port tried first when --port is not given
@@ -21,7 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register ``dmpano view`` and ``dmpano export`` on ``subparsers``."""
     v = subparsers.add_parser(
         "view",
-        help="show a bundle or a tour in the browser (local server)",
+        help=command_help("view"),
         description="Serve the viewer site of a bundle or a tour on a local HTTP server and "
         "print its URL (Ctrl-C stops it). Only the site tree is served.",
     )
@@ -37,7 +38,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     v.add_argument("--open", action="store_true", help="open the URL in the default browser")
     e = subparsers.add_parser(
         "export",
-        help="write the viewer site of a bundle or a tour as a static folder",
+        help=command_help("export"),
         description="Write the viewer site (the tree `dmpano view` serves) into a folder, "
         "atomically; host it with any static web server.",
     )
