@@ -7,6 +7,7 @@ import http.client
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 
 from dmpano.bundle import Bundle
-from dmpano.errors import OutputError
+from dmpano.errors import InputError, OutputError
 from dmpano.multires.tiles import plan_levels, write_tiles
 from dmpano.view.export import export_site
 from dmpano.view.server import make_server
@@ -295,6 +296,23 @@ def test_a_bundle_without_tiles_gets_them_for_the_session(tmp_path, bundle, dist
         assert not (b / "tiles").exists()  # the bundle itself is untouched
     finally:
         site.close()
+
+
+@pytest.mark.parametrize("which", ["base.jpg", "a tile of the finest level"])
+def test_a_bundle_missing_a_tile_is_refused_with_its_name(tmp_path, bundle, dist, which):
+    b = tmp_path / "b"
+    shutil.copytree(bundle, b)
+    tiles = json.loads((b / "manifest.json").read_text())["panorama"]["tiles"]
+    folder = b / tiles["base_url"]
+    if which == "base.jpg":
+        gone = folder / tiles["base"]["image"]
+    else:
+        k = len(tiles["levels"]) - 1
+        gone = sorted((folder / str(k)).glob("*.jpg"))[-1]
+    gone.unlink()
+    name = gone.relative_to(b).as_posix()
+    with pytest.raises(InputError, match=f"names {re.escape(name)}, which does not exist"):
+        assemble(b, dist)
 
 
 def test_the_commands(tmp_path, bundle, dist):

@@ -704,3 +704,127 @@ def test_a_built_bundle_plays_its_own_objects_and_zoom_levels(browser, built_dmp
         assert p.errors == []
     finally:
         p.close()
+
+
+# --- the error overlay (issue 16, item 10) ------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def exported(tour, tmp_path_factory) -> Path:
+    """The tour's site written as a static folder (each test breaks a copy of it)."""
+    from dmpano.view.export import export_site
+
+    site = assemble(tour)
+    try:
+        return export_site(site, tmp_path_factory.mktemp("exported") / "site")
+    finally:
+        site.close()
+
+
+class StaticServer:
+    """A plain static web server (no dmpano checks) on a folder, in a thread."""
+
+    def __init__(self, root: Path):
+        import functools
+        import http.server
+
+        class Quiet(http.server.SimpleHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+        handler = functools.partial(Quiet, directory=str(root))
+        self.server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/"
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def broken_site(exported: Path, tmp_path: Path, damage) -> tuple[Path, str]:
+    """A copy of the exported site with ``damage(copy, start_bundle_folder)`` applied; the
+    copy and the start bundle's URL prefix."""
+    root = tmp_path / "site"
+    shutil.copytree(exported, root)
+    start = json.loads((root / "site.json").read_text())
+    first = next(p for p in start["panoramas"] if p["id"] == start["start"])
+    damage(root, root / first["bundle"])
+    return root, first["bundle"]
+
+
+def open_broken(browser, root: Path, tmp_path: Path, name: str) -> dict:
+    """``root`` opened in a browser: the page's ``dmpanoProblems`` state once it reports a
+    problem, whether the overlay shows, the page errors, and a screenshot in tmp_path."""
+    served = StaticServer(root)
+    context = browser.new_context(viewport={"width": 1000, "height": 600})
+    try:
+        page = context.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(served.url)
+        wait_for(page, "window.dmpanoProblems.fatal || window.dmpanoProblems.missing.length")
+        time.sleep(0.5)  # the rest of the view's requests
+        state = page.evaluate("window.dmpanoProblems.state()")
+        state["visible"] = page.evaluate("!document.getElementById('error').hidden")
+        state["pageerrors"] = errors
+        page.screenshot(path=str(tmp_path / f"{name}.png"))
+        state["ready"] = page.evaluate("!!(window.dmpano && window.dmpano.ready)")
+        return state
+    finally:
+        context.close()
+        served.close()
+
+
+def test_missing_tiles_are_named_and_the_panorama_stays(browser, exported, tmp_path):
+    def damage(root, bundle):
+        for tile in (bundle / "tiles").rglob("*_*.jpg"):
+            tile.unlink()  # every tile, the base image kept
+
+    root, bundle = broken_site(exported, tmp_path, damage)
+    state = open_broken(browser, root, tmp_path, "missing_tiles")
+    assert state["fatal"] is None and state["visible"], state
+    assert state["missing"] and all(m["detail"] == "HTTP 404" for m in state["missing"])
+    assert all(m["file"].startswith(bundle + "tiles/") for m in state["missing"]), state
+    assert "could not be loaded" in state["text"] and "dmpano build" in state["text"]
+    assert state["missing"][0]["file"] in state["text"]
+    assert state["ready"]  # the base image still shows
+
+
+def test_a_missing_base_image_stops_with_its_name(browser, exported, tmp_path):
+    def damage(root, bundle):
+        next((bundle / "tiles").rglob("base.jpg")).unlink()
+
+    root, bundle = broken_site(exported, tmp_path, damage)
+    state = open_broken(browser, root, tmp_path, "missing_base")
+    fatal = state["fatal"]
+    assert fatal is not None and state["visible"], state
+    assert fatal["file"].startswith(bundle) and fatal["file"].endswith("/base.jpg"), fatal
+    assert "HTTP 404" in fatal["message"] and "dmpano build" in fatal["fix"]
+    assert fatal["file"] in state["text"]
+
+
+def test_a_corrupt_manifest_is_named_not_a_raw_syntax_error(browser, exported, tmp_path):
+    def damage(root, bundle):
+        (bundle / "manifest.json").write_text('{"format": "dmpano-bundle", "frames": [')
+
+    root, bundle = broken_site(exported, tmp_path, damage)
+    state = open_broken(browser, root, tmp_path, "corrupt_manifest")
+    fatal = state["fatal"]
+    assert fatal == {
+        "message": fatal["message"],
+        "file": bundle + "manifest.json",
+        "fix": fatal["fix"],
+    }, state
+    assert "not valid JSON" in fatal["message"] and "dmpano build" in fatal["fix"]
+    assert "This panorama cannot be shown" in state["text"] and fatal["file"] in state["text"]
+    assert not any("SyntaxError" in e for e in state["pageerrors"]), state["pageerrors"]
+
+
+def test_a_missing_site_json_says_how_to_open_an_export(browser, exported, tmp_path):
+    root, _ = broken_site(exported, tmp_path, lambda root, bundle: None)
+    (root / "site.json").unlink()
+    state = open_broken(browser, root, tmp_path, "missing_site_json")
+    fatal = state["fatal"]
+    assert fatal["file"] == "site.json" and "HTTP 404" in fatal["message"], state
+    assert "dmpano export" in fatal["fix"] and "dmpano view" in fatal["fix"]

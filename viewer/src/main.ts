@@ -34,6 +34,7 @@ import {
   panoToSpherical,
   psvYaw,
 } from './model';
+import { LoadError, Problems, REBUILD, REEXPORT, fetchJson, isAbort, loadDetail, whyNotLoaded } from './errors';
 import { ZoomSpots } from './zoom';
 
 interface Loaded {
@@ -50,11 +51,9 @@ function log(e: Record<string, unknown>): void {
   eventLog.push({ t: performance.now(), ...e });
 }
 
-async function fetchJson<T>(url: string): Promise<T> {
-  const r = await fetch(url);
-  if (!r.ok) throw new Error(`${url}: HTTP ${r.status}`);
-  return (await r.json()) as T;
-}
+const problems = new Problems(document.getElementById('error')!);
+// reachable before the site has loaded (the test hook's `problems` once it has)
+(window as unknown as { dmpanoProblems: Problems }).dmpanoProblems = problems;
 
 /** PSV's multi-level tile panorama of a bundle (see dmpano.multires.tiles). */
 function tilePanorama(p: Loaded): unknown {
@@ -244,11 +243,32 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       if (document.fullscreenElement) document.exitFullscreen().catch(() => undefined);
     };
   }
+  // every image PSV loads (the base, the tiles, the sprites) goes through its texture
+  // loader: a failure is named in the error overlay (the base's stops the page)
+  const bases = new Set(nodes.map((n) => (n.panorama as { baseUrl: string }).baseUrl));
+  const loader = viewer.textureLoader;
+  const loadImage = loader.loadImage.bind(loader);
+  loader.loadImage = (url: string, ...rest: unknown[]) =>
+    (loadImage as (u: string, ...r: unknown[]) => Promise<HTMLImageElement>)(url, ...rest).catch((err: unknown) => {
+      // a base image is the panorama-error below (its first load starts before this)
+      if (!isAbort(err) && !bases.has(url)) void whyNotLoaded(url, err).then((why) => problems.add(url, why));
+      throw err;
+    });
+  viewer.addEventListener(psvEvents.PanoramaErrorEvent.type, (e) => {
+    const url = (e.panorama as { baseUrl?: unknown } | null)?.baseUrl;
+    if (typeof url !== 'string') {
+      problems.stop(`Could not show the panorama (${loadDetail(e.error)}).`, null, REBUILD);
+      return;
+    }
+    void whyNotLoaded(url, e.error).then((why) => problems.stop(`Could not load the panorama's image (${why}):`, url, REBUILD));
+  });
   const markers = viewer.getPlugin(MarkersPlugin) as MarkersPlugin;
   const tour = viewer.getPlugin(VirtualTourPlugin) as VirtualTourPlugin;
   const range = viewer.getPlugin(VisibleRangePlugin) as VisibleRangePlugin;
   const map = hasMap ? (viewer.getPlugin(MapPlugin) as MapPlugin) : null;
-  const zoom = new ZoomSpots(viewer, markers);
+  const zoom = new ZoomSpots(viewer, markers, (url) => {
+    void whyNotLoaded(url, null).then((why) => problems.add(url, why));
+  });
   const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log);
   const media = new MediaPanel(document.getElementById('media')!, log);
   const info = new InfoPanel(document.getElementById('info')!);
@@ -362,6 +382,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       return firstViewMs;
     },
     errors,
+    problems,
     events: eventLog,
     viewer,
     current: () => current.site.id,
@@ -532,9 +553,13 @@ async function boot(): Promise<void> {
     main(site, loaded);
   } catch (err) {
     errors.push(String(err));
-    const el = document.getElementById('title')!;
-    el.textContent = `Cannot show this site: ${String(err)}`;
-    throw err;
+    if (err instanceof LoadError) {
+      // the site's own file, or a bundle's
+      const fix = err.file === 'site.json' ? REEXPORT : REBUILD;
+      problems.stop(`Could not read (${err.detail}):`, err.file, fix);
+    } else {
+      problems.stop(err instanceof Error ? err.message : String(err), null, REBUILD);
+    }
   }
 }
 

@@ -32,6 +32,8 @@ export class ZoomSpots {
   constructor(
     private readonly viewer: Viewer,
     private readonly markers: MarkersPlugin,
+    /** told of a level image that does not load */
+    private readonly onMissing: (url: string) => void = () => undefined,
   ) {
     const refresh = () => this.update();
     viewer.addEventListener(psvEvents.ZoomUpdatedEvent.type, refresh);
@@ -141,7 +143,9 @@ export class ZoomSpots {
       });
       this.update(); // the next level may be wanted already
     };
-    img.onerror = () => this.loading.delete(key);
+    img.onerror = () => {
+      if (this.loading.delete(key)) this.onMissing(url);
+    };
     img.src = url;
   }
 

@@ -105,8 +105,8 @@ def is_bundle_folder(folder: Path) -> bool:
 
 
 def check_referenced_files(root: Path, manifest: dict) -> str | None:
-    """The first image the manifest names (panorama images, object sprites, the dynamic
-    mosaic) that is not a file under ``root``, as
+    """The first image the manifest names (panorama images, the viewer's tiles, zoom
+    levels, object sprites, the dynamic mosaic) that is not a file under ``root``, as
     ``"<json path> names <file>, which does not exist"``; None when all exist."""
     pano = manifest["panorama"]
     refs = [
@@ -115,6 +115,16 @@ def check_referenced_files(root: Path, manifest: dict) -> str | None:
     ]
     if pano["equirect"] is not None:
         refs.append((("panorama", "equirect", "image"), pano["equirect"]["image"]))
+    tiles = pano.get("tiles")
+    if tiles:  # the viewer fetches each tile inside a level's ranges (see multires.tiles)
+        folder = tiles["base_url"]
+        refs.append((("panorama", "tiles", "base", "image"), f"{folder}/{tiles['base']['image']}"))
+        for k, level in enumerate(tiles["levels"]):
+            for row in range(*level["row_range"]):
+                for col in range(*level["col_range"]):
+                    name = tiles["tile_pattern"].replace("{level}", str(k))
+                    name = name.replace("{row}", str(row)).replace("{col}", str(col))
+                    refs.append((("panorama", "tiles", "levels", k), f"{folder}/{name}"))
     for i, spot in enumerate(manifest.get("zoom_spots") or []):
         for k, level in enumerate(spot["levels"]):
             refs.append((("zoom_spots", i, "levels", k, "image"), level["image"]))
