@@ -828,3 +828,92 @@ def test_a_missing_site_json_says_how_to_open_an_export(browser, exported, tmp_p
     fatal = state["fatal"]
     assert fatal["file"] == "site.json" and "HTTP 404" in fatal["message"], state
     assert "dmpano export" in fatal["fix"] and "dmpano view" in fatal["fix"]
+
+
+# --- accessibility (issue 16, item 11) ----------------------------------------------------
+
+AXE = Path(__file__).resolve().parents[1] / "viewer" / "node_modules" / "axe-core" / "axe.min.js"
+
+
+def axe_violations(page) -> list[dict]:
+    """axe-core's serious and critical violations on the page (its rules: names, roles,
+    contrast, focus)."""
+    page.add_script_tag(path=str(AXE))
+    found = page.evaluate(
+        "axe.run(document, {resultTypes: ['violations']}).then(r => r.violations.map(v => ({"
+        "id: v.id, impact: v.impact, help: v.help,"
+        " nodes: v.nodes.map(n => n.target.join(' ')).slice(0, 5)})))"
+    )
+    return [v for v in found if v["impact"] in ("serious", "critical")]
+
+
+@pytest.mark.parametrize("size", [(1000, 600), (390, 844)], ids=["desktop", "phone"])
+def test_axe_finds_no_serious_violation(browser, served, tmp_path, size):
+    if not AXE.is_file():
+        _skip(f"axe-core is not installed ({AXE}); run `make setup`")
+    context = browser.new_context(viewport={"width": size[0], "height": size[1]}, bypass_csp=True)
+    try:
+        page = context.new_page()
+        page.goto(served.url)
+        wait_for(page, "!!(window.dmpano && window.dmpano.ready)")
+        time.sleep(0.5)
+        bad = axe_violations(page)
+        page.screenshot(path=str(tmp_path / "axe.png"))
+        assert bad == [], json.dumps(bad, indent=1)
+    finally:
+        context.close()
+
+
+def _tab_to(page, label_prefix: str, presses: int = 80) -> list[str]:
+    """Press Tab until the focused element's accessible name starts with ``label_prefix``;
+    the names met on the way (the last one the match)."""
+    met = []
+    for _ in range(presses):
+        page.page.keyboard.press("Tab")
+        name = page.js(
+            "(document.activeElement && (document.activeElement.getAttribute('aria-label')"
+            " || document.activeElement.title || document.activeElement.tagName)) || ''"
+        )
+        met.append(name)
+        if name.startswith(label_prefix):
+            return met
+    raise AssertionError(f"Tab never reached {label_prefix!r}; met {met}")
+
+
+def test_the_keyboard_reaches_and_opens_hot_spots_and_zoom_spots(page, tour):
+    h = _hotspot(tour, "radio")
+    _face(page, tour, h)
+    met = _tab_to(page, "Play media: ")
+    assert met[-1] == f"Play media: {h.get('title', h['id'])}"
+    # a visible focus ring: the focused marker draws an outline
+    outline = page.js("getComputedStyle(document.activeElement).outlineStyle")
+    assert outline != "none"
+    page.shot("focus_hotspot")
+    page.page.keyboard.press("Enter")
+    wait_for(page.page, "dmpano.media.element && !dmpano.media.element.paused")
+    assert page.js("dmpano.events.filter(e => e.type === 'media').map(e => e.id)") == [h["id"]]
+
+    spot = manifest(tour)["zoom_spots"][0]
+    w = manifest(tour)["panorama"]["width"]
+    page.js(
+        f"dmpano.rotateTo({360 * (spot['panorama_rect'][0] + spot['panorama_rect'][2]) / 2 / w})"
+    )
+    page.js("dmpano.media.close()")
+    page.settle(0.8)
+    _tab_to(page, f"Zoom into spot {spot['id']}")
+    assert page.js("dmpano.zoom()") == 0
+    page.page.keyboard.press("Enter")
+    # Enter zooms into the spot, as a click does, and its levels show
+    wait_for(page.page, "dmpano.zoom() > 10 && dmpano.zoomSpots.shownLevels().length >= 1")
+
+
+def test_the_time_controls_are_named(page):
+    names = page.js(
+        "[...document.querySelectorAll('#dynamic button, #dynamic input, #dynamic select')]"
+        ".map(e => e.getAttribute('aria-label'))"
+    )
+    assert names == ["Play the moving objects", "Time of the moving objects", "Playback speed"]
+    page.page.keyboard.press("Space")
+    assert page.js("document.querySelector('#dynamic button').getAttribute('aria-label')") == (
+        "Pause the moving objects"
+    )

@@ -57,9 +57,11 @@ export class Dynamic {
     this.slider = document.createElement('input');
     this.slider.type = 'range';
     this.slider.className = 'dmp-time';
+    this.slider.setAttribute('aria-label', 'Time of the moving objects');
     this.slider.addEventListener('input', () => this.setTime(Number(this.slider.value)));
     this.speedSel = document.createElement('select');
     this.speedSel.className = 'dmp-speed';
+    this.speedSel.setAttribute('aria-label', 'Playback speed');
     for (const s of [0.25, 0.5, 1, 2, 4]) {
       const o = document.createElement('option');
       o.value = String(s);
@@ -106,12 +108,14 @@ export class Dynamic {
     this.playing = true;
     this.playBtn.textContent = '❚❚';
     this.playBtn.title = 'Pause';
+    this.playBtn.setAttribute('aria-label', 'Pause the moving objects');
   }
 
   pause(): void {
     this.playing = false;
     this.playBtn.textContent = '▶';
     this.playBtn.title = 'Play';
+    this.playBtn.setAttribute('aria-label', 'Play the moving objects');
   }
 
   isPlaying(): boolean {
@@ -163,6 +167,7 @@ export class Dynamic {
     this.t = Math.min(this.tMax, Math.max(this.tMin, t));
     this.slider.value = String(Math.floor(this.t));
     this.label.textContent = `frame ${Math.floor(this.t)}`;
+    this.slider.setAttribute('aria-valuetext', `input frame ${Math.floor(this.t)}`);
     let changed = false;
     for (const tr of this.tracks) {
       const first = tr.frames[0].index;

@@ -43,6 +43,12 @@ interface Loaded {
 }
 
 const DEG = Math.PI / 180;
+/** a tour arrow: a chevron in a ring (drawn in currentColor) */
+const ARROW_SVG =
+  '<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 100 100" aria-hidden="true">' +
+  '<circle cx="50" cy="50" r="42" fill="none" stroke="currentColor" stroke-width="7"/>' +
+  '<path d="M28 60 L50 38 L72 60" fill="none" stroke="currentColor" stroke-width="9" ' +
+  'stroke-linecap="round" stroke-linejoin="round"/></svg>';
 const t0 = performance.now();
 const eventLog: Record<string, unknown>[] = [];
 const errors: string[] = [];
@@ -98,6 +104,26 @@ function tilePanorama(p: Loaded): unknown {
 function fovLimit(p: Loaded): number {
   const [lo, hi] = p.manifest.panorama.tiles!.pitch_range_deg;
   return Math.max(5, Math.min(80, (hi - lo) * 0.97));
+}
+
+/** What a hot spot does, for its accessible name. */
+const HOTSPOT_WORD: Record<string, string> = { link: 'Open link', media: 'Play media', travel: 'Go to' };
+
+/** Make ``el`` a keyboard control: focusable, a button named ``label``, Enter and Space
+ * run ``act`` (a mouse click stays PSV's). */
+function focusable(el: Element, label: string, act: () => void): void {
+  const h = el as HTMLElement;
+  h.dataset.dmpFocus = '1';
+  el.setAttribute('tabindex', '0');
+  el.setAttribute('role', 'button');
+  el.setAttribute('aria-label', label);
+  el.addEventListener('keydown', (e) => {
+    const k = (e as KeyboardEvent).key;
+    if (k !== 'Enter' && k !== ' ') return;
+    e.preventDefault();
+    e.stopPropagation(); // not the viewer's own keys (Space plays the objects)
+    act();
+  });
 }
 
 function hotspotMarker(p: Loaded, h: Hotspot): MarkerConfig | null {
@@ -180,6 +206,25 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       startNodeId: start.site.id,
       renderMode: '3d',
       preload: false,
+      // the arrows are buttons: named after their target, Enter or Space travels
+      arrowStyle: {
+        element: (l: { nodeId: string }) => {
+          const b = document.createElement('button');
+          b.type = 'button';
+          b.className = 'psv-virtual-tour-arrow dmp-arrow';
+          b.innerHTML = ARROW_SVG;
+          const target = site.panoramas.find((sp) => sp.id === l.nodeId);
+          b.setAttribute('aria-label', `Go to ${target?.title ?? l.nodeId}`);
+          b.addEventListener('keydown', (e) => {
+            if (e.key !== 'Enter' && e.key !== ' ') return;
+            e.preventDefault();
+            e.stopPropagation();
+            void tour.setCurrentNode(l.nodeId);
+          });
+          return b;
+        },
+        size: { width: 80, height: 80 },
+      },
       // a tour link's target_yaw_deg sets the view on arrival
       transitionOptions: (_to: VirtualTourNode, _from?: VirtualTourNode, link?: { data?: { targetYawDeg?: number | null } }) => {
         const yaw = link?.data?.targetYawDeg;
@@ -345,6 +390,23 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     const id = (e as unknown as { node: VirtualTourNode }).node.id;
     const p = loaded.get(id);
     if (p) enter(p);
+  });
+
+  // hot spots and zoom spots reachable with the keyboard: Tab focuses them, Enter or Space
+  // opens them as a click does (their elements are PSV's, made again on each change)
+  markers.addEventListener('set-markers', (e) => {
+    const list = (e as unknown as { markers: { domElement?: Element; config: { data?: Record<string, unknown> } }[] }).markers;
+    for (const m of list) {
+      const data = m.config.data ?? {};
+      const el = m.domElement;
+      if (!el || (el as HTMLElement).dataset?.dmpFocus) continue;
+      if (data.kind === 'hotspot') {
+        const h = data.hotspot as Hotspot;
+        focusable(el, `${HOTSPOT_WORD[h.kind] ?? 'Hot spot'}: ${h.title ?? h.id}`, () => activate(h));
+      } else if (data.kind === 'zoom') {
+        focusable(el, `Zoom into spot ${String(data.spot)}`, () => zoom.open(data.spot as number));
+      }
+    }
   });
 
   markers.addEventListener('select-marker', (e) => {
