@@ -1124,8 +1124,6 @@ def write_result(
     if write_report_step(writer.path, result.config.report, read_frame):
         memory.done("report")
         build = manifest["build"]
-        # the write step's time now includes the manifest's first writing
-        build["seconds_per_stage"]["write"] = t_report - t_write
         build["seconds_per_stage"]["report"] = time.perf_counter() - t_report
         build["peak_rss_mb_per_stage"].update(memory.stages)
         writer.write_json("manifest.json", manifest)

@@ -182,6 +182,8 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   let arrivalYawSet = linkApplies && link.yaw !== null;
   // the deep link's object time, set once the first panorama's objects are in place
   let pendingT = linkApplies ? link.t : null;
+  // and its zoom level, applied again once the data's zoom limit is known (capZoom)
+  let pendingZoom = linkApplies ? link.zoom : null;
 
   const plugins: unknown[] = [
     [VisibleRangePlugin, {}],
@@ -272,7 +274,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     defaultZoomLvl: linkApplies && link.zoom !== null ? link.zoom : 0,
     defaultYaw: psvYaw((linkApplies && link.yaw !== null ? link.yaw : 0) * DEG),
     defaultPitch: (linkApplies && link.pitch !== null ? link.pitch : 0) * DEG,
-    minFov: 4,
+    minFov: 4, // then the data's own limit (capZoom)
     maxFov: fovLimit(start),
     loadingTxt: 'Loading…',
   });
@@ -348,6 +350,9 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       range.setHorizontalRange(null);
     }
     zoom.setPanorama(p.site.bundle, p.manifest);
+    capZoom();
+    if (pendingZoom !== null) viewer.zoom(pendingZoom);
+    pendingZoom = null;
     info.setPanorama(p);
     dynamic.setPanorama(p.site.bundle, p.manifest);
     if (pendingT !== null) dynamic.setTime(pendingT);
@@ -377,6 +382,22 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   }
   viewer.addEventListener(psvEvents.PositionUpdatedEvent.type, followInUrl);
   viewer.addEventListener(psvEvents.ZoomUpdatedEvent.type, followInUrl);
+
+  // an honest zoom: never finer than the data under the view's centre (the tiles' finest
+  // level, or a zoom spot's best level there), one screen pixel per pixel of it at most
+  function capZoom(): void {
+    const m = current.manifest;
+    const finest = zoom.finestScale() * m.panorama.focal_px; // data pixels per radian
+    const maxFov = viewer.config.maxFov ?? 90;
+    const cap = Math.min(maxFov - 0.01, ((viewer.state.size.height / finest) * 180) / Math.PI);
+    if (Math.abs(cap - (viewer.config.minFov ?? 0)) < 1e-3 * cap) return;
+    const fov = viewer.state.vFov;
+    viewer.setOption('minFov', cap);
+    // the zoom level is a fraction of the range: keep the field of view (or the cap)
+    viewer.zoom(viewer.dataHelper.fovToZoomLevel(Math.max(fov, cap)));
+  }
+  viewer.addEventListener(psvEvents.PositionUpdatedEvent.type, capZoom);
+  viewer.addEventListener(psvEvents.SizeUpdatedEvent.type, capZoom);
   tour.addEventListener('node-changed', followInUrl);
 
   viewer.addEventListener(psvEvents.ReadyEvent.type, () => {

@@ -89,16 +89,41 @@ export class ZoomSpots {
     return pxPerRad / this.manifest.panorama.focal_px;
   }
 
+  /** The finest sampling the data holds at the view's centre, in panorama pixels per
+   * panorama pixel: the tiles' finest level, or the best zoom level of a spot there
+   * (its image's pixels over the panorama pixels it covers). */
+  finestScale(): number {
+    const m = this.manifest;
+    if (!m) return 1;
+    const t = m.panorama.tiles;
+    // the tiles' full width is 360°: their pixels per radian over the cylinder's (the focal)
+    let best = t ? t.levels[t.levels.length - 1].width / (2 * Math.PI) / m.panorama.focal_px : 1;
+    const [cx, cy] = sphericalToPano(m, this.viewer.getPosition());
+    for (const s of this.spots) {
+      if (!this.contains(s, cx, cy)) continue;
+      for (const lv of s.levels) {
+        const r = lv.rect_in_panorama;
+        if (r[2] > r[0]) best = Math.max(best, lv.width / (r[2] - r[0]));
+      }
+    }
+    return best;
+  }
+
+  private contains(s: ZoomSpot, cx: number, cy: number): boolean {
+    const m = this.manifest!;
+    const [x0, y0, x1, y1] = s.panorama_rect;
+    const w = m.panorama.width;
+    const xs = m.panorama.wraps ? [cx, cx - w, cx + w] : [cx];
+    return xs.some((x) => x >= x0 && x <= x1) && cy >= y0 && cy <= y1;
+  }
+
   update(): void {
     const m = this.manifest;
     if (!m) return;
     const [cx, cy] = sphericalToPano(m, this.viewer.getPosition());
     const need = this.neededScale();
     for (const s of this.spots) {
-      const [x0, y0, x1, y1] = s.panorama_rect;
-      const w = m.panorama.width;
-      const xs = m.panorama.wraps ? [cx, cx - w, cx + w] : [cx];
-      const inside = xs.some((x) => x >= x0 && x <= x1) && cy >= y0 && cy <= y1;
+      const inside = this.contains(s, cx, cy);
       if (!inside && this.opened === s.id) this.opened = null;
       const active = inside && (this.opened === s.id || need > 1);
       let prevScale = 1;
