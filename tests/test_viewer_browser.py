@@ -549,23 +549,28 @@ def test_gallery_lists_the_tour(page):
     assert sorted(names) == ["hall", "yard"]
 
 
+#: whether the address's yaw is YAW degrees (to 0.05°, modulo 360)
+URL_YAW_IS = (
+    "(() => { const y = Number(new URLSearchParams(location.search).get('yaw'));"
+    " return location.search.includes('yaw=') && Math.abs((((y - (YAW)) % 360) + 540) % 360 - 180)"
+    " < 0.05; })()"
+)
+
+
 def test_a_deep_link_opens_its_view_and_the_url_follows_the_view(browser, served, tmp_path):
-    # the tour starts on hall, facing yaw 0; the link names yard and a view of it
-    p = Page(browser, served.url + "?pano=yard&yaw=40&pitch=2&zoom=30", tmp_path)
+    # the tour starts on hall, facing yaw 0; the link names yard and a view of it (these
+    # small panoramas hold no more pixels than the widest view shows: no zoom, no pitch)
+    p = Page(browser, served.url + "?pano=yard&yaw=40", tmp_path)
     try:
         wait_for(p.page, "dmpano.current() === 'yard'")
         assert p.js("dmpano.mapCenter()") == {"x": 300, "y": 150}
         assert abs(yaw_diff(p.js("dmpano.yawDeg()"), 40.0)) < 0.5
-        assert abs(p.js("dmpano.pitchDeg()") - 2.0) < 0.5
-        assert abs(p.js("dmpano.zoom()") - 30.0) < 0.5
         p.shot("deep_link_yard")
         # the address follows the view (debounced), ready to be copied
-        p.js("dmpano.rotateTo(-75, 1)")
-        wait_for(p.page, "location.search.includes('pitch=1.00')")
+        p.js("dmpano.rotateTo(-75)")
+        wait_for(p.page, URL_YAW_IS.replace("YAW", "-75"))
         q = p.js("Object.fromEntries(new URLSearchParams(location.search))")
-        assert q["pano"] == "yard" and abs(float(q["pitch"]) - 1.0) < 0.05
-        assert abs(yaw_diff(float(q["yaw"]), -75.0)) < 0.05
-        assert abs(float(q["zoom"]) - 30.0) < 0.5
+        assert q["pano"] == "yard" and abs(yaw_diff(float(q["yaw"]), -75.0)) < 0.05
         assert p.errors == []
     finally:
         p.close()
@@ -596,6 +601,41 @@ def test_a_deep_link_opens_its_view_and_the_url_follows_the_view(browser, served
         assert p.errors == []
     finally:
         p.close()
+
+
+@pytest.fixture(scope="module")
+def big(tour, tmp_path_factory) -> Path:
+    """yard's panorama resampled to 12000 pixels: room to zoom and to look up and down."""
+    from viewer_fixtures import big_bundle
+
+    return big_bundle(tour / "bundles" / "yard", tmp_path_factory.mktemp("big") / "b")
+
+
+def test_a_deep_link_sets_pitch_and_zoom_and_the_url_keeps_them(browser, big, tmp_path):
+    served = Served(big)
+    try:
+        p = Page(browser, served.url + "?yaw=40&pitch=2&zoom=30", tmp_path)
+        try:
+            assert abs(yaw_diff(p.js("dmpano.yawDeg()"), 40.0)) < 0.5
+            assert abs(p.js("dmpano.pitchDeg()") - 2.0) < 0.5
+            assert abs(p.js("dmpano.zoom()") - 30.0) < 0.5
+            fov = p.js("dmpano.vFovDeg()")
+            p.js("dmpano.rotateTo(-75, 1)")
+            wait_for(p.page, "location.search.includes('pitch=1.00')")
+            q = p.js("Object.fromEntries(new URLSearchParams(location.search))")
+            assert abs(float(q["pitch"]) - 1.0) < 0.05 and abs(float(q["zoom"]) - 30.0) < 0.5
+            assert p.errors == []
+        finally:
+            p.close()
+        p = Page(browser, served.url + "?" + "&".join(f"{k}={v}" for k, v in q.items()), tmp_path)
+        try:  # the same view again, the same field of view
+            assert abs(yaw_diff(p.js("dmpano.yawDeg()"), -75.0)) < 0.5
+            assert abs(p.js("dmpano.pitchDeg()") - 1.0) < 0.5
+            assert abs(p.js("dmpano.vFovDeg()") - fov) < 0.05
+        finally:
+            p.close()
+    finally:
+        served.close()
 
 
 @pytest.fixture(scope="module")
@@ -917,3 +957,61 @@ def test_the_time_controls_are_named(page):
     assert page.js("document.querySelector('#dynamic button').getAttribute('aria-label')") == (
         "Pause the moving objects"
     )
+
+
+# --- an honest zoom (issue 16, item 5) ----------------------------------------------------
+
+
+def _cap_deg(height_px: float, pixels_per_radian: float) -> float:
+    """The narrowest vertical field (degrees) showing one data pixel per screen pixel."""
+    return math.degrees(height_px / pixels_per_radian)
+
+
+def test_the_zoom_stops_at_the_finest_data_under_the_view(browser, big, served, tour, tmp_path):
+    # the base: the tiles' finest level, W pixels for 360°
+    s = Served(big)
+    p = Page(browser, s.url, tmp_path)
+    try:
+        tiles = json.loads((big / "manifest.json").read_text())["panorama"]["tiles"]
+        finest = tiles["levels"][-1]["width"] / (2 * math.pi)
+        p.js("dmpano.viewer.zoom(100)")
+        p.settle()
+        assert p.js("dmpano.vFovDeg()") == pytest.approx(_cap_deg(600, finest), rel=1e-3)
+        assert p.js("dmpano.vFovDeg()") > 4  # PSV's own limit: 4.5x upsampled here
+        p.shot("zoom_cap_base")
+    finally:
+        p.close()
+        s.close()
+
+    # the tour's small panoramas hold no more than their widest view shows (a 150 px tall
+    # view, so that a zoom spot's levels hold more)
+    p = Page(browser, served.url, tmp_path, width=600, height=150)
+    try:
+        m = manifest(tour)
+        widest = p.js("dmpano.viewer.config.maxFov")
+        p.js("dmpano.viewer.zoom(100)")
+        p.settle()
+        assert p.js("dmpano.vFovDeg()") == pytest.approx(widest, abs=0.02)  # no zoom
+        # inside a zoom spot its best level sets the limit
+        spot = m["zoom_spots"][0]
+        x0, _, x1, _ = spot["panorama_rect"]
+        w, focal = m["panorama"]["width"], m["panorama"]["focal_px"]
+        p.js(f"dmpano.rotateTo({360 * (x0 + x1) / 2 / w})")
+        p.settle(0.8)
+        ratio = max(
+            lv["width"] / (lv["rect_in_panorama"][2] - lv["rect_in_panorama"][0])
+            for lv in spot["levels"]
+        )
+        want = _cap_deg(150, ratio * focal)
+        assert want < widest  # the spot's best level is finer than the widest view
+        p.js("dmpano.viewer.zoom(100)")
+        p.settle()
+        assert p.js("dmpano.vFovDeg()") == pytest.approx(want, rel=1e-2)
+        p.shot("zoom_cap_spot")
+        # out of the spot, the base's limit again: the view widens
+        p.js(f"dmpano.rotateTo({360 * (x0 + x1) / 2 / w + 90})")
+        p.settle(0.8)
+        assert p.js("dmpano.vFovDeg()") == pytest.approx(widest, abs=0.02)
+        assert p.errors == []
+    finally:
+        p.close()

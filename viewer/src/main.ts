@@ -176,7 +176,8 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   // a deep link ?pano=&yaw=&pitch=&zoom=&t= (or the same after #) opens that view
   const link = readViewLink();
   const start = (link.pano ? loaded.get(link.pano) : undefined) ?? loaded.get(site.start) ?? loaded.get(ids[0])!;
-  const linkApplies = !!link.pano && link.pano === start.site.id;
+  // a link without pano= is a view of the start (a single bundle's site)
+  const linkApplies = link.pano === null || link.pano === start.site.id;
   // whether the move to the panorama being entered set its view (travel target_yaw_deg,
   // or the deep link's yaw for the first one)
   let arrivalYawSet = linkApplies && link.yaw !== null;
@@ -336,10 +337,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     const maxFov = fovLimit(p);
     if (Math.abs((viewer.config.maxFov ?? 0) - maxFov) > 1e-6) {
       viewer.setOption('maxFov', maxFov);
-      // re-apply the zoom so that the new limit takes effect at once
-      const z = viewer.getZoomLevel();
-      viewer.zoom(z > 50 ? z - 0.01 : z + 0.01);
-      viewer.zoom(z);
+      rezoom(viewer.getZoomLevel()); // the new limit takes effect at once
     }
     // a small margin: the cylinder's outermost rows are often only partly filled
     const margin = (hi - lo) * 0.01;
@@ -394,7 +392,14 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     const fov = viewer.state.vFov;
     viewer.setOption('minFov', cap);
     // the zoom level is a fraction of the range: keep the field of view (or the cap)
-    viewer.zoom(viewer.dataHelper.fovToZoomLevel(Math.max(fov, cap)));
+    rezoom(viewer.dataHelper.fovToZoomLevel(Math.max(fov, cap)));
+  }
+
+  /** Zoom to ``z`` even when it is the level already set (PSV recomputes the field of
+   * view from the level only when the level changes: a new limit needs that). */
+  function rezoom(z: number): void {
+    viewer.zoom(z > 50 ? z - 0.01 : z + 0.01);
+    viewer.zoom(z);
   }
   viewer.addEventListener(psvEvents.PositionUpdatedEvent.type, capZoom);
   viewer.addEventListener(psvEvents.SizeUpdatedEvent.type, capZoom);
