@@ -252,3 +252,44 @@ def test_byte_range_agrees_with_slicing(size, a, b):
     else:
         end = size if b is None else min(b + 1, size)
         assert data[got[0] : got[1] + 1] == data[a:end]
+
+
+def test_text_goes_gzip_to_a_browser_that_takes_it(server, site):
+    import gzip
+
+    page = ("<!doctype html><title>t</title>" + "<p>panorama</p>" * 400).encode()
+    (site.dist / "index.html").write_bytes(page)
+    port = server[0].server_address[1]
+    for target, raw in (("/index.html", page), ("/site.json", site.site_json)):
+        r = request(port, "GET", target, {"Accept-Encoding": "gzip, deflate, br"})
+        assert r.status == 200 and r.getheader("Content-Encoding") == "gzip", target
+        assert r.getheader("Vary") == "Accept-Encoding"
+        assert int(r.getheader("Content-Length")) == len(r.body)
+        assert gzip.decompress(r.body) == raw
+    assert len(request(port, "GET", "/index.html", {"Accept-Encoding": "gzip"}).body) * 10 < len(
+        page
+    )
+    # none asked, refused (q=0), or a range: the file as stored
+    for headers in ({}, {"Accept-Encoding": "gzip;q=0"}, {"Accept-Encoding": "br"}):
+        r = request(port, "GET", "/index.html", headers)
+        assert r.getheader("Content-Encoding") is None and r.body == page, headers
+    r = request(port, "GET", "/index.html", {"Accept-Encoding": "gzip", "Range": "bytes=0-9"})
+    assert r.status == 206 and r.body == page[:10] and r.getheader("Content-Encoding") is None
+    # images and media are sent as they are
+    r = request(port, "GET", "/p/x/clip.mp4", {"Accept-Encoding": "gzip"})
+    assert r.getheader("Content-Encoding") is None and r.body == CLIP
+    # a changed file is compressed again
+    (site.dist / "index.html").write_bytes(page + b"<p>more</p>")
+    r = request(port, "GET", "/index.html", {"Accept-Encoding": "gzip"})
+    assert gzip.decompress(r.body) == page + b"<p>more</p>"
+
+
+@pytest.mark.parametrize(
+    ("header", "ok"),
+    [("gzip", True), ("deflate, gzip;q=0.5", True), ("*", True), ("gzip;q=0", False),
+     ("identity", False), (None, False), ("GZIP", True), ("gzip;q=x", False)],
+)  # fmt: skip
+def test_accepts_gzip(header, ok):
+    from dmpano.view.server import accepts_gzip
+
+    assert accepts_gzip(header) is ok

@@ -3,6 +3,7 @@ static export and the two commands (no browser here; see test_viewer_browser.py)
 
 from __future__ import annotations
 
+import gzip
 import http.client
 import json
 import math
@@ -257,8 +258,17 @@ def test_export_writes_the_served_tree_atomically(tmp_path, bundle, dist, monkey
         out = export_site(site, tmp_path / "site")
         files = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
         urls = {url.lstrip("/") for url, _ in site.files()}
-        assert files == urls
+        packed = {f for f in files if f.endswith(".gz")}
+        assert files - packed == urls
         assert {"index.html", "app.js", "site.json", "p/hall-1/manifest.json"} <= files
+        # text of 1 kB or more has its gzip beside it (for nginx's gzip_static and the like)
+        for f in sorted(urls):
+            text = f.endswith((".json", ".html", ".js", ".css"))
+            if text and (out / f).stat().st_size >= 1024:
+                assert gzip.decompress((out / (f + ".gz")).read_bytes()) == (out / f).read_bytes()
+            else:
+                assert f + ".gz" not in packed, f
+        assert "p/hall-1/manifest.json.gz" in packed and "p/hall-1/panorama.jpg.gz" not in packed
         assert json.loads((out / "site.json").read_bytes()) == site.site_doc
         with pytest.raises(OutputError, match="exists"):
             export_site(site, out)
@@ -281,6 +291,47 @@ def test_export_writes_the_served_tree_atomically(tmp_path, bundle, dist, monkey
         site.close()
 
 
+def test_the_viewer_gets_the_manifest_it_reads_and_not_the_rest(tmp_path, bundle, dist):
+    b = tmp_path / "b"
+    shutil.copytree(bundle, b)
+    m = json.loads((b / "manifest.json").read_text())
+    # an object track, its frames as dmpano.dynamic writes them (contours are the bulk)
+    sprite = "objects/1/0000.png"
+    (b / "objects" / "1").mkdir(parents=True)
+    shutil.copy(b / m["panorama"]["image"], b / sprite)
+    frames = [
+        {
+            "index": f["index"],
+            "contour": [[float(k), float(k % 7)] for k in range(400)],
+            "bbox": [1, 2, 30, 40],
+            "sprite": sprite,
+            "sprite_origin": [1.0, 2.0],
+            "panorama_xy": [100.0 + i, 50.0],
+            "panorama_bbox": [90.0 + i, 30.0, 110.0 + i, 70.0],
+        }
+        for i, f in enumerate(m["frames"][:40])
+    ]
+    m["objects"]["tracks"] = [{"id": 1, "frames": frames}]
+    (b / "manifest.json").write_text(json.dumps(m))
+    Bundle.open(b)  # still a valid bundle
+    site = assemble(b, dist)
+    try:
+        raw = site.resolve("/p/b/manifest.json")
+        served = json.loads(raw)
+    finally:
+        site.close()
+    assert len(raw) * 5 < len((b / "manifest.json").read_bytes())
+    assert served["panorama"] == m["panorama"] and served["zoom_spots"] == m["zoom_spots"]
+    assert served["frames"] == [{"index": f["index"]} for f in m["frames"]]
+    assert served["source"] == {"fps": m["source"]["fps"]}
+    track = served["objects"]["tracks"][0]
+    assert track["id"] == 1 and len(track["frames"]) == 40
+    assert track["frames"][3] == {
+        k: frames[3][k] for k in ("index", "sprite", "panorama_xy", "panorama_bbox")
+    }
+    assert served["build"] == {k: m["build"][k] for k in ("created", "dmpano_version")}
+
+
 def test_a_bundle_without_tiles_gets_them_for_the_session(tmp_path, bundle, dist):
     b = tmp_path / "old"
     shutil.copytree(bundle, b)
@@ -290,7 +341,7 @@ def test_a_bundle_without_tiles_gets_them_for_the_session(tmp_path, bundle, dist
     (b / "manifest.json").write_text(json.dumps(m))
     site = assemble(b, dist)
     try:
-        served = json.loads(site.resolve("/p/old/manifest.json").read_text())
+        served = json.loads(site.resolve("/p/old/manifest.json"))
         tiles = served["panorama"]["tiles"]
         assert isinstance(site.resolve(f"/p/old/{tiles['base_url']}/base.jpg"), Path)
         assert not (b / "tiles").exists()  # the bundle itself is untouched

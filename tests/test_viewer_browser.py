@@ -1015,3 +1015,85 @@ def test_the_zoom_stops_at_the_finest_data_under_the_view(browser, big, served, 
         assert p.errors == []
     finally:
         p.close()
+
+
+# --- first paint (issue 16, item 1) -------------------------------------------------------
+
+
+def test_the_loading_screen_paints_from_the_page_alone(browser, served, tmp_path):
+    context = browser.new_context(viewport={"width": 1000, "height": 600})
+    try:
+        page = context.new_page()
+        page.route("**/app.js", lambda route: None)  # the script never comes
+        page.goto(served.url, wait_until="commit")
+        shown = wait_for(
+            page,
+            "(() => { const el = document.getElementById('loading');"
+            " return !!el && !el.hidden && getComputedStyle(el).display === 'flex'"
+            " && el.textContent; })()",
+        )
+        assert shown == "Loading the panorama…"
+        page.screenshot(path=str(tmp_path / "loading.png"))
+    finally:
+        context.close()
+    p = Page(browser, served.url, tmp_path)  # with the script, it goes at the first view
+    try:
+        assert p.js("document.getElementById('loading').hidden") is True
+    finally:
+        p.close()
+    context = browser.new_context(viewport={"width": 1000, "height": 600})
+    try:  # the script refused: the page says which file and what to do
+        page = context.new_page()
+        page.route("**/app.js", lambda route: route.fulfill(status=404, body="not found"))
+        page.goto(served.url)
+        text = wait_for(page, "document.getElementById('title').textContent")
+        assert "app.js could not be loaded" in text and "dmpano export" in text
+        assert page.evaluate("document.getElementById('loading').hidden") is True
+    finally:
+        context.close()
+
+
+@pytest.mark.slow
+def test_first_view_at_1_5_mbit_s(browser, built_dmp, tmp_path):
+    """At 1.5 Mbit/s and 150 ms the page draws its loading screen before the script has
+    arrived, and the first view comes with a manifest a fraction of the bundle's. Prints
+    the times and the bytes (not asserted: speed lives in bench/ and the README)."""
+    bundle, served = built_dmp
+    context = browser.new_context(viewport={"width": 1000, "height": 600})
+    try:
+        page = context.new_page()
+        cdp = context.new_cdp_session(page)
+        cdp.send("Network.enable")
+        cdp.send(
+            "Network.emulateNetworkConditions",
+            {"offline": False, "latency": 150, "downloadThroughput": 1.5e6 / 8,
+             "uploadThroughput": 1.5e6 / 8},
+        )  # fmt: skip
+        page.goto(served.url)
+        wait_for(page, "!!(window.dmpano && window.dmpano.ready)", timeout=120)
+        t = page.evaluate(
+            "(() => { const view = dmpano.firstViewAt;"
+            " const fcp = performance.getEntriesByType('paint')"
+            "   .find(e => e.name === 'first-contentful-paint');"
+            " const res = performance.getEntriesByType('resource');"
+            " const app = res.find(e => e.name.endsWith('/app.js'));"
+            " const man = res.find(e => e.name.endsWith('/manifest.json'));"
+            " const before = res.filter(e => e.responseEnd <= view);"
+            " return {view, fcp: fcp ? fcp.startTime : null, app: app.responseEnd,"
+            "  bytes: before.reduce((a, e) => a + e.transferSize, 0),"
+            "  decoded: before.reduce((a, e) => a + e.decodedBodySize, 0),"
+            "  manifest: man.decodedBodySize, files: before.length}; })()"
+        )
+        page.screenshot(path=str(tmp_path / "throttled.png"))
+    finally:
+        context.close()
+    full = (bundle / "manifest.json").stat().st_size
+    print(
+        f"\n1.5 Mbit/s, 150 ms: first paint {t['fcp']:.0f} ms, app.js in at {t['app']:.0f} ms, "
+        f"first view {t['view']:.0f} ms; {t['bytes'] / 1e3:.0f} kB fetched before it "
+        f"({t['files']} files, {t['decoded'] / 1e3:.0f} kB decoded); the viewer's manifest "
+        f"{t['manifest'] / 1e3:.0f} kB of the bundle's {full / 1e3:.0f} kB"
+    )
+    assert t["fcp"] is not None and t["fcp"] < t["app"]  # drawn before the script arrived
+    assert t["bytes"] < 0.6 * t["decoded"]  # text went compressed
+    assert t["manifest"] * 3 < full

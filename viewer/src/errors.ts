@@ -100,6 +100,7 @@ export class Problems {
     const how = document.createElement('p');
     how.append(...withCode(fix));
     box.append(h, what, how);
+    document.getElementById('loading')?.setAttribute('hidden', ''); // nothing more comes
     this.el.className = 'dmp-error-fatal';
     this.el.replaceChildren(box);
     this.el.hidden = false;

@@ -11,7 +11,29 @@ if (location.protocol === 'file:') {
         'prints; or run `dmpano view` on the bundle or tour it was exported from.';
     }
     document.body.classList.add('dmp-file-url');
+    document.getElementById('loading')?.setAttribute('hidden', ''); // it would never end
   };
   if (document.readyState === 'loading') document.addEventListener('DOMContentLoaded', say);
   else say();
 }
+
+// the viewer's own script or style not loaded (a partial copy of an export, a server that
+// refuses .js): say so instead of a loading screen that never ends
+window.addEventListener(
+  'error',
+  (e) => {
+    const el = e.target as HTMLElement | null;
+    if (!el || (el.tagName !== 'SCRIPT' && el.tagName !== 'LINK')) return;
+    const file = el.getAttribute('src') ?? el.getAttribute('href') ?? '?';
+    const title = document.getElementById('title');
+    if (title) {
+      title.textContent =
+        `The viewer's file ${file} could not be loaded. Copy the whole folder written by ` +
+        '`dmpano export` (or run `dmpano view` on the bundle or tour), and open its top level ' +
+        'from a web server.';
+    }
+    document.body.classList.add('dmp-file-url');
+    document.getElementById('loading')?.setAttribute('hidden', '');
+  },
+  true,
+);

@@ -321,7 +321,8 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const media = new MediaPanel(document.getElementById('media')!, log);
   const info = new InfoPanel(document.getElementById('info')!);
   let current: Loaded = start;
-  let firstViewMs: number | null = null;
+  let firstViewMs: number | null = null; // from the script's start
+  let firstViewAt: number | null = null; // from the navigation's start
   /** Whether the view's yaw is inside a partial panorama's span (bundle degrees). */
   function inYawRange(r: [number, number]): boolean {
     const y = fromPsvYaw(viewer.getPosition().yaw) / DEG;
@@ -407,7 +408,9 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
 
   viewer.addEventListener(psvEvents.ReadyEvent.type, () => {
     requestAnimationFrame(() => {
-      firstViewMs = performance.now() - t0;
+      firstViewAt = performance.now();
+      firstViewMs = firstViewAt - t0;
+      document.getElementById('loading')!.hidden = true;
     });
   }, { once: true });
 
@@ -468,6 +471,9 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     },
     get firstViewMs() {
       return firstViewMs;
+    },
+    get firstViewAt() {
+      return firstViewAt;
     },
     errors,
     problems,

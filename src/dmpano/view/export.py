@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import os
 import shutil
 from collections.abc import Iterable
@@ -16,7 +17,7 @@ from dmpano.io.atomic import (
     remove_stale_folders,
     temporary_folder,
 )
-from dmpano.view.site import Site
+from dmpano.view.site import Site, content_type
 
 
 def is_site_folder(folder: Path) -> bool:
@@ -74,6 +75,7 @@ def export_site(
                 dest.write_bytes(src)
             else:
                 shutil.copyfile(src, dest)
+            _precompress(dest)
         check_replaceable(out, force, is_site_folder, "an exported site")  # changed meanwhile?
         mark_complete(tmp)
         if out.exists():
@@ -90,6 +92,21 @@ def export_site(
         raise
     shutil.rmtree(old, ignore_errors=True)
     return out
+
+
+#: text files smaller than this are sent as they are (gzip would save a packet at most)
+GZIP_MIN_BYTES = 1024
+
+
+def _precompress(path: Path) -> None:
+    """Write ``path.gz`` beside a text file of the site, for a web server that sends
+    precompressed files (nginx's ``gzip_static``, Caddy's ``precompressed``)."""
+    from dmpano.view.server import compressible
+
+    if not compressible(content_type(path.name)) or path.stat().st_size < GZIP_MIN_BYTES:
+        return
+    packed = gzip.compress(path.read_bytes(), compresslevel=9, mtime=0)
+    path.with_name(path.name + ".gz").write_bytes(packed)
 
 
 def _undo(tmp: Path, old: Path, out: Path) -> None:

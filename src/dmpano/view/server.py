@@ -5,14 +5,19 @@ tree can be read (no directory listings, no path traversal: see ``Site.resolve``
 request target longer than :data:`MAX_TARGET` is 414, and a connection that sends nothing
 for ``timeout`` seconds is closed, so neither odd requests nor idle connections can use up
 the server. A ``Range: bytes=...`` request gets that part (206, RFC 9110 §14): media
-players seek with it, and Safari plays no video without it.
+players seek with it, and Safari plays no video without it. Text (the viewer's script and
+style, the JSON files) goes gzip-compressed to a browser that accepts it (a fifth of the
+bytes), compressed once per file and kept.
 """
 
 from __future__ import annotations
 
 import errno
+import gzip
+import hashlib
 import http.server
 import socket
+import threading
 import urllib.parse
 from pathlib import Path
 
@@ -88,7 +93,59 @@ def byte_range(header: str | None, size: int) -> tuple[int, int] | str | None:
     return a, size - 1 if last == "" else min(int(last), size - 1)
 
 
+def compressible(content_type: str) -> bool:
+    """Whether a file of this Content-Type is worth gzip (text, not images or media)."""
+    kind = content_type.split(";")[0].strip()
+    return kind.startswith("text/") or kind in (
+        "application/json",
+        "application/javascript",
+        "image/svg+xml",
+    )
+
+
+def accepts_gzip(header: str | None) -> bool:
+    """Whether an ``Accept-Encoding`` header accepts gzip (``gzip;q=0`` refuses it)."""
+    for item in (header or "").split(","):
+        name, _, params = item.strip().partition(";")
+        if name.strip().lower() in ("gzip", "*"):
+            q = params.strip().removeprefix("q=").strip() if "q=" in params else "1"
+            try:
+                return float(q) > 0
+            except ValueError:
+                return False
+    return False
+
+
+class _GzipCache:
+    """Compressed bodies, compressed once: by file (path, size, mtime) or by content."""
+
+    def __init__(self, limit: int = 256) -> None:
+        self._items: dict[tuple, bytes] = {}
+        self._lock = threading.Lock()
+        self._limit = limit
+
+    def get(self, found: Path | bytes) -> bytes:
+        if isinstance(found, bytes):
+            key: tuple = ("bytes", hashlib.blake2b(found, digest_size=16).digest())
+        else:
+            st = Path(found).stat()
+            key = ("file", str(found), st.st_size, st.st_mtime_ns)
+        with self._lock:
+            hit = self._items.get(key)
+        if hit is not None:
+            return hit
+        raw = found if isinstance(found, bytes) else Path(found).read_bytes()
+        packed = gzip.compress(raw, compresslevel=6, mtime=0)
+        with self._lock:
+            if len(self._items) >= self._limit:
+                self._items.clear()  # a site has few text files: this rarely happens
+            self._items[key] = packed
+        return packed
+
+
 def _handler(site: Site, quiet: bool, read_timeout: float):
+    packed = _GzipCache()
+
     class Handler(http.server.BaseHTTPRequestHandler):
         server_version = "dmpano-view"
         sys_version = ""
@@ -120,6 +177,22 @@ def _handler(site: Site, quiet: bool, read_timeout: float):
                 except OSError:  # removed since it was resolved
                     self.send_error(404, "not part of this site")
                     return
+            kind = content_type(name)
+            # text to a browser that takes gzip, whole (a range is of the file as stored)
+            if (
+                compressible(kind)
+                and self.headers.get("Range") is None
+                and accepts_gzip(self.headers.get("Accept-Encoding"))
+            ):
+                try:
+                    data = packed.get(found)
+                except OSError:  # removed since it was resolved
+                    self.send_error(404, "not part of this site")
+                    return
+                self._send(200, kind, len(data), {"Content-Encoding": "gzip"})
+                if body:
+                    self._write(data)
+                return
             part = byte_range(self.headers.get("Range"), size)
             if part == "unsatisfiable":
                 self.send_response(416)
@@ -128,25 +201,38 @@ def _handler(site: Site, quiet: bool, read_timeout: float):
                 self.end_headers()
                 return
             first, last = (0, size - 1) if part is None else part
-            self.send_response(200 if part is None else 206)
-            self.send_header("Content-Type", content_type(name))
-            self.send_header("Content-Length", str(last - first + 1))
-            self.send_header("Accept-Ranges", "bytes")
+            extra = {"Accept-Ranges": "bytes"}
             if part is not None:
-                self.send_header("Content-Range", f"bytes {first}-{last}/{size}")
+                extra["Content-Range"] = f"bytes {first}-{last}/{size}"
+            self._send(200 if part is None else 206, kind, last - first + 1, extra)
+            if not body:
+                return
+            if data is not None:
+                self._write(data[first : last + 1])
+                return
+            try:
+                with open(found, "rb") as f:
+                    f.seek(first)
+                    _copy(f, self.wfile, last - first + 1)
+            except (ConnectionError, TimeoutError):
+                self.close_connection = True  # the browser went away: nothing to answer
+
+        def _send(self, code: int, kind: str, length: int, extra: dict[str, str]) -> None:
+            self.send_response(code)
+            self.send_header("Content-Type", kind)
+            self.send_header("Content-Length", str(length))
+            for k, v in extra.items():
+                self.send_header(k, v)
+            if compressible(kind):
+                self.send_header("Vary", "Accept-Encoding")
             self.send_header("Cache-Control", "no-cache")
             for k, v in SECURITY_HEADERS.items():
                 self.send_header(k, v)
             self.end_headers()
-            if not body:
-                return
+
+        def _write(self, data: bytes) -> None:
             try:
-                if data is not None:
-                    self.wfile.write(data[first : last + 1])
-                else:
-                    with open(found, "rb") as f:
-                        f.seek(first)
-                        _copy(f, self.wfile, last - first + 1)
+                self.wfile.write(data)
             except (ConnectionError, TimeoutError):
                 self.close_connection = True  # the browser went away: nothing to answer
 

@@ -102,6 +102,8 @@ class Panorama:
     bundle: Path
     #: extra files served for this bundle (relative path -> file), e.g. generated tiles
     overrides: dict[str, Path] = field(default_factory=dict)
+    #: the ``manifest.json`` served to the viewer (see :func:`viewer_manifest`)
+    manifest_bytes: bytes | None = None
 
 
 @dataclass
@@ -171,10 +173,12 @@ class Site:
         p = self.dist / name
         return p if p.is_file() else None
 
-    def _bundle_file(self, pano: Panorama, rel: str) -> Path | None:
+    def _bundle_file(self, pano: Panorama, rel: str) -> Path | bytes | None:
         inner = _inner_file(rel)
         if inner is None:
             return None
+        if rel == MANIFEST and pano.manifest_bytes is not None:
+            return pano.manifest_bytes
         if rel in pano.overrides:
             return pano.overrides[rel]
         try:
@@ -197,6 +201,9 @@ class Site:
         for pano in self.panoramas.values():
             root = pano.bundle.resolve()
             seen = set()
+            if pano.manifest_bytes is not None:
+                seen.add(MANIFEST)
+                yield f"/p/{pano.id}/{MANIFEST}", pano.manifest_bytes
             for rel, src in pano.overrides.items():
                 seen.add(rel)
                 yield f"/p/{pano.id}/{rel}", src
@@ -228,6 +235,40 @@ def _open_bundle(path: Path):
         raise InputError(f"cannot show {path}: {exc}") from exc
 
 
+#: the bundle file the viewer reads first
+MANIFEST = "manifest.json"
+
+
+def viewer_manifest(manifest: dict) -> dict:
+    """What the viewer reads of a bundle's manifest: the panorama (its tiles included), the
+    zoom spots, each frame's input number, each object frame's sprite and place in the
+    panorama, the frame rate and the build's date.
+
+    The rest (the cameras, the frames' transforms, the objects' contours and frame boxes,
+    the build's settings) serves the report and the Python API, and is most of the file:
+    a bundle with moving objects sends some ten times fewer bytes before its first view.
+    """
+    objects = manifest.get("objects") or {}
+    keep = ("index", "sprite", "panorama_xy", "panorama_bbox")
+    build = manifest.get("build") or {}
+    return {
+        "format": manifest.get("format"),
+        "version": manifest.get("version"),
+        "source": {"fps": (manifest.get("source") or {}).get("fps")},
+        "frames": [{"index": f["index"]} for f in manifest["frames"]],
+        "panorama": manifest["panorama"],
+        "zoom_spots": manifest.get("zoom_spots") or [],
+        "objects": {
+            "tracks": [
+                {"id": t["id"], "frames": [{k: f[k] for k in keep if k in f} for f in t["frames"]]}
+                for t in objects.get("tracks", [])
+            ],
+            "dynamic_mosaic": objects.get("dynamic_mosaic"),
+        },
+        "build": {k: build[k] for k in ("created", "dmpano_version") if k in build},
+    }
+
+
 def _ensure_tiles(pano: Panorama, tmp_root: Path) -> dict:
     """The bundle's manifest, with a tile pyramid made in ``tmp_root`` when it has none."""
     from dmpano.multires.tiles import write_tiles
@@ -246,8 +287,6 @@ def _ensure_tiles(pano: Panorama, tmp_root: Path) -> dict:
         wraps=p["wraps"],
     )
     manifest = {**manifest, "panorama": {**p, "tiles": tiles}}
-    (out / "manifest.json").write_text(json.dumps(manifest), encoding="utf-8")
-    pano.overrides["manifest.json"] = out / "manifest.json"
     for f in (out / tiles["base_url"]).rglob("*"):
         if f.is_file():
             pano.overrides[f.relative_to(out).as_posix()] = f
@@ -344,7 +383,8 @@ def assemble(source: str | Path, dist: str | Path | None = None) -> Site:
             bpath = Path(entry["bundle"])
             bpath = bpath if bpath.is_absolute() else base / bpath
             pano = Panorama(entry["id"], bpath)
-            _ensure_tiles(pano, Path(tmp.name))
+            manifest = viewer_manifest(_ensure_tiles(pano, Path(tmp.name)))
+            pano.manifest_bytes = json.dumps(manifest, separators=(",", ":")).encode("utf-8")
             hotspots = _site_hotspots(bpath, ids)
             site.panoramas[pano.id] = pano
             doc["panoramas"].append(
