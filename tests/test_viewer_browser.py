@@ -286,6 +286,7 @@ def test_centring_the_view_on_a_zoom_spot_shows_its_levels(page, tour):
 
 
 def test_sprites_play_along_the_manifest_tracks(page, tour):
+    wait_for(page.page, "dmpano.dynamic.allLoaded()")  # a frame shows once decoded
     frames = manifest(tour)["objects"]["tracks"][0]["frames"]
     assert page.js("dmpano.dynamic.range()") == [frames[0]["index"], frames[-1]["index"]]
     for k in (0, 4, 9):
@@ -1097,3 +1098,32 @@ def test_first_view_at_1_5_mbit_s(browser, built_dmp, tmp_path):
     assert t["fcp"] is not None and t["fcp"] < t["app"]  # drawn before the script arrived
     assert t["bytes"] < 0.6 * t["decoded"]  # text went compressed
     assert t["manifest"] * 3 < full
+
+
+def _sprite_pixels(img: np.ndarray) -> int:
+    """Pixels of the fixture's sprite colours (red to orange) in the centre of a shot."""
+    h, w = img.shape[:2]
+    c = img[h // 2 - 100 : h // 2 + 100, w // 2 - 100 : w // 2 + 100].astype(int)
+    b, g, r = c[..., 0], c[..., 1], c[..., 2]
+    return int(np.count_nonzero((r > 200) & (b < 80) & (r - b > 150) & (g > 20)))
+
+
+def test_sprites_stay_visible_while_playing(page, tour):
+    """Issue 16 item 4: each frame's sprite is swapped in only once decoded (before, it was
+    re-created invisible until its image loaded: 0 of 12 playback shots showed it)."""
+    wait_for(page.page, "dmpano.dynamic.allLoaded()")
+    frames = manifest(tour)["objects"]["tracks"][0]["frames"]
+    page.js(f"dmpano.dynamic.setTime({frames[0]['index']})")
+    page.js("dmpano.dynamic.follow(1); dmpano.dynamic.setSpeed(0.25); dmpano.dynamic.play()")
+    page.settle(0.5)
+    counts = []
+    for k in range(12):
+        counts.append(_sprite_pixels(page.shot(f"playing_{k}")))
+        page.settle(0.12)
+    page.js("dmpano.dynamic.pause()")
+    page.js("dmpano.viewer.getPlugin('markers').hideAllMarkers()")
+    page.settle(0.3)
+    background = _sprite_pixels(page.shot("no_sprite"))
+    seen = sum(c > 1500 for c in counts)
+    assert background < 300, background
+    assert seen >= 11, counts  # at least 90 % of the shots

@@ -26,6 +26,80 @@ export interface SpriteState {
   sprite: string;
 }
 
+/** Sprites decoded ahead of the playhead. The markers load their image through PSV's
+ * texture loader, which caches nothing without a key: an image from here is there at
+ * once, so a sprite is never re-created invisible while its image loads. */
+export class SpriteImages {
+  private readonly images = new Map<string, HTMLImageElement>();
+  private readonly loading = new Set<string>();
+  private readonly queue: string[] = [];
+  private active = 0;
+
+  constructor(
+    /** told when an image is decoded */
+    private readonly onReady: (url: string) => void,
+    /** told of an image that does not load */
+    private readonly onMissing: (url: string) => void,
+    private readonly parallel = 6,
+    private readonly limit = 4000,
+  ) {}
+
+  get(url: string): HTMLImageElement | undefined {
+    return this.images.get(url);
+  }
+
+  has(url: string): boolean {
+    return this.images.has(url);
+  }
+
+  /** Load ``urls`` in this order, after what is queued; ``first`` ones before all. */
+  want(urls: string[], first = false): void {
+    const fresh = urls.filter((u) => !this.images.has(u) && !this.loading.has(u));
+    for (const u of fresh) this.loading.add(u);
+    if (first) this.queue.unshift(...fresh);
+    else this.queue.push(...fresh);
+    this.pump();
+  }
+
+  clear(): void {
+    this.images.clear();
+    this.queue.length = 0;
+    this.loading.clear();
+  }
+
+  count(): number {
+    return this.images.size;
+  }
+
+  private pump(): void {
+    while (this.active < this.parallel && this.queue.length) {
+      const url = this.queue.shift()!;
+      if (!this.loading.has(url)) continue; // cleared meanwhile
+      this.active++;
+      const img = new Image();
+      img.src = url;
+      img
+        .decode()
+        .then(() => {
+          if (!this.loading.delete(url)) return;
+          if (this.images.size >= this.limit) this.images.delete(this.images.keys().next().value!);
+          this.images.set(url, img);
+          this.onReady(url);
+        })
+        .catch(() => {
+          if (this.loading.delete(url)) this.onMissing(url);
+        })
+        .finally(() => {
+          this.active--;
+          this.pump();
+        });
+    }
+  }
+}
+
+/** Sprite frames decoded ahead of the one shown, per track. */
+const AHEAD = 12;
+
 export class Dynamic {
   private bundle = '';
   private manifest: Manifest | null = null;
@@ -50,6 +124,7 @@ export class Dynamic {
     private readonly markers: MarkersPlugin,
     private readonly bar: HTMLElement,
     private readonly log: (e: Record<string, unknown>) => void,
+    private readonly images: SpriteImages,
   ) {
     this.playBtn = document.createElement('button');
     this.playBtn.className = 'dmp-play';
@@ -99,8 +174,32 @@ export class Dynamic {
     this.slider.max = String(this.tMax);
     this.slider.step = '1';
     this.pause();
+    // every sprite, by time (the first frames first): playback then never waits
+    this.images.clear();
+    const urls = this.tracks
+      .flatMap((tr) => tr.frames.map((f) => [f.index, bundleFile(bundle, f.sprite)] as const))
+      .filter((e): e is readonly [number, string] => e[1] !== null)
+      .sort((a, b) => a[0] - b[0])
+      .map((e) => e[1]);
+    this.images.want(urls);
     this.setTime(this.tMin);
     this.markers.renderMarkers();
+  }
+
+  /** A sprite image has been decoded: show it if it is the one due (a paused clock does
+   * not tick). */
+  imageReady(): void {
+    if (!this.playing) this.setTime(this.t);
+  }
+
+  /** Whether every sprite of the panorama is decoded (the test hook). */
+  allLoaded(): boolean {
+    return this.tracks.every((tr) =>
+      tr.frames.every((f) => {
+        const url = bundleFile(this.bundle, f.sprite);
+        return url === null || this.images.has(url);
+      }),
+    );
   }
 
   play(): void {
@@ -194,6 +293,13 @@ export class Dynamic {
         continue;
       }
       if (cur === f) continue;
+      if (!this.images.has(url)) {
+        // not decoded yet: ask for it (and the next ones) first, and keep what is shown
+        const k = tr.frames.indexOf(f);
+        const next = tr.frames.slice(k, k + AHEAD).map((g) => bundleFile(this.bundle, g.sprite));
+        this.images.want(next.filter((u): u is string => u !== null), true);
+        continue;
+      }
       const cfg = {
         id: key,
         imageLayer: url,

@@ -21,7 +21,7 @@ import '@photo-sphere-viewer/map-plugin/index.css';
 import '@photo-sphere-viewer/gallery-plugin/index.css';
 import './style.css';
 
-import { Dynamic } from './dynamic';
+import { Dynamic, SpriteImages } from './dynamic';
 import {
   type Hotspot,
   type Manifest,
@@ -296,12 +296,19 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const bases = new Set(nodes.map((n) => (n.panorama as { baseUrl: string }).baseUrl));
   const loader = viewer.textureLoader;
   const loadImage = loader.loadImage.bind(loader);
-  loader.loadImage = (url: string, ...rest: unknown[]) =>
-    (loadImage as (u: string, ...r: unknown[]) => Promise<HTMLImageElement>)(url, ...rest).catch((err: unknown) => {
+  const sprites = new SpriteImages(
+    () => dynamic.imageReady(),
+    (url) => void whyNotLoaded(url, null).then((why) => problems.add(url, why)),
+  );
+  loader.loadImage = (url: string, ...rest: unknown[]) => {
+    const decoded = sprites.get(url); // a sprite decoded ahead: at once
+    if (decoded) return Promise.resolve(decoded);
+    return (loadImage as (u: string, ...r: unknown[]) => Promise<HTMLImageElement>)(url, ...rest).catch((err: unknown) => {
       // a base image is the panorama-error below (its first load starts before this)
       if (!isAbort(err) && !bases.has(url)) void whyNotLoaded(url, err).then((why) => problems.add(url, why));
       throw err;
     });
+  };
   viewer.addEventListener(psvEvents.PanoramaErrorEvent.type, (e) => {
     const url = (e.panorama as { baseUrl?: unknown } | null)?.baseUrl;
     if (typeof url !== 'string') {
@@ -317,7 +324,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const zoom = new ZoomSpots(viewer, markers, (url) => {
     void whyNotLoaded(url, null).then((why) => problems.add(url, why));
   });
-  const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log);
+  const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log, sprites);
   const media = new MediaPanel(document.getElementById('media')!, log);
   const info = new InfoPanel(document.getElementById('info')!);
   let current: Loaded = start;
