@@ -1127,3 +1127,34 @@ def test_sprites_stay_visible_while_playing(page, tour):
     seen = sum(c > 1500 for c in counts)
     assert background < 300, background
     assert seen >= 11, counts  # at least 90 % of the shots
+
+
+def test_arrows_point_to_objects_and_zoom_spots_out_of_view(page, tour):
+    wait_for(page.page, "dmpano.dynamic.allLoaded()")
+    m = manifest(tour)
+    w = m["panorama"]["width"]
+    frames = m["objects"]["tracks"][0]["frames"]
+    f = frames[4]
+    page.js(f"dmpano.dynamic.setTime({f['index']})")
+    # the view turned away from the object (at 0.18 of the turn) and the zoom spot
+    page.js(f"dmpano.rotateTo({360 * f['panorama_xy'][0] / w + 180})")
+    page.settle(0.6)
+    shown = {a["key"]: a for a in page.js("dmpano.edges.shown()")}
+    assert "object:1" in shown and shown["object:1"]["text"].count("object 1") == 1
+    spot = m["zoom_spots"][0]
+    assert f"zoom:{spot['id']}" in shown
+    page.shot("edge_arrows")
+    # a click on the object's arrow turns the view to it; its arrow goes
+    page.page.click(".dmp-edge:has-text('object 1')")
+    wait_for(page.page, "!dmpano.edges.shown().some(a => a.key === 'object:1')", timeout=10)
+    page.settle(0.9)
+    want = 360 * (f["panorama_xy"][0] + 0.5) / w
+    assert abs(yaw_diff(page.js("dmpano.yawDeg()"), want)) < 1.0
+    # the zoom spot's arrow is a named button; Enter on it zooms into the spot
+    labels = page.js(
+        "[...document.querySelectorAll('.dmp-edge')].map(b => b.getAttribute('aria-label'))"
+    )
+    assert any(a.startswith(f"zoom spot {spot['id']}, ") for a in labels), labels
+    page.page.focus(f".dmp-edge:has-text('zoom spot {spot['id']}')")
+    page.page.keyboard.press("Enter")
+    wait_for(page.page, "dmpano.zoomSpots.shownLevels().length >= 1", timeout=10)

@@ -35,6 +35,7 @@ import {
   psvYaw,
 } from './model';
 import { LoadError, Problems, REBUILD, REEXPORT, fetchJson, isAbort, loadDetail, whyNotLoaded } from './errors';
+import { EdgeArrows } from './edges';
 import { ZoomSpots } from './zoom';
 
 interface Loaded {
@@ -327,6 +328,24 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log, sprites);
   const media = new MediaPanel(document.getElementById('media')!, log);
   const info = new InfoPanel(document.getElementById('info')!);
+  // arrows toward the objects shown now and the zoom spots, when out of view
+  const edges = new EdgeArrows(viewer, document.getElementById('edges')!, () => [
+    ...dynamic.positions().map((o) => {
+      const position = panoToSpherical(current.manifest, o.panorama_xy[0], o.panorama_xy[1]);
+      return {
+        key: `object:${o.id}`,
+        label: `object ${o.id}`,
+        position,
+        go: () => void viewer.animate({ ...position, speed: 800 }),
+      };
+    }),
+    ...zoom.centres().map((c) => ({
+      key: `zoom:${c.id}`,
+      label: `zoom spot ${c.id}`,
+      position: c.position,
+      go: () => zoom.open(c.id),
+    })),
+  ]);
   let current: Loaded = start;
   let firstViewMs: number | null = null; // from the script's start
   let firstViewAt: number | null = null; // from the navigation's start
@@ -502,6 +521,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     },
     dynamic,
     zoomSpots: zoom,
+    edges,
     media,
     info,
     goto: (id: string) => tour.setCurrentNode(id),

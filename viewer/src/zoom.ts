@@ -10,7 +10,7 @@ import type { MarkersPlugin } from '@photo-sphere-viewer/markers-plugin';
 
 import { removeMarker } from './model';
 
-import { type Manifest, type ZoomSpot, bundleFile, panoToSpherical, rectCorners, sphericalToPano } from './model';
+import { type Manifest, type Spherical, type ZoomSpot, bundleFile, panoToSpherical, rectCorners, sphericalToPano } from './model';
 
 export interface ShownLevel {
   spot: number;
@@ -182,6 +182,16 @@ export class ZoomSpots {
   /** The levels on screen now (the test hook). */
   shownLevels(): ShownLevel[] {
     return [...this.shown.values()];
+  }
+
+  /** Each spot's id and centre (PSV's yaw and pitch). */
+  centres(): { id: number; position: Spherical }[] {
+    const m = this.manifest;
+    if (!m) return [];
+    return this.spots.map((s) => {
+      const [x0, y0, x1, y1] = s.panorama_rect;
+      return { id: s.id, position: panoToSpherical(m, (x0 + x1) / 2, (y0 + y1) / 2) };
+    });
   }
 
   spotIds(): number[] {
