@@ -724,6 +724,7 @@ def test_a_built_bundle_plays_its_own_objects_and_zoom_levels(browser, built_dmp
     p = Page(browser, served.url, tmp_path)
     try:
         assert p.errors == []
+        wait_for(p.page, "dmpano.dynamic.allLoaded()")  # a frame shows once decoded
         long = max(tracks, key=lambda t: len(t["frames"]))
         f = long["frames"][len(long["frames"]) // 2]
         p.js(f"dmpano.dynamic.setTime({f['index']})")
@@ -1117,11 +1118,17 @@ def test_sprites_stay_visible_while_playing(page, tour):
     page.js("dmpano.dynamic.follow(1); dmpano.dynamic.setSpeed(0.25); dmpano.dynamic.play()")
     page.settle(0.5)
     counts = []
-    for k in range(12):
-        counts.append(_sprite_pixels(page.shot(f"playing_{k}")))
+    due = "dmpano.dynamic.positions().length > 0"  # not in the track's gap (hidden there)
+    while len(counts) < 12:
+        before = page.js(due)
+        shot = page.shot(f"playing_{len(counts)}")
+        if before and page.js(due):
+            counts.append(_sprite_pixels(shot))
         page.settle(0.12)
     page.js("dmpano.dynamic.pause()")
-    page.js("dmpano.viewer.getPlugin('markers').hideAllMarkers()")
+    # the same kind of view without the sprite: in the track's gap it is hidden
+    page.js(f"dmpano.dynamic.setTime({frames[-2]['index'] + 6})")
+    assert page.js("dmpano.dynamic.positions()") == []
     page.settle(0.3)
     background = _sprite_pixels(page.shot("no_sprite"))
     seen = sum(c > 1500 for c in counts)

@@ -317,6 +317,8 @@ export class Dynamic {
     }
     if (changed) {
       this.markers.renderMarkers();
+      // a 3D marker removed without a render stays drawn until the scene is drawn again
+      this.viewer.needsUpdate();
       this.aim();
     }
   }
