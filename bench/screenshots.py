@@ -68,7 +68,8 @@ def shoot(source: Path, out: Path) -> list[Path]:
                 # the middle of the longest track, faced
                 page.evaluate(
                     "(() => { const d = dmpano.dynamic;"
-                    " const tr = [...d.tracks].sort((a, b) => b.frames.length - a.frames.length)[0];"
+                    " const tr = [...d.tracks]"
+                    "   .sort((a, b) => b.frames.length - a.frames.length)[0];"
                     " if (!tr) return; d.setTime(tr.frames[tr.frames.length >> 1].index);"
                     " d.follow(tr.id); })()"
                 )
