@@ -18,7 +18,7 @@ check_apart(output, inputs) / check_replaceable(folder, force, is_ours, what) : 
 import importlib
 
 # eager: light, and its name is its module's (a lazy import of the module would shadow it)
-from dmpano.io.prefetch import prefetch
+from dmpano.io.prefetch import prefetch as prefetch
 
 #: where each public name lives: imported on first use, so that a module needing only
 #: :mod:`dmpano.io.atomic` (the viewer's commands, the CLI's start) does not load OpenCV
@@ -65,26 +65,4 @@ def __dir__() -> list[str]:
     return sorted(__all__)
 
 
-__all__ = [
-    "DEFAULT_FPS",
-    "IMAGE_EXTENSIONS",
-    "Frame",
-    "FrameSource",
-    "ImageSource",
-    "VideoSource",
-    "atomic_path",
-    "atomic_write_bytes",
-    "atomic_write_text",
-    "check_apart",
-    "check_output_path",
-    "check_replaceable",
-    "imread",
-    "imwrite",
-    "is_image_file",
-    "make_folder",
-    "natural_key",
-    "natural_path_key",
-    "open_frames",
-    "prefetch",
-    "require_frames",
-]
+__all__ = sorted([*_WHERE, "prefetch"])
