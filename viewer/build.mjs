@@ -4,25 +4,15 @@ import { copyFileSync, mkdirSync, rmSync } from 'node:fs';
 
 rmSync('dist', { recursive: true, force: true });
 mkdirSync('dist', { recursive: true });
+// what both scripts share
+const common = { bundle: true, target: 'es2020', minify: true, outdir: 'dist', logLevel: 'warning' };
 await build({
+  ...common,
   entryPoints: { app: 'src/main.ts' },
-  bundle: true,
   format: 'esm',
-  target: 'es2020',
-  minify: true,
   sourcemap: true,
-  outdir: 'dist',
   loader: { '.svg': 'dataurl', '.png': 'dataurl' },
-  logLevel: 'warning',
 });
 // a classic script, so that it runs where the module cannot load (a page opened as a file)
-await build({
-  entryPoints: { filecheck: 'src/filecheck.ts' },
-  bundle: true,
-  format: 'iife',
-  target: 'es2020',
-  minify: true,
-  outdir: 'dist',
-  logLevel: 'warning',
-});
+await build({ ...common, entryPoints: { filecheck: 'src/filecheck.ts' }, format: 'iife' });
 copyFileSync('index.html', 'dist/index.html');

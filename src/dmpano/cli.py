@@ -23,6 +23,7 @@ import logging
 import math
 import signal
 import sys
+import time
 import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
@@ -508,8 +509,6 @@ class StageProgress:
         interval: float = 5.0,
         clock: Callable[[], float] | None = None,
     ) -> None:
-        import time
-
         self._console = console
         self._plain = not quiet and not console.is_terminal
         self._quiet = quiet

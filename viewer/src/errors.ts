@@ -135,6 +135,11 @@ export class Problems {
     this.el.hidden = false;
   }
 
+  /** A file that did not load, listed with why (see :func:`whyNotLoaded`). */
+  addFailed(url: string, err: unknown): void {
+    void whyNotLoaded(url, err).then((why) => this.add(url, why));
+  }
+
   state(): { fatal: Fatal | null; missing: Missing[]; text: string } {
     return { fatal: this.fatal, missing: [...this.missing], text: this.el.hidden ? '' : (this.el.textContent ?? '') };
   }

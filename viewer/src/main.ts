@@ -299,14 +299,14 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const loadImage = loader.loadImage.bind(loader);
   const sprites = new SpriteImages(
     () => dynamic.imageReady(),
-    (url) => void whyNotLoaded(url, null).then((why) => problems.add(url, why)),
+    (url) => problems.addFailed(url, null),
   );
   loader.loadImage = (url: string, ...rest: unknown[]) => {
     const decoded = sprites.get(url); // a sprite decoded ahead: at once
     if (decoded) return Promise.resolve(decoded);
     return (loadImage as (u: string, ...r: unknown[]) => Promise<HTMLImageElement>)(url, ...rest).catch((err: unknown) => {
       // a base image is the panorama-error below (its first load starts before this)
-      if (!isAbort(err) && !bases.has(url)) void whyNotLoaded(url, err).then((why) => problems.add(url, why));
+      if (!isAbort(err) && !bases.has(url)) problems.addFailed(url, err);
       throw err;
     });
   };
@@ -322,9 +322,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const tour = viewer.getPlugin(VirtualTourPlugin) as VirtualTourPlugin;
   const range = viewer.getPlugin(VisibleRangePlugin) as VisibleRangePlugin;
   const map = hasMap ? (viewer.getPlugin(MapPlugin) as MapPlugin) : null;
-  const zoom = new ZoomSpots(viewer, markers, (url) => {
-    void whyNotLoaded(url, null).then((why) => problems.add(url, why));
-  });
+  const zoom = new ZoomSpots(viewer, markers, (url) => problems.addFailed(url, null));
   const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log, sprites);
   const media = new MediaPanel(document.getElementById('media')!, log);
   const info = new InfoPanel(document.getElementById('info')!);

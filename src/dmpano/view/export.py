@@ -71,11 +71,15 @@ def export_site(
         for url, src in site.files():
             dest = tmp.joinpath(*url.lstrip("/").split("/"))
             dest.parent.mkdir(parents=True, exist_ok=True)
-            if isinstance(src, bytes):
-                dest.write_bytes(src)
-            else:
-                shutil.copyfile(src, dest)
-            _precompress(dest)
+            size = len(src) if isinstance(src, bytes) else Path(src).stat().st_size
+            if not isinstance(src, bytes) and not _worth_gzip(dest.name, size):
+                shutil.copyfile(src, dest)  # images, media: copied as they are
+                continue
+            data = src if isinstance(src, bytes) else Path(src).read_bytes()  # read once
+            dest.write_bytes(data)
+            if _worth_gzip(dest.name, size):
+                gz = dest.with_name(dest.name + ".gz")
+                gz.write_bytes(gzip.compress(data, compresslevel=9, mtime=0))
         check_replaceable(out, force, is_site_folder, "an exported site")  # changed meanwhile?
         mark_complete(tmp)
         if out.exists():
@@ -98,15 +102,13 @@ def export_site(
 GZIP_MIN_BYTES = 1024
 
 
-def _precompress(path: Path) -> None:
-    """Write ``path.gz`` beside a text file of the site, for a web server that sends
-    precompressed files (nginx's ``gzip_static``, Caddy's ``precompressed``)."""
+def _worth_gzip(name: str, size: int) -> bool:
+    """Whether a site file gets a ``.gz`` beside it, for a web server that sends
+    precompressed files (nginx's ``gzip_static``, Caddy's ``precompressed``): text of
+    :data:`GZIP_MIN_BYTES` or more."""
     from dmpano.view.server import compressible
 
-    if not compressible(content_type(path.name)) or path.stat().st_size < GZIP_MIN_BYTES:
-        return
-    packed = gzip.compress(path.read_bytes(), compresslevel=9, mtime=0)
-    path.with_name(path.name + ".gz").write_bytes(packed)
+    return size >= GZIP_MIN_BYTES and compressible(content_type(name))
 
 
 def _undo(tmp: Path, old: Path, out: Path) -> None:

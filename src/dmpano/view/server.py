@@ -168,8 +168,8 @@ def _handler(site: Site, quiet: bool, read_timeout: float):
             if found is None:
                 self.send_error(404, "not part of this site")
                 return
-            if isinstance(found, bytes):
-                data, name, size = found, "site.json", len(found)
+            if isinstance(found, bytes):  # site.json, a viewer manifest: named by the URL
+                data, name, size = found, target.rsplit("/", 1)[-1], len(found)
             else:
                 data, name = None, found.name
                 try:
