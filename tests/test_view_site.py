@@ -21,7 +21,7 @@ import pytest
 
 from dmpano.bundle import Bundle
 from dmpano.errors import InputError, OutputError
-from dmpano.multires.tiles import plan_levels, write_tiles
+from dmpano.multires.tiles import TILE_PADDING, plan_levels, write_tiles
 from dmpano.view.export import export_site
 from dmpano.view.server import make_server
 from dmpano.view.site import assemble, slug
@@ -54,8 +54,10 @@ def expected_at(pano, focal, horizon, wraps, level_width, xe, ye):
 def test_levels_are_powers_of_two_up_to_the_full_width():
     levels = plan_levels(20000)
     widths = [lv["width"] for lv in levels]
-    assert widths == sorted(widths) and widths[-1] >= 20000 and widths[-1] < 20000 + 64
+    assert widths == sorted(widths) and widths[-1] >= 20000
+    assert widths[-1] < 20000 + TILE_PADDING * levels[-1]["cols"]
     for lv in levels:
+        assert lv["tile_size"] % TILE_PADDING == 0  # the padding is whole JPEG blocks
         assert lv["cols"] & (lv["cols"] - 1) == 0 and lv["rows"] * 2 == lv["cols"]
         assert lv["cols"] <= 64 and lv["width"] == lv["cols"] * lv["tile_size"]
 
@@ -100,8 +102,9 @@ def test_tiles_show_the_cylinder(tmp_path, wraps):
         if not (10 <= x < w - 10 and 10 <= y < h - 10):
             continue
         tile = cv2.imread(str(root / f"{k}/{int(ye) // t}_{int(xe) // t}.jpg"))
-        assert tile.shape[:2] == (t, t)
-        got = tile[int(ye) % t, int(xe) % t].astype(float)
+        pad = lv["padding"]
+        assert tile.shape[:2] == (t + 2 * pad, t + 2 * pad)
+        got = tile[int(ye) % t + pad, int(xe) % t + pad].astype(float)
         want = cv2.getRectSubPix(pano, (1, 1), (x, y))[0, 0].astype(float)
         errs.append(np.abs(got - want).mean())
     assert len(errs) > 100 and np.mean(errs) < 4.0, np.mean(errs)
@@ -116,6 +119,58 @@ def test_tiles_show_the_cylinder(tmp_path, wraps):
         assert doc["yaw_range_deg"] is None
     else:
         assert doc["yaw_range_deg"] == pytest.approx([0, math.degrees(w / focal)])
+
+
+def test_tile_images_hold_their_neighbours_edge_pixels(tmp_path):
+    """Each tile's padding is its neighbours' pixels (round the 360° seam too), decoded
+    alike, so that the viewer's sampler interpolates across a border as inside a tile."""
+    w, h = 4096, 300
+    x, y = np.arange(w)[None, :], np.arange(h)[:, None]
+    # a plaid stepping ~15 levels per pixel, steepest across the borders (sphere row 1024
+    # is cylinder row 140.5): a padding off by a pixel would differ by a step
+    b = 128 + 100 * np.sin(2 * np.pi * x / 16) + 0 * y
+    g = 128 + 100 * np.sin(2 * np.pi * (y - 140.5) / 16) + 0 * x
+    r = 128 + 60 * np.sin(2 * np.pi * (x + y) / 16)
+    pano = np.clip(np.dstack([b, g, r]), 0, 255).astype(np.uint8)
+    doc = write_tiles(tmp_path, pano, focal_px=w / (2 * math.pi), horizon_row=140.0, wraps=True)
+    root = tmp_path / doc["base_url"]
+    k = len(doc["levels"]) - 1
+    lv = doc["levels"][k]
+    t, pad, cols = lv["tile_size"], lv["padding"], lv["cols"]
+    assert pad >= 1
+    r0, r1 = lv["row_range"]
+    assert r1 - r0 >= 2  # a border between rows: the horizon
+    row = [cv2.imread(str(root / f"{k}/{r0}_{c}.jpg")).astype(float) for c in range(cols)]
+    below = cv2.imread(str(root / f"{k}/{r0 + 1}_0.jpg")).astype(float)
+    assert row[0].shape == (t + 2 * pad, t + 2 * pad, 3)
+    band = row[0].max(axis=(1, 2)) > 8  # the rows the cylinder reaches
+    inner = slice(pad, t + pad)
+    for c in range(cols):
+        a, b = row[c], row[(c + 1) % cols]  # b is right of a (tile 0 right of the last)
+        step = np.abs(a[band, t + pad] - a[band, t + pad - 1]).mean()
+        assert step > 5  # the plaid is there
+        # a's right padding is b's first own columns, b's left padding a's last own ones:
+        # the same JPEG blocks of the same pixels, so the same decoded values (but for the
+        # image's outermost pixels, whose chroma the decoder extends differently)
+        e = pad - 2
+        assert np.abs(a[band, t + pad : t + pad + e] - b[band, pad : pad + e]).mean() < 0.5, c
+        assert np.abs(b[band, pad - e : pad] - a[band, t + pad - e : t + pad]).mean() < 0.5, c
+    a = row[0]
+    assert np.abs(a[t + pad : t + pad + e, inner] - below[pad : pad + e, inner]).mean() < 0.5
+    assert np.abs(below[pad - e : pad, inner] - a[t + pad - e : t + pad, inner]).mean() < 0.5
+    # and the pixels are where they belong: the tile's row i, column j is sphere pixel
+    # (x, y) = (c t - pad + j, r0 t - pad + i), the cylinder's at that yaw and latitude
+    c, focal = 3, w / (2 * math.pi)
+    errs = []
+    for i in range(0, t + 2 * pad, 3):
+        for j in range(0, t + 2 * pad, 7):
+            xy = expected_at(
+                pano, focal, 140.0, True, lv["width"], c * t + j - pad, r0 * t + i - pad
+            )
+            if 2 <= xy[1] <= h - 3:
+                want = cv2.getRectSubPix(pano, (1, 1), xy)[0, 0].astype(float)
+                errs.append(np.abs(row[c][i, j] - want).mean())
+    assert len(errs) > 500 and np.mean(errs) < 6.0, np.mean(errs)  # a pixel off is ~25
 
 
 @pytest.fixture(scope="module")

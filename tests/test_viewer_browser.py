@@ -24,7 +24,7 @@ import pytest
 
 from dmpano.view.site import DEFAULT_DIST, assemble
 
-from viewer_fixtures import HOSTILE, LINK_URL, make_tour
+from viewer_fixtures import HOSTILE, LINK_URL, make_tour, unpadded_copy
 
 pytestmark = pytest.mark.browser
 
@@ -1165,3 +1165,52 @@ def test_arrows_point_to_objects_and_zoom_spots_out_of_view(page, tour):
     page.page.focus(f".dmp-edge:has-text('zoom spot {spot['id']}')")
     page.page.keyboard.press("Enter")
     wait_for(page.page, "dmpano.zoomSpots.shownLevels().length >= 1", timeout=10)
+
+
+# --- tile seams (issue 16, item 7) --------------------------------------------------------
+
+
+def _border_contrast(page: Page, yaws: list[float], offset: int, name: str) -> float:
+    """Mean over the views centred at ``yaws`` (degrees, each a tile border) of the largest
+    colour step across the screen columns (and rows: the horizon is a border too) at
+    ``offset`` pixels from the centre, over the median step nearby: about 1.3 where
+    nothing special is, more where a line is drawn."""
+    out = []
+    for yaw in yaws:
+        page.js(f"dmpano.rotateTo({yaw}, 0)")
+        page.settle(1.0)
+        img = page.shot(f"seam_{name}_{yaw:g}_{offset}").astype(float)
+        h, w = img.shape[:2]
+        for axis, centre in ((1, w // 2 - 1), (0, h // 2 - 1)):
+            band = img[h // 4 : 3 * h // 4] if axis == 1 else img[:, w // 4 : 3 * w // 4]
+            step = np.abs(np.diff(band, axis=axis)).mean(axis=(1 - axis, 2))
+            c = centre + offset
+            near = np.r_[step[c - 30 : c - 3], step[c + 4 : c + 30]]
+            out.append(step[c - 1 : c + 2].max() / np.median(near))
+    return float(np.mean(out))
+
+
+def test_tile_borders_draw_no_line(browser, tour, tmp_path):
+    m = manifest(tour)
+    level = m["panorama"]["tiles"]["levels"][-1]
+    assert level["padding"] > 0 and level["rows"] == 2  # a border along the horizon too
+    # tile borders every 360/cols degrees of viewer yaw (bundle yaw + 180)
+    yaws = [(180 + 360 * k / level["cols"]) % 360 for k in range(1, level["cols"])]
+    bundles = {"padded": tour / "bundles" / "hall"}
+    bundles["unpadded"] = unpadded_copy(bundles["padded"], tmp_path / "unpadded")
+    got = {}
+    for name, bundle in bundles.items():
+        s = Served(bundle)
+        p = Page(browser, s.url, tmp_path)
+        try:
+            p.js("dmpano.viewer.zoom(100)")  # the finest level, magnified
+            got[name] = (_border_contrast(p, yaws, 0, name), _border_contrast(p, yaws, 37, name))
+            assert p.errors == []
+        finally:
+            p.close()
+            s.close()
+    (pad_at, pad_off), (old_at, old_off) = got["padded"], got["unpadded"]
+    # the check sees the old lines (it can fail) ...
+    assert old_at > 1.6 * old_off, got
+    # ... and across a padded border the step is as inside a tile
+    assert pad_at < 1.15 * pad_off, got

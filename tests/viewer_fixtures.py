@@ -238,3 +238,20 @@ def big_bundle(src: Path, out: Path, width: int = 12000) -> Path:
     m["zoom_spots"] = []
     _write_manifest(out, m)
     return out
+
+
+def unpadded_copy(src: Path, out: Path) -> Path:
+    """A copy of bundle ``src`` with its tiles' padding cut off (``padding`` 0): the tile
+    layout of bundles written before tiles were padded, whose borders show as lines."""
+    shutil.copytree(src, out)
+    m = json.loads((out / "manifest.json").read_text())
+    tiles = m["panorama"]["tiles"]
+    root = out / tiles["base_url"]
+    for k, level in enumerate(tiles["levels"]):
+        pad = level.get("padding", 0)
+        for f in (root / str(k)).glob("*.jpg"):
+            img = cv2.imread(str(f))
+            cv2.imwrite(str(f), img[pad : img.shape[0] - pad, pad : img.shape[1] - pad])
+        level["padding"] = 0
+    _write_manifest(out, m)
+    return out

@@ -5,6 +5,7 @@
 
 import { DEFAULTS, Viewer, events as psvEvents } from '@photo-sphere-viewer/core';
 import { EquirectangularTilesAdapter } from '@photo-sphere-viewer/equirectangular-tiles-adapter';
+import { padTiles } from './tiles';
 import { GalleryPlugin } from '@photo-sphere-viewer/gallery-plugin';
 import { MapPlugin } from '@photo-sphere-viewer/map-plugin';
 import { MarkersPlugin, type MarkerConfig } from '@photo-sphere-viewer/markers-plugin';
@@ -83,7 +84,8 @@ function tilePanorama(p: Loaded): unknown {
       croppedX: t.base.cropped_x,
       croppedY: t.base.cropped_y,
     },
-    levels: t.levels.map((l) => ({ width: l.width, cols: l.cols, rows: l.rows })),
+    // `padding` rides along in PSV's tile config, for padTiles (tiles.ts)
+    levels: t.levels.map((l) => ({ width: l.width, cols: l.cols, rows: l.rows, padding: l.padding ?? 0 })),
     tileUrl: (col: number, row: number, level: number) => {
       const l = t.levels[level];
       if (!l) return null;
@@ -280,6 +282,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     maxFov: fovLimit(start),
     loadingTxt: 'Loading…',
   });
+  padTiles((viewer as unknown as { adapter: unknown }).adapter); // an internal of PSV's
   // fullscreen takes the whole application (title, timeline, media panel), not the
   // panorama alone; where an element cannot go fullscreen (an iPhone) PSV's fallback stays
   const app = document.body;

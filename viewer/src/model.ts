@@ -15,6 +15,8 @@ export interface TileLevel {
   cols: number;
   rows: number;
   tile_size: number;
+  /** sphere pixels each tile image holds beyond its own on every side (absent: 0) */
+  padding?: number;
   col_range: [number, number];
   row_range: [number, number];
 }

@@ -18,8 +18,14 @@ latitude ``-atan((y - horizon_row) / focal_px)`` (positive *up* here).
 
 Sphere level of width ``Wl`` (``Hl = Wl / 2``): column ``xe`` at yaw ``2 pi (xe + 0.5) / Wl``
 (the same yaw origin as the cylinder), row ``ye`` at latitude ``pi/2 - pi (ye + 0.5) / Hl``.
-Tile ``(col, row)`` of a level holds sphere pixels ``[col T, (col+1) T) x [row T, (row+1) T)``
-with ``T = Wl / cols`` (the tile size). Pixels outside the cylinder are black.
+Tile ``(col, row)`` of a level shows sphere pixels ``[col T, (col+1) T) x [row T, (row+1) T)``
+with ``T = Wl / cols`` (the tile size); its image also holds the ``P`` (the level's
+``padding``) sphere pixels around them, so it is ``T + 2P`` pixels square and its pixel
+``(x, y)`` is sphere pixel ``(col T - P + x, row T - P + y)`` (columns wrapping round
+360°). The viewer maps the tile's faces to the inner ``T x T`` pixels: a texture sampler
+then interpolates across a tile's border as it does inside, where without the padding it
+clamps to the edge pixel and each border shows as a line. Pixels outside the cylinder are
+black.
 """
 
 from __future__ import annotations
@@ -40,6 +46,12 @@ BASE_WIDTH = 2048
 MAX_COLS = 64
 #: where the tiles go inside the bundle (the manifest's ``panorama.tiles.base_url``)
 TILES_DIR = "tiles/panorama"
+#: sphere pixels each tile image holds beyond its own on every side (see the module
+#: docstring): one JPEG MCU (16 x 16 with 4:2:0 chroma), and tile sizes are multiples of it,
+#: so that a tile's padding and its neighbour's own pixels there are the same blocks of the
+#: same pixels, decoded alike (with 1 or 2, each image has its own JPEG error there and the
+#: border still shows, at half the contrast); the mipmaps' texels align across it too
+TILE_PADDING = 16
 #: tile file names under ``base_url``
 TILE_PATTERN = "{level}/{row}_{col}.jpg"
 
@@ -51,7 +63,8 @@ def _next_pow2(n: float) -> int:
 def plan_levels(full_width: float, tile_size: int = TILE_SIZE) -> list[dict]:
     """The tile levels for a sphere ``full_width`` pixels round, coarsest first.
 
-    The finest level has about ``full_width`` columns of pixels (never fewer), in
+    The finest level has about ``full_width`` columns of pixels (never fewer, and fewer
+    than ``16 cols`` more: the tile size is a multiple of :data:`TILE_PADDING`), in
     ``cols`` tiles (a power of two, at most :data:`MAX_COLS`); each coarser level halves
     ``cols`` and the width, keeping the tile size, down to 4 columns or about the base
     image's width, whichever comes first.
@@ -63,7 +76,7 @@ def plan_levels(full_width: float, tile_size: int = TILE_SIZE) -> list[dict]:
     """
     cols = min(MAX_COLS, _next_pow2(full_width / tile_size))
     cols = max(cols, 4)
-    size = math.ceil(full_width / cols)
+    size = TILE_PADDING * math.ceil(full_width / cols / TILE_PADDING)
     base = base_width(full_width)
     levels = [{"width": cols * size, "cols": cols, "rows": cols // 2, "tile_size": size}]
     while levels[-1]["cols"] > 4 and levels[-1]["width"] // 2 > base:
@@ -209,8 +222,8 @@ def write_tiles(
         wrapping),
         ``base`` (``image``, ``full_width``, ``full_height``, ``cropped_x``, ``cropped_y``,
         ``cropped_width``, ``cropped_height``) and ``levels`` (coarsest first: ``width``,
-        ``cols``, ``rows``, ``tile_size``, ``col_range``, ``row_range`` — half-open ranges
-        of the tiles written).
+        ``cols``, ``rows``, ``tile_size``, ``padding`` (:data:`TILE_PADDING`),
+        ``col_range``, ``row_range`` — half-open ranges of the tiles written).
     """
     check_param(
         isinstance(panorama, np.ndarray)
@@ -249,12 +262,13 @@ def write_tiles(
         r0 = max(0, int(v_top // t))
         r1 = min(lv["rows"], math.ceil(v_bot / t))
         c1 = min(lv["cols"], math.ceil(cols_of(lv["width"]) / t))
+        pad = TILE_PADDING
         for r in range(r0, r1):
-            strip = sampler.sample(0, c1 * t, r * t, (r + 1) * t)
+            strip = sampler.sample(-pad, c1 * t + pad, r * t - pad, (r + 1) * t + pad)
             for c in range(c1):
                 name = TILE_PATTERN.format(level=k, row=r, col=c)
-                _encode(root / name, strip[:, c * t : (c + 1) * t], quality)
-        levels.append({**lv, "col_range": [0, c1], "row_range": [r0, r1]})
+                _encode(root / name, strip[:, c * t : (c + 1) * t + 2 * pad], quality)
+        levels.append({**lv, "padding": pad, "col_range": [0, c1], "row_range": [r0, r1]})
 
     bw = base_width(full)
     v_top, v_bot = _rows_of(lat, bw / 2)
