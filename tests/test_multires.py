@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -14,14 +15,15 @@ import pytest
 from dmpano.bundle import Bundle, BundleWriter, validate_manifest
 from dmpano.bundle.writer import check_referenced_files
 from dmpano.errors import BundleError, ParameterError
-from dmpano.geometry import Similarity
+from dmpano.geometry import Similarity, apply_homography
 from dmpano.io import open_frames
 from dmpano.mosaic.score import score_panorama
 from dmpano.motion import MotionConfig
 from dmpano.motion.sequence import estimate_motion
 from dmpano.multires import MultiresConfig
+from dmpano.multires.view import PanoramaFrame, render_view
 from dmpano.multires.zoom import _outline, choose_levels, find_zoom_spans, in_panorama
-from dmpano.pipeline import BuildConfig, run_pipeline, write_result
+from dmpano.pipeline import BuildConfig, _horizon_row, run_pipeline, write_result
 from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
 from dmpano.synth.camera import relative_homography
 from dmpano.synth.cylinder import true_cylinder_coords
@@ -316,7 +318,10 @@ def test_bundle_zoom_spots(built, tmp_path):
             "height",
             "rect_in_parent",
             "rect_in_panorama",
+            "view",
         }
+        view = cv2.imread(str(out / lv["view"]["image"]), cv2.IMREAD_UNCHANGED)
+        assert view.shape == (lv["view"]["height"], lv["view"]["width"], 4)
     frames = b.manifest["frames"]
     assert not frames[z.first + 5]["in_panorama"] and frames[z.first]["in_panorama"]
     # a zoomed frame maps into the panorama as its camera at base scale, magnified: the
@@ -343,6 +348,105 @@ def test_bundle_zoom_spots(built, tmp_path):
     (out / "zoom/1/level_1.jpg").unlink()
     msg = check_referenced_files(out, doc)
     assert msg is not None and "zoom_spots[0].levels[1].image" in msg and "level_1.jpg" in msg
+
+
+def _view_against_truth(truth, res, bundle: Path, spot, spot_doc, k: int):
+    """Level ``k``'s view next to the true cylinder seen in the same directions: the shift
+    between them (view pixels, by phase correlation of the view blurred to the cylinder's
+    resolution), their correlation, and the two images."""
+    p = json.loads((bundle / "manifest.json").read_text())["panorama"]
+    assert p["wraps"]
+    cyl = cv2.imread(str(truth.frame_path(0).parent.parent / "cylinder.png"))
+    w_true = cyl.shape[1]
+    # our panorama is the true cylinder up to an offset, measured at the segment's base
+    outline = _outline(truth.width, truth.height)
+    base = spot.span.base
+    shift = true_cylinder_coords(truth, base, outline, wrap=False)
+    shift -= res.geometry.frame_to_panorama(base, outline)
+    shift[:, 0] = np.mod(shift[:, 0] + w_true / 2, w_true) - w_true / 2
+    offset = shift.mean(axis=0)
+    lv = spot_doc["levels"][k]
+    v = lv["view"]
+    img = cv2.imread(str(bundle / v["image"]), cv2.IMREAD_UNCHANGED)
+    h, w = img.shape[:2]
+    # the directions of the view's pixels, as docs/bundle.md gives them (written out here,
+    # not taken from the code under test): tangent point c, east e, down n = c x e
+    yaw, pitch = math.radians(v["yaw_deg"]), math.radians(v["pitch_deg"])
+    c = np.array(
+        [math.cos(pitch) * math.sin(yaw), -math.sin(pitch), math.cos(pitch) * math.cos(yaw)]
+    )
+    e = np.array([math.cos(yaw), 0.0, -math.sin(yaw)])
+    n = np.cross(c, e)
+    a, b = v["half_extent"]
+    jj, ii = np.mgrid[0:h, 0:w]
+    u = 2 * a * (ii.ravel() + 0.5) / w - a
+    t = 2 * b * (jj.ravel() + 0.5) / h - b
+    d = c + u[:, None] * e + t[:, None] * n
+    # ... and the panorama pixel in that direction: yaw 2 pi (x + 0.5) / W, as the tiles
+    x = np.arctan2(d[:, 0], d[:, 2]) * p["width"] / (2 * np.pi) - 0.5
+    y = p["horizon_row"] + p["focal_px"] * d[:, 1] / np.hypot(d[:, 0], d[:, 2])
+    xy = np.column_stack([x, y]) + offset
+    xy[:, 0] = np.mod(xy[:, 0] + 0.5, w_true) - 0.5
+    maps = [xy[:, i].reshape(h, w).astype(np.float32) for i in (0, 1)]
+    ref = cv2.remap(cyl, *maps, cv2.INTER_LINEAR)
+    ours = cv2.GaussianBlur(img[..., :3], (0, 0), max(0.5, 0.5 * lv["scale"]))
+    solid = cv2.erode((img[..., 3] > 250).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    g1, g2 = (cv2.cvtColor(x, cv2.COLOR_BGR2GRAY).astype(np.float32) for x in (ours, ref))
+    g1, g2 = (np.where(solid, g, g[solid].mean()).astype(np.float32) for g in (g1, g2))
+    (dx, dy), _ = cv2.phaseCorrelate(g2, g1, cv2.createHanningWindow((w, h), cv2.CV_32F))
+    return (dx, dy), np.corrcoef(g1[solid], g2[solid])[0, 1], img, ref
+
+
+@pytest.mark.parametrize("name", ["zoom2.5", "two-zooms", "at-the-seam"])
+def test_level_views_sit_on_the_true_cylinder(built, tmp_path, name):
+    """Every level's view, laid in the directions its manifest entry gives (the viewer's
+    formulas), shows the true cylinder there within 1 pixel at the level's scale; its
+    alpha is 1 inside the frame and falls to 0 at its edge."""
+    _, truth, res = built(name)
+    out = tmp_path / "bundle"
+    with BundleWriter(out) as writer:
+        write_result(writer, res)
+    doc = Bundle.open(out).manifest["zoom_spots"]
+    assert len(doc) == len(truth.zoom_segments)
+    for spot, spot_doc in zip(res.zoom_spots, doc, strict=True):
+        for k in range(len(spot.levels)):
+            (dx, dy), ncc, img, _ = _view_against_truth(truth, res, out, spot, spot_doc, k)
+            assert math.hypot(dx, dy) <= 1.0 and ncc > 0.95, (name, spot.id, k, dx, dy, ncc)
+            alpha = img[..., 3]
+            h, w = alpha.shape
+            assert alpha[h // 2, w // 2] == 255 and alpha[0, 0] == 0
+            # feathered: a ramp of intermediate values at the edge, not a hard step
+            ramp = ((alpha > 20) & (alpha < 235)).sum() / (alpha > 20).sum()
+            assert 0.05 < ramp < 0.5, ramp
+
+
+def test_a_level_darker_than_the_panorama_is_brought_to_its_colours(built):
+    """A zoom level whose exposure differs from the panorama's is scaled to it (the view's
+    gain), so that no brightness step shows at its edge."""
+    _, _, res = built("zoom2.5")
+    geo = res.geometry
+    (spot,) = res.zoom_spots
+    lv = spot.levels[-1]
+    frame = PanoramaFrame(
+        res.panorama.shape[1], res.panorama.shape[0], geo.focal, _horizon_row(geo), geo.wraps
+    )
+    root = spot.levels[0].pos
+    chain = np.eye(3)
+    for level in spot.levels:
+        chain = chain @ level.to_parent
+
+    def place(xy):
+        return geo.frame_to_panorama(root, apply_homography(chain, xy))
+
+    img = res.zoom_images[lv.pos]
+    plain = render_view(img, place, frame, lv.scale * geo.focal, res.panorama)
+    dark = (img.astype(np.float32) * 0.7).astype(np.uint8)
+    fixed = render_view(dark, place, frame, lv.scale * geo.focal, res.panorama)
+    assert np.allclose(plain.gain, 1.0, atol=0.03)
+    assert np.allclose(np.array(fixed.gain) * 0.7, plain.gain, rtol=0.03)
+    solid = plain.image[..., 3] == 255
+    a, b = (v.image[..., :3][solid].astype(float).mean() for v in (plain, fixed))
+    assert abs(a - b) < 0.02 * a
 
 
 def test_zoom_spots_can_be_switched_off(built):

@@ -244,10 +244,14 @@ def test_zoom_spot_click_shows_higher_resolution_levels(page, tour):
     spot = manifest(tour)["zoom_spots"][0]
     x0, y0, x1, y1 = spot["panorama_rect"]
     w = manifest(tour)["panorama"]["width"]
-    # the view's centre just left of the spot, the spot in view
-    page.js(f"dmpano.rotateTo({360 * x0 / w - 8})")
+    # the spot out of view: none of its levels
+    page.js(f"dmpano.rotateTo({360 * x0 / w - 90})")
     page.settle()
     assert page.js("dmpano.zoomSpots.shownLevels()") == []
+    # the view's centre just left of the spot, the spot in view: its levels show (this
+    # small panorama is magnified on screen at any zoom), not only once centred
+    page.js(f"dmpano.rotateTo({360 * x0 / w - 8})")
+    wait_for(page.page, "dmpano.zoomSpots.shownLevels().length >= 1")
     page.shot("zoom_before")
     page.click_pano((x0 + x1) / 2, (y0 + y1) / 2)
     levels = wait_for(
@@ -746,6 +750,57 @@ def test_a_built_bundle_plays_its_own_objects_and_zoom_levels(browser, built_dmp
         assert p.errors == []
     finally:
         p.close()
+
+
+def _level_mismatch(browser, bundle: Path, tmp_path: Path, name: str) -> float:
+    """The zoom spot's levels over the panorama: the mean difference (grey levels) between
+    the view with them and without them, both blurred to a few pixels (the levels' finer
+    detail is no difference), where they change the view: a misplaced, hard-edged or
+    differently exposed level shows there."""
+    m = json.loads((bundle / "manifest.json").read_text())
+    spot = m["zoom_spots"][0]
+    x0, _, x1, _ = spot["panorama_rect"]
+    s = Served(bundle)
+    p = Page(browser, s.url, tmp_path)
+    try:
+        p.js(f"dmpano.rotateTo({360 * ((x0 + x1) / 2 + 0.5) / m['panorama']['width']}, 0)")
+        p.js("dmpano.viewer.zoom(40)")
+        n = len(spot["levels"])
+        wait_for(p.page, f"dmpano.zoomSpots.shownLevels().length === {n}")
+        p.settle(1.0)
+        on = p.shot(f"levels_{name}_on").astype(np.float32)
+        ids = [f"zoomlvl:{spot['id']}:{i}" for i in range(n)]
+        hide = "(id) => dmpano.viewer.getPlugin('markers').hideMarker(id)"
+        p.js(f"{json.dumps(ids)}.forEach({hide})")
+        p.settle(1.0)
+        off = p.shot(f"levels_{name}_off").astype(np.float32)
+        assert p.errors == []
+    finally:
+        p.close()
+        s.close()
+    where = np.abs(on - off).mean(axis=2) > 1
+    assert where.mean() > 0.2  # the levels cover much of the view
+    blur = [cv2.GaussianBlur(x, (0, 0), 4) for x in (on, off)]
+    return float(np.abs(blur[0] - blur[1]).mean(axis=2)[where].mean())
+
+
+@pytest.mark.slow
+def test_zoom_levels_sit_seamlessly_on_the_panorama(browser, built_dmp, tmp_path):
+    """The built bundle's zoom levels (their views: levelled, feathered, colour-matched)
+    change the view only in detail; the same levels laid the old way (the frame stretched
+    over its rectangle) visibly do."""
+    bundle, _ = built_dmp
+    old = tmp_path / "old"
+    shutil.copytree(bundle, old)
+    doc = json.loads((old / "manifest.json").read_text())
+    for spot in doc["zoom_spots"]:
+        for level in spot["levels"]:
+            del level["view"]
+    (old / "manifest.json").write_text(json.dumps(doc))
+    ours = _level_mismatch(browser, bundle, tmp_path, "views")
+    stretched = _level_mismatch(browser, old, tmp_path, "stretched")
+    assert stretched > 8.0, stretched  # the check sees a misplaced level
+    assert ours < 4.0, ours
 
 
 # --- the error overlay (issue 16, item 10) ------------------------------------------------

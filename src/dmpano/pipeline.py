@@ -1090,7 +1090,7 @@ def write_result(
         objects_doc = write_objects(writer, result.objects, result.dynamic_mosaic, q)
     tiles = _write_tiles(writer, result, horizon)
     motion_doc = motion_to_json(result.motions, result.source)
-    zoom_spots = _write_zoom_spots(writer, result)
+    zoom_spots = _write_zoom_spots(writer, result, horizon)
     frames = _frames_doc(result, motion_doc["frames"])
     manifest = {
         "format": "dmpano-bundle",
@@ -1234,20 +1234,48 @@ def write_report_step(folder: Path, config: ReportConfig, read_frame: Callable |
         return False
 
 
-def _write_zoom_spots(writer, result: BuildResult) -> list:
-    """The levels' images, ``zoom/<spot>/level_<k>.jpg`` at full resolution, and the
+def _write_zoom_spots(writer, result: BuildResult, horizon: float) -> list:
+    """The levels' images, ``zoom/<spot>/level_<k>.jpg`` at full resolution, their views
+    for the viewer, ``zoom/<spot>/view_<k>.webp`` (see dmpano.multires.view), and the
     manifest's ``zoom_spots`` (§5)."""
-    images = []
+    from dmpano.multires.view import PanoramaFrame, render_view
+
+    geo = result.geometry
+    pano_w, pano_h = result.panorama.shape[1], result.panorama.shape[0]
+    frame = PanoramaFrame(pano_w, pano_h, geo.focal, horizon, geo.wraps)
+    q = result.config.jpeg_quality
+    images, views = [], []
     for spot in result.zoom_spots:
-        names = []
+        names, docs = [], []
+        root = spot.levels[0].pos
+        to_root = np.eye(3)
         for k, lv in enumerate(spot.levels):
             img = result.zoom_images[lv.pos]
             name = f"zoom/{spot.id}/level_{k}.jpg"
-            writer.write_image(name, img, quality=result.config.jpeg_quality)
+            writer.write_image(name, img, quality=q)
             names.append((name, img.shape[1], img.shape[0]))
+            # placed as place_levels places it: through the levels to level 0's frame
+            to_root = to_root @ lv.to_parent
+            chain = to_root.copy()
+            view = render_view(
+                img,
+                lambda xy, m=chain, r=root: geo.frame_to_panorama(r, apply_homography(m, xy)),
+                frame,
+                lv.scale * geo.focal,
+                result.panorama,
+            )
+            view_name = f"zoom/{spot.id}/view_{k}.webp"
+            writer.write_image(view_name, view.image, quality=q)
+            h, w = view.image.shape[:2]
+            docs.append({"image": view_name, "width": w, "height": h, **view.to_json()})
         images.append(names)
+        views.append(docs)
     index = [m.index for m in result.motions]
-    return zoom_spots_to_json(result.zoom_spots, index, images)
+    doc = zoom_spots_to_json(result.zoom_spots, index, images)
+    for spot_doc, spot_views in zip(doc, views, strict=True):
+        for level_doc, view_doc in zip(spot_doc["levels"], spot_views, strict=True):
+            level_doc["view"] = view_doc
+    return doc
 
 
 def _num(x: float) -> float | None:

@@ -45,6 +45,19 @@ export interface TrackFrame {
   panorama_bbox: Rect;
 }
 
+/** A zoom level as the viewer lays it (dmpano.multires.view): a levelled gnomonic image
+ * centred on the tangent point (yaw in the bundle's convention, pitch up), spanning
+ * ``[-a, a] x [-b, b]`` of the unit tangent plane, with alpha. */
+export interface LevelView {
+  image: string;
+  width: number;
+  height: number;
+  yaw_deg: number;
+  pitch_deg: number;
+  half_extent: [number, number];
+  gain: [number, number, number];
+}
+
 export interface ZoomLevel {
   frame: number;
   scale: number;
@@ -52,6 +65,7 @@ export interface ZoomLevel {
   width: number;
   height: number;
   rect_in_panorama: Rect;
+  view?: LevelView;
 }
 
 export interface ZoomSpot {
@@ -164,6 +178,32 @@ export function rectCorners(m: Manifest, r: Rect): [Spherical, Spherical, Spheri
     panoToSpherical(m, x1, y1),
     panoToSpherical(m, x0, y1),
   ];
+}
+
+/** The viewer positions of a level view's corners (top left, top right, bottom right,
+ * bottom left): the tangent point plus or minus the half extents along east and down.
+ * All four are the same distance from the sphere's centre, so the planar quad between
+ * them shows each pixel of the view in its own direction. */
+export function viewCorners(v: LevelView): [Spherical, Spherical, Spherical, Spherical] {
+  const yaw = (v.yaw_deg * Math.PI) / 180;
+  const pitch = (v.pitch_deg * Math.PI) / 180;
+  // x right, y down, z forward at yaw 0 (as in dmpano.multires.view)
+  const c = [Math.cos(pitch) * Math.sin(yaw), -Math.sin(pitch), Math.cos(pitch) * Math.cos(yaw)];
+  const e = [Math.cos(yaw), 0, -Math.sin(yaw)];
+  const n = [c[1] * e[2] - c[2] * e[1], c[2] * e[0] - c[0] * e[2], c[0] * e[1] - c[1] * e[0]];
+  const [a, b] = v.half_extent;
+  const at = (u: number, w: number): Spherical => {
+    const d = [0, 1, 2].map((i) => c[i] + u * e[i] + w * n[i]);
+    const bundle = Math.atan2(d[0], d[2]);
+    return { yaw: psvYaw(bundle), pitch: -Math.atan2(d[1], Math.hypot(d[0], d[2])) };
+  };
+  return [at(-a, -b), at(a, -b), at(a, b), at(-a, b)];
+}
+
+/** Angle (radians) between two viewer positions. */
+export function angleBetween(p: Spherical, q: Spherical): number {
+  const cos = Math.sin(p.pitch) * Math.sin(q.pitch) + Math.cos(p.pitch) * Math.cos(q.pitch) * Math.cos(p.yaw - q.yaw);
+  return Math.acos(Math.min(1, Math.max(-1, cos)));
 }
 
 /** Text as HTML (PSV renders names, captions and tooltips as HTML). */

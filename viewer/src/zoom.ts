@@ -1,8 +1,10 @@
 // Zooming hot spots (§5 of the paper: multi-resolution): each zoom spot is outlined on the
-// panorama; clicking it, or zooming in with the view's centre inside it, lays its levels
-// over the panorama in place (imageLayer markers at rect_in_panorama), level by level:
-// level i appears once the screen asks for more detail than level i-1 (or the panorama,
-// for level 0) holds.
+// panorama; clicking it, or zooming in while it is in view, lays its levels over the
+// panorama in place, level by level: level i appears once the screen asks for more detail
+// than level i-1 (or the panorama, for level 0) holds. A level is its view (a levelled
+// gnomonic image with feathered alpha, matched to the panorama's colours: see
+// dmpano.multires.view) on the planar quad between its corners; a bundle written before
+// views existed has its frame stretched over rect_in_panorama.
 
 import type { Viewer } from '@photo-sphere-viewer/core';
 import { events as psvEvents } from '@photo-sphere-viewer/core';
@@ -10,7 +12,17 @@ import type { MarkersPlugin } from '@photo-sphere-viewer/markers-plugin';
 
 import { removeMarker } from './model';
 
-import { type Manifest, type Spherical, type ZoomSpot, bundleFile, panoToSpherical, rectCorners, sphericalToPano } from './model';
+import {
+  type Manifest,
+  type Spherical,
+  type ZoomSpot,
+  angleBetween,
+  bundleFile,
+  panoToSpherical,
+  rectCorners,
+  sphericalToPano,
+  viewCorners,
+} from './model';
 
 export interface ShownLevel {
   spot: number;
@@ -117,6 +129,21 @@ export class ZoomSpots {
     return xs.some((x) => x >= x0 && x <= x1) && cy >= y0 && cy <= y1;
   }
 
+  /** Whether any of the spot is in view: its centre nearer the view's than half the
+   * view's diagonal plus the spot's own angular radius. */
+  private inView(s: ZoomSpot): boolean {
+    const m = this.manifest!;
+    const [x0, y0, x1, y1] = s.panorama_rect;
+    const centre = panoToSpherical(m, (x0 + x1) / 2, (y0 + y1) / 2);
+    const radius = Math.max(
+      angleBetween(centre, panoToSpherical(m, x0, y0)),
+      angleBetween(centre, panoToSpherical(m, x1, y1)),
+    );
+    const st = this.viewer.state;
+    const half = (Math.hypot(st.hFov, st.vFov) / 2) * (Math.PI / 180);
+    return angleBetween(this.viewer.getPosition(), centre) < half + radius;
+  }
+
   update(): void {
     const m = this.manifest;
     if (!m) return;
@@ -125,7 +152,7 @@ export class ZoomSpots {
     for (const s of this.spots) {
       const inside = this.contains(s, cx, cy);
       if (!inside && this.opened === s.id) this.opened = null;
-      const active = inside && (this.opened === s.id || need > 1);
+      const active = (this.opened === s.id && inside) || (need > 1 && this.inView(s));
       let prevScale = 1;
       s.levels.forEach((lv, i) => {
         const key = `zoomlvl:${s.id}:${i}`;
@@ -142,7 +169,7 @@ export class ZoomSpots {
     // level by level: level i waits until level i-1 is on screen
     if (i > 0 && !this.shown.has(`zoomlvl:${s.id}:${i - 1}`)) return;
     const lv = s.levels[i];
-    const url = bundleFile(this.bundle, lv.image);
+    const url = bundleFile(this.bundle, lv.view ? lv.view.image : lv.image);
     if (!url) return;
     const manifest = this.manifest;
     const gen = this.generation;
@@ -154,7 +181,7 @@ export class ZoomSpots {
       this.markers.addMarker({
         id: key,
         imageLayer: url,
-        position: rectCorners(manifest, lv.rect_in_panorama),
+        position: lv.view ? viewCorners(lv.view) : rectCorners(manifest, lv.rect_in_panorama),
         zIndex: 10 + i,
         data: { kind: 'zoom-level', spot: s.id, level: i },
       });

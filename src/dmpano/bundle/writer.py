@@ -128,6 +128,9 @@ def check_referenced_files(root: Path, manifest: dict) -> str | None:
     for i, spot in enumerate(manifest.get("zoom_spots") or []):
         for k, level in enumerate(spot["levels"]):
             refs.append((("zoom_spots", i, "levels", k, "image"), level["image"]))
+            if level.get("view"):
+                view = level["view"]["image"]
+                refs.append((("zoom_spots", i, "levels", k, "view", "image"), view))
     objects = manifest.get("objects") or {}
     if objects.get("dynamic_mosaic") is not None:
         refs.append((("objects", "dynamic_mosaic"), objects["dynamic_mosaic"]))
@@ -348,10 +351,10 @@ class BundleWriter:
         ----------
         name : str
             File name inside the bundle, e.g. ``"panorama.jpg"`` (sub-folders are created).
-        img : ndarray, shape (H, W) or (H, W, 3), uint8
-            BGR channel order.
+        img : ndarray, shape (H, W), (H, W, 3) or (H, W, 4), uint8
+            BGR(A) channel order (alpha: PNG or WebP).
         quality : int
-            JPEG quality 1-100 (ignored for other formats).
+            JPEG or WebP quality 1-100 (ignored for other formats).
 
         Returns
         -------
@@ -369,6 +372,8 @@ class BundleWriter:
         params = None
         if dest.suffix.lower() in (".jpg", ".jpeg"):
             params = [cv2.IMWRITE_JPEG_QUALITY, quality]
+        elif dest.suffix.lower() == ".webp":  # lossy, with its alpha channel
+            params = [cv2.IMWRITE_WEBP_QUALITY, quality]
         return imwrite(dest, img, params)
 
     def write_json(self, name: str, obj: object) -> Path:
