@@ -1004,6 +1004,22 @@ def test_the_keyboard_reaches_and_opens_hot_spots_and_zoom_spots(page, tour):
     wait_for(page.page, "dmpano.zoom() > 10 && dmpano.zoomSpots.shownLevels().length >= 1")
 
 
+def test_the_keyboard_reaches_the_map_spots(page):
+    assert page.js("dmpano.current()") == "hall"
+    met = _tab_to(page, "Map: go to ")
+    # one button per panorama on the map; focusing it lights its spot on the map
+    names = [n for n in met if n.startswith("Map: go to ")]
+    while len(names) < 2:
+        page.page.keyboard.press("Tab")
+        names.append(page.js("document.activeElement.getAttribute('aria-label') || ''"))
+    node = page.js("document.activeElement.dataset.node")
+    assert node == "yard", names
+    assert page.js("getComputedStyle(document.activeElement).clipPath") in ("none", "")
+    page.shot("focus_map_spot")
+    page.page.keyboard.press("Enter")
+    wait_for(page.page, "dmpano.current() === 'yard'")
+
+
 def test_the_time_controls_are_named(page):
     names = page.js(
         "[...document.querySelectorAll('#dynamic button, #dynamic input, #dynamic select')]"

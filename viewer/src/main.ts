@@ -109,6 +109,31 @@ function fovLimit(p: Loaded): number {
   return Math.max(5, Math.min(80, (hi - lo) * 0.97));
 }
 
+/** The map's spots for the keyboard: PSV draws them on a canvas, out of the tab order.
+ * One named button per panorama on the map, in the map's corner, visible while focused:
+ * focusing it lights its spot, Enter or Space (or a click) travels there. */
+function mapKeys(map: MapPlugin, tour: VirtualTourPlugin, site: SiteDoc): void {
+  const host = document.querySelector('.psv-map');
+  if (!host) return;
+  const nav = document.createElement('nav');
+  nav.className = 'dmp-map-keys';
+  nav.setAttribute('aria-label', 'Panoramas on the map');
+  for (const sp of site.panoramas) {
+    if (!sp.map_xy) continue;
+    const b = document.createElement('button');
+    b.type = 'button';
+    b.textContent = `Map: go to ${sp.title ?? sp.id}`;
+    b.setAttribute('aria-label', b.textContent);
+    b.dataset.node = sp.id;
+    b.addEventListener('focus', () => map.setActiveHotspot(sp.id));
+    b.addEventListener('blur', () => map.setActiveHotspot(null));
+    b.addEventListener('click', () => void tour.setCurrentNode(sp.id));
+    b.addEventListener('keydown', (e) => e.stopPropagation()); // not the viewer's keys
+    nav.appendChild(b);
+  }
+  host.appendChild(nav);
+}
+
 /** What a hot spot does, for its accessible name. */
 const HOTSPOT_WORD: Record<string, string> = { link: 'Open link', media: 'Play media', travel: 'Go to' };
 
@@ -325,6 +350,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const tour = viewer.getPlugin(VirtualTourPlugin) as VirtualTourPlugin;
   const range = viewer.getPlugin(VisibleRangePlugin) as VisibleRangePlugin;
   const map = hasMap ? (viewer.getPlugin(MapPlugin) as MapPlugin) : null;
+  if (map) mapKeys(map, tour, site);
   const zoom = new ZoomSpots(viewer, markers, (url) => problems.addFailed(url, null));
   const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log, sprites);
   const media = new MediaPanel(document.getElementById('media')!, log);
