@@ -420,6 +420,20 @@ def test_level_views_sit_on_the_true_cylinder(built, tmp_path, name):
             assert 0.05 < ramp < 0.5, ramp
 
 
+@pytest.mark.parametrize("wraps", [True, False])
+def test_panorama_directions_round_trip(wraps):
+    """Panorama pixels -> directions -> pixels, across a 360° seam and over a partial span
+    of more than half a turn (where a plain atan2 would jump)."""
+    frame = PanoramaFrame(1200, 200, 1200 / (2 * math.pi) if wraps else 250.0, 90.0, wraps)
+    xs = np.linspace(-0.4, 1199.4, 57) if wraps else np.linspace(-0.4, 250 * 4.5, 57)
+    xy = np.column_stack([xs, np.linspace(3, 190, 57)])
+    back = frame.pixels(frame.dirs(xy))
+    assert np.abs(back - xy).max() < 1e-9
+    # column x looks at yaw 2 pi (x + 0.5) / W, as the viewer's tiles do
+    d = frame.dirs(np.array([[-0.5, 90.0]]))[0]
+    assert np.allclose(d, [0, 0, 1])
+
+
 def test_a_level_darker_than_the_panorama_is_brought_to_its_colours(built):
     """A zoom level whose exposure differs from the panorama's is scaled to it (the view's
     gain), so that no brightness step shows at its edge."""

@@ -66,14 +66,15 @@ class PanoramaFrame:
 
     def pixels(self, d: np.ndarray) -> np.ndarray:
         """Directions (..., 3) -> panorama pixels (..., 2); a 360° panorama's columns in
-        ``[-0.5, W - 0.5)``."""
+        ``[-0.5, W - 0.5)``, a partial one's within half a turn of its middle."""
         d = np.asarray(d, dtype=np.float64)
         yaw = np.arctan2(d[..., 0], d[..., 2])
         rad = np.hypot(d[..., 0], d[..., 2])
         if self.wraps:
             x = np.mod(yaw * self.width / (2 * np.pi), self.width) - 0.5
         else:
-            x = yaw * self.focal_px - 0.5
+            mid = 0.5 * self.width / self.focal_px  # the span's middle, radians
+            x = (np.mod(yaw - mid + np.pi, 2 * np.pi) - np.pi + mid) * self.focal_px - 0.5
         return np.stack([x, self.horizon_row + self.focal_px * d[..., 1] / rad], axis=-1)
 
 
@@ -130,6 +131,7 @@ class LevelView:
             "pitch_deg": self.pitch_deg,
             "half_extent": [float(v) for v in self.half_extent],
             "gain": [float(v) for v in self.gain],
+            "fit_px": float(self.fit_px),
         }
 
 
