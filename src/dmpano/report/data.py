@@ -31,7 +31,6 @@ PACKAGES = (
     ("numpy", ("numpy",)),
     ("opencv", ("opencv-python-headless", "opencv-python", "opencv-contrib-python")),
     ("scipy", ("scipy",)),
-    ("matplotlib", ("matplotlib",)),
     ("rich", ("rich",)),
     ("jsonschema", ("jsonschema",)),
     ("numba", ("numba",)),

@@ -9,10 +9,8 @@ rebuild the page without the source video); the page inlines them.
 from __future__ import annotations
 
 import contextlib
-import io
 import json
 import math
-import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -377,16 +375,35 @@ def output_thumbnails(
 # ---- the plots ------------------------------------------------------------------------
 
 
+#: the plot's layout, SVG user units (the page scales the whole figure to its width)
+_PLOT_W, _PANEL_H, _LEFT, _RIGHT, _GAP, _BOTTOM = 1100, 92, 92, 14, 14, 34
+
+
+def _nice_ticks(lo: float, hi: float, n: int = 4) -> list[float]:
+    """About ``n`` round tick values (1, 2 or 5 times a power of ten apart) in [lo, hi]."""
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
+        return [lo] if math.isfinite(lo) else []
+    raw = (hi - lo) / n
+    mag = 10 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1, 2, 5, 10) if m * mag >= raw)
+    first = math.ceil(lo / step) * step
+    return [first + k * step for k in range(int((hi - first) / step + 1e-9) + 1)]
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.6g}" if abs(v) >= 1e-3 or v == 0 else f"{v:.2e}"
+
+
 def motion_plot_svg(data: dict) -> str:
     """The per-frame plots as one inline SVG element.
 
     One panel per series of :data:`dmpano.report.data.SERIES` plus an event strip
-    (failed pairs, corrections, zoom segments, moving objects). Each series' line has the
-    SVG id ``series-<key>``; its vertices are the finite values, one per frame (path
-    simplification is off, so the SVG holds exactly the plotted numbers).
+    (failed pairs, corrections, zoom segments, moving objects), drawn directly as SVG (a
+    plotting library cost the report more than a second to import and render). Each
+    series' line is the path inside the group with SVG id ``series-<key>``; its vertices
+    are the finite values, one per frame, a gap (a new ``M``) where a value is missing.
     """
-    import matplotlib
-    from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global state
+    from html import escape
 
     s = data["series"]
     x = np.array(s["index"], dtype=np.float64)
@@ -394,48 +411,121 @@ def motion_plot_svg(data: dict) -> str:
     corrected = data["corrected"]
     zooms = data["zoom_segments"]
     objects = data["object_frames"]
-    rc = {"svg.fonttype": "none", "path.simplify": False, "svg.hashsalt": "dmpano-report"}
-    with matplotlib.rc_context(rc):
-        fig = Figure(figsize=(11, 1.45 * (len(SERIES) + 1)), layout="constrained")
-        axes = fig.subplots(len(SERIES) + 1, 1, sharex=True)
-        for ax, (key, label) in zip(axes, SERIES, strict=False):
-            y = np.array([np.nan if v is None else v for v in s[key]], dtype=np.float64)
-            (line,) = ax.plot(x, y, lw=0.9, color="#1f5fa8")
-            line.set_gid(f"series-{key}")
-            ax.set_ylabel(label, fontsize=8)
-            ax.tick_params(labelsize=7)
-            ax.grid(True, lw=0.3, alpha=0.5)
-            for a, b in ((z["first"], z["last"]) for z in zooms):
-                ax.axvspan(a, b, color="#7b3fa0", alpha=0.12, lw=0)
-            for i in failed:
-                ax.axvline(i, color="#c62828", lw=0.6, alpha=0.6)
-            if key == "residual_sad" and corrected:
-                pos = {int(v): k for k, v in enumerate(s["index"])}
-                cy = [y[pos[c]] for c in corrected if c in pos]
-                ax.plot(corrected[: len(cy)], cy, "o", ms=3.5, mfc="none", color="#ef6c00")
-        ev = axes[-1]
-        rows = ["failed", "corrected", "zoom", *[f"object {k}" for k in objects]]
-        ev.set_yticks(range(len(rows)), rows, fontsize=7)
-        ev.set_ylim(-0.6, len(rows) - 0.4)
-        ev.invert_yaxis()
-        if failed:
-            ev.plot(failed, [0] * len(failed), "|", ms=9, color="#c62828", mew=1.5)
-        if corrected:
-            ev.plot(corrected, [1] * len(corrected), "|", ms=9, color="#ef6c00", mew=1.5)
-        for z in zooms:
-            ev.plot([z["first"], z["last"]], [2, 2], "-", lw=5, color="#7b3fa0")
-        for r, idx in enumerate(objects.values(), 3):
-            if idx:
-                ev.plot(idx, [r] * len(idx), "|", ms=7, color="#2e7d32")
-        ev.set_xlabel("input frame", fontsize=8)
-        ev.tick_params(labelsize=7)
-        ev.grid(True, axis="x", lw=0.3, alpha=0.5)
-        if len(x):
-            ev.set_xlim(x.min() - 0.5, x.max() + 0.5)
-        buf = io.StringIO()
-        fig.savefig(buf, format="svg", metadata={"Date": None})
-    svg = buf.getvalue()
-    svg = svg[svg.index("<svg") :]  # drop the XML prolog and doctype: inline SVG
-    return re.sub(
-        r'<svg([^>]*?) width="[^"]*" height="[^"]*"', r'<svg\1 width="100%"', svg, count=1
+    rows = ["failed", "corrected", "zoom", *[f"object {k}" for k in objects]]
+    event_h = max(_PANEL_H * 0.6, 14 * len(rows) + 10)
+    height = len(SERIES) * (_PANEL_H + _GAP) + event_h + _BOTTOM
+    x0, x1 = (float(x.min()) - 0.5, float(x.max()) + 0.5) if len(x) else (0.0, 1.0)
+    left, right = _LEFT, _PLOT_W - _RIGHT
+
+    def sx(v):
+        return left + (np.asarray(v, dtype=np.float64) - x0) / (x1 - x0) * (right - left)
+
+    out = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {_PLOT_W} {height:.0f}" '
+        'width="100%" font-family="sans-serif" font-size="10" role="img" '
+        'aria-label="per-frame motion parameters">'
+    ]
+    xticks = _nice_ticks(x0, x1, 10)
+
+    def panel(top: float, h: float) -> None:
+        out.append(
+            f'<rect x="{left}" y="{top:.1f}" width="{right - left}" height="{h:.1f}" '
+            'fill="none" stroke="#999" stroke-width="0.6"/>'
+        )
+        for t in xticks:
+            out.append(
+                f'<line x1="{sx(t):.2f}" y1="{top:.1f}" x2="{sx(t):.2f}" y2="{top + h:.1f}" '
+                'stroke="#ddd" stroke-width="0.4"/>'
+            )
+        for a, b in ((z["first"], z["last"]) for z in zooms):
+            out.append(
+                f'<rect x="{sx(a):.2f}" y="{top:.1f}" width="{sx(b) - sx(a):.2f}" '
+                f'height="{h:.1f}" fill="#7b3fa0" fill-opacity="0.12"/>'
+            )
+
+    for k, (key, label) in enumerate(SERIES):
+        top = k * (_PANEL_H + _GAP) + 4
+        y = np.array([np.nan if v is None else v for v in s[key]], dtype=np.float64)
+        fin = y[np.isfinite(y)]
+        lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (0.0, 1.0)
+        if hi - lo < 1e-12:
+            lo, hi = lo - 1.0, hi + 1.0
+        pad = 0.06 * (hi - lo)
+        lo, hi = lo - pad, hi + pad
+
+        def sy(v, top=top, lo=lo, hi=hi):
+            return top + _PANEL_H - (np.asarray(v, dtype=np.float64) - lo) / (hi - lo) * _PANEL_H
+
+        panel(top, _PANEL_H)
+        for t in _nice_ticks(lo, hi, 3):
+            ty = float(sy(t))
+            out.append(
+                f'<line x1="{left}" y1="{ty:.2f}" x2="{right}" y2="{ty:.2f}" stroke="#eee" '
+                f'stroke-width="0.4"/><text x="{left - 4}" y="{ty + 3:.2f}" '
+                f'text-anchor="end">{_fmt(t)}</text>'
+            )
+        out.append(
+            f'<text x="12" y="{top + _PANEL_H / 2:.1f}" text-anchor="middle" '
+            f'transform="rotate(-90 12 {top + _PANEL_H / 2:.1f})">{escape(label)}</text>'
+        )
+        for i in failed:
+            out.append(
+                f'<line x1="{sx(i):.2f}" y1="{top:.1f}" x2="{sx(i):.2f}" '
+                f'y2="{top + _PANEL_H:.1f}" stroke="#c62828" stroke-opacity="0.6"/>'
+            )
+        d, pen = [], "M"
+        for xv, yv in zip(sx(x), sy(y), strict=True):
+            if not math.isfinite(yv):
+                pen = "M"
+                continue
+            d.append(f"{pen}{xv:.2f} {yv:.2f}")
+            pen = "L"
+        out.append(
+            f'<g id="series-{key}">\n<path d="{" ".join(d)}" fill="none" stroke="#1f5fa8" '
+            'stroke-width="0.9"/></g>'
+        )
+        if key == "residual_sad" and corrected:
+            pos = {int(v): j for j, v in enumerate(s["index"])}
+            for c in corrected:
+                if c in pos and math.isfinite(y[pos[c]]):
+                    out.append(
+                        f'<circle cx="{sx(c):.2f}" cy="{float(sy(y[pos[c]])):.2f}" r="3" '
+                        'fill="none" stroke="#ef6c00"/>'
+                    )
+    top = len(SERIES) * (_PANEL_H + _GAP) + 4
+    panel(top, event_h)
+
+    def row_y(r: int) -> float:
+        return top + 8 + r * (event_h - 16) / max(1, len(rows) - 1)
+
+    for r, name in enumerate(rows):
+        out.append(
+            f'<text x="{left - 4}" y="{row_y(r) + 3:.1f}" text-anchor="end">{escape(name)}</text>'
+        )
+
+    def ticks(idx, r: int, colour: str) -> None:
+        for i in idx:
+            out.append(
+                f'<line x1="{sx(i):.2f}" y1="{row_y(r) - 5:.1f}" x2="{sx(i):.2f}" '
+                f'y2="{row_y(r) + 5:.1f}" stroke="{colour}" stroke-width="1.5"/>'
+            )
+
+    ticks(failed, 0, "#c62828")
+    ticks(corrected, 1, "#ef6c00")
+    for z in zooms:
+        out.append(
+            f'<line x1="{sx(z["first"]):.2f}" y1="{row_y(2):.1f}" x2="{sx(z["last"]):.2f}" '
+            f'y2="{row_y(2):.1f}" stroke="#7b3fa0" stroke-width="5"/>'
+        )
+    for r, idx in enumerate(objects.values(), 3):
+        ticks(idx or [], r, "#2e7d32")
+    base = top + event_h
+    for t in xticks:
+        out.append(
+            f'<text x="{sx(t):.2f}" y="{base + 13:.1f}" text-anchor="middle">{_fmt(t)}</text>'
+        )
+    out.append(
+        f'<text x="{(left + right) / 2:.1f}" y="{base + 28:.1f}" text-anchor="middle">'
+        "input frame</text></svg>"
     )
+    return "\n".join(out)
