@@ -4,6 +4,7 @@ sweeps (with estimated motion), the background without movers, and the bundle's 
 from __future__ import annotations
 
 import json
+import math
 
 import cv2
 import numpy as np
@@ -187,6 +188,23 @@ def test_detection_matches_the_true_sprite_masks(sweeps):
     assert res.reregistered > 0
 
 
+def test_sprite_alpha_is_feathered_inside_the_contour():
+    """A disc's sprite alpha: 0 outside the mask, 255 two pixels in, a ramp between whose
+    sum is the disc's area within about a pixel of perimeter (the edge is not thickened)."""
+    from dmpano.dynamic.stage import sprite_alpha
+
+    yy, xx = np.mgrid[0:41, 0:41]
+    r = 15.0
+    mask = (xx - 20) ** 2 + (yy - 20) ** 2 <= r**2
+    alpha = sprite_alpha(mask).astype(float) / 255
+    assert (alpha[~mask] == 0).all() and alpha[20, 20] == 1
+    ring = mask & (alpha < 1)
+    assert ring.any() and (alpha[ring] > 0).all()
+    # soft, and inside: the ramp takes off about one pixel of the disc's radius
+    area = alpha.sum()
+    assert math.pi * (r - 1.5) ** 2 < area < math.pi * r**2
+
+
 @pytest.mark.slow
 def test_large_frames_are_analysed_shrunk_and_answered_at_full_size(sweeps):
     """768x576 (twice the tuned size): analysed at 384x288, masks back at full size."""
@@ -200,6 +218,14 @@ def test_large_frames_are_analysed_shrunk_and_answered_at_full_size(sweeps):
     obj = max((o for objs in res.frames.values() for o in objs), key=lambda o: o.region.area)
     sprite = cv2.imdecode(np.frombuffer(obj.sprite_png, np.uint8), cv2.IMREAD_UNCHANGED)
     assert sprite.shape[:2] == obj.region.mask.shape  # cut from the full-size frame
+    # cut along the contour with a feathered edge: opaque inside, a ramp at the contour
+    alpha = sprite[..., 3]
+    mask = obj.region.mask
+    assert (alpha[~mask] == 0).all()
+    deep = cv2.erode(mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    assert (alpha[deep] == 255).all()
+    edge = mask & ~(cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+    assert 0 < np.median(alpha[edge]) < 255
     x0, y0, x1, y1 = obj.region.bbox  # the contour lies on the full-size region
     assert x0 - 2 <= obj.contour[:, 0].min() and obj.contour[:, 0].max() <= x1 + 2
     assert y0 - 2 <= obj.contour[:, 1].min() and obj.contour[:, 1].max() <= y1 + 2

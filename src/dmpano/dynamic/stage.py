@@ -50,8 +50,8 @@ class FrameObject:
     region : Region
         The mask the contour encloses, cropped to its box.
     sprite_png : bytes
-        BGRA PNG of the frame cut along the contour (alpha 255 inside), the crop of
-        ``region``'s box.
+        BGRA PNG of the frame cut along the contour (alpha 255 inside, feathered to 0 at
+        the contour: :func:`sprite_alpha`), the crop of ``region``'s box.
     track : int
         Track id once linked (0 before).
     panorama_xy : ndarray (2,) or None
@@ -123,13 +123,28 @@ class ObjectsResult:
         return sum(len(v) for v in self.frames.values())
 
 
+#: the sprites' alpha rises from 0 to 255 over this many pixels inside the contour: a
+#: soft edge over the panorama, not a staircase (and a mask a pixel too wide shows less)
+SPRITE_FEATHER_PX = 2.0
+
+
+def sprite_alpha(mask: np.ndarray, feather: float = SPRITE_FEATHER_PX) -> np.ndarray:
+    """Feathered alpha (H, W) uint8 of a region's mask (H, W) bool: rising linearly from
+    the contour (the mask's edge, half a pixel outside its boundary pixels' centres) to
+    255 at ``feather`` pixels inside it; 0 outside. The ramp lies inside the mask, so the
+    sprite keeps its box (the viewer places it by it)."""
+    # distance of each mask pixel's centre to the nearest pixel outside (1 on the boundary)
+    inside = cv2.distanceTransform(np.pad(mask.astype(np.uint8), 1), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    t = np.clip((inside - 0.5) / feather, 0, 1)
+    return np.round(t * 255).astype(np.uint8)
+
+
 def _sprite(image: np.ndarray, region: Region) -> bytes:
     x0, y0, x1, y1 = region.bbox
     crop = image[y0 : y1 + 1, x0 : x1 + 1]
     if crop.ndim == 2:
         crop = cv2.cvtColor(crop, cv2.COLOR_GRAY2BGR)
-    alpha = region.mask.astype(np.uint8) * 255
-    ok, buf = cv2.imencode(".png", np.dstack([crop, alpha]))
+    ok, buf = cv2.imencode(".png", np.dstack([crop, sprite_alpha(region.mask)]))
     return buf.tobytes() if ok else b""
 
 
