@@ -222,9 +222,14 @@ def test_large_frames_are_analysed_shrunk_and_answered_at_full_size(sweeps):
     alpha = sprite[..., 3]
     mask = obj.region.mask
     assert (alpha[~mask] == 0).all()
-    deep = cv2.erode(mask.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
-    assert (alpha[deep] == 255).all()
-    edge = mask & ~(cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
+
+    # (outside the box is outside the contour: erode with a zero border)
+    def eroded(k):
+        m = cv2.erode(np.pad(mask.astype(np.uint8), k), np.ones((2 * k + 1, 2 * k + 1), np.uint8))
+        return m[k:-k, k:-k] > 0
+
+    assert (alpha[eroded(3)] == 255).all()
+    edge = mask & ~eroded(1)
     assert 0 < np.median(alpha[edge]) < 255
     x0, y0, x1, y1 = obj.region.bbox  # the contour lies on the full-size region
     assert x0 - 2 <= obj.contour[:, 0].min() and obj.contour[:, 0].max() <= x1 + 2

@@ -67,6 +67,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "dmpano.bundle.tour_cli",
         "make a tour of several bundles: a map, travel links between them",
     ),
+    "encode": (
+        "dmpano.coding.cli",
+        "code a bundle or a video as one small .dmpv file (panorama, cameras, sprites)",
+    ),
+    "decode": ("dmpano.coding.cli", "rebuild the video of a .dmpv file"),
     "view": ("dmpano.view.cli", "show a bundle or a tour in the browser (local server)"),
     "export": (
         "dmpano.view.cli",

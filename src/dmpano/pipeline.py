@@ -1131,7 +1131,8 @@ def write_result(
 
 def _frames_doc(result: BuildResult, entries: list[dict]) -> list[dict]:
     """The manifest's frames: each motion entry with where the frame goes (its transform to
-    the conic mosaic, its rotation) and whether it entered the panorama."""
+    the conic mosaic, its rotation), its exposure factor and whether it entered the
+    panorama."""
     geo = result.geometry
     frames = []
     for k, (entry, p) in enumerate(zip(entries, geo.to_mosaic, strict=True)):
@@ -1143,6 +1144,8 @@ def _frames_doc(result: BuildResult, entries: list[dict]) -> list[dict]:
         if geo.rotations is not None:
             entry["rotation"] = [[float(x) for x in row] for row in geo.rotations.v[k]]
         entry["in_panorama"] = True if result.in_panorama is None else bool(result.in_panorama[k])
+        # the factor the mosaic multiplied the frame by (its exposure against the panorama's)
+        entry["exposure"] = float(geo.gains[k])
         frames.append(entry)
     return frames
 
@@ -1171,6 +1174,7 @@ def _panorama_doc(result: BuildResult, horizon: float, equirect: dict | None, ti
         "focal_px": geo.focal,
         "focal_assumed": not geo.wraps,  # not measured by a closed turn
         "focal_source": geo.extra.get("focal_source", ""),
+        "object_only_px": int(geo.extra.get("object_only_px", 0)),
         "horizon_row": horizon,
         "projection": projection,
         "cone": None if geo.cone is None else geo.cone.to_dict(),

@@ -406,6 +406,8 @@ class MosaicBuilder:
         self._last_user = self._plan_band_users() if self._median else {}
         self.background = np.zeros((ph, pw, 3), np.uint8) if self._median else None
         self._filled = np.zeros((ph, pw), bool) if self._median else None
+        #: background pixels whose every sample was a moving object's (filled around)
+        self._object_only = np.zeros((ph, pw), bool) if self._median else None
 
     # -- strips (§3.2) --
     def _strip_weight(self, t: int) -> np.ndarray:
@@ -484,10 +486,11 @@ class MosaicBuilder:
             for b, (b0, b1) in enumerate(self._bands):
                 if not (b0 <= hi and b1 - 1 >= lo):
                     continue
-                mx, my, ok = self.view.frame_map(t, self._band_data(b, turn))
+                mx, my, seen = self.view.frame_map(t, self._band_data(b, turn))
+                ok = seen
                 if exclude is not None:  # moving objects (§4) do not feed the background
-                    ok &= cv2.remap(exclude, mx, my, cv2.INTER_NEAREST, borderValue=0) == 0
-                if not ok.any():
+                    ok = seen & (cv2.remap(exclude, mx, my, cv2.INTER_NEAREST, borderValue=0) == 0)
+                if not seen.any():
                     continue
                 sample = cv2.remap(image, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
                 if gain != 1.0:
@@ -495,7 +498,9 @@ class MosaicBuilder:
                 if b in self._done:
                     continue
                 stack = self._stacks.setdefault(b, [])
-                stack.append((sample, ok))
+                # the object pixels are kept apart: where every sample of a place is a
+                # mover, the median of them beats a hole (see _median_band)
+                stack.append((sample, ok, None if ok is seen else seen))
                 self._fed[b] = t
                 if len(stack) >= 2 * self.config.median_stack:
                     del stack[::2]  # keep the stack bounded: thin it evenly
@@ -521,15 +526,22 @@ class MosaicBuilder:
 
     def _median_band(self, band: tuple[int, int], items: list) -> None:
         """The temporal median of one band's samples (§3.4), written into the background."""
-        vals = np.stack([s for s, _ in items]).astype(np.uint16)  # (K, H, B, 3)
-        ok = np.stack([m for _, m in items])  # (K, H, B)
-        vals[~ok] = 256  # invalid samples sort last
-        vals.sort(axis=0)
-        count = ok.sum(axis=0)
-        idx = np.maximum(count - 1, 0) // 2
-        med = np.take_along_axis(vals, idx[None, ..., None].repeat(3, axis=-1), axis=0)[0]
+        raw = np.stack([s for s, _, _ in items]).astype(np.uint16)  # (K, H, B, 3)
+        ok = np.stack([m for _, m, _ in items])  # (K, H, B)
+        med, count = _masked_median(raw.copy(), ok)
         b0, b1 = band
         filled = count > 0
+        if any(seen is not None for _, _, seen in items):
+            # a place every sample of which shows a mover (one that stayed there while the
+            # camera looked): neither a hole nor the mover; marked, and filled from the
+            # background around it once every band is done (finish)
+            seen = np.stack([m if v is None else v for _, m, v in items])
+            lost = ~filled & seen.any(axis=0)
+            if lost.any():
+                med_all, _ = _masked_median(raw, seen)
+                med[lost] = med_all[lost]
+                filled |= lost
+                self._object_only[:, b0:b1] |= lost
         self.background[:, b0:b1][filled] = med[filled].astype(np.uint8)
         self._filled[:, b0:b1] |= filled
 
@@ -589,6 +601,11 @@ class MosaicBuilder:
         self._last_fed_col = c
         return True
 
+    @property
+    def object_only_pixels(self) -> int:
+        """Background pixels every sample of which was a moving object's (inpainted)."""
+        return 0 if self._object_only is None else int(self._object_only.sum())
+
     def finish(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return the conic mosaic (uint8), its coverage mask, and the panorama (uint8).
 
@@ -608,6 +625,11 @@ class MosaicBuilder:
             strips = self.rectify(mosaic)
         if self.background is None:
             return mosaic, cover, strips
+        if self._object_only.any():
+            # inpainted from the background around (Telea's method): a smooth patch where
+            # a mover stood in every view of a place, instead of the mover or a hole
+            hole = cv2.dilate(self._object_only.astype(np.uint8), np.ones((3, 3), np.uint8))
+            self.background = cv2.inpaint(self.background, hole, 5, cv2.INPAINT_TELEA)
         pano = np.where(self._filled[..., None], self.background, strips)
         return mosaic, cover, pano
 
@@ -622,6 +644,16 @@ class MosaicBuilder:
         mos -= np.asarray(geo.mosaic_origin)
         mx, my = mos[..., 0].astype(np.float32), mos[..., 1].astype(np.float32)
         return cv2.remap(mosaic, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def _masked_median(vals: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel median of the samples ``vals`` (K, H, B, 3) uint16 where ``ok`` (K, H, B):
+    (H, B, 3) and the count (H, B). ``vals`` is sorted in place."""
+    vals[~ok] = 256  # invalid samples sort last
+    vals.sort(axis=0)
+    count = ok.sum(axis=0)
+    idx = np.maximum(count - 1, 0) // 2
+    return np.take_along_axis(vals, idx[None, ..., None].repeat(3, axis=-1), axis=0)[0], count
 
 
 def _normalise(acc: np.ndarray, wsum: np.ndarray) -> np.ndarray:
@@ -654,4 +686,6 @@ def build_panorama(
     except BaseException:
         builder.close()  # stop the median worker before the error goes up
         raise
-    return builder.finish()
+    out = builder.finish()
+    geo.extra["object_only_px"] = builder.object_only_pixels
+    return out

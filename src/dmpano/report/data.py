@@ -201,6 +201,17 @@ def problems(manifest: dict, config: ReportConfig) -> list[dict]:
                 f"({pano['focal_px']:.1f} px) is not measured: {pano.get('focal_source', '')}",
             }
         )
+    hidden = int(pano.get("object_only_px") or 0)
+    if hidden:
+        out.append(
+            {
+                "level": "warning",
+                "title": f"{hidden} panorama pixels were never seen without a moving object",
+                "detail": "a mover stayed in front of them in every frame that looked there; "
+                "they are filled from the background around them (inpainted), not shown "
+                "as seen",
+            }
+        )
     median, large = large_residuals(manifest, config.large_residual_ratio)
     if large:
         out.append(
