@@ -208,3 +208,22 @@ def test_quality_is_checked(coded, tmp_path):
     with pytest.raises(ParameterError, match="quality"):
         encode(bundle, quality=0)
     assert not list(Path(tmp_path).iterdir())
+
+
+# --- the Bjøntegaard delta ----------------------------------------------------------------
+
+
+def test_bd_rate_of_curves_a_known_ratio_apart():
+    """Two curves whose rates differ by a constant factor at every PSNR: the BD-rate is that
+    factor minus 1 exactly; swapped, its inverse; curves without a shared range: NaN."""
+    from dmpano.coding.bdrate import bd_rate
+
+    psnr = np.array([30.0, 33.0, 36.0, 39.0])
+    rate = np.array([100.0, 180.0, 330.0, 610.0])
+    assert bd_rate(rate, psnr, 0.8 * rate, psnr) == pytest.approx(-0.2, abs=1e-12)
+    assert bd_rate(0.8 * rate, psnr, rate, psnr) == pytest.approx(0.25, abs=1e-12)
+    # the test codec's points sit elsewhere on the same curve: the shared range decides
+    q2 = np.array([31.0, 34.5, 37.0])
+    r2 = 0.5 * np.exp(np.interp(q2, psnr, np.log(rate)))
+    assert bd_rate(rate, psnr, r2, q2) == pytest.approx(-0.5, abs=0.02)
+    assert math.isnan(bd_rate(rate, psnr, rate, psnr + 20))
