@@ -498,8 +498,8 @@ class MosaicBuilder:
                 if b in self._done:
                     continue
                 stack = self._stacks.setdefault(b, [])
-                # the object pixels are kept apart: where every sample of a place is a
-                # mover, the median of them beats a hole (see _median_band)
+                # the object pixels are kept apart: a place every sample of which is a
+                # mover is known as such, and filled from around it (_median_band, finish)
                 stack.append((sample, ok, None if ok is seen else seen))
                 self._fed[b] = t
                 if len(stack) >= 2 * self.config.median_stack:
