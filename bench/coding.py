@@ -7,7 +7,8 @@ Inputs: three synthetic 384x288 sweeps of the bundled panorama (``static``: a 36
 ``walkers``: two moving sprites; ``zoom``: a 2x zoom halfway), FFV1 (lossless) as the
 source; with ``--real``, the shared real clips too (``../shared/data/videos``). For each:
 
-* DMP: the bundle built once (objects on), then ``encode`` at qualities 30, 50, 70, 90;
+* DMP: the bundle built once (objects on), then ``encode`` at qualities 30, 50, 70, 90,
+  and at quality 50 with the residual layer at x265 CRFs 22, 27, 32, 37;
 * x264 ``-preset veryslow``, x265 ``-preset slow`` and SVT-AV1 ``-preset 6`` (Debian's
   ffmpeg) at four CRFs each, from the same source, 4:2:0;
 
@@ -38,6 +39,8 @@ PEERS = {
     "SVT-AV1 preset 6": (["-c:v", "libsvtav1", "-preset", "6"], "-crf", (42, 49, 56, 63)),
 }  # fmt: skip
 QUALITIES = (30, 50, 70, 90)
+#: the residual layer's x265 CRFs, over the panorama and sprites of quality 50
+RESIDUAL_CRFS = (22, 27, 32, 37)
 
 
 def _sweeps(work: Path) -> dict[str, Path]:
@@ -97,6 +100,12 @@ def measure(name: str, video: Path, work: Path) -> dict:
         curves.setdefault("DMP", []).append((clip.stat().st_size, psnr, ssim, q))
         print(f"{name} DMP q{q}: {clip.stat().st_size} B {psnr:.2f} dB {ssim:.4f} "
               f"(decode {len(rebuilt) / dec:.0f} frames/s)", flush=True)  # fmt: skip
+    for crf in RESIDUAL_CRFS:
+        clip = d / f"dmp_q50_r{crf}.dmpv"
+        encode_file(bundle, clip, 50, residual=crf, source=source)
+        psnr, ssim = score_frames(frames(read_stream(clip)), source)
+        curves.setdefault("DMP + residual", []).append((clip.stat().st_size, psnr, ssim, crf))
+        print(f"{name} DMP q50 + residual CRF {crf}: {clip.stat().st_size} B {psnr:.2f} dB")
     for peer, (args, flag, values) in PEERS.items():
         for v in values:
             out = d / f"{peer.split()[0]}_{v}.mp4"
@@ -112,8 +121,8 @@ def _svg(results: dict, path: Path) -> None:
     import math
     from html import escape
 
-    colours = {"DMP": "#c62828", "x264 veryslow": "#1f5fa8", "x265 slow": "#2e7d32",
-               "SVT-AV1 preset 6": "#7b3fa0"}  # fmt: skip
+    colours = {"DMP": "#c62828", "DMP + residual": "#ef6c00", "x264 veryslow": "#1f5fa8",
+               "x265 slow": "#2e7d32", "SVT-AV1 preset 6": "#7b3fa0"}  # fmt: skip
     pw, ph, m = 360, 260, 46
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {pw * len(results)} {ph + 30}" '
            'font-family="sans-serif" font-size="11">']  # fmt: skip
@@ -178,22 +187,30 @@ def main() -> int:
     if a.only:
         inputs = {k: v for k, v in inputs.items() if k in a.only}
     results = {name: measure(name, video, work) for name, video in inputs.items()}
-    print("\n| input | codec | kB at each point | Y-PSNR (dB) | SSIM | BD-rate of DMP |")
-    print("|---|---|---|---|---|---:|")
+    print(
+        "\n| input | codec | kB at each point | Y-PSNR (dB) | SSIM "
+        "| BD-rate of DMP | of DMP + residual |"
+    )
+    print("|---|---|---|---|---|---:|---:|")
+    ours = ("DMP", "DMP + residual")
     for name, res in results.items():
-        dmp = sorted(res["curves"]["DMP"])
         for peer, c in res["curves"].items():
             c = sorted(c)
-            bd = ""
-            if peer != "DMP":
+            bds = []
+            for mine in ours:
+                if peer in ours:
+                    bds.append("")
+                    continue
+                m = sorted(res["curves"][mine])
                 r = bd_rate(
-                    [p[0] for p in c], [p[1] for p in c], [p[0] for p in dmp], [p[1] for p in dmp]
+                    [p[0] for p in c], [p[1] for p in c], [p[0] for p in m], [p[1] for p in m]
                 )
-                bd = "no shared range" if r != r else f"{100 * r:+.0f} %"
+                bds.append("no shared range" if r != r else f"{100 * r:+.0f} %")
             kb = " / ".join(f"{p[0] / 1e3:.0f}" for p in c)
             db = " / ".join(f"{p[1]:.1f}" for p in c)
             ss = " / ".join(f"{p[2]:.3f}" for p in c)
-            print(f"| {name} ({res['frames']} frames) | {peer} | {kb} | {db} | {ss} | {bd} |")
+            row = f"| {name} ({res['frames']} frames) | {peer} | {kb} | {db} | {ss} |"
+            print(f"{row} {bds[0]} | {bds[1]} |")
     _svg(results, a.svg)
     print(f"\nwrote {a.svg}")
     return 0

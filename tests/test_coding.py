@@ -227,3 +227,24 @@ def test_bd_rate_of_curves_a_known_ratio_apart():
     r2 = 0.5 * np.exp(np.interp(q2, psnr, np.log(rate)))
     assert bd_rate(rate, psnr, r2, q2) == pytest.approx(-0.5, abs=0.02)
     assert math.isnan(bd_rate(rate, psnr, rate, psnr + 20))
+
+
+def test_the_residual_layer_brings_the_frames_closer_to_the_source(coded, tmp_path):
+    """With the residual layer (what the prediction misses, coded by x265) the rebuilt
+    frames are nearer the source, by more the lower its CRF; decoding a range gives those
+    frames of the whole."""
+    work, bundle, clip, _ = coded
+    source = [f.image for f in open_frames(work / "sweep" / "sweep.mp4")]
+    plain, _ = score_frames(frames(read_stream(clip)), source)
+    scores = []
+    for crf in (34, 22):
+        out = tmp_path / f"r{crf}.dmpv"
+        sections = encode_file(bundle, out, quality=60, residual=crf)
+        assert sections[-1].name == "residual"
+        stream = read_stream(out)
+        scores.append(score_frames(frames(stream), source)[0])
+        part = list(frames(stream, 5, 9))
+        whole = list(frames(stream, 0, 9))
+        assert len(part) == 4 and all((a == b).all() for a, b in zip(part, whole[5:], strict=True))
+    print(f"without {plain:.2f} dB; residual CRF 34: {scores[0]:.2f}, CRF 22: {scores[1]:.2f}")
+    assert plain < scores[0] < scores[1] and scores[1] > plain + 3

@@ -30,6 +30,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     enc.add_argument("-o", "--output", required=True, type=Path, metavar="CLIP.dmpv")
     enc.add_argument("--quality", type=int, default=60, metavar="Q", help="1-100 (default 60)")
     enc.add_argument(
+        "--residual",
+        type=int,
+        default=None,
+        metavar="CRF",
+        help="add the residual layer (what the DMP misses, coded by x265 at this CRF, "
+        "e.g. 28); needs the source video",
+    )
+    enc.add_argument(
         "--report",
         action="store_true",
         help="print each section's bytes and the rebuilt frames' PSNR/SSIM against the source",
@@ -78,13 +86,13 @@ def _encode(args) -> int:
     src = args.input
     if src.is_dir():
         bundle = Bundle.open(src)
-        sections = encode_file(bundle, args.output, args.quality)
+        sections = encode_file(bundle, args.output, args.quality, args.residual)
     else:
         from dmpano.pipeline import build
 
         with tempfile.TemporaryDirectory(prefix="dmpano-encode-") as tmp:
             bundle = build(src, Path(tmp) / "bundle")
-            sections = encode_file(bundle, args.output, args.quality)
+            sections = encode_file(bundle, args.output, args.quality, args.residual)
             if args.report:
                 _report(args, sections, bundle)
                 return 0

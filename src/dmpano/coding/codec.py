@@ -22,6 +22,7 @@ Frames are BGR uint8, pixel (x, y) with the origin at the centre of the top-left
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import lzma
@@ -45,6 +46,8 @@ ROT_STEP = 1e-6  # radians of rotation vector
 LOG_STEP = 1e-6  # of log zoom and log exposure
 #: the rendering map is computed exactly every GRID pixels and interpolated in between
 GRID = 8
+#: the residual layer codes ``source - prediction + RESIDUAL_OFFSET``, clipped to 0-255
+RESIDUAL_OFFSET = 128
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,7 @@ class Stream:
     zoom: np.ndarray  #: (N,)
     gain: np.ndarray  #: (N,) exposure bringing frame t to the panorama's
     tracks: list  #: per track: list of (position, x0, y0, BGRA sprite)
+    residual: bytes | None = None  #: the residual layer's video (HEVC in MP4), if coded
 
     @property
     def frame_count(self) -> int:
@@ -228,13 +232,89 @@ def encode(bundle, quality: int = 60) -> list[Section]:
     ]
 
 
-def encode_file(bundle, out: str | Path, quality: int = 60) -> list[Section]:
-    """Encode ``bundle`` into the file ``out`` (written whole, then renamed into place)."""
+def residual_section(sections: list[Section], source, fps: float, crf: int) -> Section:
+    """The residual layer: each source frame minus what the stream of ``sections``
+    predicts for it (the decoder's own prediction), offset by :data:`RESIDUAL_OFFSET`,
+    coded by x265 at ``crf``.
+
+    Parameters
+    ----------
+    source : iterable of ndarray (H, W, 3) uint8 BGR
+        The frames the bundle was built from, in the stream's order.
+    """
+    stream = stream_of(pack(sections))
+    w, h = stream.size
+    with tempfile.TemporaryDirectory(prefix="dmpano-dmpv-") as tmp:
+        out = Path(tmp) / "residual.mp4"
+        cmd = [
+            _ffmpeg(), "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24",
+            "-s", f"{w}x{h}", "-r", f"{fps:g}", "-i", "-",
+            "-c:v", "libx265", "-preset", "slow", "-crf", str(crf),
+            "-x265-params", "log-level=0", "-pix_fmt", "yuv420p",
+            "-movflags", "+faststart", str(out),
+        ]  # fmt: skip
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+        count = 0
+        try:
+            for pred, src in zip(predictions(stream), source, strict=False):
+                res = src.astype(np.int16) - pred.astype(np.int16) + RESIDUAL_OFFSET
+                proc.stdin.write(np.clip(res, 0, 255).astype(np.uint8).tobytes())
+                count += 1
+            proc.stdin.close()
+            err = proc.stderr.read().decode("utf-8", "replace").strip()
+            if proc.wait() != 0 or not out.is_file():
+                raise OutputError(f"ffmpeg could not code the residual: {err[-200:]}")
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            proc.stderr.close()
+        if count != stream.frame_count:
+            raise InputError(
+                f"the source has {count} frames where the bundle has {stream.frame_count}; "
+                "give the video the bundle was built from"
+            )
+        return Section("residual", "hevc-mp4", out.read_bytes())
+
+
+def encode_file(
+    bundle, out: str | Path, quality: int = 60, residual: int | None = None, source=None
+) -> list[Section]:
+    """Encode ``bundle`` into the file ``out`` (written whole, then renamed into place);
+    with ``residual`` (an x265 CRF) the residual layer too, from ``source`` (default: the
+    bundle's source video)."""
     from dmpano.io.atomic import atomic_write_bytes
 
     sections = encode(bundle, quality)
+    if residual is not None:
+        check_param(
+            isinstance(residual, int) and 0 <= residual <= 51,
+            "residual",
+            "an x265 CRF, an int in 0-51",
+            residual,
+        )
+        if source is None:
+            source = _source_frames(bundle)
+        fps = float(bundle.manifest["source"].get("fps") or 30.0)
+        sections.append(residual_section(sections, source, fps, residual))
     atomic_write_bytes(out, pack(sections))
     return sections
+
+
+def _source_frames(bundle) -> Iterator[np.ndarray]:
+    """The bundle's input frames, in its frames' order (its source must be readable)."""
+    from dmpano.errors import DmpanoError
+    from dmpano.io import open_frames
+
+    path = bundle.manifest["source"]["path"]
+    try:
+        frames_in = open_frames(path)
+    except DmpanoError as exc:
+        raise InputError(
+            f"the residual layer needs the video the bundle was built from ({exc})"
+        ) from None
+    wanted = {int(f["index"]) for f in bundle.manifest["frames"]}
+    return (f.image for f in frames_in if f.index in wanted)
 
 
 # ---- decoding ---------------------------------------------------------------------------
@@ -254,15 +334,20 @@ def _read_track(data: bytes, canvas: tuple[int, int], count: int) -> Iterator[np
 
 def read_stream(path: str | Path) -> Stream:
     """Read and check a ``.dmpv`` file; its sections decoded (frames are rendered by
-    :func:`render`)."""
-    from PIL import Image
-    from scipy.spatial.transform import Rotation
-
+    :func:`render`, or all of them, residual included, by :func:`frames`)."""
     path = Path(path)
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+    return stream_of(data, path)
+
+
+def stream_of(data: bytes, path: str | Path = "input") -> Stream:
+    """:func:`read_stream` of a ``.dmpv`` file's bytes."""
+    from PIL import Image
+    from scipy.spatial.transform import Rotation
+
     sections = unpack(data, path)
     for need in ("header", "cameras", "panorama"):
         if need not in sections:
@@ -297,6 +382,7 @@ def read_stream(path: str | Path) -> Stream:
         zoom=np.exp(logs[:, 0]),
         gain=np.exp(logs[:, 1]),
         tracks=tracks,
+        residual=sections["residual"].data if "residual" in sections else None,
     )
 
 
@@ -369,8 +455,9 @@ def _paste(frame: np.ndarray, sprite: np.ndarray, x0: int, y0: int) -> None:
     ).astype(np.uint8)
 
 
-def frames(stream: Stream, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
-    """The rebuilt frames ``start .. stop - 1`` (positions), in order."""
+def predictions(stream: Stream, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
+    """The frames ``start .. stop - 1`` (positions) as the DMP predicts them: panorama,
+    cameras, exposure and sprites, without the residual layer."""
     stop = stream.frame_count if stop is None else min(stop, stream.frame_count)
     sprites: dict[int, list] = {}
     for items in stream.tracks:
@@ -378,3 +465,67 @@ def frames(stream: Stream, start: int = 0, stop: int | None = None) -> Iterator[
             sprites.setdefault(t, []).append((x0, y0, sprite))
     for t in range(max(0, start), stop):
         yield render(stream, t, sprites)
+
+
+def frames(stream: Stream, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
+    """The rebuilt frames ``start .. stop - 1`` (positions), in order: the prediction, plus
+    the residual layer when the stream has one."""
+    if stream.residual is None:
+        yield from predictions(stream, start, stop)
+        return
+    stop = stream.frame_count if stop is None else min(stop, stream.frame_count)
+    w, h = stream.size
+    with _video_frames(stream.residual, (w, h)) as residuals:
+        for t, pred in enumerate(predictions(stream, 0, stop)):
+            res = next(residuals, None)
+            if res is None:
+                raise InputError("the residual layer ends early (the file is damaged)")
+            if t >= start:
+                yield _add_residual(pred, res)
+
+
+def _add_residual(pred: np.ndarray, res: np.ndarray) -> np.ndarray:
+    out = pred.astype(np.int16) + res.astype(np.int16) - RESIDUAL_OFFSET
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+class _video_frames:
+    """Context manager: the frames (BGR, ``size``) of an encoded video's bytes, read from
+    ffmpeg one at a time (the whole residual never sits in memory)."""
+
+    def __init__(self, data: bytes, size: tuple[int, int]) -> None:
+        self.data, self.size = data, size
+
+    def __enter__(self) -> Iterator[np.ndarray]:
+        import threading
+
+        cmd = [_ffmpeg(), "-v", "error", "-i", "-", "-f", "rawvideo", "-pix_fmt", "bgr24", "-"]
+        self.proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL
+        )
+
+        def feed():  # the input on its own thread: ffmpeg reads and writes at once
+            with contextlib.suppress(OSError):  # a broken pipe: ffmpeg stopped early
+                self.proc.stdin.write(self.data)
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+
+        self.feeder = threading.Thread(target=feed, daemon=True)
+        self.feeder.start()
+        return self._read()
+
+    def _read(self) -> Iterator[np.ndarray]:
+        w, h = self.size
+        size = w * h * 3
+        while True:
+            buf = self.proc.stdout.read(size)
+            if len(buf) < size:
+                return
+            yield np.frombuffer(buf, np.uint8).reshape(h, w, 3)
+
+    def __exit__(self, *exc) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        self.proc.stdout.close()
+        self.feeder.join(timeout=5)
