@@ -1,6 +1,6 @@
 """``python -m dmpano``: the same as the ``dmpano`` command."""
 
-from dmpano.cli import main
+from dmpano.cli import entry
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

@@ -220,6 +220,24 @@ def setup_logging() -> None:
     logger.addHandler(handler)
 
 
+def entry() -> None:
+    """The ``dmpano`` process: :func:`main`, then exit. After Ctrl-C or SIGTERM (every
+    cleanup already done on the way out of the command) the process ends at once
+    (``os._exit``): a decoder thread still inside native code would otherwise meet the
+    interpreter's teardown and abort it ("terminate called without an active exception",
+    exit -6 instead of 130 / 143)."""
+    import contextlib
+    import os
+
+    code = main()
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(OSError, ValueError):  # a closed or broken stream
+                stream.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``dmpano`` and ``python -m dmpano``; returns the process exit code."""
     setup_logging()

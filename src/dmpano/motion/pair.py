@@ -465,7 +465,11 @@ def _register_work(
         m_pix = _direct(ref, cur, m_pix, good, grid, unit, config, prior, band_info, exclude)
         if band_info:
             diag["band_info"] = band_info
-    mad, overlap, gain = _residual(ref, cur, m_pix)
+    mad, overlap, _ = _residual(ref, cur, m_pix)
+    # the exposure ratio at the working resolution: at half of it the ratio came out
+    # biased by about +0.1 % a pair on a real pan (winter.mp4: 0.19 % at level 1, 0.007 %
+    # at level 0, same pairs), which 600 frames of an open pan compound into 1.8x
+    gain = _residual(ref, cur, m_pix, level=0)[2]
     if overlap < config.min_overlap_frac:
         return _identity_result(
             PairStatus.NO_OVERLAP,
