@@ -134,6 +134,13 @@ function mapKeys(map: MapPlugin, tour: VirtualTourPlugin, site: SiteDoc): void {
   host.appendChild(nav);
 }
 
+/** A 1 x 1 transparent image (what an aborted marker image is given instead). */
+function emptyImage(): HTMLImageElement {
+  const img = new Image(1, 1);
+  img.src = 'data:image/gif;base64,R0lGODlhAQABAIAAAAAAAP///yH5BAEAAAAALAAAAAABAAEAAAIBRAA7';
+  return img;
+}
+
 /** What a hot spot does, for its accessible name. */
 const HOTSPOT_WORD: Record<string, string> = { link: 'Open link', media: 'Play media', travel: 'Go to' };
 
@@ -335,6 +342,10 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     return (loadImage as (u: string, ...r: unknown[]) => Promise<HTMLImageElement>)(url, ...rest).catch((err: unknown) => {
       // a base image is the panorama-error below (its first load starts before this)
       if (!isAbort(err) && !bases.has(url)) problems.addFailed(url, err);
+      // a marker's image (a sprite, a zoom level) whose load PSV aborts on travel: the
+      // markers plugin has no catch for it, so it would surface as an uncaught error; the
+      // marker is going anyway, give it an empty image (tiles keep PSV's abort)
+      if (isAbort(err) && !bases.has(url) && !url.includes('/tiles/')) return emptyImage();
       throw err;
     });
   };
