@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -146,6 +145,7 @@ def _decode(args) -> int:
 
 def _write_video(out: Path, images, size: tuple[int, int], fps: float) -> None:
     """``images`` as an H.264 file ``out``, written under a temporary name first."""
+    from dmpano.coding.codec import write_raw_frames
     from dmpano.io.atomic import atomic_path
 
     exe = shutil.which("ffmpeg")
@@ -158,20 +158,7 @@ def _write_video(out: Path, images, size: tuple[int, int], fps: float) -> None:
             "-r", f"{fps:g}", "-i", "-", "-c:v", "libx264", "-crf", "12",
             "-pix_fmt", "yuv420p", str(tmp),
         ]  # fmt: skip
-        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
-        try:
-            for f in images:
-                proc.stdin.write(f.tobytes())
-            proc.stdin.close()
-            err = proc.stderr.read().decode("utf-8", "replace").strip()
-            if proc.wait() != 0:
-                last = err.splitlines()[-1] if err else f"exit {proc.returncode}"
-                raise OutputError(f"ffmpeg could not write {out}: {last}")
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-            proc.stderr.close()
+        write_raw_frames(cmd, images, f"write {out}")
 
 
 def _write_folder(out: Path, images, first: int) -> None:

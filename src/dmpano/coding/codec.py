@@ -71,6 +71,25 @@ class Stream:
         return int(self.header["width"]), int(self.header["height"])
 
 
+def write_raw_frames(cmd: list[str], images, what: str) -> None:
+    """Feed ``images`` (BGR uint8 frames) to the ffmpeg command ``cmd`` reading raw video
+    on its standard input; an :class:`OutputError` naming ``what`` when it fails."""
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        for f in images:
+            proc.stdin.write(f.tobytes())
+        proc.stdin.close()
+        err = proc.stderr.read().decode("utf-8", "replace").strip()
+        if proc.wait() != 0:
+            last = err.splitlines()[-1] if err else f"exit {proc.returncode}"
+            raise OutputError(f"ffmpeg could not {what}: {last}")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+
+
 def _ffmpeg() -> str:
     exe = shutil.which("ffmpeg")
     if exe is None:
@@ -253,22 +272,18 @@ def residual_section(sections: list[Section], source, fps: float, crf: int) -> S
             "-x265-params", "log-level=0", "-pix_fmt", "yuv420p",
             "-movflags", "+faststart", str(out),
         ]  # fmt: skip
-        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
         count = 0
-        try:
+
+        def residuals():
+            nonlocal count
             for pred, src in zip(predictions(stream), source, strict=False):
                 res = src.astype(np.int16) - pred.astype(np.int16) + RESIDUAL_OFFSET
-                proc.stdin.write(np.clip(res, 0, 255).astype(np.uint8).tobytes())
                 count += 1
-            proc.stdin.close()
-            err = proc.stderr.read().decode("utf-8", "replace").strip()
-            if proc.wait() != 0 or not out.is_file():
-                raise OutputError(f"ffmpeg could not code the residual: {err[-200:]}")
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-            proc.stderr.close()
+                yield np.clip(res, 0, 255).astype(np.uint8)
+
+        write_raw_frames(cmd, residuals(), "code the residual")
+        if not out.is_file():
+            raise OutputError("ffmpeg could not code the residual: it wrote no file")
         if count != stream.frame_count:
             raise InputError(
                 f"the source has {count} frames where the bundle has {stream.frame_count}; "
