@@ -72,6 +72,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "code a bundle or a video as one small .dmpv file (panorama, cameras, sprites)",
     ),
     "decode": ("dmpano.coding.cli", "rebuild the video of a .dmpv file"),
+    "watch": (
+        "dmpano.watch.cli",
+        "place a later video from the same spot in a bundle and report what changed",
+    ),
     "view": ("dmpano.view.cli", "show a bundle or a tour in the browser (local server)"),
     "export": (
         "dmpano.view.cli",

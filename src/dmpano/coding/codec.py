@@ -26,7 +26,6 @@ import contextlib
 import io
 import json
 import lzma
-import math
 import shutil
 import subprocess
 import tempfile
@@ -44,8 +43,6 @@ from dmpano.errors import InputError, OutputError, check_param
 #: quantisation steps of the cameras section
 ROT_STEP = 1e-6  # radians of rotation vector
 LOG_STEP = 1e-6  # of log zoom and log exposure
-#: the rendering map is computed exactly every GRID pixels and interpolated in between
-GRID = 8
 #: the residual layer codes ``source - prediction + RESIDUAL_OFFSET``, clipped to 0-255
 RESIDUAL_OFFSET = 128
 
@@ -401,52 +398,30 @@ def stream_of(data: bytes, path: str | Path = "input") -> Stream:
     )
 
 
-def _grid_map(stream: Stream, t: int) -> tuple[np.ndarray, np.ndarray]:
-    """Panorama coordinates (x, y maps, float32 (H, W)) of frame t's pixels: exact on a
-    grid every :data:`GRID` pixels (one beyond each edge), bilinear in between."""
-    from dmpano.mosaic.rotations import CylinderProjection, RotationModel
+def _cylinder(stream: Stream):
+    from dmpano.mosaic.rotations import CylinderProjection
 
-    w, h = stream.size
-    hd, c = stream.header, stream.header["cylinder"]
-    model = RotationModel(
-        v=stream.rotations[t][None], focal=hd["focal_px"] * stream.zoom[t], width=w, height=h
-    )
-    cyl = CylinderProjection(
-        focal=hd["focal_px"],
+    c = stream.header["cylinder"]
+    return CylinderProjection(
+        focal=stream.header["focal_px"],
         width=c["width"],
         height=c["height"],
         horizon=c["horizon_row"],
         yaw0=c["yaw0_rad"],
         wraps=c["wraps"],
     )
-    nx, ny = math.ceil(w / GRID) + 2, math.ceil(h / GRID) + 2
-    # coarse sample i sits where cv2.resize puts it: fine (i - 1 + 0.5) GRID - 0.5
-    gx = (np.arange(nx) - 1 + 0.5) * GRID - 0.5
-    gy = (np.arange(ny) - 1 + 0.5) * GRID - 0.5
-    xx, yy = np.meshgrid(gx, gy)
-    lr = cyl.to_panorama(model.frame_to_dirs(0, np.stack([xx, yy], axis=-1)))
-    if c["wraps"]:  # continuous across the seam inside one frame (the remap wraps it back)
-        lr[..., 0] = np.unwrap(lr[..., 0] * (2 * np.pi / c["width"]), axis=1) * (
-            c["width"] / (2 * np.pi)
-        )
-    fine = cv2.resize(
-        lr.astype(np.float32), (nx * GRID, ny * GRID), interpolation=cv2.INTER_LINEAR
-    )[GRID : GRID + h, GRID : GRID + w]
-    mx = fine[..., 0]
-    if c["wraps"]:
-        mx = np.mod(mx + 0.5, c["width"]) - 0.5
-    return np.ascontiguousarray(mx), np.ascontiguousarray(fine[..., 1])
 
 
 def render(stream: Stream, t: int, sprites: dict | None = None) -> np.ndarray:
     """Frame ``t`` (position) rebuilt: the panorama through its camera, its exposure, and
     ``sprites`` (position -> list of (x0, y0, BGRA)) over it."""
-    mx, my = _grid_map(stream, t)
-    pano = stream.panorama
-    if stream.header["cylinder"]["wraps"]:  # one column of the other end on each side
-        pano = np.concatenate([pano[:, -1:], pano, pano[:, :1]], axis=1)
-        mx = mx + 1
-    frame = cv2.remap(pano, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    from dmpano.mosaic.rotations import frame_map, sample_panorama
+
+    w, h = stream.size
+    cyl = _cylinder(stream)
+    focal = stream.header["focal_px"] * stream.zoom[t]
+    mx, my = frame_map(cyl, stream.rotations[t], focal, w, h)
+    frame = sample_panorama(stream.panorama, cyl, mx, my)
     g = float(stream.gain[t])
     if g != 1.0:
         frame = cv2.convertScaleAbs(frame, alpha=1.0 / g)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from dmpano.geometry import BAND_FRAC
@@ -501,3 +502,83 @@ def plan_cylinder(model: RotationModel, wraps: bool, margin: int = 2) -> Cylinde
     lo, hi = float(yaw.min()), float(yaw.max())
     width = math.ceil((hi - lo) * f) + 2 * margin + 1
     return CylinderProjection(f, width, height, horizon, lo - margin / f, False)
+
+
+#: :func:`frame_map` computes the map exactly every this many pixels, bilinear in between
+MAP_GRID = 8
+
+
+def frame_map(
+    cyl: CylinderProjection,
+    rotation: np.ndarray,
+    focal: float,
+    width: int,
+    height: int,
+    grid: int = MAP_GRID,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Panorama coordinates of every pixel of a frame seen by a camera.
+
+    Exact on a grid every ``grid`` pixels (one beyond each edge) and bilinear in between:
+    a pinhole's map bends slowly, so this is within 0.01 px of the exact map for frames of
+    up to 4K at any focal of a real lens, at a fraction of the cost.
+
+    Parameters
+    ----------
+    cyl : CylinderProjection
+    rotation : ndarray, shape (3, 3)
+        Camera rays -> levelled world rays.
+    focal : float
+        The camera's focal length in its own pixels.
+    width, height : int
+        The frame's size.
+
+    Returns
+    -------
+    (ndarray, ndarray), each (height, width) float32
+        Panorama x and y of each frame pixel, for ``cv2.remap``; for a full turn x lies in
+        ``[-0.5, cyl.width - 0.5)`` (see :func:`sample_panorama`).
+    """
+    model = RotationModel(v=np.asarray(rotation)[None], focal=focal, width=width, height=height)
+    nx, ny = math.ceil(width / grid) + 2, math.ceil(height / grid) + 2
+    # coarse sample i sits where cv2.resize puts it: fine (i - 1 + 0.5) grid - 0.5
+    gx = (np.arange(nx) - 1 + 0.5) * grid - 0.5
+    gy = (np.arange(ny) - 1 + 0.5) * grid - 0.5
+    xx, yy = np.meshgrid(gx, gy)
+    lr = cyl.to_panorama(model.frame_to_dirs(0, np.stack([xx, yy], axis=-1)))
+    if cyl.wraps:  # continuous across the seam inside one frame (wrapped back below)
+        lr[..., 0] = np.unwrap(lr[..., 0] * (2 * np.pi / cyl.width), axis=1) * (
+            cyl.width / (2 * np.pi)
+        )
+    fine = cv2.resize(
+        lr.astype(np.float32), (nx * grid, ny * grid), interpolation=cv2.INTER_LINEAR
+    )[grid : grid + height, grid : grid + width]
+    mx = fine[..., 0]
+    if cyl.wraps and (lr[..., 0].min() < -0.5 or lr[..., 0].max() >= cyl.width - 0.5):
+        mx = np.mod(mx + 0.5, cyl.width) - 0.5  # only a frame across the seam needs it
+    return np.ascontiguousarray(mx), np.ascontiguousarray(fine[..., 1])
+
+
+class PanoramaSampler:
+    """A panorama (H, W[, C]) ready to be sampled at :func:`frame_map`'s coordinates: for
+    a full turn one column of the other end is added on each side once, so that the seam
+    is interpolated across its two ends."""
+
+    def __init__(self, panorama: np.ndarray, cyl: CylinderProjection) -> None:
+        self.wraps = cyl.wraps
+        if cyl.wraps:
+            panorama = np.concatenate([panorama[:, -1:], panorama, panorama[:, :1]], axis=1)
+        self.padded = np.ascontiguousarray(panorama)
+
+    def sample(self, mx: np.ndarray, my: np.ndarray) -> np.ndarray:
+        """Bilinear samples at ``(mx, my)`` (float32 maps), edges replicated."""
+        if self.wraps:
+            mx = mx + np.float32(1.0)
+        return cv2.remap(self.padded, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def sample_panorama(
+    panorama: np.ndarray, cyl: CylinderProjection, mx: np.ndarray, my: np.ndarray
+) -> np.ndarray:
+    """``panorama`` (H, W[, C]) sampled bilinearly at ``(mx, my)`` from :func:`frame_map`
+    (once; keep a :class:`PanoramaSampler` to sample many times)."""
+    return PanoramaSampler(panorama, cyl).sample(mx, my)

@@ -139,6 +139,11 @@ class SweepConfig:
         Drift only: the walk's value at the closing frame (the first frame a full turn
         from frame 0, or the last frame of a shorter pan) minus its value at frame 0,
         exactly (a random walk bridged to that end point). None: whatever the walk gives.
+    scene_change : tuple (lon_deg, lat_deg, width_deg, height_deg, from_frame) or None
+        A change of the scene (for ``dmpano watch``): from frame ``from_frame`` on, a box
+        of that angular size centred on that longitude / latitude of the panorama shows
+        a new object (a textured, brightly coloured panel, drawn by :func:`changed_panorama`)
+        and stays there. None (default): the scene does not change.
     """
 
     width: int = 384
@@ -170,6 +175,7 @@ class SweepConfig:
     wobble: str = "bounded"
     tilt_return_deg: float | None = None
     roll_return_deg: float | None = None
+    scene_change: tuple[float, float, float, float, int] | None = None
 
     def __post_init__(self) -> None:
         def need_int(name: str, lo: int, hi: int) -> None:
@@ -270,6 +276,18 @@ class SweepConfig:
             )
             norm.append((float(seg[0]), float(seg[1])))
         object.__setattr__(self, "zoom_segments", tuple(norm))
+        ch = self.scene_change
+        if ch is not None:
+            ok = isinstance(ch, list | tuple) and len(ch) == 5 and all(_is_number(v) for v in ch)
+            ok = ok and -90 < ch[1] < 90 and 0 < ch[2] <= 90 and 0 < ch[3] <= 60 and ch[4] >= 0
+            check_param(
+                ok,
+                "scene_change",
+                "(lon_deg, lat_deg in (-90, 90), width_deg in (0, 90], height_deg in (0, 60], "
+                "from_frame >= 0)",
+                ch,
+            )
+            object.__setattr__(self, "scene_change", (*(float(v) for v in ch[:4]), int(ch[4])))
 
     @property
     def total_pan_deg(self) -> float:
@@ -279,6 +297,7 @@ class SweepConfig:
         """All fields, JSON-ready (``zoom_segments`` as a list of lists)."""
         d = asdict(self)
         d["zoom_segments"] = [list(z) for z in self.zoom_segments]
+        d["scene_change"] = None if self.scene_change is None else list(self.scene_change)
         return d
 
     @classmethod
@@ -290,6 +309,8 @@ class SweepConfig:
         d = dict(d)
         if "zoom_segments" in d:
             d["zoom_segments"] = tuple(tuple(z) for z in d["zoom_segments"])
+        if d.get("scene_change") is not None:
+            d["scene_change"] = tuple(d["scene_change"])
         return cls(**d)
 
 
@@ -691,6 +712,11 @@ class Sweep:
         self.config = config
         self.panorama = panorama
         self.truth = plan_sweep(config, panorama.name)
+        self._changed = (
+            None
+            if config.scene_change is None
+            else Equirect(changed_panorama(panorama, config.scene_change), panorama.name)
+        )
         self._sprites = (
             SpriteLayer(list(self.truth.sprites), config.supersample, float(self.truth.focal.max()))
             if self.truth.sprites
@@ -719,7 +745,10 @@ class Sweep:
         cfg = self.config
         tr = self.truth
         s = cfg.supersample
-        fine, rays = self.panorama.render_fine(tr.R[t], tr.focal[t], cfg.width, cfg.height, s)
+        scene = self.panorama
+        if self._changed is not None and t >= cfg.scene_change[4]:
+            scene = self._changed
+        fine, rays = scene.render_fine(tr.R[t], tr.focal[t], cfg.width, cfg.height, s)
         mask = ids = None
         visible: tuple[int, ...] = ()
         if self._sprites is not None:
@@ -741,6 +770,36 @@ class Sweep:
                 f += rng.standard_normal(f.shape, dtype=np.float32) * np.float32(cfg.noise_sigma)
             img = np.clip(np.rint(f), 0, 255).astype(np.uint8)
         return SweepFrame(index=t, image=img, mask=mask, ids=ids, sprite_ids_visible=visible)
+
+
+def change_box(panorama: Equirect, change: tuple) -> tuple[int, int, int, int]:
+    """The equirect pixel box ``(x0, y0, x1, y1)`` (inclusive; x may wrap past the right
+    edge) of a :attr:`SweepConfig.scene_change`."""
+    lon, lat, wd, hd = change[:4]
+    w, h = panorama.width, panorama.height
+    cx = (lon / 360.0 + 0.5) * w - 0.5
+    cy = (0.5 - lat / 180.0) * h - 0.5
+    hw, hh = wd / 360.0 * w / 2, hd / 180.0 * h / 2
+    return round(cx - hw), round(cy - hh), round(cx + hw), round(cy + hh)
+
+
+def changed_panorama(panorama: Equirect, change: tuple) -> np.ndarray:
+    """The panorama's image with the object of a :attr:`SweepConfig.scene_change` drawn
+    in: a panel of bold colour stripes and a noise texture (something a change detector
+    must see and a registration can lock onto), (Hp, Wp, 3) uint8."""
+    img = panorama.image.copy()
+    x0, y0, x1, y1 = change_box(panorama, change)
+    bw, bh = x1 - x0 + 1, y1 - y0 + 1
+    rng = np.random.default_rng(int(change[4]) + 17)
+    yy, xx = np.mgrid[0:bh, 0:bw]
+    stripes = ((xx * 6 // max(bw, 1)) + (yy * 3 // max(bh, 1))) % 3
+    colours = np.array([[40, 40, 220], [40, 200, 240], [220, 120, 30]], np.float32)
+    panel = colours[stripes] + rng.normal(0, 18, (bh, bw, 1)).astype(np.float32)
+    panel = cv2.GaussianBlur(panel, (0, 0), 1.0)
+    cols = np.arange(x0, x1 + 1) % panorama.width
+    rows = np.clip(np.arange(y0, y1 + 1), 0, panorama.height - 1)
+    img[np.ix_(rows, cols)] = np.clip(panel, 0, 255).astype(np.uint8)
+    return img
 
 
 def render_sweep(

@@ -1,0 +1,261 @@
+"""What ``dmpano watch`` writes: ``events.json``, ``change_map.png`` and the events' crops,
+in one folder written atomically (see ``docs/watch.md`` for the schema).
+
+Coordinates: frame boxes in the watched video's own pixels, panorama points and
+rectangles in the bundle's panorama pixels; pixel (x, y) with the origin at the centre of
+the top-left pixel.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dmpano.errors import OutputError
+from dmpano.io.atomic import (
+    check_apart,
+    check_replaceable,
+    make_incomplete_folder,
+    mark_complete,
+    remove_stale_folders,
+    temporary_folder,
+)
+from dmpano.io.image import imwrite
+from dmpano.watch.changes import Event
+
+FORMAT = "dmpano-watch"
+VERSION = 1
+EVENTS_NAME = "events.json"
+
+
+def is_events_folder(folder: Path) -> bool:
+    """Whether ``folder`` is the output of an earlier ``dmpano watch``."""
+    try:
+        doc = json.loads((Path(folder) / EVENTS_NAME).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("format") == FORMAT
+
+
+def _r(v: float, n: int = 2) -> float:
+    return round(float(v), n)
+
+
+def event_json(ev: Event, result) -> dict:
+    """One event as ``events.json`` holds it."""
+    fps = result.fps
+    s = 1.0 / result.compare_scale
+    doc = {
+        "id": ev.id,
+        "kind": ev.kind,
+        "first_frame": ev.first,
+        "last_frame": ev.last,
+        "first_s": _r(ev.first / fps, 3),
+        "last_s": _r(ev.last / fps, 3),
+        "panorama_rect": [_r(v, 1) for v in ev.rect],
+        "ended": ev.closed,
+        "points": [
+            {
+                "frame": p["frame"],
+                "t_s": _r(p["frame"] / fps, 3),
+                "panorama": [_r(v, 1) for v in p["pano"]],
+                "box": [_r(v * s, 1) for v in p["box"]],
+                "area_px": round(p["area"] * s * s),
+            }
+            for p in ev.points
+        ],
+    }
+    doc["frames"] = [
+        {
+            "index": f["index"],
+            "t_s": _r(f["index"] / fps, 3),
+            "sprite": f["sprite"],
+            "sprite_origin": [_r(v * s, 1) for v in f["sprite_origin"]],
+            "sprite_scale": _r(f["scale"] * result.compare_scale, 4),
+            "panorama_xy": [_r(v, 1) for v in f["panorama_xy"]],
+            "panorama_bbox": [_r(v, 1) for v in f["panorama_bbox"]],
+        }
+        for f in ev.frames
+    ]
+    return doc
+
+
+def camera_json(placed) -> dict:
+    if placed.camera is None:
+        return {"placed": False, "reason": placed.reason}
+    yaw, pitch, roll = placed.camera.angles_deg()
+    return {
+        "placed": True,
+        "how": placed.method,
+        "yaw_deg": _r(yaw, 4),
+        "pitch_deg": _r(pitch, 4),
+        "roll_deg": _r(roll, 4),
+        "focal_px": _r(placed.camera.focal, 2),
+        "zoom": _r(placed.zoom, 4),
+        "zoom_level": None if placed.zoom_level is None else list(placed.zoom_level),
+        "gain": _r(placed.gain, 4),
+        "residual": _r(placed.residual, 2),
+        "rotation": [[_r(v, 7) for v in row] for row in placed.camera.rotation],
+    }
+
+
+def change_map(panorama: np.ndarray, result) -> np.ndarray:
+    """The panorama dimmed, the changes of the scene outlined in red over their cells,
+    the movers' tracks drawn in yellow with a dot where each began: (H, W, 3) uint8."""
+    img = (panorama.astype(np.float32) * 0.55).astype(np.uint8)
+    h, w = img.shape[:2]
+    c = result.cell_px
+    for ev in result.events:
+        if ev.kind == "change" and ev.rect:
+            x0, y0, x1, y1 = (round(v) for v in ev.rect)
+            cv2.rectangle(img, (x0, y0), (x1, y1), (40, 40, 255), 2)
+            cv2.putText(
+                img, f"#{ev.id}", (x0, max(12, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                (40, 40, 255), 1, cv2.LINE_AA,
+            )  # fmt: skip
+        elif ev.kind == "object" and ev.points:
+            pts = np.array([p["pano"] for p in ev.points], np.float64)
+            # break the line where it crosses the seam of a full turn
+            cuts = np.nonzero(np.abs(np.diff(pts[:, 0])) > w / 2)[0] + 1
+            for part in np.split(pts, cuts):
+                cv2.polylines(img, [np.round(part).astype(np.int32)], False, (0, 220, 255), 2)
+            x, y = np.round(pts[0]).astype(int)
+            cv2.circle(img, (int(x), int(y)), 4, (0, 220, 255), -1)
+            cv2.putText(
+                img, f"#{ev.id}", (int(x) + 5, int(y) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                (0, 220, 255), 1, cv2.LINE_AA,
+            )  # fmt: skip
+    if result.change_cells is not None and result.change_cells.any():
+        cells = cv2.resize(
+            result.change_cells.astype(np.uint8), None, fx=c, fy=c, interpolation=cv2.INTER_NEAREST
+        )[:h, :w]
+        red = img.copy()
+        red[cells > 0] = (0.5 * red[cells > 0] + (0, 0, 128)).astype(np.uint8)
+        img = red
+    return img
+
+
+def events_document(result, bundle, video: str) -> dict:
+    """The whole ``events.json``."""
+    n = len(result.placed)
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "bundle": str(bundle.path),
+        "video": video,
+        "width": result.size[0],
+        "height": result.size[1],
+        "fps": _r(result.fps, 3),
+        "frames": n,
+        "placed_frames": sum(p.camera is not None for p in result.placed),
+        "seconds": _r(result.seconds, 2),
+        "panorama": {
+            "width": int(bundle.manifest["panorama"]["width"]),
+            "height": int(bundle.manifest["panorama"]["height"]),
+        },
+        "change_map": "change_map.png",
+        "events": [event_json(e, result) for e in result.events],
+        "cameras": [camera_json(p) for p in result.placed],
+    }
+
+
+class EventsWriter:
+    """The output folder of a watch, written as the watch goes: the crops as soon as their
+    events are reported (:meth:`sink`), ``events.json`` and ``change_map.png`` at the end
+    (:meth:`finish`). Everything goes into a hidden sibling folder, renamed into place
+    when complete; an error or an interrupt leaves nothing (and an old output as it was).
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+    force : bool
+        Replace an earlier watch output (or an empty folder).
+    inputs : list of paths
+        What ``out_dir`` may not be, hold or lie in (the bundle, the video).
+
+    Raises
+    ------
+    OutputError
+        On entering: ``out_dir`` is an input, exists without ``force``, is not a watch
+        output, or its folder does not exist. Later: a file cannot be written.
+    """
+
+    def __init__(self, out_dir: str | os.PathLike, force: bool, inputs: list) -> None:
+        self.out = Path(out_dir)
+        self.force = force
+        check_output_folder(self.out, force, inputs)
+        if not self.out.parent.is_dir():
+            raise OutputError(
+                f"cannot write {self.out}: the folder {self.out.parent} does not exist"
+            )
+        self.tmp = temporary_folder(self.out, "watch-tmp")
+        self.old = temporary_folder(self.out, "watch-old")
+
+    def __enter__(self) -> EventsWriter:
+        try:
+            make_incomplete_folder(self.tmp)
+            (self.tmp / "crops").mkdir()
+        except OSError as exc:
+            _undo(self.tmp, self.old, self.out)
+            raise OutputError(f"cannot write {self.out}: {exc.strerror or exc}") from exc
+        return self
+
+    def sink(self, ev: Event, frame: int, crop: np.ndarray) -> str:
+        """Write one crop; its name relative to the output folder."""
+        name = f"crops/event{ev.id}_{frame:06d}.png"
+        imwrite(self.tmp / name, crop)
+        return name
+
+    def finish(self, result, bundle, video: str) -> Path:
+        """Write ``change_map.png`` and ``events.json`` and put the folder in place."""
+        try:
+            imwrite(self.tmp / "change_map.png", change_map(bundle.panorama_image(), result))
+            doc = events_document(result, bundle, video)
+            (self.tmp / EVENTS_NAME).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+            check_replaceable(self.out, self.force, is_events_folder, "a watch output")
+            mark_complete(self.tmp)
+            if self.out.exists():
+                os.replace(self.out, self.old)
+            os.replace(self.tmp, self.out)
+        except OSError as exc:
+            _undo(self.tmp, self.old, self.out)
+            raise OutputError(
+                f"cannot write {self.out}: {exc.strerror or exc}; check the free space and "
+                "the permissions of the output folder"
+            ) from exc
+        shutil.rmtree(self.old, ignore_errors=True)
+        return self.out
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if self.tmp.exists():  # not finished: an error, an interrupt
+            _undo(self.tmp, self.old, self.out)
+
+
+def write_events(
+    result, bundle, video: str, out_dir: str | os.PathLike, force: bool = False
+) -> Path:
+    """Write a finished watch (its events holding their crops, no sink) into ``out_dir``
+    at once; see :class:`EventsWriter`."""
+    with EventsWriter(out_dir, force, [bundle.path, video]) as w:
+        for ev in result.events:
+            ev.frames += [{**e, "sprite": w.sink(ev, e["index"], c)} for e, c in ev.held]
+            ev.held = []
+        return w.finish(result, bundle, video)
+
+
+def check_output_folder(out: Path, force: bool, inputs: list) -> None:
+    """Refuse an output that is, holds or lies in an input, or that may not be replaced."""
+    check_apart(out, inputs)
+    remove_stale_folders(out, "watch-tmp", "watch-old")
+    check_replaceable(out, force, is_events_folder, "a watch output")
+
+
+def _undo(tmp: Path, old: Path, out: Path) -> None:
+    shutil.rmtree(tmp, ignore_errors=True)
+    if old.exists() and not out.exists():
+        os.replace(old, out)

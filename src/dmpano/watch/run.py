@@ -1,0 +1,262 @@
+"""``dmpano watch``: a later video from the panorama's spot, placed in it frame by frame,
+and what changed (the paper's full-view surveillance, §1).
+
+The driver reads like the use: for every frame of the new video,
+
+1. shrink it for registration and for comparison (:class:`WatchConfig` widths);
+2. place it in the panorama: tracked from the last camera, or found by the global search
+   for the first frame and after a cut or a lost track (:mod:`dmpano.watch.locate`);
+3. compare it with the background there and sort what differs into movers and changes of
+   the scene (:mod:`dmpano.watch.changes`);
+4. report the events as they happen (``on_event``) and, at the end, write them
+   (:mod:`dmpano.watch.output`).
+
+Frames are read one at a time; nothing but the cameras (a few numbers per frame), the
+detector's bounded state and the events is kept.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dmpano.dynamic.config import ObjectsConfig
+from dmpano.errors import InputError
+from dmpano.motion.config import MotionConfig
+from dmpano.motion.pair import to_grey
+from dmpano.watch.changes import ChangeDetector, Event
+from dmpano.watch.config import WatchConfig
+from dmpano.watch.locate import (
+    Camera,
+    Found,
+    Reference,
+    View,
+    exposure,
+    find,
+    predict,
+    residual,
+    track,
+)
+
+
+@dataclass
+class Placed:
+    """One frame's camera in full-resolution pixels of the new video (None: not placed)."""
+
+    camera: Camera | None
+    gain: float
+    residual: float
+    method: str
+    reason: str = ""
+    zoom: float = float("nan")  #: magnification against the panorama's base scale
+    zoom_level: tuple[int, int] | None = None  #: (spot id, level) of the bundle
+
+
+@dataclass
+class WatchResult:
+    """What a watch found.
+
+    Attributes
+    ----------
+    size : (int, int)
+        The new video's frame size (W, H).
+    fps : float
+    placed : list of Placed
+        Per frame of the new video.
+    events : list of Event
+    change_cells : ndarray (rows, cols) bool
+        The scene-change map at the end, on the detector's cell grid.
+    cell_px : int
+    seconds : float
+        Wall time of the loop.
+    """
+
+    size: tuple[int, int]
+    fps: float
+    placed: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    change_cells: np.ndarray | None = None
+    cell_px: int = 4
+    compare_scale: float = 1.0  #: comparison pixels per pixel (the events' boxes)
+    seconds: float = 0.0
+
+
+def _factor(width: int, limit: int) -> int:
+    return max(1, math.ceil(width / limit))
+
+
+def _shrink(image: np.ndarray, k: int) -> np.ndarray:
+    if k == 1:
+        return image
+    h, w = image.shape[:2]
+    return cv2.resize(image, (w // k, h // k), interpolation=cv2.INTER_AREA)
+
+
+def _scaled(cam: Camera, s: float) -> Camera:
+    return Camera(cam.rotation, cam.focal * s)
+
+
+def _checked(
+    ref: Reference, found: Found, grey_c: np.ndarray, s: float, config: WatchConfig
+) -> tuple[Found, View | None]:
+    """``found`` (track pixels) checked at the comparison size (``s`` comparison pixels per
+    track pixel): its exposure and residual measured on the view of its camera, and the
+    frame declared lost when the residual exceeds ``max_residual``."""
+    if not found.ok:
+        return found, None
+    h, w = grey_c.shape
+    view = ref.render(_scaled(found.camera, s), w, h)
+    gain = exposure(grey_c, to_grey(view.image), view.valid)
+    res = residual(grey_c, view, gain)
+    if not res <= config.max_residual:
+        why = f"the frame differs from the panorama by {res:.0f} grey levels on average"
+        return Found(None, gain, res, found.method, why), None
+    return Found(found.camera, gain, res, found.method), view
+
+
+def live_frames(spec: str, idle_s: float = 5.0) -> Iterator[tuple[np.ndarray, float]]:
+    """Frames of a camera device, a stream URL or a file that OpenCV opens, as they come:
+    ``(image, fps)``. A device number may be given as ``"0"``. Reading stops when the
+    source ends (no frame for ``idle_s`` seconds)."""
+    src: int | str = int(spec) if spec.isdigit() else spec
+    cap = cv2.VideoCapture(src)
+    if not cap.isOpened():
+        raise InputError(
+            f"cannot open {spec} as a live source; pass a camera device (/dev/video0), a "
+            "stream URL (rtsp://...) or a video file that OpenCV's FFmpeg backend reads"
+        )
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    fps = float(fps) if fps and 1.0 <= fps <= 240.0 else 30.0
+    try:
+        waited = 0.0
+        while True:
+            ok, img = cap.read()
+            if ok and img is not None:
+                waited = 0.0
+                if img.ndim == 2:
+                    img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+                yield img, fps
+                continue
+            if waited >= idle_s:
+                return
+            time.sleep(0.1)
+            waited += 0.1
+    finally:
+        cap.release()
+
+
+def file_frames(spec: str | Path) -> Iterator[tuple[np.ndarray, float]]:
+    """Frames of a video file, a folder of images or a glob (:func:`dmpano.io.open_frames`)."""
+    from dmpano.io import open_frames
+
+    source = open_frames(spec)
+    for f in source:
+        yield f.image, source.fps
+
+
+def watch(
+    bundle,
+    frames: Iterator[tuple[np.ndarray, float]],
+    config: WatchConfig = WatchConfig(),
+    motion: MotionConfig = MotionConfig(),
+    objects: ObjectsConfig = ObjectsConfig(),
+    on_event: Callable[[Event, WatchResult], None] | None = None,
+    on_frame: Callable[[int, Placed], None] | None = None,
+    sink: Callable[[Event, int, np.ndarray], str] | None = None,
+) -> WatchResult:
+    """Place every frame of ``frames`` in the bundle's panorama and detect what changed.
+
+    Parameters
+    ----------
+    bundle : dmpano.bundle.Bundle
+        Built with camera rotations (the default; a ``--rectify cone`` bundle is refused).
+    frames : iterator of (ndarray (H, W, 3) uint8 BGR, float fps)
+        See :func:`file_frames` and :func:`live_frames`.
+    on_event : callable(Event, WatchResult), optional
+        Called when an event becomes reportable and when it ends (``event.closed``).
+    on_frame : callable(int, Placed), optional
+        Called after each frame (progress).
+    sink : callable(Event, int, ndarray) -> str, optional
+        Stores the reported events' crops as they come (:meth:`EventsWriter.sink`);
+        without one each event holds a few in memory.
+
+    Returns
+    -------
+    WatchResult
+
+    Raises
+    ------
+    InputError
+        The bundle is a cone bundle, or the video has no frame.
+    """
+    ref = Reference.from_bundle(bundle)
+    result: WatchResult | None = None
+    detector: ChangeDetector | None = None
+    start = time.perf_counter()
+    last: list[Camera] = []  # the last two placed cameras (track pixels), newest last
+    for t, (image, fps) in enumerate(frames):
+        h, w = image.shape[:2]
+        if result is None:
+            result = WatchResult((w, h), fps, cell_px=config.cell_px)
+            kt = _factor(w, config.track_width)
+            kc = _factor(w, config.compare_width)
+            detector = ChangeDetector(ref, (w // kc, h // kc), fps, config, objects, sink)
+        elif (w, h) != result.size:
+            raise InputError(
+                f"frame {t} is {w}x{h}, the first was {result.size[0]}x{result.size[1]}; "
+                "watch one stream of one size"
+            )
+        small_t = _shrink(image, kt)
+        small_c = small_t if kc == kt else _shrink(image, kc)
+        st, sc = small_t.shape[1] / w, small_c.shape[1] / w  # working pixels per pixel
+        grey_c = to_grey(small_c)
+        found, view = None, None
+        if last:
+            pred = predict(last[-1], last[-2] if len(last) > 1 else None)
+            # from the motion continued when there is one; else (or when that fails)
+            # searching the §2.2 hierarchy from its coarsest level
+            for search in (False, True) if len(last) > 1 else (True,):
+                got = track(ref, small_t, pred, motion, search=search)
+                found, view = _checked(ref, got, grey_c, sc / st, config)
+                if found.ok:
+                    break
+        if found is None or not found.ok:  # the first frame, a cut, a lost track
+            got = find(ref, small_t, motion, config.features, config.min_inliers)
+            found, view = _checked(ref, got, grey_c, sc / st, config)
+        if found.ok:
+            last = [*last, found.camera][-2:]
+            cam = _scaled(found.camera, 1 / st)
+            placed = Placed(
+                cam,
+                found.gain,
+                found.residual,
+                found.method,
+                zoom=ref.zoom_of(cam, w),
+                zoom_level=ref.zoom_level(cam, w, h),
+            )
+        else:
+            last = []
+            placed = Placed(None, found.gain, found.residual, found.method, found.reason)
+        result.placed.append(placed)
+        cam_c = None if placed.camera is None else _scaled(placed.camera, sc)
+        for ev in detector.add(t, small_c, cam_c, placed.gain, view, image):
+            if on_event is not None:
+                on_event(ev, result)
+        if on_frame is not None:
+            on_frame(t, placed)
+    if result is None:
+        raise InputError("the video has no frames; pass a video with at least one frame")
+    for ev in detector.finish():
+        if on_event is not None:
+            on_event(ev, result)
+    result.events = [e for e in detector.events if e.reported]
+    result.change_cells = detector.change_mask()
+    result.compare_scale = detector.size[0] / result.size[0]
+    result.seconds = time.perf_counter() - start
+    return result
