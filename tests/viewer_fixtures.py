@@ -255,3 +255,145 @@ def unpadded_copy(src: Path, out: Path) -> Path:
         level["padding"] = 0
     _write_manifest(out, m)
     return out
+
+
+# ---- a watch's events over a bundle (dmpano view --events) -------------------------------
+
+
+def watch_later_sweep(work: Path, bundle: Path) -> Path:
+    """The events folder of ``dmpano watch`` over a later sweep of the bundle's panorama
+    (192 x 144 as :func:`build_bundle`'s, started 40° on, a walker, a patch of the scene
+    changed from frame 20): an object event with its crops and a change event."""
+    import subprocess
+    import sys
+
+    sweep = work / "later"
+    cfg = SweepConfig(
+        width=192,
+        height=144,
+        focal_px=192.0,
+        pan_speed_deg=2.5,
+        seed=5,
+        start_yaw_deg=40.0,
+        n_sprites=1,
+        scene_change=(150.0, -3.0, 8.0, 6.0, 20),  # about a fifth of the turn in
+    )
+    write_sweep(bundled_panorama(), sweep, cfg, cylinder=False)
+    out = work / "events"
+    subprocess.run(
+        [sys.executable, "-m", "dmpano", "watch", str(bundle), str(sweep / "sweep.mp4")]
+        + ["-o", str(out), "-q"],
+        check=True,
+        timeout=300,
+    )
+    return out
+
+
+def seam_change(event_id: int, manifest: dict, rect: list[float], first: int, last: int) -> dict:
+    """A change event as ``events.json`` holds it, over ``rect`` (panorama pixels), seen
+    from frame ``first`` to ``last`` at 30 frames/s, without crops."""
+    centre = [(rect[0] + rect[2]) / 2 % manifest["panorama"]["width"], (rect[1] + rect[3]) / 2]
+    return {
+        "id": event_id,
+        "kind": "change",
+        "first_frame": first,
+        "last_frame": last,
+        "first_s": round(first / 30, 3),
+        "last_s": round(last / 30, 3),
+        "panorama_rect": rect,
+        "ended": True,
+        "points": [{"frame": last, "t_s": round(last / 30, 3), "panorama": centre}],
+        "frames": [],
+    }
+
+
+def add_seam_changes(events: Path, bundle: Path) -> list[dict]:
+    """Add to a watch's ``events.json`` two changes across the seam of the full turn, as
+    the watch keeps them (contiguous: one with x0 < 0, one with x1 >= width): where a
+    synthetic sweep cannot be told to put one. Returns them."""
+    m = json.loads((bundle / "manifest.json").read_text())
+    w, hr = m["panorama"]["width"], m["panorama"]["horizon_row"]
+    doc = json.loads((events / "events.json").read_text())
+    n = max((e["id"] for e in doc["events"]), default=0)
+    added = [
+        seam_change(n + 1, m, [-40.0, hr - 30, 25.0, hr + 10], 30, 90),
+        seam_change(n + 2, m, [w - 20.0, hr + 15, w + 50.0, hr + 40], 100, 150),
+    ]
+    doc["events"] += added
+    (events / "events.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    return added
+
+
+def hand_events(out: Path, bundle: Path, width: int | None = None) -> dict:
+    """A small events folder written by hand for ``bundle`` (as ``dmpano watch`` writes
+    one): an object event with 3 disc crops, a change across the seam with one crop, and
+    ``change_map.png``; ``width`` fakes the panorama width of another bundle. Returns the
+    document."""
+    m = json.loads((bundle / "manifest.json").read_text())
+    w, h = m["panorama"]["width"], m["panorama"]["height"]
+    hr = m["panorama"]["horizon_row"]
+    (out / "crops").mkdir(parents=True)
+    disc = np.zeros((20, 20, 4), np.uint8)
+    disc[..., 2] = 240
+    cv2.circle(disc, (10, 10), 9, (30, 30, 240, 255), -1)
+    frames = []
+    for k, t in enumerate((10, 12, 14)):
+        rel = f"crops/event1_{t:06d}.png"
+        cv2.imwrite(str(out / rel), disc)
+        x = 0.3 * w + 4 * k
+        frames.append(
+            {
+                "index": t,
+                "t_s": round(t / 30, 3),
+                "sprite": rel,
+                "sprite_origin": [50.0, 60.0],
+                "sprite_scale": 1.0,
+                "panorama_xy": [x, hr],
+                "panorama_bbox": [x - 10, hr - 10, x + 10, hr + 10],
+            }
+        )
+    obj = {
+        "id": 1,
+        "kind": "object",
+        "first_frame": 10,
+        "last_frame": 15,
+        "first_s": 0.333,
+        "last_s": 0.5,
+        "panorama_rect": [0.3 * w - 10, hr - 10, 0.3 * w + 18, hr + 10],
+        "ended": True,
+        "points": [
+            {
+                "frame": t,
+                "t_s": round(t / 30, 3),
+                "panorama": [0.3 * w + 2 * (t - 10), hr],
+                "box": [50, 60, 70, 80],
+                "area_px": 300,
+            }
+            for t in range(10, 16)
+        ],
+        "frames": frames,
+    }
+    change = seam_change(2, m, [-12.0, hr - 8, 14.0, hr + 8], 20, 40)
+    cv2.imwrite(str(out / "crops" / "event2_000032.png"), disc)
+    change["frames"] = [
+        {**frames[0], "index": 32, "sprite": "crops/event2_000032.png", "panorama_xy": [1, hr]}
+    ]
+    cv2.imwrite(str(out / "change_map.png"), np.full((h, w, 3), 90, np.uint8))
+    doc = {
+        "format": "dmpano-watch",
+        "version": 1,
+        "bundle": str(bundle),
+        "video": "/home/someone/videos/later.mp4",
+        "width": 192,
+        "height": 144,
+        "fps": 30.0,
+        "frames": 60,
+        "placed_frames": 60,
+        "seconds": 1.5,
+        "panorama": {"width": width or w, "height": h},
+        "change_map": "change_map.png",
+        "events": [obj, change],
+        "cameras": [{"placed": True, "how": "tracked", "yaw_deg": 1.0 * t} for t in range(60)],
+    }
+    (out / "events.json").write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    return doc

@@ -2,6 +2,8 @@
 // background along their tracks. Each sprite is an imageLayer marker stretched over its
 // recorded panorama_bbox for the frame shown; play / pause, a time slider (input frame
 // numbers) and a speed choice drive the clock; clicking a sprite makes the view follow it.
+// What plays is a Playback: a bundle's own objects on its input frames (bundlePlayback),
+// or a watch's object events on the watched video's frames (watch.ts).
 
 import type { Viewer } from '@photo-sphere-viewer/core';
 import type { MarkersPlugin } from '@photo-sphere-viewer/markers-plugin';
@@ -13,6 +15,44 @@ import { type Manifest, type Rect, type TrackFrame, bundleFile, panoToSpherical,
 interface Track {
   id: number;
   frames: TrackFrame[];
+}
+
+/** What the clock plays: sprites over the panorama on a timeline of frame numbers. */
+export interface Playback {
+  /** the URL folder the sprites' paths are relative to */
+  base: string;
+  /** the panorama the sprites lie on (their places are its pixels) */
+  manifest: Manifest;
+  tracks: Track[];
+  /** frames per second of the timeline */
+  fps: number;
+  /** frame numbers between two frames of the source: a sprite holds for at most
+   * MAX_SKIP + 1 of them, then its object is not seen until its next frame */
+  step: number;
+  /** the clock's first and last frame (default: the tracks' first and last; without
+   * tracks, the bar is hidden) */
+  range?: [number, number];
+  /** the time slider's accessible name */
+  name: string;
+  /** what the bar says at frame ``t`` (default ``frame N``) */
+  label?: (t: number) => string;
+  /** what the slider says at frame ``t`` to a screen reader (default ``input frame N``) */
+  valueText?: (t: number) => string;
+}
+
+/** A bundle's own moving objects, on its input frame numbers. */
+export function bundlePlayback(bundle: string, manifest: Manifest): Playback {
+  // input frames between two selected frames (--step)
+  const sel = (manifest.frames ?? []).map((f) => f.index);
+  const gaps = sel.slice(1).map((v, i) => v - sel[i]).filter((d) => d > 0);
+  return {
+    base: bundle,
+    manifest,
+    tracks: manifest.objects?.tracks ?? [],
+    fps: manifest.source?.fps > 0 ? manifest.source.fps : 30,
+    step: gaps.length ? Math.min(...gaps) : 1,
+    name: 'Time of the moving objects',
+  };
 }
 
 /** Frames a track may miss and continue (dmpano.dynamic.track's _MAX_SKIP). */
@@ -108,6 +148,10 @@ export class Dynamic {
   private tMin = 0;
   private tMax = 0;
   private fps = 30;
+  private name = '';
+  private labelOf: (t: number) => string = (t) => `frame ${Math.floor(t)}`;
+  private valueTextOf: (t: number) => string = (t) => `input frame ${Math.floor(t)}`;
+  private readonly listeners: ((t: number) => void)[] = [];
   private step = 1; // input frame numbers between selected frames
   private speed = 1;
   private playing = false;
@@ -132,7 +176,6 @@ export class Dynamic {
     this.slider = document.createElement('input');
     this.slider.type = 'range';
     this.slider.className = 'dmp-time';
-    this.slider.setAttribute('aria-label', 'Time of the moving objects');
     this.slider.addEventListener('input', () => this.setTime(Number(this.slider.value)));
     this.speedSel = document.createElement('select');
     this.speedSel.className = 'dmp-speed';
@@ -151,25 +194,37 @@ export class Dynamic {
     requestAnimationFrame((now) => this.tick(now));
   }
 
+  /** Play the bundle's own objects (see bundlePlayback). */
   setPanorama(bundle: string, manifest: Manifest): void {
+    this.setPlayback(bundlePlayback(bundle, manifest));
+  }
+
+  /** Play ``p`` from its first frame, paused; what was shown goes. */
+  setPlayback(p: Playback): void {
+    const bundle = p.base;
     for (const id of this.shown.keys()) removeMarker(this.markers, `sprite:${id}`, false);
     this.shown.clear();
     this.followed = null;
     this.bundle = bundle;
-    this.manifest = manifest;
-    this.fps = manifest.source?.fps > 0 ? manifest.source.fps : 30;
-    this.tracks = (manifest.objects?.tracks ?? [])
+    this.manifest = p.manifest;
+    this.fps = p.fps > 0 ? p.fps : 30;
+    this.step = p.step > 0 ? p.step : 1;
+    this.name = p.name;
+    this.labelOf = p.label ?? ((t) => `frame ${Math.floor(t)}`);
+    this.valueTextOf = p.valueText ?? ((t) => `input frame ${Math.floor(t)}`);
+    this.slider.setAttribute('aria-label', p.name);
+    this.tracks = p.tracks
       .filter((tr) => Array.isArray(tr.frames) && tr.frames.length > 0)
       .map((tr) => ({ id: tr.id, frames: [...tr.frames].sort((a, b) => a.index - b.index) }));
     const idx = this.tracks.flatMap((tr) => tr.frames.map((f) => f.index));
-    // input frames between two selected frames (--step): a track's sprite holds for at
-    // most MAX_SKIP + 1 of them, then the object is not seen until its next frame
-    const sel = (manifest.frames ?? []).map((f) => f.index);
-    const gaps = sel.slice(1).map((v, i) => v - sel[i]).filter((d) => d > 0);
-    this.step = gaps.length ? Math.min(...gaps) : 1;
-    this.bar.hidden = idx.length === 0;
-    this.tMin = idx.length ? Math.min(...idx) : 0;
-    this.tMax = idx.length ? Math.max(...idx) : 0;
+    if (p.range) {
+      [this.tMin, this.tMax] = p.range;
+      this.bar.hidden = this.tMax <= this.tMin;
+    } else {
+      this.bar.hidden = idx.length === 0;
+      this.tMin = idx.length ? Math.min(...idx) : 0;
+      this.tMax = idx.length ? Math.max(...idx) : 0;
+    }
     this.slider.min = String(this.tMin);
     this.slider.max = String(this.tMax);
     this.slider.step = '1';
@@ -202,8 +257,23 @@ export class Dynamic {
     );
   }
 
+  /** Call ``f`` with the frame shown each time the clock is set (played or sought). */
+  onTime(f: (t: number) => void): void {
+    this.listeners.push(f);
+  }
+
+  /** The frames per second of the timeline playing. */
+  framesPerSecond(): number {
+    return this.fps;
+  }
+
+  /** The time slider's name (what plays: the bundle's objects, or the watch's). */
+  playbackName(): string {
+    return this.name;
+  }
+
   play(): void {
-    if (!this.tracks.length) return;
+    if (this.bar.hidden) return; // nothing to play
     this.playing = true;
     this.playBtn.textContent = '❚❚';
     this.playBtn.title = 'Pause';
@@ -251,7 +321,7 @@ export class Dynamic {
   private tick(now: number): void {
     const dt = this.last ? Math.min(0.25, (now - this.last) / 1000) : 0;
     this.last = now;
-    if (this.playing && this.tracks.length) {
+    if (this.playing && this.tMax > this.tMin) {
       let t = this.t + dt * this.fps * this.speed;
       if (t > this.tMax) t = this.tMin + (t - this.tMax) % Math.max(1, this.tMax - this.tMin);
       this.setTime(t);
@@ -265,8 +335,8 @@ export class Dynamic {
     if (!m) return;
     this.t = Math.min(this.tMax, Math.max(this.tMin, t));
     this.slider.value = String(Math.floor(this.t));
-    this.label.textContent = `frame ${Math.floor(this.t)}`;
-    this.slider.setAttribute('aria-valuetext', `input frame ${Math.floor(this.t)}`);
+    this.label.textContent = this.labelOf(this.t);
+    this.slider.setAttribute('aria-valuetext', this.valueTextOf(this.t));
     let changed = false;
     for (const tr of this.tracks) {
       const first = tr.frames[0].index;
@@ -321,6 +391,7 @@ export class Dynamic {
       this.viewer.needsUpdate();
       this.aim();
     }
+    for (const f of this.listeners) f(this.t);
   }
 
   private aim(): void {

@@ -66,6 +66,12 @@ export const REEXPORT =
   'Copy the whole folder written by `dmpano export` (or run `dmpano view BUNDLE`), and ' +
   'open its top level from a web server.';
 
+/** The fix for a watch's events folder whose files are missing (a crop, events.json). */
+export const REWATCH =
+  "The watch's events folder is incomplete: write it again with `dmpano watch BUNDLE VIDEO " +
+  '-o EVENTS_DIR`, then show it with `dmpano view BUNDLE --events EVENTS_DIR` or ' +
+  '`dmpano export`.';
+
 export interface Fatal {
   message: string;
   file: string | null;
@@ -75,6 +81,8 @@ export interface Fatal {
 export interface Missing {
   file: string;
   detail: string;
+  /** what to do about it (the banner says the first one's) */
+  fix: string;
 }
 
 /** The error overlay (``#error``) and the banner of missing files; its state is the test
@@ -107,10 +115,10 @@ export class Problems {
   }
 
   /** A file that did not load while the rest plays on (listed once per URL). */
-  add(file: string, detail: string): void {
+  add(file: string, detail: string, fix: string = REBUILD): void {
     if (this.seen.has(file)) return;
     this.seen.add(file);
-    this.missing.push({ file, detail });
+    this.missing.push({ file, detail, fix });
     if (this.fatal || this.dismissed) return;
     const first = this.missing[0];
     const n = this.missing.length;
@@ -119,7 +127,7 @@ export class Problems {
       `${n === 1 ? 'A file' : `${n} files`} of this panorama could not be loaded: `,
       code(first.file),
       ` (${first.detail})${n > 1 ? ' and others' : ''}. `,
-      ...withCode(REBUILD),
+      ...withCode(first.fix),
     );
     const close = document.createElement('button');
     close.type = 'button';
@@ -136,8 +144,8 @@ export class Problems {
   }
 
   /** A file that did not load, listed with why (see :func:`whyNotLoaded`). */
-  addFailed(url: string, err: unknown): void {
-    void whyNotLoaded(url, err).then((why) => this.add(url, why));
+  addFailed(url: string, err: unknown, fix: string = REBUILD): void {
+    void whyNotLoaded(url, err).then((why) => this.add(url, why, fix));
   }
 
   state(): { fatal: Fatal | null; missing: Missing[]; text: string } {

@@ -1,7 +1,8 @@
 // dmpano viewer: a bundle or a tour of bundles on Photo Sphere Viewer (§6 of the paper).
 // Reads /site.json (written by dmpano.view.site), each panorama's manifest.json, and shows
 // the tiled panorama with its zoom spots (multi-resolution), moving objects (dynamic) and
-// authored hot spots, linked as a virtual tour with a map and a gallery.
+// authored hot spots, linked as a virtual tour with a map and a gallery; with a watch's
+// events (dmpano view --events), its Watch layer and events list (watch.ts).
 
 import { DEFAULTS, Viewer, events as psvEvents } from '@photo-sphere-viewer/core';
 import { EquirectangularTilesAdapter } from '@photo-sphere-viewer/equirectangular-tiles-adapter';
@@ -35,8 +36,9 @@ import {
   panoToSpherical,
   psvYaw,
 } from './model';
-import { LoadError, Problems, REBUILD, REEXPORT, fetchJson, isAbort, loadDetail, whyNotLoaded } from './errors';
+import { LoadError, Problems, REBUILD, REEXPORT, REWATCH, fetchJson, isAbort, loadDetail, whyNotLoaded } from './errors';
 import { EdgeArrows } from './edges';
+import { type Layer, type WatchDoc, WatchLayer } from './watch';
 import { ZoomSpots } from './zoom';
 
 interface Loaded {
@@ -177,7 +179,7 @@ function hotspotMarker(p: Loaded, h: Hotspot): MarkerConfig | null {
   };
 }
 
-function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
+function main(site: SiteDoc, loaded: Map<string, Loaded>, watches: Map<string, WatchDoc>): void {
   const container = document.getElementById('viewer')!;
   const titleEl = document.getElementById('title')!;
   titleEl.textContent = site.title ?? '';
@@ -220,6 +222,11 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   let pendingT = linkApplies ? link.t : null;
   // and its zoom level, applied again once the data's zoom limit is known (capZoom)
   let pendingZoom = linkApplies ? link.zoom : null;
+  // and its layer (a watch's events, or the bundle's own objects: the watch by default)
+  let pendingLayer: Layer = (linkApplies ? link.layer : null) ?? 'watch';
+  /** the fix for a file that does not load: a watch's, or a bundle's */
+  const fixFor = (url: string) =>
+    site.panoramas.some((sp) => sp.events && url.startsWith(sp.events)) ? REWATCH : REBUILD;
 
   const plugins: unknown[] = [
     [VisibleRangePlugin, {}],
@@ -334,14 +341,14 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   const loadImage = loader.loadImage.bind(loader);
   const sprites = new SpriteImages(
     () => dynamic.imageReady(),
-    (url) => problems.addFailed(url, null),
+    (url) => problems.addFailed(url, null, fixFor(url)),
   );
   loader.loadImage = (url: string, ...rest: unknown[]) => {
     const decoded = sprites.get(url); // a sprite decoded ahead: at once
     if (decoded) return Promise.resolve(decoded);
     return (loadImage as (u: string, ...r: unknown[]) => Promise<HTMLImageElement>)(url, ...rest).catch((err: unknown) => {
       // a base image is the panorama-error below (its first load starts before this)
-      if (!isAbort(err) && !bases.has(url)) problems.addFailed(url, err);
+      if (!isAbort(err) && !bases.has(url)) problems.addFailed(url, err, fixFor(url));
       // a marker's image (a sprite, a zoom level) whose load PSV aborts on travel: the
       // markers plugin has no catch for it, so it would surface as an uncaught error; the
       // marker is going anyway, give it an empty image (tiles keep PSV's abort)
@@ -364,6 +371,9 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   if (map) mapKeys(map, tour, site);
   const zoom = new ZoomSpots(viewer, markers, (url) => problems.addFailed(url, null));
   const dynamic = new Dynamic(viewer, markers, document.getElementById('dynamic')!, log, sprites);
+  const eventsPanel = document.getElementById('events')!;
+  eventsPanel.addEventListener('keydown', (e) => e.stopPropagation()); // not the viewer's keys
+  const watch = new WatchLayer(viewer, markers, dynamic, eventsPanel, log);
   const media = new MediaPanel(document.getElementById('media')!, log);
   const info = new InfoPanel(document.getElementById('info')!);
   // arrows toward the objects shown now and the zoom spots, when out of view
@@ -417,7 +427,9 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     if (pendingZoom !== null) viewer.zoom(pendingZoom);
     pendingZoom = null;
     info.setPanorama(p);
-    dynamic.setPanorama(p.site.bundle, p.manifest);
+    // the bundle's own objects, or the watch's events on its timeline
+    watch.setPanorama(p.site.bundle, p.manifest, watches.get(p.site.id) ?? null, p.site.events ?? '', pendingLayer);
+    pendingLayer = 'watch';
     if (pendingT !== null) dynamic.setTime(pendingT);
     pendingT = null;
     if (t.yaw_range_deg && (!arrivalYawSet || !inYawRange(t.yaw_range_deg))) {
@@ -440,6 +452,8 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       q.set('pitch', (viewer.getPosition().pitch / DEG).toFixed(2));
       q.set('zoom', viewer.getZoomLevel().toFixed(1));
       if (dynamic.range()[1] > dynamic.range()[0]) q.set('t', dynamic.time().toFixed(1));
+      const layer = watch.currentLayer();
+      if (layer) q.set('layer', layer);
       history.replaceState(null, '', `${location.pathname}?${q.toString()}`);
     }, 300);
   }
@@ -498,6 +512,8 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
         focusable(el, `${HOTSPOT_WORD[h.kind] ?? 'Hot spot'}: ${h.title ?? h.id}`, () => activate(h));
       } else if (data.kind === 'zoom') {
         focusable(el, `Zoom into spot ${String(data.spot)}`, () => zoom.open(data.spot as number));
+      } else if (data.kind === 'change') {
+        focusable(el, String(data.label), () => watch.activate(data.event as number));
       }
     }
   });
@@ -508,6 +524,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
     if (data.kind === 'hotspot') activate(data.hotspot as Hotspot);
     else if (data.kind === 'zoom') zoom.open(data.spot as number);
     else if (data.kind === 'sprite') dynamic.follow(data.track as number);
+    else if (data.kind === 'change') watch.activate(data.event as number);
   });
 
   function activate(h: Hotspot): void {
@@ -558,6 +575,7 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
       return v ? { x: r.left + v.x, y: r.top + v.y } : null;
     },
     dynamic,
+    watch,
     zoomSpots: zoom,
     edges,
     media,
@@ -567,10 +585,19 @@ function main(site: SiteDoc, loaded: Map<string, Loaded>): void {
   (window as unknown as { dmpano: unknown }).dmpano = hook;
 }
 
-/** A view named by the page's URL: ``?pano=ID&yaw=DEG&pitch=DEG&zoom=0-100&t=FRAME`` (or
- * the same after ``#``): yaw and pitch in the bundle's degrees, PSV's zoom level, the
- * moving objects' time as an input frame number. Missing or non-finite values are null. */
-function readViewLink(): { pano: string | null; yaw: number | null; pitch: number | null; zoom: number | null; t: number | null } {
+/** A view named by the page's URL: ``?pano=ID&yaw=DEG&pitch=DEG&zoom=0-100&t=FRAME&layer=``
+ * (or the same after ``#``): yaw and pitch in the bundle's degrees, PSV's zoom level, the
+ * moving objects' time as a frame number (an input frame of the bundle, or of the watched
+ * video in the Watch layer), the layer (``watch`` or ``bundle``). Missing or non-finite
+ * values are null. */
+function readViewLink(): {
+  pano: string | null;
+  yaw: number | null;
+  pitch: number | null;
+  zoom: number | null;
+  t: number | null;
+  layer: Layer | null;
+} {
   const q = new URLSearchParams(location.search);
   const h = new URLSearchParams(location.hash.slice(1));
   const get = (k: string) => q.get(k) ?? h.get(k);
@@ -585,6 +612,7 @@ function readViewLink(): { pano: string | null; yaw: number | null; pitch: numbe
     pitch: num('pitch', -90, 90),
     zoom: num('zoom', 0, 100),
     t: num('t', 0, 1e9),
+    layer: get('layer') === 'bundle' ? 'bundle' : get('layer') === 'watch' ? 'watch' : null,
   };
 }
 
@@ -703,13 +731,25 @@ async function boot(): Promise<void> {
   try {
     const site = await fetchJson<SiteDoc>('site.json');
     const loaded = new Map<string, Loaded>();
-    await Promise.all(
-      site.panoramas.map(async (sp) => {
+    const watches = new Map<string, WatchDoc>();
+    await Promise.all([
+      ...site.panoramas.map(async (sp) => {
         const manifest = await fetchJson<Manifest>(sp.bundle + 'manifest.json');
         loaded.set(sp.id, { site: sp, manifest });
       }),
-    );
-    main(site, loaded);
+      ...site.panoramas
+        .filter((sp) => typeof sp.events === 'string' && /^[A-Za-z0-9_-]+\/$/.test(sp.events))
+        .map(async (sp) => {
+          // the panorama shows without its watch (a banner says why)
+          try {
+            watches.set(sp.id, await fetchJson<WatchDoc>(sp.events + 'events.json'));
+          } catch (err) {
+            if (!(err instanceof LoadError)) throw err;
+            problems.add(err.file, err.detail, REWATCH);
+          }
+        }),
+    ]);
+    main(site, loaded, watches);
   } catch (err) {
     errors.push(String(err));
     if (err instanceof LoadError) {

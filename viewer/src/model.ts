@@ -110,6 +110,8 @@ export interface SitePanorama {
   title?: string;
   map_xy?: XY | null;
   hotspots: Hotspot[];
+  /** the URL folder of a watch's events shown on this panorama (dmpano view --events) */
+  events?: string;
 }
 
 export interface SiteDoc {

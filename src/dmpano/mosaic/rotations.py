@@ -519,8 +519,8 @@ def frame_map(
     """Panorama coordinates of every pixel of a frame seen by a camera.
 
     Exact on a grid every ``grid`` pixels (one beyond each edge) and bilinear in between:
-    a pinhole's map bends slowly, so this is within 0.01 px of the exact map for frames of
-    up to 4K at any focal of a real lens, at a fraction of the cost.
+    a pinhole's map bends slowly, so this is within 0.03 px of the exact map for fields
+    of view up to 65° (0.01 px up to 50°), at any frame size, at a fraction of the cost.
 
     Parameters
     ----------

@@ -16,6 +16,11 @@ DEFAULT_PORT = 8765
 PORT_TRIES = 20
 
 _SOURCE_HELP = "a bundle folder (with manifest.json), a tour folder or its tour.json"
+_EVENTS_HELP = (
+    "a folder written by `dmpano watch BUNDLE VIDEO -o EVENTS_DIR`: the viewer adds a Watch "
+    "layer (the video's objects on its own timeline, the changes outlined, a list of the "
+    "events); a single bundle only, the one watched"
+)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -36,6 +41,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     v.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     v.add_argument("--open", action="store_true", help="open the URL in the default browser")
+    v.add_argument("--events", metavar="EVENTS_DIR", default=None, help=_EVENTS_HELP)
     e = subparsers.add_parser(
         "export",
         help=command_help("export"),
@@ -45,6 +51,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     e.add_argument("source", metavar="BUNDLE_OR_TOUR", help=_SOURCE_HELP)
     e.add_argument("-o", "--output", required=True, metavar="SITE", help="folder to create")
     e.add_argument("--force", action="store_true", help="replace an existing SITE")
+    e.add_argument("--events", metavar="EVENTS_DIR", default=None, help=_EVENTS_HELP)
     v.set_defaults(view_command="view")
     e.set_defaults(view_command="export")
 
@@ -54,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from dmpano.view.export import export_site
     from dmpano.view.site import assemble
 
-    site = assemble(args.source)
+    site = assemble(args.source, events=args.events)
     try:
         if args.view_command == "export":
             out = export_site(site, args.output, force=args.force, protect=[args.source])
@@ -63,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
         server = _listen(site, args.host, args.port)
         host, port = server.server_address[:2]
         url = f"http://{host}:{port}/"
-        print(f"serving {args.source} at {url} (Ctrl-C stops)", flush=True)
+        what = args.source if args.events is None else f"{args.source} with {args.events}"
+        print(f"serving {what} at {url} (Ctrl-C stops)", flush=True)
         if args.open:
             webbrowser.open(url)
         try:

@@ -46,7 +46,8 @@ def export_site(
         Replace an existing ``out_dir`` that is an exported site or empty.
     protect : iterable of str or os.PathLike
         More paths ``out_dir`` may not be, contain or lie inside (the tour given on the
-        command line); the site's bundles, map and viewer files are always protected.
+        command line); the site's bundles, map, events folder and viewer files are always
+        protected.
 
     Raises
     ------
@@ -59,6 +60,8 @@ def export_site(
     inputs = [*protect, site.dist, *(p.bundle for p in site.panoramas.values())]
     if site.map_file is not None:
         inputs.append(site.map_file)
+    if site.events is not None:
+        inputs.append(site.events.folder)
     check_apart(out, inputs)
     remove_stale_folders(out, "site-tmp", "site-old")
     check_replaceable(out, force, is_site_folder, "an exported site")

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from dmpano.dynamic.config import ObjectsConfig
-from dmpano.dynamic.detect import Region, find_regions, texture
+from dmpano.dynamic.detect import Region, _disc, fill_holes, find_regions, texture
 from dmpano.dynamic.stage import sprite_alpha
 from dmpano.watch.config import WatchConfig
 from dmpano.watch.locate import Camera, Reference, View, rays_of
@@ -71,6 +71,8 @@ class Event:
     held: list = field(default_factory=list)
     reported: bool = False
     closed: bool = False
+    #: a change found to be part of another (reported apart, grown together): its id
+    merged_into: int | None = None
 
 
 #: the least distance (panorama px) a track must travel to be a mover
@@ -117,7 +119,10 @@ class ChangeDetector:
         self.grid_shape = (math.ceil(cyl.height / c), math.ceil(cyl.width / c))
         self.streak = np.zeros(self.grid_shape, np.int32)
         self.start = np.full(self.grid_shape, -1, np.int32)  # frame the streak began
-        self.history: deque = deque(maxlen=max(config.motion_gaps) + 1)
+        #: the frames around the one analysed: (t, frame, camera, gain, view); a frame is
+        #: analysed once the frames ``max(motion_gaps)`` after it are in (or at the end)
+        self.lag = max(config.motion_gaps)
+        self.window: deque = deque(maxlen=2 * self.lag + 1)
         self.events: list[Event] = []
         self._tracks: list[Event] = []  # open mover tracks
         self._changes: list[Event] = []  # open scene changes
@@ -136,22 +141,26 @@ class ChangeDetector:
         camera: Camera | None,
         gain: float,
         view: View | None = None,
-        full: np.ndarray | None = None,
     ) -> list[Event]:
-        """Compare frame ``t`` (comparison size, BGR uint8) placed at ``camera`` (its
-        pixels) with exposure ``gain``; None: the frame is not placed (the history is
-        cut). ``view``: the panorama seen through ``camera``, when already rendered;
-        ``full``: the frame at its own size, for the movers' crops. Returns the events
-        that became reportable or ended with this frame."""
-        if camera is None:
-            self.history.clear()
-            return self._end_stale(t)
-        w, h = self.size
-        if view is None:
+        """Add frame ``t`` (comparison size, BGR uint8) placed at ``camera`` (its pixels)
+        with exposure ``gain`` (``camera`` None: the frame is not placed); ``view``: the
+        panorama seen through ``camera``, when already rendered. The frame ``lag`` frames
+        before is analysed now, against the frames before *and* after it (§4's
+        three-frame difference). Returns the events that became reportable or ended."""
+        if camera is not None and view is None:
+            w, h = self.size
             view = self.ref.render(camera, w, h)
+        self.window.append((t, frame, camera, gain, view))
+        if len(self.window) <= self.lag:
+            return []
+        return self._analyse(self.window[-1 - self.lag])
+
+    def _analyse(self, entry) -> list[Event]:
+        t, frame, camera, gain, view = entry
+        if camera is None:
+            return self._end_stale(t)
         back = view.image
         self._map = (view.mx, view.my)
-        self._full, self._t = full, t
         # the background as the camera would record it (saturating where its gain pushes
         # the panorama past white); the largest difference over the channels
         # both lightly smoothed: the panorama, resampled twice, is a little softer than the
@@ -166,9 +175,15 @@ class ChangeDetector:
         )
         movers, still, unknown = [], [], []
         for r in regions:
-            moving = self._moves(r, frame, camera, t)
-            (unknown if moving is None else movers if moving else still).append(r)
-        self.history.append((t, frame, camera))
+            moving, moved = self._moves(r, frame, camera, t)
+            if moving is None:
+                unknown.append(r)
+            elif not moving:
+                still.append(r)
+            else:  # a mover, perhaps grouped with a still change beside it: cut apart
+                mover, rest = self._split(r, moved)
+                movers.append(mover)
+                still.extend(rest)
         out = self._update_scene(t, camera, still, movers + unknown, inner, frame)
         out += self._update_tracks(t, camera, movers, frame)
         # a region no earlier frame shows (it is entering the view): a mover's first
@@ -178,47 +193,102 @@ class ChangeDetector:
             self._pending.append((t, r, camera, frame))
         return out + self._end_stale(t)
 
-    def _moves(self, region: Region, frame: np.ndarray, camera: Camera, t: int) -> bool | None:
-        """Whether ``region`` differs, in a ``moving_frac`` of its pixels, from the frames
-        ``motion_gaps`` before it (the first that covers it); None when none of them
-        covers half of it."""
+    def _split(self, region: Region, moved: np.ndarray) -> tuple[Region, list[Region]]:
+        """A moving region cut into its moving part (the pixels that differ from the
+        earlier frames, opened, closed and filled: a uniform shirt is still the walker)
+        and the still rest beside it (a parked car the walker passes)."""
+        # thin lines of moved pixels are the edges of still things (re-coded, resampled):
+        # opened away before the mover's blobs are closed into one
+        core = cv2.morphologyEx(moved.astype(np.uint8), cv2.MORPH_OPEN, _disc(3))
+        close = _disc(self.objects.close_px)
+        part = fill_holes(cv2.morphologyEx(core, cv2.MORPH_CLOSE, close))
+        part = (part > 0) & region.mask
+        if not part.any():
+            return region, []
+        near = cv2.dilate(part.astype(np.uint8), _disc(self.objects.close_px)) > 0
+        rest = region.mask & ~near
+        ys, xs = np.nonzero(part)
+        mover = Region(
+            region.x0 + int(xs.min()),
+            region.y0 + int(ys.min()),
+            part[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1],
+        )
+        w, h = self.size
+        if rest.sum() < self.objects.min_area_frac * w * h:
+            return mover, []
+        ys, xs = np.nonzero(rest)
+        still = Region(
+            region.x0 + int(xs.min()),
+            region.y0 + int(ys.min()),
+            rest[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1],
+        )
+        return mover, [still]
+
+    def _moves(
+        self, region: Region, frame: np.ndarray, camera: Camera, t: int
+    ) -> tuple[bool | None, np.ndarray | None]:
+        """Whether ``region`` of frame ``t`` moves: whether, for some gap ``g`` of
+        ``motion_gaps``, a ``moving_frac`` of its pixels differ both from frame ``t - g``
+        and from frame ``t + g`` (from the one that covers them, when only one does);
+        None when no such pair covers half of it. Also which of its pixels (its box,
+        bool) moved so."""
         x0, y0, x1, y1 = region.bbox
         cur = frame[y0 : y1 + 1, x0 : x1 + 1].astype(np.float32)
-        w, h = self.size
-        judged = False
+        judged, frac = False, 0.0
+        moved = np.zeros(region.mask.shape, bool)
+        seen = {e[0]: e for e in self.window if e[2] is not None}
         for gap in self.config.motion_gaps:
-            past = next((p for p in self.history if p[0] == t - gap), None)
-            if past is None:
+            diffs = [self._differs(seen.get(t + s * gap), camera, region, cur) for s in (-1, 1)]
+            diffs = [d for d in diffs if d is not None]
+            if not diffs:
                 continue
-            _, img, cam = past
-            hom = _homography(cam, camera, w, h)  # frame t pixels -> past pixels
-            shift = np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])
-            m = hom @ shift
-            warped = cv2.warpPerspective(
-                img,
-                m,
-                (x1 - x0 + 1, y1 - y0 + 1),
-                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderValue=(0, 0, 0),
-            )
-            covered = warped.max(axis=2) > 0
-            d = np.abs(cur - warped.astype(np.float32)).max(axis=2)
-            use = region.mask & covered
+            # moved: different from the frame before *and* from the one after, where each
+            # covers it (§4 step 1); what appears and stays differs from one side only
+            over = np.ones(region.mask.shape, bool)
+            covered = np.zeros(region.mask.shape, bool)
+            for d, cov in diffs:
+                over &= d | ~cov
+                covered |= cov
+            over &= covered & region.mask
+            use = covered & region.mask
             if use.sum() < 0.5 * region.area:
                 continue
-            # the noise level from the box's background (its misregistration and coding
-            # noise), not from the object itself
-            around = covered & ~region.mask
-            noise = float(np.median(d[around])) if around.sum() >= 50 else 4.0
-            thr = max(self.objects.threshold_min, 3.0 * noise + 6.0)
-            # textured ground misregistered by a fraction of a pixel, or re-coded
-            # differently by a lossy video, differs by about its gradient: not motion
-            grad = cv2.GaussianBlur(texture(cur.astype(np.uint8)), (0, 0), 1.0)
-            thr = np.maximum(thr, self.objects.misregistration_px * grad)
-            if (d > thr)[use].mean() >= self.config.moving_frac:
-                return True
+            frac = max(frac, over.sum() / use.sum())
+            moved |= over
             judged = True
-        return False if judged else None
+        if not judged:
+            return None, None
+        return bool(frac >= self.config.moving_frac), moved
+
+    def _differs(self, entry, camera: Camera, region: Region, cur: np.ndarray):
+        """Which pixels of ``region`` (its box) differ from the frame of ``entry`` (motion
+        compensated through the two cameras), and which that frame covers; None when
+        there is no such frame."""
+        if entry is None:
+            return None
+        x0, y0, x1, y1 = region.bbox
+        w, h = self.size
+        hom = _homography(entry[2], camera, w, h)  # this frame's pixels -> that frame's
+        m = hom @ np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])
+        warped = cv2.warpPerspective(
+            entry[1],
+            m,
+            (x1 - x0 + 1, y1 - y0 + 1),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderValue=(0, 0, 0),
+        )
+        covered = warped.max(axis=2) > 0
+        d = np.abs(cur - warped.astype(np.float32)).max(axis=2)
+        # the noise level from the box's background (its misregistration and coding
+        # noise), not from the object itself
+        around = covered & ~region.mask
+        noise = float(np.median(d[around])) if around.sum() >= 50 else 4.0
+        thr = max(self.objects.threshold_min, 3.0 * noise + 6.0)
+        # textured ground misregistered by a fraction of a pixel, or re-coded
+        # differently by a lossy video, differs by about its gradient: not motion
+        grad = cv2.GaussianBlur(texture(cur.astype(np.uint8)), (0, 0), 1.0)
+        thr = np.maximum(thr, self.objects.misregistration_px * grad)
+        return d > thr, covered
 
     def _pano_of(self, camera: Camera, xy: np.ndarray) -> np.ndarray:
         w, h = self.size
@@ -265,10 +335,14 @@ class ChangeDetector:
             return out
         # a change's extent: the cells changed and still at least twice, around a core
         # seen changed for the whole ``persist_s`` (its edges leave the view sooner)
-        extent = cv2.dilate((self.streak >= 2).astype(np.uint8), np.ones((3, 3), np.uint8))
-        n, labels = cv2.connectedComponents(extent, connectivity=8)
+        # cells of one change are grouped across gaps as the objects' pieces are
+        # (``group_px``), and across the seam of a full turn
+        r = max(1, math.ceil(self.objects.group_px / self.config.cell_px))
+        kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+        labels, n, shift = self._components(self.streak >= 2, kernel)
         c = self.config.cell_px
         w, h = self.size
+        gw = self.grid_shape[1]
         alive = set()
         for k in range(1, n):
             part = labels == k
@@ -277,11 +351,14 @@ class ChangeDetector:
             cells = part & (self.streak >= 2)
             if cells.sum() * c * c < self.objects.min_area_frac * w * h:
                 continue
-            ev = next((e for e in self._changes if e.id not in alive and _overlaps(e, cells)), None)
+            owners = [e for e in self._changes if e.id not in alive and _overlaps(e, cells)]
             rows, cols = np.nonzero(cells)
+            cols = (cols - shift) % gw + shift  # contiguous across the seam ...
+            if cols.min() >= gw:  # ... starting in the turn
+                cols = cols - gw
             rect = [float(cols.min() * c), float(rows.min() * c)]
             rect += [float((cols.max() + 1) * c - 1), float((rows.max() + 1) * c - 1)]
-            if ev is None:
+            if not owners:
                 starts = self.start[cells]
                 first = int(starts[starts >= 0].min(initial=t))
                 ev = Event(self._next_id, "change", first, t, reported=True)
@@ -289,6 +366,15 @@ class ChangeDetector:
                 self._changes.append(ev)
                 self.events.append(ev)
                 out.append(ev)
+            else:  # parts reported apart that have grown together: one change
+                ev = owners[0]
+                for o in owners[1:]:
+                    o.merged_into, o.closed = ev.id, True
+                    ev.first = min(ev.first, o.first)
+                    ev.frames = sorted(ev.frames + o.frames, key=lambda f: f["index"])
+                    self._changes.remove(o)
+                    self.events.remove(o)
+                    out.append(o)
             ev._cells = cells  # type: ignore[attr-defined]
             ev.rect = rect
             alive.add(ev.id)
@@ -301,6 +387,19 @@ class ChangeDetector:
                 self._changes.remove(ev)
                 out.append(ev)
         return out
+
+    def _components(self, mask: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """Connected components of ``mask`` (grid cells) dilated by ``kernel``: (labels, count
+        with the background, the column the labels start at). For a full turn the grid is
+        first turned so that it starts at an empty column, so that a change across the
+        seam is one component; labels are turned back."""
+        grown = cv2.dilate(mask.astype(np.uint8), kernel)
+        shift = 0
+        if self.ref.cylinder.wraps:
+            empty = np.nonzero(~grown.any(axis=0))[0]
+            shift = int(empty[0]) if len(empty) else 0
+        n, labels = cv2.connectedComponents(np.roll(grown, -shift, axis=1), connectivity=8)
+        return np.roll(labels, shift, axis=1), n, shift
 
     def _painted(self, regions: list[Region]) -> np.ndarray:
         w, h = self.size
@@ -449,16 +548,7 @@ class ChangeDetector:
         if (len(ev.points) - 1) % self.config.crop_every:
             return
         alpha = sprite_alpha(r.mask.astype(np.uint8) * 255)
-        full = self._full if t == self._t else None
-        if full is None:
-            crop, k = np.dstack([frame[y0 : y1 + 1, x0 : x1 + 1], alpha]), 1.0
-        else:  # the crop at the frame's own resolution, its alpha scaled up
-            k = full.shape[1] / self.size[0]
-            a0, b0 = round(x0 * k), round(y0 * k)
-            a1, b1 = round((x1 + 1) * k), round((y1 + 1) * k)
-            big = cv2.resize(alpha, (a1 - a0, b1 - b0), interpolation=cv2.INTER_LINEAR)
-            crop = np.dstack([full[b0:b1, a0:a1], big])
-        self._keep(ev, t, crop, r.bbox, camera, k)
+        self._keep(ev, t, np.dstack([frame[y0 : y1 + 1, x0 : x1 + 1], alpha]), r.bbox, camera, 1.0)
 
     def _entering(self, p: np.ndarray, reach: float, width: float | None) -> list:
         """The pending regions (entering the view) that lead to a new track starting at
@@ -493,8 +583,12 @@ class ChangeDetector:
         return out
 
     def finish(self) -> list[Event]:
-        """End every open event (the video is over); returns them."""
+        """Analyse the last frames (against the frames before them only) and end every
+        open event (the video is over); returns the events reported or ended so."""
         out = []
+        for entry in list(self.window)[max(0, len(self.window) - self.lag) :]:
+            out += self._analyse(entry)
+        self.window.clear()
         for ev in self._tracks:
             if ev.reported:
                 ev.closed = True

@@ -59,6 +59,7 @@ def event_json(ev: Event, result) -> dict:
         "last_s": _r(ev.last / fps, 3),
         "panorama_rect": [_r(v, 1) for v in ev.rect],
         "ended": ev.closed,
+        **({} if ev.merged_into is None else {"merged_into": ev.merged_into}),
         "points": [
             {
                 "frame": p["frame"],

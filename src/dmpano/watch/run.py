@@ -152,12 +152,13 @@ def live_frames(spec: str, idle_s: float = 5.0) -> Iterator[tuple[np.ndarray, fl
 
 
 def file_frames(spec: str | Path) -> Iterator[tuple[np.ndarray, float]]:
-    """Frames of a video file, a folder of images or a glob (:func:`dmpano.io.open_frames`)."""
+    """Frames of a video file, a folder of images or a glob (:func:`dmpano.io.open_frames`),
+    ``(image, fps)``. The source is opened at once: a missing or unreadable one raises
+    :class:`InputError` here, not when the first frame is asked for."""
     from dmpano.io import open_frames
 
     source = open_frames(spec)
-    for f in source:
-        yield f.image, source.fps
+    return ((f.image, source.fps) for f in source)
 
 
 def watch(
@@ -245,7 +246,7 @@ def watch(
             placed = Placed(None, found.gain, found.residual, found.method, found.reason)
         result.placed.append(placed)
         cam_c = None if placed.camera is None else _scaled(placed.camera, sc)
-        for ev in detector.add(t, small_c, cam_c, placed.gain, view, image):
+        for ev in detector.add(t, small_c, cam_c, placed.gain, view):
             if on_event is not None:
                 on_event(ev, result)
         if on_frame is not None:
