@@ -294,8 +294,9 @@ def test_the_layers_switch_and_the_address_keeps_the_watch(page, watched):
     assert len(page.js("dmpano.watch.changeMarkers()")) == sum(
         c["kind"] == "change" for c in doc["events"]
     )
-    wait_for(page.page, "location.search.includes('layer=watch')")
-    assert f"t={e['first_frame']}.0" in page.js("location.search")
+    # the address follows (debounced) with the layer and the watch's time
+    url = wait_for(page.page, f"location.search.includes('t={e['first_frame']}.0') && location.search")
+    assert "layer=watch" in url
     assert page.errors == []
 
 

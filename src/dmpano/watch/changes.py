@@ -141,12 +141,13 @@ class ChangeDetector:
         camera: Camera | None,
         gain: float,
         view: View | None = None,
-    ) -> list[Event]:
+    ) -> list[tuple[str, Event]]:
         """Add frame ``t`` (comparison size, BGR uint8) placed at ``camera`` (its pixels)
         with exposure ``gain`` (``camera`` None: the frame is not placed); ``view``: the
         panorama seen through ``camera``, when already rendered. The frame ``lag`` frames
         before is analysed now, against the frames before *and* after it (§4's
-        three-frame difference). Returns the events that became reportable or ended."""
+        three-frame difference). Returns ``(what, event)`` for each event that became
+        reportable (``"start"``) or ended (``"end"``) now, in that order."""
         if camera is not None and view is None:
             w, h = self.size
             view = self.ref.render(camera, w, h)
@@ -155,7 +156,7 @@ class ChangeDetector:
             return []
         return self._analyse(self.window[-1 - self.lag])
 
-    def _analyse(self, entry) -> list[Event]:
+    def _analyse(self, entry) -> list[tuple[str, Event]]:
         t, frame, camera, gain, view = entry
         if camera is None:
             return self._end_stale(t)
@@ -317,7 +318,7 @@ class ChangeDetector:
         others: list[Region],
         inner: np.ndarray,
         frame: np.ndarray,
-    ) -> list[Event]:
+    ) -> list[tuple[str, Event]]:
         """Count the still changes into the cell grid; open, grow and close the changes
         of the scene. ``others`` (movers, regions not yet judged) only date a change: a
         change that appeared in view differs from the frames before it for a moment."""
@@ -330,7 +331,7 @@ class ChangeDetector:
         self.streak[cleared] = 0
         self.start[seen & ~hit_any] = -1
         core = (self.streak >= self.persist).astype(np.uint8)
-        out: list[Event] = []
+        out: list[tuple[str, Event]] = []
         if not core.any() and not self._changes:
             return out
         # a change's extent: the cells changed and still at least twice, around a core
@@ -365,7 +366,7 @@ class ChangeDetector:
                 self._next_id += 1
                 self._changes.append(ev)
                 self.events.append(ev)
-                out.append(ev)
+                out.append(_notice(ev))
             else:  # parts reported apart that have grown together: one change
                 ev = owners[0]
                 for o in owners[1:]:
@@ -374,7 +375,7 @@ class ChangeDetector:
                     ev.frames = sorted(ev.frames + o.frames, key=lambda f: f["index"])
                     self._changes.remove(o)
                     self.events.remove(o)
-                    out.append(o)
+                    out.append(_notice(o))
             ev._cells = cells  # type: ignore[attr-defined]
             ev.rect = rect
             alive.add(ev.id)
@@ -385,7 +386,7 @@ class ChangeDetector:
             if ev.id not in alive:  # its cells were seen unchanged: the change is over
                 ev.closed = True
                 self._changes.remove(ev)
-                out.append(ev)
+                out.append(_notice(ev))
         return out
 
     def _components(self, mask: np.ndarray, kernel: np.ndarray) -> tuple[np.ndarray, int, int]:
@@ -415,10 +416,14 @@ class ChangeDetector:
         return out
 
     def _crop_change(self, ev: Event, t: int, camera: Camera, cells: np.ndarray, frame) -> None:
-        """The frame's view of a change, kept once per ``persist`` frames, at most
-        ``crops_per_event``: its cells' pixels boxed, alpha 255 over the change."""
-        last = ev.frames[-1]["index"] if ev.frames else ev.held[-1][0]["index"] if ev.held else None
-        if last is not None and t - last < self.persist:
+        """The frame's view of a change: once per ``persist`` frames for its first
+        ``crops_per_event`` crops, then once per 30 s; its cells' pixels boxed, alpha 255
+        over the change."""
+        kept = ev.frames + [e for e, _ in ev.held]
+        # once a change has its first crops, one more each half minute: a change that
+        # stays for hours keeps a bounded record
+        every = self.persist if len(kept) < self.config.crops_per_event else 30 * self.fps
+        if kept and t - kept[-1]["index"] < every:
             return
         w, h = self.size
         rows, cols = self._cells(camera, np.ones((h, w), bool))
@@ -479,12 +484,12 @@ class ChangeDetector:
     # ---- movers --------------------------------------------------------------------------
     def _update_tracks(
         self, t: int, camera: Camera, movers: list[Region], frame: np.ndarray
-    ) -> list[Event]:
+    ) -> list[tuple[str, Event]]:
         cyl = self.ref.cylinder
         width = cyl.width if cyl.wraps else None
         reach = self.config.max_jump_frac * self.size[0] * self.ref.focal / camera.focal
         taken: set[int] = set()  # python ids of the tracks continued by this frame
-        out: list[Event] = []
+        out: list[tuple[str, Event]] = []
         self._focal = camera.focal
         for r in movers:
             ys, xs = np.nonzero(r.mask)
@@ -516,7 +521,7 @@ class ChangeDetector:
                 self.events.append(best)
                 if self.sink is not None:
                     self._flush(best)
-                out.append(best)
+                out.append(_notice(best))
         return out
 
     def _travelled(self, ev: Event, width: float | None) -> bool:
@@ -572,17 +577,17 @@ class ChangeDetector:
             chain.append((*item, here))
         return chain[::-1]
 
-    def _end_stale(self, t: int) -> list[Event]:
+    def _end_stale(self, t: int) -> list[tuple[str, Event]]:
         out = []
         for ev in list(self._tracks):
             if t - ev.last > self.config.max_gap_frames:
                 self._tracks.remove(ev)
                 if ev.reported:
                     ev.closed = True
-                    out.append(ev)
+                    out.append(_notice(ev))
         return out
 
-    def finish(self) -> list[Event]:
+    def finish(self) -> list[tuple[str, Event]]:
         """Analyse the last frames (against the frames before them only) and end every
         open event (the video is over); returns the events reported or ended so."""
         out = []
@@ -592,16 +597,21 @@ class ChangeDetector:
         for ev in self._tracks:
             if ev.reported:
                 ev.closed = True
-                out.append(ev)
+                out.append(_notice(ev))
         for ev in self._changes:
             ev.closed = True
-            out.append(ev)
+            out.append(_notice(ev))
         self._tracks, self._changes = [], []
         return out
 
     def change_mask(self) -> np.ndarray:
         """(grid rows, grid cols) bool: the cells where the scene changed and stayed so."""
         return self.streak >= self.persist
+
+
+def _notice(ev: Event) -> tuple[str, Event]:
+    """What happened to ``ev`` now: ``("start", ev)`` or ``("end", ev)``."""
+    return ("end" if ev.closed else "start"), ev
 
 
 def _overlaps(ev: Event, cells: np.ndarray) -> bool:

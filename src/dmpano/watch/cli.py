@@ -83,10 +83,10 @@ def run(args: argparse.Namespace) -> int:
     video = str(args.video)
     inputs = [bundle.path] + ([video] if Path(video).exists() else [])
 
-    def on_event(ev, result) -> None:
+    def on_event(what, ev, result) -> None:
         if not args.live:
             return
-        line = {"event": "end" if ev.closed else "start", **event_json(ev, result)}
+        line = {"event": what, **event_json(ev, result)}
         for bulky in ("points", "frames"):
             line.pop(bulky)
         print(json.dumps(line), flush=True)

@@ -58,6 +58,64 @@ class Placed:
     zoom_level: tuple[int, int] | None = None  #: (spot id, level) of the bundle
 
 
+class Placements:
+    """The :class:`Placed` of every frame, kept in a few bytes each (float32 arrays grown by
+    doubling): a sequence (``len``, index, iterate) of :class:`Placed` rebuilt on demand,
+    so that hours of live input keep memory flat."""
+
+    _METHODS = ("", "found", "tracked")
+
+    def __init__(self) -> None:
+        self._n = 0
+        self._rot = np.zeros((64, 3, 3), np.float32)
+        self._num = np.zeros((64, 5), np.float32)  # focal, gain, residual, zoom, placed
+        self._codes = np.zeros((64, 4), np.int16)  # method, spot, level, reason
+        self._reasons: dict[str, int] = {}
+
+    def append(self, p: Placed) -> None:
+        if self._n == len(self._rot):
+            self._rot = np.concatenate([self._rot, np.zeros_like(self._rot)])
+            self._num = np.concatenate([self._num, np.zeros_like(self._num)])
+            self._codes = np.concatenate([self._codes, np.zeros_like(self._codes)])
+        i = self._n
+        ok = p.camera is not None
+        if ok:
+            self._rot[i] = p.camera.rotation
+        focal = p.camera.focal if ok else np.nan
+        self._num[i] = (focal, p.gain, p.residual, p.zoom, float(ok))
+        spot, level = p.zoom_level if p.zoom_level is not None else (-1, -1)
+        reason = self._reasons.setdefault(p.reason, len(self._reasons))
+        self._codes[i] = (self._METHODS.index(p.method), spot, level, reason)
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i: int) -> Placed:
+        if not -self._n <= i < self._n:
+            raise IndexError(i)
+        i %= self._n
+        focal, gain, res, zoom, ok = (float(v) for v in self._num[i])
+        method, spot, level, reason = (int(v) for v in self._codes[i])
+        cam = None
+        if ok:  # float32 holds a rotation to 1e-7: re-orthonormalised
+            u, _, vt = np.linalg.svd(self._rot[i].astype(np.float64))
+            cam = Camera(u @ vt, focal)
+        why = next(k for k, v in self._reasons.items() if v == reason)
+        return Placed(
+            cam,
+            gain,
+            res,
+            self._METHODS[method],
+            why,
+            zoom,
+            None if spot < 0 else (spot, level),
+        )
+
+    def __iter__(self):
+        return (self[i] for i in range(self._n))
+
+
 @dataclass
 class WatchResult:
     """What a watch found.
@@ -67,8 +125,8 @@ class WatchResult:
     size : (int, int)
         The new video's frame size (W, H).
     fps : float
-    placed : list of Placed
-        Per frame of the new video.
+    placed : Placements
+        Per frame of the new video, a :class:`Placed`.
     events : list of Event
     change_cells : ndarray (rows, cols) bool
         The scene-change map at the end, on the detector's cell grid.
@@ -79,7 +137,7 @@ class WatchResult:
 
     size: tuple[int, int]
     fps: float
-    placed: list = field(default_factory=list)
+    placed: Placements = field(default_factory=Placements)
     events: list = field(default_factory=list)
     change_cells: np.ndarray | None = None
     cell_px: int = 4
@@ -167,7 +225,7 @@ def watch(
     config: WatchConfig = WatchConfig(),
     motion: MotionConfig = MotionConfig(),
     objects: ObjectsConfig = ObjectsConfig(),
-    on_event: Callable[[Event, WatchResult], None] | None = None,
+    on_event: Callable[[str, Event, WatchResult], None] | None = None,
     on_frame: Callable[[int, Placed], None] | None = None,
     sink: Callable[[Event, int, np.ndarray], str] | None = None,
 ) -> WatchResult:
@@ -179,8 +237,11 @@ def watch(
         Built with camera rotations (the default; a ``--rectify cone`` bundle is refused).
     frames : iterator of (ndarray (H, W, 3) uint8 BGR, float fps)
         See :func:`file_frames` and :func:`live_frames`.
-    on_event : callable(Event, WatchResult), optional
-        Called when an event becomes reportable and when it ends (``event.closed``).
+    on_event : callable(str, Event, WatchResult), optional
+        Called with ``"start"`` when an event becomes reportable and with ``"end"`` when
+        it ends (a change merged into another ends with ``merged_into`` set). Events are
+        reported ``max(motion_gaps)`` frames late: a frame is judged against the frames
+        before and after it.
     on_frame : callable(int, Placed), optional
         Called after each frame (progress).
     sink : callable(Event, int, ndarray) -> str, optional
@@ -246,16 +307,16 @@ def watch(
             placed = Placed(None, found.gain, found.residual, found.method, found.reason)
         result.placed.append(placed)
         cam_c = None if placed.camera is None else _scaled(placed.camera, sc)
-        for ev in detector.add(t, small_c, cam_c, placed.gain, view):
+        for what, ev in detector.add(t, small_c, cam_c, placed.gain, view):
             if on_event is not None:
-                on_event(ev, result)
+                on_event(what, ev, result)
         if on_frame is not None:
             on_frame(t, placed)
     if result is None:
         raise InputError("the video has no frames; pass a video with at least one frame")
-    for ev in detector.finish():
+    for what, ev in detector.finish():
         if on_event is not None:
-            on_event(ev, result)
+            on_event(what, ev, result)
     result.events = [e for e in detector.events if e.reported]
     result.change_cells = detector.change_mask()
     result.compare_scale = detector.size[0] / result.size[0]
