@@ -398,3 +398,38 @@ def test_watch_config_and_scene_change_are_checked():
         SweepConfig(scene_change=(0.0, 95.0, 5.0, 5.0, 3))
     cfg = SweepConfig(scene_change=(10, 0, 5, 5, 3))
     assert SweepConfig.from_dict(cfg.to_dict()) == cfg
+
+
+# --- a real clip ----------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
+    """The real clips of one viewpoint on two days: winter (built, every third frame) and
+    sample-cut (watched, every frame; sunrise light, frost, fog on the lake, a caption).
+    No ground truth: the placed frames must follow the motorised pan smoothly, see it
+    through one focal length (the build's, scaled to 640 px), and most must be placed."""
+    from conftest import shared_path
+
+    root = tmp_path_factory.mktemp("real-watch")
+    bundle = build(shared_path("videos", "winter.mp4"), root / "winter", step=3)
+    result = watch(bundle, file_frames(shared_path("videos", "sample-cut.mp4")))
+    placed = [(t, p.camera) for t, p in enumerate(result.placed) if p.camera is not None]
+    n = len(result.placed)
+    print(f"{len(placed)} of {n} frames placed, {len(result.events)} events")
+    assert len(placed) >= 0.8 * n  # 555 of 639 when written (the end looks at fog)
+    t = np.array([k for k, _ in placed])
+    yaw = np.unwrap(np.radians([c.angles_deg()[0] for _, c in placed]))
+    # a smooth pan: yaw is a parabola in time to within a few pixels (4.7 px when written)
+    fit = np.polyval(np.polyfit(t, yaw, 2), t)
+    focal = np.array([c.focal for _, c in placed])
+    off = np.abs(yaw - fit).max() * np.median(focal)
+    want = float(bundle.manifest["panorama"]["projection"]["focal_px"]) * 640 / 854
+    print(f"yaw off a smooth pan by {off:.1f} px at most; focal {focal.min():.0f}-")
+    print(f"{focal.max():.0f} px against {want:.0f}")
+    assert off < 6.0
+    # one focal length: the median within 2 % (1.2 %), every frame within 8 % (6.2 %: the
+    # fog over the lake leaves the scale of a few frames loose)
+    assert np.abs(np.median(focal) / want - 1) < 0.02
+    assert np.abs(focal / want - 1).max() < 0.08

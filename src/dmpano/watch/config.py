@@ -23,10 +23,19 @@ class WatchConfig:
     track_width: int = _f(
         480, "frames are registered shrunk by a whole factor to at most this width"
     )
+    light_track_width: int = _f(
+        640,
+        "... and at most this width when registered on local contrast (another day's light)",
+    )
     compare_width: int = _f(
         480,
         "frames are compared with the background at the panorama's own resolution, and at "
         "most this width",
+    )
+    normalise: bool = _f(
+        True,
+        "register local contrast (each pixel against its neighbourhood) rather than grey "
+        "levels: another day's light changes a place's brightness region by region",
     )
     features: int = _f(6000, "ORB features of the panorama for the global search")
     min_inliers: int = _f(20, "fewest RANSAC inliers for the global search to place a frame")
@@ -61,6 +70,12 @@ class WatchConfig:
 
     def __post_init__(self) -> None:
         check_param(self.track_width >= 128, "track_width", "an integer >= 128", self.track_width)
+        check_param(
+            self.light_track_width >= 128,
+            "light_track_width",
+            "an integer >= 128",
+            self.light_track_width,
+        )
         check_param(
             self.compare_width >= 64, "compare_width", "an integer >= 64", self.compare_width
         )

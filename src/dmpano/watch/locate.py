@@ -27,7 +27,7 @@ top-left pixel; camera x right, y down, z forward.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -114,7 +114,7 @@ class Reference:
     cylinder: CylinderProjection
     focal: float
     frame_size: tuple[int, int]
-    _features: list | None = None
+    _features: dict = field(default_factory=dict)
     _trusted: np.ndarray | None = None
     _samplers: tuple | None = None
     #: the bundle's zoom spots: (id, [(scale, rect_in_panorama), ...]) widest level first
@@ -221,23 +221,25 @@ class Reference:
         d = self.cylinder.dirs(xy)
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
-    def features(self, count: int) -> list:
-        """ORB keypoints and descriptors of the panorama, as it is and turned half a
-        turn (a full turn only): ``[(shift, points (N, 2), descriptors (N, 32)), ...]``,
-        computed once."""
-        if self._features is None:
+    def features(self, count: int, light: bool = False) -> list:
+        """ORB keypoints and descriptors of the panorama (of its :func:`normalised` local
+        contrast with ``light``), as it is and turned half a turn (a full turn only):
+        ``[(shift, points (N, 2), descriptors (N, 32)), ...]``, computed once."""
+        if light not in self._features:
             grey = to_grey(self.image)
+            mask = cv2.erode((grey > 0).astype(np.uint8), np.ones((9, 9), np.uint8)) * 255
+            if light:
+                grey = normalised(grey, floor=4.0)
             shifts = [0, self.cylinder.width // 2] if self.cylinder.wraps else [0]
             orb = cv2.ORB_create(nfeatures=count, fastThreshold=10)
-            mask = (grey > 0).astype(np.uint8) * 255
             out = []
             for s in shifts:
                 img, msk = np.roll(grey, -s, axis=1), np.roll(mask, -s, axis=1)
                 kps, desc = orb.detectAndCompute(img, msk)
                 pts = np.array([k.pt for k in kps], np.float64).reshape(-1, 2)
                 out.append((s, pts, desc))
-            self._features = out
-        return self._features
+            self._features[light] = out
+        return self._features[light]
 
 
 def _kabsch(rays: np.ndarray, dirs: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -307,6 +309,8 @@ class Found:
     residual: float = float("nan")
     method: str = ""
     reason: str = ""
+    #: registered on local contrast (:func:`normalised`), not on grey levels
+    normalised: bool = False
 
     @property
     def ok(self) -> bool:
@@ -319,24 +323,47 @@ def find(
     config: MotionConfig = MotionConfig(),
     features: int = 6000,
     min_inliers: int = 20,
+    normalise: bool = True,
 ) -> Found:
     """Place ``frame`` (H, W, 3) uint8 anywhere in the panorama: ORB features matched
     against the whole panorama's, a RANSAC similarity, the camera fitted to the inliers,
-    then one tracking step from it (:func:`track`) for full precision."""
+    then tracking steps from it (:func:`track`) for full precision. With ``normalise``,
+    when that fails, the same on the local contrast of both (:func:`normalised`: another
+    day's light)."""
+    found = Found(None, method="found", reason="")
+    for light in (False, True) if normalise else (False,):
+        start = _orb_start(ref, frame, features, min_inliers, light)
+        if isinstance(start, str):
+            found = Found(None, method="found", reason=start)
+            continue
+        for norm in (light, True) if normalise and not light else (light,):
+            out = track(ref, frame, start, config, passes=3, normalise=norm)
+            if out.ok:
+                return replace(out, method="found")
+            found = Found(None, out.gain, method="found", reason=out.reason)
+    return found
+
+
+def _orb_start(
+    ref: Reference, frame: np.ndarray, features: int, min_inliers: int, light: bool
+) -> Camera | str:
+    """The camera of ``frame`` from ORB matches with the panorama, or why not."""
     h, w = frame.shape[:2]
     grey = to_grey(frame)
     # detect at about the panorama's scale (the zoom is unknown: its own scale space
     # covers the rest)
     shrink = max(1, round(w / ref.frame_size[0]))
     small = cv2.resize(grey, (w // shrink, h // shrink), interpolation=cv2.INTER_AREA)
+    if light:
+        small = normalised(small, floor=4.0)
     orb = cv2.ORB_create(nfeatures=1500, fastThreshold=10)
     kps, desc = orb.detectAndCompute(small, None)
     if desc is None or len(kps) < min_inliers:
-        return Found(None, method="found", reason=f"low texture ({len(kps)} ORB features)")
+        return f"low texture ({len(kps)} ORB features)"
     p_frame = (np.array([k.pt for k in kps], np.float64) + 0.5) * shrink - 0.5
     matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
     best = None
-    for shift, p_pano, d_pano in ref.features(features):
+    for shift, p_pano, d_pano in ref.features(features, light):
         if d_pano is None or len(p_pano) < 2:
             continue
         pairs = matcher.knnMatch(desc, d_pano, k=2)
@@ -355,13 +382,11 @@ def find(
             dst[:, 0] = np.mod(dst[:, 0] + shift, ref.cylinder.width)
             best = (n, sim, src[keep], dst)
     if best is None:
-        return Found(None, method="found", reason="no part of the panorama matches the frame")
+        return "no part of the panorama matches the frame"
     n, sim, src, dst = best
     scale = math.hypot(sim[0, 0], sim[1, 0])  # panorama px per frame px
-    focal0 = ref.focal / max(scale, 1e-6)
-    cam, _ = fit_camera(src, ref.dirs(dst), focal0, w, h)
-    out = track(ref, frame, cam, config, passes=3)
-    return Found(out.camera, out.gain, out.residual, "found", out.reason)
+    cam, _ = fit_camera(src, ref.dirs(dst), ref.focal / max(scale, 1e-6), w, h)
+    return cam
 
 
 def exposure(frame_grey: np.ndarray, back_grey: np.ndarray, valid: np.ndarray) -> float:
@@ -390,6 +415,20 @@ def _update(cam: Camera, to_prev: np.ndarray, width: int, height: int) -> Camera
     return Camera(_kabsch(rays_of(p, f, width, height), dirs), f)
 
 
+def normalised(grey: np.ndarray, sigma: float = 6.0, floor: float = 12.0) -> np.ndarray:
+    """Local contrast normalisation of a grey image (H, W) uint8 -> uint8: each pixel's
+    difference from its neighbourhood's mean over the neighbourhood's spread (Gaussian
+    ``sigma`` px) plus ``floor`` grey levels, as ``128 + 32 z``. Another day's light (a
+    low sun, haze, frost) changes the brightness and contrast of a place region by
+    region; this keeps its structure. The floor keeps flat regions (sky) flat rather than
+    their noise and coding blocks raised to texture."""
+    g = grey.astype(np.float32)
+    mean = cv2.GaussianBlur(g, (0, 0), sigma)
+    d = g - mean
+    spread = np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma)) + floor
+    return cv2.convertScaleAbs(d / spread, alpha=32.0, beta=128.0)
+
+
 def track(
     ref: Reference,
     frame: np.ndarray,
@@ -398,6 +437,7 @@ def track(
     passes: int = 2,
     settled_px: float = 0.25,
     search: bool = True,
+    normalise: bool = False,
 ) -> Found:
     """Place ``frame`` (H, W, 3) uint8 near the ``predicted`` camera: register it against
     the background seen from there (§2.2) and read the similarity as a change of camera;
@@ -414,7 +454,7 @@ def track(
     """
     h, w = frame.shape[:2]
     grey = to_grey(frame)
-    cur = prepare(grey, config)
+    cur = prepare(normalised(grey) if normalise else grey, config)
     cam = predicted
     g = 1.0
     corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
@@ -423,7 +463,7 @@ def track(
         bgrey = to_grey(view.image)
         g = exposure(grey, bgrey, view.valid)
         # the background brought to the frame's exposure (uncovered pixels stay dark)
-        adj = cv2.convertScaleAbs(bgrey, alpha=g)
+        adj = normalised(bgrey) if normalise else cv2.convertScaleAbs(bgrey, alpha=g)
         init = None if k == 0 and search else Similarity()
         # the rows the build never saw (a frame tilted above or below the turn) are not
         # part of the match
@@ -434,7 +474,7 @@ def track(
         moved = corners @ result.to_prev[:2, :2].T + result.to_prev[:2, 2] - corners
         if float(np.abs(moved).max()) < settled_px:
             break
-    return Found(cam, g, float("nan"), "tracked")
+    return Found(cam, g, float("nan"), "tracked", normalised=normalise)
 
 
 def residual(frame_grey: np.ndarray, view: View, gain: float) -> float:
@@ -444,6 +484,31 @@ def residual(frame_grey: np.ndarray, view: View, gain: float) -> float:
         return float("nan")
     b = to_grey(view.image)[view.valid].astype(np.float32) * np.float32(gain)
     return float(np.abs(frame_grey[view.valid].astype(np.float32) - np.minimum(b, 255)).mean())
+
+
+def structure_fit(
+    ref: Reference, frame_grey: np.ndarray, camera: Camera, view: View, probe_px: float
+) -> float:
+    """How clearly ``camera`` is where the frame (h, w) uint8 fits the panorama: the mean
+    difference of the local contrasts (:func:`normalised`) of the frame and its ``view``,
+    over the smallest of the same with the camera turned ``probe_px`` pixels left, right,
+    up and down. About 0.3-0.7 for a true placement, near 1 for a false one (the
+    structure fits nowhere in particular)."""
+    h, w = frame_grey.shape
+    nf = normalised(frame_grey).astype(np.float32)
+
+    def res(v: View) -> float:
+        use = v.valid & view.valid
+        if use.sum() < 0.1 * w * h:
+            return float("inf")
+        return float(np.abs(nf - normalised(to_grey(v.image)))[use].mean())
+
+    a = probe_px / camera.focal
+    near = []
+    for axis in ((0, a, 0), (0, -a, 0), (a, 0, 0), (-a, 0, 0)):
+        turn = Rotation.from_rotvec(axis).as_matrix()
+        near.append(res(ref.render(Camera(camera.rotation @ turn, camera.focal), w, h)))
+    return res(view) / max(min(near), 1e-6)
 
 
 def predict(prev: Camera, before: Camera | None) -> Camera:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -41,6 +41,7 @@ from dmpano.watch.locate import (
     find,
     predict,
     residual,
+    structure_fit,
     track,
 )
 
@@ -164,18 +165,34 @@ def _checked(
     ref: Reference, found: Found, grey_c: np.ndarray, s: float, config: WatchConfig
 ) -> tuple[Found, View | None]:
     """``found`` (track pixels) checked at the comparison size (``s`` comparison pixels per
-    track pixel): its exposure and residual measured on the view of its camera, and the
-    frame declared lost when the residual exceeds ``max_residual``."""
+    track pixel): its exposure and residual measured on the view of its camera; the frame
+    is lost when the residual exceeds ``max_residual``, or, for a placement on local
+    contrast, by the global search or with a residual over half that (another day's
+    light, where grey levels may differ everywhere and a wrong place may differ little
+    more), when the view does not fit its structure clearly better than views
+    :data:`PROBE_PX` beside it."""
     if not found.ok:
         return found, None
     h, w = grey_c.shape
-    view = ref.render(_scaled(found.camera, s), w, h)
+    cam = _scaled(found.camera, s)
+    view = ref.render(cam, w, h)
     gain = exposure(grey_c, to_grey(view.image), view.valid)
     res = residual(grey_c, view, gain)
-    if not res <= config.max_residual:
+    if found.normalised or found.method == "found" or res > config.max_residual / 2:
+        fit = structure_fit(ref, grey_c, cam, view, PROBE_PX)
+        if not fit <= PROBE_RATIO:
+            why = f"the frame fits the panorama no better there than {PROBE_PX} px beside it"
+            return Found(None, gain, res, found.method, why), None
+    elif not res <= config.max_residual:
         why = f"the frame differs from the panorama by {res:.0f} grey levels on average"
         return Found(None, gain, res, found.method, why), None
     return Found(found.camera, gain, res, found.method), view
+
+
+#: a placement on local contrast is checked against views this many pixels beside it ...
+PROBE_PX = 16
+#: ... whose structural residual must exceed its own by 1 / this
+PROBE_RATIO = 0.92
 
 
 def live_frames(spec: str, idle_s: float = 5.0) -> Iterator[tuple[np.ndarray, float]]:
@@ -278,18 +295,37 @@ def watch(
         small_c = small_t if kc == kt else _shrink(image, kc)
         st, sc = small_t.shape[1] / w, small_c.shape[1] / w  # working pixels per pixel
         grey_c = to_grey(small_c)
-        found, view = None, None
+        found, view, light = None, None, None
         if last:
             pred = predict(last[-1], last[-2] if len(last) > 1 else None)
-            # from the motion continued when there is one; else (or when that fails)
-            # searching the §2.2 hierarchy from its coarsest level
-            for search in (False, True) if len(last) > 1 else (True,):
-                got = track(ref, small_t, pred, motion, search=search)
+            # from the motion continued when there is one, else (or when that fails)
+            # searching the §2.2 hierarchy from its coarsest level; grey levels first,
+            # then local contrast (another day's light), on a larger frame: its finer
+            # structure is what is left to match
+            lights = (False, True) if config.normalise else (False,)
+            tries = [(False, n) for n in lights] if len(last) > 1 else []
+            tries += [(True, n) for n in lights]
+            for search, norm in tries:
+                img, si = small_t, st
+                if norm:
+                    if light is None:
+                        light = _shrink(image, _factor(w, config.light_track_width))
+                    img, si = light, light.shape[1] / w
+                got = track(ref, img, _scaled(pred, si / st), motion, search=search, normalise=norm)
+                if got.ok:
+                    got = replace(got, camera=_scaled(got.camera, st / si))
                 found, view = _checked(ref, got, grey_c, sc / st, config)
                 if found.ok:
                     break
         if found is None or not found.ok:  # the first frame, a cut, a lost track
-            got = find(ref, small_t, motion, config.features, config.min_inliers)
+            # on the frame as read (or shrunk to about the panorama's scale): the global
+            # search is rare, and its features want every pixel
+            kf = _factor(w, max(config.track_width, 2 * ref.frame_size[0]))
+            big = _shrink(image, kf)
+            sf = big.shape[1] / w
+            got = find(ref, big, motion, config.features, config.min_inliers, config.normalise)
+            if got.ok:
+                got = replace(got, camera=_scaled(got.camera, st / sf))
             found, view = _checked(ref, got, grey_c, sc / st, config)
         if found.ok:
             last = [*last, found.camera][-2:]
