@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import cv2
@@ -79,3 +80,45 @@ def tour_bundles(tmp_path_factory):
         return out[name]
 
     return get
+
+
+# ---- the browser tests' Chromium (test_viewer_browser.py, test_viewer_watch.py) ---------
+
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def skip_browser(reason: str):
+    """Skip a browser test with ``reason`` (what is missing and how to install it)."""
+    # CI sets DMPANO_REQUIRE_BROWSER: there a missing browser or viewer is an install bug
+    if os.environ.get("DMPANO_REQUIRE_BROWSER"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """Debian's Chromium driven by Playwright, one for the session: here so that every
+    browser test file shares it (Playwright runs one sync session per process). Skipped
+    with the reason when chromium, playwright or the built viewer is missing."""
+    from dmpano.view.site import DEFAULT_DIST
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        skip_browser("chromium is not installed (apt-get install -y chromium)")
+    try:
+        from playwright import sync_api
+    except ImportError:
+        skip_browser("playwright is not installed (pip install -e '.[dev]')")
+    if not (DEFAULT_DIST / "index.html").is_file():
+        skip_browser(f"the viewer is not built ({DEFAULT_DIST}); run `make setup`")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        yield b
+        b.close()

@@ -61,7 +61,8 @@ def test_the_site_serves_the_events_the_viewer_reads_and_nothing_else(
             k: given["events"][0]["frames"][1][k]
             for k in ("index", "sprite", "panorama_xy", "panorama_bbox")
         }
-        assert obj["points"][0] == {"frame": 10, "panorama": given["events"][0]["points"][0]["panorama"]}
+        first = given["events"][0]["points"][0]
+        assert obj["points"][0] == {"frame": 10, "panorama": first["panorama"]}
         assert served["events"][1]["panorama_rect"] == given["events"][1]["panorama_rect"]
         # the files it names, and no others
         for rel in ("change_map.png", "crops/event1_000010.png", "crops/event2_000032.png"):
@@ -193,9 +194,8 @@ def test_a_folder_that_is_no_watch_is_refused(tmp_path, bundle, dist):
 
 def _dmpano(*args: str, dist: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "DMPANO_VIEWER_DIST": str(dist), "PYTHONPATH": str(ROOT / "src")}
-    return subprocess.run(
-        [sys.executable, "-m", "dmpano", *args], env=env, capture_output=True, text=True, timeout=120
-    )
+    cmd = [sys.executable, "-m", "dmpano", *args]
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
 
 
 def test_the_commands_take_events(tmp_path, bundle, dist, events):

@@ -22,54 +22,20 @@ import cv2
 import numpy as np
 import pytest
 
-from dmpano.view.site import DEFAULT_DIST, assemble
+from dmpano.view.site import assemble
 
+from conftest import skip_browser as _skip
 from viewer_fixtures import HOSTILE, LINK_URL, make_tour, unpadded_copy
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
-
-
-def _skip(reason: str):
-    # CI sets DMPANO_REQUIRE_BROWSER: there a missing browser or viewer is an install bug
-    if os.environ.get("DMPANO_REQUIRE_BROWSER"):
-        pytest.fail(reason)
-    pytest.skip(reason)
-
-
-def _chromium() -> str:
-    path = shutil.which("chromium") or shutil.which("chromium-browser")
-    if path is None:
-        _skip("chromium is not installed (apt-get install -y chromium)")
-    return path
+# the session's Chromium is conftest.py's `browser` fixture (shared with
+# test_viewer_watch.py: Playwright runs one sync session per process)
 
 
 @pytest.fixture(scope="session")
 def tour(tmp_path_factory) -> Path:
     return make_tour(tmp_path_factory.mktemp("viewer"))
-
-
-@pytest.fixture(scope="session")
-def browser():
-    exe = _chromium()
-    try:
-        from playwright import sync_api
-    except ImportError:
-        _skip("playwright is not installed (pip install -e '.[dev]')")
-    if not (DEFAULT_DIST / "index.html").is_file():
-        _skip(f"the viewer is not built ({DEFAULT_DIST}); run `make setup`")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 class Served:

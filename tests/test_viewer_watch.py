@@ -6,7 +6,8 @@ panorama (a walker, a patch of the scene changed), plus two changes across the s
 added by hand (see viewer_fixtures.add_seam_changes). Assertions go through the page's
 ``window.dmpano`` hook (``dmpano.watch``, ``dmpano.dynamic``) and screenshots, which land
 in the test's tmp folder (and in $DMPANO_SHOTS when set). Skipped as
-test_viewer_browser.py is, without Chromium, Playwright or the built viewer.
+test_viewer_browser.py is, without Chromium, Playwright or the built viewer (conftest.py's
+``browser``).
 """
 
 from __future__ import annotations
@@ -20,16 +21,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import test_viewer_browser as tvb
 from dmpano.view.site import assemble
-
 from test_viewer_browser import AXE, Page, axe_violations, wait_for, yaw_diff
+
+from conftest import skip_browser
 from viewer_fixtures import add_seam_changes, build_bundle, watch_later_sweep
 
 pytestmark = pytest.mark.browser
-
-#: the session's Chromium (test_viewer_browser's fixture)
-browser = tvb.browser
 
 
 class ServedWatch:
@@ -168,9 +166,7 @@ def test_an_object_event_sets_the_clock_turns_the_view_and_shows_its_sprite(page
     want_pitch = -math.degrees(math.atan(((y0 + y1) / 2 - pano["horizon_row"]) / pano["focal_px"]))
     assert target["pitchDeg"] == pytest.approx(want_pitch)
     # its sprite, the crop of its first frame, at the crop's place (once decoded)
-    shown = wait_for(
-        page.page, f"dmpano.dynamic.positions().find(p => p.id === {e['id']}) || null"
-    )
+    shown = wait_for(page.page, f"dmpano.dynamic.positions().find(p => p.id === {e['id']}) || null")
     f = e["frames"][0]
     assert shown["index"] == f["index"] and shown["sprite"] == f["sprite"]
     assert shown["panorama_bbox"] == pytest.approx(f["panorama_bbox"])
@@ -250,6 +246,9 @@ def test_changes_across_the_seam_are_outlined_to_their_extent(page, watched):
         assert math.degrees(yaws[0]) % 360 == pytest.approx(yaw_of(pano, x0) % 360, abs=0.01)
         raw = [p[0] % 360 for p in m["points"]]
         assert min(raw) < 10 and max(raw) > 350  # points on both sides of the seam
+        # its top and bottom are sampled along their rows (circles of latitude), not cut
+        # straight between the corners: no step wider than a degree and a bit
+        assert np.degrees(np.abs(np.diff(yaws))).max() < 1.1
         # rows follow the cylinder: each point's pitch is its row's
         pitches = sorted({round(p[1], 4) for p in m["points"]})
         want = sorted(
@@ -295,7 +294,8 @@ def test_the_layers_switch_and_the_address_keeps_the_watch(page, watched):
         c["kind"] == "change" for c in doc["events"]
     )
     # the address follows (debounced) with the layer and the watch's time
-    url = wait_for(page.page, f"location.search.includes('t={e['first_frame']}.0') && location.search")
+    has_t = f"location.search.includes('t={e['first_frame']}.0')"
+    url = wait_for(page.page, f"{has_t} && location.search")
     assert "layer=watch" in url
     assert page.errors == []
 
@@ -330,7 +330,7 @@ def test_a_missing_crop_is_named_in_a_banner(browser, watched, tmp_path):
 @pytest.mark.parametrize("size", [(1000, 600), (390, 844)], ids=["desktop", "phone"])
 def test_the_watch_layer_passes_axe_and_fits_the_screen(browser, served, tmp_path, size):
     if not AXE.is_file():
-        pytest.skip(f"axe-core is not installed ({AXE}); run `make setup`")
+        skip_browser(f"axe-core is not installed ({AXE}); run `make setup`")
     context = browser.new_context(viewport={"width": size[0], "height": size[1]}, bypass_csp=True)
     try:
         page = context.new_page()

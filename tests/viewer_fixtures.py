@@ -280,12 +280,8 @@ def watch_later_sweep(work: Path, bundle: Path) -> Path:
     )
     write_sweep(bundled_panorama(), sweep, cfg, cylinder=False)
     out = work / "events"
-    subprocess.run(
-        [sys.executable, "-m", "dmpano", "watch", str(bundle), str(sweep / "sweep.mp4")]
-        + ["-o", str(out), "-q"],
-        check=True,
-        timeout=300,
-    )
+    cmd = [sys.executable, "-m", "dmpano", "watch", str(bundle), str(sweep / "sweep.mp4")]
+    subprocess.run([*cmd, "-o", str(out), "-q"], check=True, timeout=300)
     return out
 
 

@@ -375,6 +375,7 @@ export class WatchLayer {
       parts.push(a);
     }
     this.panel.replaceChildren(...parts);
+    this.panel.setAttribute('aria-labelledby', title.id); // a named region: "Watch of ..."
     this.panel.hidden = false;
   }
 }

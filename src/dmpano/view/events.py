@@ -249,8 +249,8 @@ def load_events(folder: str | Path, bundle: Path, manifest: dict) -> WatchEvents
     size = (int(doc["panorama"]["width"]), int(doc["panorama"]["height"]))
     ours = (int(manifest["panorama"]["width"]), int(manifest["panorama"]["height"]))
     if size != ours:
-        named = doc.get("bundle")
-        against = f" (events.json names the bundle {named!r})" if isinstance(named, str) else ""
+        given = doc.get("bundle")
+        against = f" (events.json names the bundle {given!r})" if isinstance(given, str) else ""
         raise InputError(
             f"--events: {folder} was watched against another bundle{against}: its panorama is "
             f"{size[0]}x{size[1]} px, {bundle}'s is {ours[0]}x{ours[1]}; show it with the "

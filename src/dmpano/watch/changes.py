@@ -73,6 +73,8 @@ class Event:
     closed: bool = False
     #: a change found to be part of another (reported apart, grown together): its id
     merged_into: int | None = None
+    #: a change's latest good view: (entry as in ``frames``, BGRA crop)
+    latest: tuple | None = None
 
 
 #: the least distance (panorama px) a track must travel to be a mover
@@ -471,6 +473,11 @@ class ChangeDetector:
             ],
         }
         ev.held.append((entry, crop))
+        if ev.kind == "change":  # what stands there now, for the change map: the latest
+            # of the views that show most of it
+            area = int((crop[..., 3] > 0).sum())
+            if ev.latest is None or area >= 0.8 * int((ev.latest[1][..., 3] > 0).sum()):
+                ev.latest = (entry, crop)
         if ev.reported and self.sink is not None:
             self._flush(ev)
         elif len(ev.held) > self.config.crops_per_event:

@@ -106,11 +106,14 @@ def camera_json(placed) -> dict:
 
 
 def change_map(panorama: np.ndarray, result) -> np.ndarray:
-    """The panorama dimmed, the changes of the scene outlined in red over their cells,
-    the movers' tracks drawn in yellow with a dot where each began: (H, W, 3) uint8."""
+    """The panorama dimmed, each change of the scene as the video saw it (the latest of
+    its fullest views, undimmed) outlined in red, the movers' tracks drawn in yellow with
+    a dot where each began: (H, W, 3) uint8."""
     img = (panorama.astype(np.float32) * 0.55).astype(np.uint8)
-    h, w = img.shape[:2]
-    c = result.cell_px
+    w = img.shape[1]
+    for ev in result.events:
+        if ev.kind == "change" and ev.latest is not None:
+            _paste(img, *ev.latest)
     for ev in result.events:
         if ev.kind == "change" and ev.rect:
             x0, y0, x1, y1 = (round(v) for v in ev.rect)
@@ -131,14 +134,24 @@ def change_map(panorama: np.ndarray, result) -> np.ndarray:
                 img, f"#{ev.id}", (int(x) + 5, int(y) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                 (0, 220, 255), 1, cv2.LINE_AA,
             )  # fmt: skip
-    if result.change_cells is not None and result.change_cells.any():
-        cells = cv2.resize(
-            result.change_cells.astype(np.uint8), None, fx=c, fy=c, interpolation=cv2.INTER_NEAREST
-        )[:h, :w]
-        red = img.copy()
-        red[cells > 0] = (0.5 * red[cells > 0] + (0, 0, 128)).astype(np.uint8)
-        img = red
     return img
+
+
+def _paste(img: np.ndarray, entry: dict, crop: np.ndarray) -> None:
+    """Lay a crop (BGRA) over the panorama ``img`` in place, stretched over its
+    ``panorama_bbox`` (columns wrapped round a full turn)."""
+    x0, y0, x1, y1 = entry["panorama_bbox"]
+    w, h = round(x1 - x0) + 1, round(y1 - y0) + 1
+    if w < 2 or h < 2:
+        return
+    big = cv2.resize(crop, (w, h), interpolation=cv2.INTER_LINEAR)
+    rows = np.arange(round(y0), round(y0) + h)
+    keep = (rows >= 0) & (rows < img.shape[0])
+    cols = np.mod(np.arange(round(x0), round(x0) + w), img.shape[1])
+    region = img[np.ix_(rows[keep], cols)].astype(np.float32)
+    a = big[keep, :, 3:4].astype(np.float32) / 255.0
+    region = region * (1 - a) + big[keep, :, :3].astype(np.float32) * a
+    img[np.ix_(rows[keep], cols)] = np.clip(region + 0.5, 0, 255).astype(np.uint8)
 
 
 def events_document(result, bundle, video: str) -> dict:
