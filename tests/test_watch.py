@@ -433,3 +433,29 @@ def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
     # fog over the lake leaves the scale of a few frames loose)
     assert np.abs(np.median(focal) / want - 1) < 0.02
     assert np.abs(focal / want - 1).max() < 0.08
+
+
+def test_a_zoomed_frame_names_the_zoom_level_it_falls_in():
+    """A camera 1.9x zoomed at the middle of a zoom spot whose levels are 1.0, 1.5, 2.2
+    and 3.3x falls in the 2.2x level (the nearest in log scale holding its centre); at
+    base scale or beside the spot, in none."""
+    cyl = CylinderProjection(focal=400.0, width=2513, height=600, horizon=300, yaw0=0, wraps=True)
+    levels = [(1.0, [900.0, 200.0, 1300.0, 400.0]), (1.5, [970.0, 230.0, 1230.0, 370.0])]
+    levels += [(2.2, [1020.0, 250.0, 1180.0, 350.0]), (3.3, [1050.0, 270.0, 1150.0, 330.0])]
+    ref = Reference(
+        np.zeros((600, 2513, 3), np.uint8), cyl, 400.0, (384, 288), zoom_spots=((4, levels),)
+    )
+
+    def looking_at(x: float, y: float, zoom: float) -> Camera:
+        d = ref.dirs(np.array([[x, y]]))[0]
+        yaw, pitch = math.atan2(d[0], d[2]), math.asin(-d[1])
+        rot = (
+            cv2.Rodrigues(np.array([0.0, yaw, 0.0]))[0] @ cv2.Rodrigues(np.array([-pitch, 0, 0]))[0]
+        )
+        return Camera(rot, 400.0 * zoom * 768 / 384)  # a video twice the build's width
+
+    assert ref.zoom_level(looking_at(1100, 300, 1.9), 768, 576) == (4, 2)
+    assert ref.zoom_level(looking_at(1100, 300, 1.6), 768, 576) == (4, 1)
+    assert ref.zoom_level(looking_at(1100, 300, 1.0), 768, 576) is None
+    assert ref.zoom_level(looking_at(300, 300, 2.0), 768, 576) is None
+    assert abs(ref.zoom_of(looking_at(1100, 300, 1.9), 768) - 1.9) < 1e-9
