@@ -318,11 +318,15 @@ def test_watch_on_the_command_line(site, tmp_path):
     work, bundle, results = site
     out = tmp_path / "ev"
     video = str(work / "busy" / "sweep.mp4")
-    proc = dmpano("watch", str(bundle.path), video, "-o", str(out), "-q")
+    proc = dmpano("watch", str(bundle.path), video, "-o", str(out))
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "events.json").read_text())
     want = [(e.kind, e.first, e.last) for e in results["busy"].events]
     assert [(e["kind"], e["first_frame"], e["last_frame"]) for e in doc["events"]] == want
+    assert all(e["frames"] for e in doc["events"])
+    named = {f["sprite"] for e in doc["events"] for f in e["frames"]}
+    assert named == {f"crops/{p.name}" for p in (out / "crops").iterdir()}
+    assert f"{len(doc['cameras'])} of {len(doc['cameras'])} frames placed" in proc.stdout
     # --live on a file: the same events, one JSON line as each starts and ends
     live = dmpano("watch", str(bundle.path), video, "-o", str(tmp_path / "live"), "--live")
     assert live.returncode == 0, live.stderr

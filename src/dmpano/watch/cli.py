@@ -101,22 +101,32 @@ def run(args: argparse.Namespace) -> int:
                             return
                         yield item
 
-                result = watch(bundle, frames(), config, on_event=on_event, sink=writer.sink)
+                result = watch(
+                    bundle,
+                    frames(),
+                    config,
+                    on_event=on_event,
+                    sink=writer.sink,
+                    retire=lambda ev, r: writer.retire(ev, r, bundle),
+                )
         else:
-            result = _with_progress(bundle, file_frames(video), config, args.quiet, writer.sink)
+            result = _with_progress(bundle, file_frames(video), config, args.quiet, writer)
         writer.finish(result, bundle, video)
     if not args.quiet and not args.live:
-        _summary(result, args.output)
+        _summary(result, writer.summary, args.output)
     return 0
 
 
-def _with_progress(bundle, frames, config, quiet: bool, sink):
+def _with_progress(bundle, frames, config, quiet: bool, writer):
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from dmpano.watch.run import watch
 
+    def retire(ev, result) -> None:
+        writer.retire(ev, result, bundle)
+
     if quiet:
-        return watch(bundle, frames, config, sink=sink)
+        return watch(bundle, frames, config, sink=writer.sink, retire=retire)
     with Progress(
         TextColumn("watch"),
         BarColumn(),
@@ -127,7 +137,12 @@ def _with_progress(bundle, frames, config, quiet: bool, sink):
     ) as bar:
         task = bar.add_task("watch", total=None)
         return watch(
-            bundle, frames, config, on_frame=lambda t, p: bar.update(task, completed=t + 1)
+            bundle,
+            frames,
+            config,
+            on_frame=lambda t, p: bar.update(task, completed=t + 1),
+            sink=writer.sink,
+            retire=retire,
         )
 
 
@@ -137,7 +152,7 @@ def _stderr():
     return Console(stderr=True)
 
 
-def _summary(result, out: Path) -> None:
+def _summary(result, events: list, out: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -146,13 +161,12 @@ def _summary(result, out: Path) -> None:
     table = Table(title=f"{out}: {placed} of {n} frames placed, {n / result.seconds:.1f} frames/s")
     for col in ("event", "kind", "from (s)", "to (s)", "panorama x, y"):
         table.add_column(col)
-    for ev in result.events:
-        x0, y0, x1, y1 = ev.rect
+    for ev_id, kind, first, last, (x0, y0, x1, y1) in events:
         table.add_row(
-            f"#{ev.id}",
-            ev.kind,
-            f"{ev.first / result.fps:.2f}",
-            f"{ev.last / result.fps:.2f}",
+            f"#{ev_id}",
+            kind,
+            f"{first / result.fps:.2f}",
+            f"{last / result.fps:.2f}",
             f"{(x0 + x1) / 2:.0f}, {(y0 + y1) / 2:.0f}",
         )
     Console(file=sys.stdout).print(table)

@@ -31,6 +31,8 @@ from dmpano.watch.changes import Event
 FORMAT = "dmpano-watch"
 VERSION = 1
 EVENTS_NAME = "events.json"
+#: the events over, one JSON line each, until ``events.json`` is written
+_RETIRED = "retired.jsonl"
 
 
 def is_events_folder(folder: Path) -> bool:
@@ -109,32 +111,44 @@ def change_map(panorama: np.ndarray, result) -> np.ndarray:
     """The panorama dimmed, each change of the scene as the video saw it (the latest of
     its fullest views, undimmed) outlined in red, the movers' tracks drawn in yellow with
     a dot where each began: (H, W, 3) uint8."""
-    img = (panorama.astype(np.float32) * 0.55).astype(np.uint8)
-    w = img.shape[1]
+    img = dimmed(panorama)
     for ev in result.events:
-        if ev.kind == "change" and ev.latest is not None:
-            _paste(img, *ev.latest)
-    for ev in result.events:
-        if ev.kind == "change" and ev.rect:
-            x0, y0, x1, y1 = (round(v) for v in ev.rect)
-            cv2.rectangle(img, (x0, y0), (x1, y1), (40, 40, 255), 2)
-            cv2.putText(
-                img, f"#{ev.id}", (x0, max(12, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                (40, 40, 255), 1, cv2.LINE_AA,
-            )  # fmt: skip
-        elif ev.kind == "object" and ev.points:
-            pts = np.array([p["pano"] for p in ev.points], np.float64)
-            # break the line where it crosses the seam of a full turn
-            cuts = np.nonzero(np.abs(np.diff(pts[:, 0])) > w / 2)[0] + 1
-            for part in np.split(pts, cuts):
-                cv2.polylines(img, [np.round(part).astype(np.int32)], False, (0, 220, 255), 2)
-            x, y = np.round(pts[0]).astype(int)
-            cv2.circle(img, (int(x), int(y)), 4, (0, 220, 255), -1)
-            cv2.putText(
-                img, f"#{ev.id}", (int(x) + 5, int(y) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                (0, 220, 255), 1, cv2.LINE_AA,
-            )  # fmt: skip
+        draw_event(img, ev)
     return img
+
+
+def dimmed(panorama: np.ndarray) -> np.ndarray:
+    """The change map's background: the panorama at 55 % (the events stand out)."""
+    return (panorama.astype(np.float32) * 0.55).astype(np.uint8)
+
+
+def draw_event(img: np.ndarray, ev: Event) -> None:
+    """Draw one event on the change map ``img`` in place (see :func:`change_map`)."""
+    w = img.shape[1]
+    if ev.kind == "change" and ev.rect:
+        if ev.latest is not None:
+            _paste(img, *ev.latest)
+        x0, y0, x1, y1 = (round(v) for v in ev.rect)
+        cv2.rectangle(img, (x0, y0), (x1, y1), (40, 40, 255), 2)
+        if x1 >= w or x0 < 0:  # across the seam: its other part too
+            off = -w if x1 >= w else w
+            cv2.rectangle(img, (x0 + off, y0), (x1 + off, y1), (40, 40, 255), 2)
+        cv2.putText(
+            img, f"#{ev.id}", (x0, max(12, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+            (40, 40, 255), 1, cv2.LINE_AA,
+        )  # fmt: skip
+    elif ev.kind == "object" and ev.points:
+        pts = np.array([p["pano"] for p in ev.points], np.float64)
+        # break the line where it crosses the seam of a full turn
+        cuts = np.nonzero(np.abs(np.diff(pts[:, 0])) > w / 2)[0] + 1
+        for part in np.split(pts, cuts):
+            cv2.polylines(img, [np.round(part).astype(np.int32)], False, (0, 220, 255), 2)
+        x, y = np.round(pts[0]).astype(int)
+        cv2.circle(img, (int(x), int(y)), 4, (0, 220, 255), -1)
+        cv2.putText(
+            img, f"#{ev.id}", (int(x) + 5, int(y) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+            (0, 220, 255), 1, cv2.LINE_AA,
+        )  # fmt: skip
 
 
 def _paste(img: np.ndarray, entry: dict, crop: np.ndarray) -> None:
@@ -154,9 +168,7 @@ def _paste(img: np.ndarray, entry: dict, crop: np.ndarray) -> None:
     img[np.ix_(rows[keep], cols)] = np.clip(region + 0.5, 0, 255).astype(np.uint8)
 
 
-def events_document(result, bundle, video: str) -> dict:
-    """The whole ``events.json``."""
-    n = len(result.placed)
+def _header(result, bundle, video: str, placed_frames: int) -> dict:
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -165,14 +177,39 @@ def events_document(result, bundle, video: str) -> dict:
         "width": result.size[0],
         "height": result.size[1],
         "fps": _r(result.fps, 3),
-        "frames": n,
-        "placed_frames": sum(p.camera is not None for p in result.placed),
+        "frames": len(result.placed),
+        "placed_frames": placed_frames,
         "seconds": _r(result.seconds, 2),
         "panorama": {
             "width": int(bundle.manifest["panorama"]["width"]),
             "height": int(bundle.manifest["panorama"]["height"]),
         },
         "change_map": "change_map.png",
+    }
+
+
+def write_events_json(path: Path, result, bundle, video: str, events) -> None:
+    """Write ``events.json`` to ``path``, item by item: ``events`` (dicts as
+    :func:`event_json` makes them, in order) and one camera per frame are never all in
+    memory at once (hours of video have a million frames)."""
+    placed = sum(p.camera is not None for p in result.placed)
+    head = json.dumps(_header(result, bundle, video, placed), indent=1)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(head[:-2] + ',\n "events": [')  # the header's closing brace left open
+        for k, doc in enumerate(events):
+            f.write(("," if k else "") + "\n  " + json.dumps(doc, separators=(",", ":")))
+        f.write('\n ],\n "cameras": [')
+        for k, p in enumerate(result.placed):
+            f.write(("," if k else "") + "\n  " + json.dumps(camera_json(p), separators=(",", ":")))
+        f.write("\n ]\n}\n")
+
+
+def events_document(result, bundle, video: str) -> dict:
+    """The whole ``events.json`` as one dict (for a short watch; see
+    :func:`write_events_json`)."""
+    placed = sum(p.camera is not None for p in result.placed)
+    return {
+        **_header(result, bundle, video, placed),
         "events": [event_json(e, result) for e in result.events],
         "cameras": [camera_json(p) for p in result.placed],
     }
@@ -209,6 +246,9 @@ class EventsWriter:
             )
         self.tmp = temporary_folder(self.out, "watch-tmp")
         self.old = temporary_folder(self.out, "watch-old")
+        self._map: np.ndarray | None = None
+        #: (id, kind, first, last, panorama rect) of every event written so far
+        self.summary: list = []
 
     def __enter__(self) -> EventsWriter:
         try:
@@ -225,12 +265,50 @@ class EventsWriter:
         imwrite(self.tmp / name, crop)
         return name
 
+    def retire(self, ev: Event, result, bundle) -> None:
+        """An event is over: its entry goes to disk, its marks onto the change map, and
+        only a line of it stays in memory (:attr:`summary`), so that hours of events keep
+        memory flat."""
+        if self._map is None:
+            self._map = dimmed(bundle.panorama_image())
+        draw_event(self._map, ev)
+        with open(self.tmp / _RETIRED, "a", encoding="utf-8") as f:
+            f.write(json.dumps(event_json(ev, result), separators=(",", ":")) + "\n")
+        self.summary.append((ev.id, ev.kind, ev.first, ev.last, list(ev.rect)))
+
     def finish(self, result, bundle, video: str) -> Path:
-        """Write ``change_map.png`` and ``events.json`` and put the folder in place."""
+        """Write ``change_map.png`` and ``events.json`` (the retired events and those of
+        ``result``) and put the folder in place."""
         try:
-            imwrite(self.tmp / "change_map.png", change_map(bundle.panorama_image(), result))
-            doc = events_document(result, bundle, video)
-            (self.tmp / EVENTS_NAME).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+            img = self._map if self._map is not None else dimmed(bundle.panorama_image())
+            for ev in result.events:
+                draw_event(img, ev)
+                self.summary.append((ev.id, ev.kind, ev.first, ev.last, list(ev.rect)))
+            self.summary.sort()
+            imwrite(self.tmp / "change_map.png", img)
+            retired = self.tmp / _RETIRED
+            live = {ev.id: ev for ev in result.events}
+
+            def events():
+                # the retired events (written as they ended) and the open ones, by id
+                where = []
+                if retired.exists():
+                    with open(retired, "rb") as f:
+                        offset = 0
+                        for line in f:
+                            where.append((json.loads(line)["id"], offset))
+                            offset += len(line)
+                where += [(k, None) for k in live]
+                with open(retired if retired.exists() else os.devnull, "rb") as f:
+                    for k, offset in sorted(where):
+                        if offset is None:
+                            yield event_json(live[k], result)
+                        else:
+                            f.seek(offset)
+                            yield json.loads(f.readline())
+
+            write_events_json(self.tmp / EVENTS_NAME, result, bundle, video, events())
+            retired.unlink(missing_ok=True)
             check_replaceable(self.out, self.force, is_events_folder, "a watch output")
             mark_complete(self.tmp)
             if self.out.exists():

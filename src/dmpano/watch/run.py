@@ -161,6 +161,14 @@ def _scaled(cam: Camera, s: float) -> Camera:
     return Camera(cam.rotation, cam.focal * s)
 
 
+def _notify(what, ev, result, detector, on_event, retire) -> None:
+    if on_event is not None:
+        on_event(what, ev, result)
+    if what == "end" and retire is not None and ev.merged_into is None and ev in detector.events:
+        detector.events.remove(ev)  # written out: nothing of it stays here
+        retire(ev, result)
+
+
 def _checked(
     ref: Reference, found: Found, grey_c: np.ndarray, s: float, config: WatchConfig
 ) -> tuple[Found, View | None]:
@@ -245,6 +253,7 @@ def watch(
     on_event: Callable[[str, Event, WatchResult], None] | None = None,
     on_frame: Callable[[int, Placed], None] | None = None,
     sink: Callable[[Event, int, np.ndarray], str] | None = None,
+    retire: Callable[[Event, WatchResult], None] | None = None,
 ) -> WatchResult:
     """Place every frame of ``frames`` in the bundle's panorama and detect what changed.
 
@@ -264,6 +273,10 @@ def watch(
     sink : callable(Event, int, ndarray) -> str, optional
         Stores the reported events' crops as they come (:meth:`EventsWriter.sink`);
         without one each event holds a few in memory.
+    retire : callable(Event, WatchResult), optional
+        Takes each event once it has ended (:meth:`EventsWriter.retire` writes it out);
+        it is then dropped, and ``result.events`` holds only the events still open at the
+        end. Without one every event stays in ``result.events``.
 
     Returns
     -------
@@ -344,15 +357,13 @@ def watch(
         result.placed.append(placed)
         cam_c = None if placed.camera is None else _scaled(placed.camera, sc)
         for what, ev in detector.add(t, small_c, cam_c, placed.gain, view):
-            if on_event is not None:
-                on_event(what, ev, result)
+            _notify(what, ev, result, detector, on_event, retire)
         if on_frame is not None:
             on_frame(t, placed)
     if result is None:
         raise InputError("the video has no frames; pass a video with at least one frame")
     for what, ev in detector.finish():
-        if on_event is not None:
-            on_event(what, ev, result)
+        _notify(what, ev, result, detector, on_event, retire)
     result.events = [e for e in detector.events if e.reported]
     result.change_cells = detector.change_mask()
     result.compare_scale = detector.size[0] / result.size[0]
