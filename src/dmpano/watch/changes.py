@@ -4,9 +4,12 @@ Every placed frame is compared with the panorama seen through its camera, at the
 exposure measured for it (:mod:`dmpano.watch.locate`). The difference is cut into regions
 by the objects stage's detection (§4 step 1: smoothing, a robust threshold raised where
 the background is textured, closing, hole filling, grouping; :func:`find_regions`), and
-each region is then asked whether it moves: compared with the frame ``g`` frames before
-(motion compensated through the two cameras, for each ``g`` of ``motion_gaps``), a
-mover differs in a good part of its pixels, a parked car or an opened door does not.
+each region is then asked whether it moves: compared with the frames ``g`` before and
+``g`` after it (motion compensated through the cameras, for each ``g`` of
+``motion_gaps``: §4's three-frame difference), a mover differs from both in a good part
+of its pixels; a parked car or an opened door does not, even in the frames where it
+appears (it differs from the frames before only). A frame is therefore analysed
+``max(motion_gaps)`` frames after it arrives.
 
 * **Movers** are linked from frame to frame in panorama coordinates into tracks.
 * **Changes of the scene** are accumulated on a grid of panorama cells: a cell counts the
@@ -14,8 +17,10 @@ mover differs in a good part of its pixels, a parked car or an opened door does 
   zero, a cell out of view keeps its count. Cells whose count reaches ``persist_s`` of
   video form the changed regions, each one event, open until its cells are seen unchanged.
 
-Memory is bounded: the frames of the longest gap at the comparison resolution, the cell
-grid, and per event its track points and at most ``crops_per_event`` crops.
+Memory is bounded: the ``2 max(motion_gaps) + 1`` frames of the window at the comparison
+resolution, the cell grid, the open events (their crops go to the ``sink`` once reported,
+at most ``crops_per_event`` held before), and the ended ones until the driver retires
+them to disk.
 """
 
 from __future__ import annotations

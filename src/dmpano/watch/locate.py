@@ -1,5 +1,5 @@
-"""Placing the frames of a new video in a bundle's panorama (the paper's §1, full-view
-surveillance: "the DMP serves as the reference of a later video from the same spot").
+"""Placing the frames of a new video in a bundle's panorama (full-view surveillance and
+change detection, uses of the DMP the paper names in §1 and §7 without a method).
 
 The bundle's cameras are rotations about one centre seen through one cylinder
 (:mod:`dmpano.mosaic.rotations`), so a new frame from the same spot is fully described
@@ -18,6 +18,9 @@ registering it against that prediction:
    the new video do not pull it), the similarity read as a change of camera, and once
    more from that camera (:func:`track`): the second registration meets a residual
    motion of a fraction of a pixel, where a similarity and a rotation agree.
+3. **Another day's light**: when grey levels do not register, both are done on the local
+   contrast of the images (:func:`normalised`), and such a placement is accepted only
+   when the structure fits there clearly better than beside it (:func:`structure_fit`).
 
 Exposure (the frame's values over the panorama's) is measured on the registered
 background by the median of ratios. Pixel (x, y) with the origin at the centre of the
