@@ -463,3 +463,46 @@ def test_a_zoomed_frame_names_the_zoom_level_it_falls_in():
     assert ref.zoom_level(looking_at(1100, 300, 1.0), 768, 576) is None
     assert ref.zoom_level(looking_at(300, 300, 2.0), 768, 576) is None
     assert abs(ref.zoom_of(looking_at(1100, 300, 1.9), 768) - 1.9) < 1e-9
+
+
+def test_live_from_a_pipe_and_stopped_with_ctrl_c(site, tmp_path):
+    """--live on a FIFO that ffmpeg streams MPEG-TS into, as a camera's stream would come:
+    the same events as the file gives; and a live watch of a stream played at its own
+    rate, stopped by SIGINT part way, writes what it saw and exits 0."""
+    import os
+    import signal
+    import time
+
+    work, bundle, results = site
+    video = str(work / "busy" / "sweep.mp4")
+    fifo = tmp_path / "feed.ts"
+    os.mkfifo(fifo)
+    cmd = [sys.executable, "-m", "dmpano", "watch", str(bundle.path), str(fifo), "--live"]
+    watcher = subprocess.Popen(
+        [*cmd, "-o", str(tmp_path / "a")], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    feed = ["ffmpeg", "-v", "error", "-i", video, "-c", "copy", "-f", "mpegts", "-y", str(fifo)]
+    subprocess.run(feed, check=True, timeout=120)
+    out, err = watcher.communicate(timeout=300)
+    assert watcher.returncode == 0, err
+    starts = [json.loads(s) for s in out.decode().splitlines()]
+    got = [(d["kind"], d["first_frame"]) for d in starts if d["event"] == "start"]
+    assert got == [(e.kind, e.first) for e in results["busy"].events]
+    # played at its own rate (-re), stopped after 3 s of it
+    watcher = subprocess.Popen(
+        [*cmd, "-o", str(tmp_path / "b")], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    player = subprocess.Popen(["ffmpeg", "-v", "error", "-re", *feed[3:]])
+    for _ in range(600):  # the watch has started when its output's temporary folder is there
+        if any(p.name.startswith(".b.watch-tmp") for p in tmp_path.iterdir()):
+            break
+        time.sleep(0.1)
+    time.sleep(2.0)  # about 2 s of the 4.7 s stream (not a timing assertion: any part will do)
+    watcher.send_signal(signal.SIGINT)
+    out, err = watcher.communicate(timeout=120)
+    player.kill()
+    player.wait()
+    assert watcher.returncode == 0, err
+    doc = json.loads((tmp_path / "b" / "events.json").read_text())
+    assert 0 < doc["frames"] < len(results["busy"].placed)
+    assert doc["placed_frames"] == doc["frames"]
