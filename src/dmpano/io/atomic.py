@@ -365,6 +365,24 @@ def mark_complete(path: Path) -> None:
     (path / INCOMPLETE_MARKER).unlink(missing_ok=True)
 
 
+def put_in_place(tmp: Path, out: Path, old: Path) -> None:
+    """Mark the finished temporary folder ``tmp`` complete and rename it to ``out``,
+    moving an existing ``out`` to ``old`` first (raises ``OSError``; see
+    :func:`undo_put_in_place`). The caller removes ``old`` once this returns."""
+    mark_complete(tmp)
+    if out.exists():
+        os.replace(out, old)
+    os.replace(tmp, out)
+
+
+def undo_put_in_place(tmp: Path, old: Path, out: Path) -> None:
+    """After a failure: remove ``tmp`` and give ``out`` back its old folder if it had been
+    moved away."""
+    shutil.rmtree(tmp, ignore_errors=True)
+    if old.exists() and not out.exists():
+        os.replace(old, out)
+
+
 def is_incomplete(folder: Path) -> bool:
     """Whether ``folder`` is an unfinished output (holds :data:`INCOMPLETE_MARKER`)."""
     return (Path(folder) / INCOMPLETE_MARKER).is_file()

@@ -62,6 +62,17 @@ def log_so3(r: np.ndarray) -> np.ndarray:
     return f[..., None] * v
 
 
+def procrustes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation R maximising ``sum_i b_i . R a_i`` (Kabsch: the SVD of the
+    cross-covariance, its reflection removed); ``a`` (P, 3) or (..., P, 3), ``b``
+    (..., P, 3) -> (..., 3, 3)."""
+    u, _, vt = np.linalg.svd(np.swapaxes(b, -1, -2) @ a)
+    d = np.sign(np.linalg.det(u @ vt))
+    fix = np.ones((*d.shape, 3))
+    fix[..., 2] = d
+    return (u * fix[..., None, :]) @ vt
+
+
 def pair_rotations(
     m_pix: np.ndarray,
     focal: float,
@@ -92,13 +103,7 @@ def pair_rotations(
         r = np.stack([xy[..., 0] - cx, xy[..., 1] - cy, np.full(xy.shape[:-1], focal)], -1)
         return r / np.linalg.norm(r, axis=-1, keepdims=True)
 
-    a, b = rays(p[:, :2]), rays(q)
-    # R maximising sum b_i . R a_i: SVD of the cross-covariance (Kabsch)
-    u, _, vt = np.linalg.svd(np.swapaxes(b, -1, -2) @ a)
-    d = np.sign(np.linalg.det(u @ vt))
-    fix = np.ones((*d.shape, 3))
-    fix[..., 2] = d
-    r = (u * fix[..., None, :]) @ vt
+    r = procrustes(rays(p[:, :2]), rays(q))
     if info is None:
         return r
     return _undo_band_projection(r, m, focal, width, height, *info)

@@ -13,9 +13,10 @@ from dmpano.io.atomic import (
     check_apart,
     check_replaceable,
     make_incomplete_folder,
-    mark_complete,
+    put_in_place,
     remove_stale_folders,
     temporary_folder,
+    undo_put_in_place,
 )
 from dmpano.view.site import Site, content_type
 
@@ -84,18 +85,15 @@ def export_site(
                 gz = dest.with_name(dest.name + ".gz")
                 gz.write_bytes(gzip.compress(data, compresslevel=9, mtime=0))
         check_replaceable(out, force, is_site_folder, "an exported site")  # changed meanwhile?
-        mark_complete(tmp)
-        if out.exists():
-            os.replace(out, old)
-        os.replace(tmp, out)
+        put_in_place(tmp, out, old)
     except OSError as exc:
-        _undo(tmp, old, out)
+        undo_put_in_place(tmp, old, out)
         raise OutputError(
             f"cannot write the site {out}: {exc.strerror or exc}; "
             "check the free space and the permissions of the output folder"
         ) from exc
     except BaseException:
-        _undo(tmp, old, out)
+        undo_put_in_place(tmp, old, out)
         raise
     shutil.rmtree(old, ignore_errors=True)
     return out
@@ -112,9 +110,3 @@ def _worth_gzip(name: str, size: int) -> bool:
     from dmpano.view.server import compressible
 
     return size >= GZIP_MIN_BYTES and compressible(content_type(name))
-
-
-def _undo(tmp: Path, old: Path, out: Path) -> None:
-    shutil.rmtree(tmp, ignore_errors=True)
-    if old.exists() and not out.exists():
-        os.replace(old, out)

@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dmpano.geometry import Similarity
-from dmpano.mosaic.rotations import CylinderProjection, PanoramaSampler, frame_map
+from dmpano.mosaic.rotations import CylinderProjection, PanoramaSampler, frame_map, procrustes
 from dmpano.motion.config import MotionConfig
 from dmpano.motion.pair import prepare, register_pair, to_grey
 
@@ -245,15 +245,6 @@ class Reference:
         return self._features[light]
 
 
-def _kabsch(rays: np.ndarray, dirs: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-    """The rotation V minimising sum w |V rays - dirs|^2 (Kabsch), (3, 3)."""
-    w = np.ones(len(rays)) if w is None else w
-    h = (rays * w[:, None]).T @ dirs
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    return vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-
-
 def rays_of(xy: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:
     """Frame pixels (N, 2) -> unit camera rays (N, 3) of a pinhole of ``focal``."""
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
@@ -275,7 +266,7 @@ def fit_camera(
 
     def solve(logf: float) -> tuple[np.ndarray, float]:
         f = focal0 * math.exp(logf)
-        v = _kabsch(rays_of(xy, f, width, height), dirs)
+        v = procrustes(rays_of(xy, f, width, height), dirs)
         cam = dirs @ v  # V^T d
         z = np.maximum(cam[:, 2], 1e-6)
         cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
@@ -415,7 +406,7 @@ def _update(cam: Camera, to_prev: np.ndarray, width: int, height: int) -> Camera
     dirs = rays_of(q, cam.focal, width, height) @ cam.rotation.T
     scale = math.sqrt(abs(np.linalg.det(to_prev[:2, :2])))
     f = cam.focal / max(scale, 1e-6)
-    return Camera(_kabsch(rays_of(p, f, width, height), dirs), f)
+    return Camera(procrustes(rays_of(p, f, width, height), dirs), f)
 
 
 def normalised(grey: np.ndarray, sigma: float = 6.0, floor: float = 12.0) -> np.ndarray:

@@ -21,9 +21,10 @@ from dmpano.io.atomic import (
     check_apart,
     check_replaceable,
     make_incomplete_folder,
-    mark_complete,
+    put_in_place,
     remove_stale_folders,
     temporary_folder,
+    undo_put_in_place,
 )
 from dmpano.io.image import imwrite
 from dmpano.watch.changes import Event
@@ -255,7 +256,7 @@ class EventsWriter:
             make_incomplete_folder(self.tmp)
             (self.tmp / "crops").mkdir()
         except OSError as exc:
-            _undo(self.tmp, self.old, self.out)
+            undo_put_in_place(self.tmp, self.old, self.out)
             raise OutputError(f"cannot write {self.out}: {exc.strerror or exc}") from exc
         return self
 
@@ -310,12 +311,9 @@ class EventsWriter:
             write_events_json(self.tmp / EVENTS_NAME, result, bundle, video, events())
             retired.unlink(missing_ok=True)
             check_replaceable(self.out, self.force, is_events_folder, "a watch output")
-            mark_complete(self.tmp)
-            if self.out.exists():
-                os.replace(self.out, self.old)
-            os.replace(self.tmp, self.out)
+            put_in_place(self.tmp, self.out, self.old)
         except OSError as exc:
-            _undo(self.tmp, self.old, self.out)
+            undo_put_in_place(self.tmp, self.old, self.out)
             raise OutputError(
                 f"cannot write {self.out}: {exc.strerror or exc}; check the free space and "
                 "the permissions of the output folder"
@@ -325,7 +323,7 @@ class EventsWriter:
 
     def __exit__(self, kind, exc, tb) -> None:
         if self.tmp.exists():  # not finished: an error, an interrupt
-            _undo(self.tmp, self.old, self.out)
+            undo_put_in_place(self.tmp, self.old, self.out)
 
 
 def write_events(
@@ -345,9 +343,3 @@ def check_output_folder(out: Path, force: bool, inputs: list) -> None:
     check_apart(out, inputs)
     remove_stale_folders(out, "watch-tmp", "watch-old")
     check_replaceable(out, force, is_events_folder, "a watch output")
-
-
-def _undo(tmp: Path, old: Path, out: Path) -> None:
-    shutil.rmtree(tmp, ignore_errors=True)
-    if old.exists() and not out.exists():
-        os.replace(old, out)
