@@ -413,7 +413,14 @@ def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
     """The real clips of one viewpoint on two days: winter (built, every third frame) and
     sample-cut (watched, every frame; sunrise light, frost, fog on the lake, a caption).
     No ground truth: the placed frames must follow the motorised pan smoothly, see it
-    through one focal length (the build's, scaled to 640 px), and most must be placed."""
+    through one focal length (the build's, scaled to 640 px), and most must be placed.
+
+    The camera flies: the trees below it shift against the mountains (parallax), so no
+    one rotation fits a frame exactly, and a frame's placement may sit a few pixels off
+    its neighbours' path. Tracking carries the last camera on, so a run's outcome hangs
+    on digits the platform does not fix (bit-level differences in sums change which
+    blocks agree): the spread is measured by its root mean square, with a loose bound
+    on the worst frame."""
     from conftest import shared_path
 
     root = tmp_path_factory.mktemp("real-watch")
@@ -422,19 +429,24 @@ def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
     placed = [(t, p.camera) for t, p in enumerate(result.placed) if p.camera is not None]
     n = len(result.placed)
     print(f"{len(placed)} of {n} frames placed, {len(result.events)} events")
-    assert len(placed) >= 0.8 * n  # 555 of 639 when written (the end looks at fog)
+    assert len(placed) >= 0.8 * n  # 552-562 of 639 in three runs (the end looks at fog)
     t = np.array([k for k, _ in placed])
     yaw = np.unwrap(np.radians([c.angles_deg()[0] for _, c in placed]))
-    # a smooth pan: yaw is a parabola in time to within a few pixels (4.7 px when written)
+    # a smooth pan: yaw is a parabola in time to within a pixel or two
     fit = np.polyval(np.polyfit(t, yaw, 2), t)
     focal = np.array([c.focal for _, c in placed])
-    off = np.abs(yaw - fit).max() * np.median(focal)
+    off = np.abs(yaw - fit) * np.median(focal)
+    rms = float(np.sqrt(np.mean(off**2)))
     want = float(bundle.manifest["panorama"]["projection"]["focal_px"]) * 640 / 854
-    print(f"yaw off a smooth pan by {off:.1f} px at most; focal {focal.min():.0f}-")
-    print(f"{focal.max():.0f} px against {want:.0f}")
-    assert off < 6.0
-    # one focal length: the median within 2 % (1.2 %), every frame within 8 % (6.2 %: the
-    # fog over the lake leaves the scale of a few frames loose)
+    print(f"yaw off a smooth pan by {rms:.2f} px rms, {off.max():.1f} px at most; focal")
+    print(f"{focal.min():.0f}-{focal.max():.0f} px against {want:.0f}")
+    # three runs: 0.51-0.58 px rms, 3.1-6.5 px at most (before a track kept the
+    # best-fitting camera of its passes: 0.47-0.57 px rms, 3.2-7.4 px at most)
+    assert rms < 1.0
+    assert off.max() < 10.0
+    # one focal length: the median within 2 % (1.2 %), every frame within 8 % (2.9-3.0 %
+    # in three runs, 6.2-6.5 % before: the fog over the lake leaves a few frames' scale
+    # loose)
     assert np.abs(np.median(focal) / want - 1) < 0.02
     assert np.abs(focal / want - 1).max() < 0.08
 

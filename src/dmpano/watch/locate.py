@@ -440,6 +440,13 @@ def track(
     from the coarsest pyramid level (the §2.2 hierarchy: a prediction off by tens of
     pixels); without, it starts from the prediction (the last motion continued).
 
+    Of the cameras met on the way (the prediction when not searching, each pass's) the
+    one whose view differs least from the frame is kept (:func:`_mismatch`): under
+    another day's light a pass can move a settled camera by several pixels (the block
+    matches of frost, fog and low sun scatter), and a frame then jumps off the path
+    its neighbours follow (up to 8 px on the real winter/sample-cut pair, against
+    2 px with the choice).
+
     Returns
     -------
     Found
@@ -448,14 +455,21 @@ def track(
     """
     h, w = frame.shape[:2]
     grey = to_grey(frame)
-    cur = prepare(normalised(grey) if normalise else grey, config)
+    src = normalised(grey) if normalise else grey
+    cur = prepare(src, config)
     cam = predicted
-    g = 1.0
+    met: list[tuple[Camera, np.ndarray, np.ndarray, float]] = []  # camera, view, valid, gain
     corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
-    for k in range(passes):
+    settled = False
+    for k in range(passes + 1):
         view = ref.render(cam, w, h)
         bgrey = to_grey(view.image)
         g = exposure(grey, bgrey, view.valid)
+        if k > 0 or not search:
+            met.append((cam, bgrey, view.valid, g))
+        if settled or k == passes:
+            cam, *_, g = min(met, key=lambda m: _mismatch(src, *m[1:], normalise))
+            break
         # the background brought to the frame's exposure (uncovered pixels stay dark)
         adj = normalised(bgrey) if normalise else cv2.convertScaleAbs(bgrey, alpha=g)
         init = None if k == 0 and search else Similarity()
@@ -466,9 +480,24 @@ def track(
             return Found(None, g, method="tracked", reason=result.reason or str(result.status))
         cam = _update(cam, result.to_prev, w, h)
         moved = corners @ result.to_prev[:2, :2].T + result.to_prev[:2, 2] - corners
-        if float(np.abs(moved).max()) < settled_px:
-            break
+        settled = float(np.abs(moved).max()) < settled_px
     return Found(cam, g, float("nan"), "tracked", normalised=normalise)
+
+
+def _mismatch(
+    frame: np.ndarray, view_grey: np.ndarray, valid: np.ndarray, gain: float, normalise: bool
+) -> float:
+    """Mean absolute difference over ``valid`` (H, W) bool of a frame (H, W) uint8 (its
+    local contrast when ``normalise``) and the grey view (H, W) uint8 of a camera: the
+    view's local contrast, or its grey levels at exposure ``gain`` (inf: under a tenth
+    of the frame seen)."""
+    if valid.sum() < 0.1 * valid.size:
+        return float("inf")
+    b = normalised(view_grey) if normalise else view_grey
+    b = b[valid].astype(np.float32)
+    if not normalise:
+        b = np.minimum(b * np.float32(gain), 255)
+    return float(np.abs(frame[valid].astype(np.float32) - b).mean())
 
 
 def residual(frame_grey: np.ndarray, view: View, gain: float) -> float:
