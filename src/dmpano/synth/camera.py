@@ -277,6 +277,17 @@ class Equirect:
         """The panorama without its seam padding (a view, do not modify)."""
         return self._padded[:, SEAM_PAD : SEAM_PAD + self.width]
 
+    def paste(self, x0: int, y0: int, patch: np.ndarray) -> None:
+        """Write ``patch`` (h, w[, 3]) uint8 into the panorama with its top-left pixel at
+        ``(x0, y0)``, its columns wrapping past the right edge (the seam padding is kept in
+        step). For the sweeps' dynamic textures, on a copy owned by the sweep."""
+        h, w = patch.shape[:2]
+        cols = np.arange(x0, x0 + w) % self.width
+        self._padded[y0 : y0 + h, cols + SEAM_PAD] = patch
+        p = SEAM_PAD
+        self._padded[:, :p] = self._padded[:, self.width : self.width + p]
+        self._padded[:, -p:] = self._padded[:, p : 2 * p]
+
     @property
     def pixels_per_radian(self) -> float:
         """Sampling density along the equator (pixels per radian)."""

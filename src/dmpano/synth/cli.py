@@ -76,6 +76,24 @@ def _zoom(text: str) -> tuple[float, float]:
         ) from None
 
 
+def _texture(text: str) -> tuple[str, float, float, float, float]:
+    """Parse ``KIND:LON:LAT:W:H`` (a dynamic texture's kind and box, degrees)."""
+    from dmpano.synth.textures import TEXTURE_KINDS
+
+    try:
+        kind, *box = text.split(":")
+        lon, lat, w, h = (float(v) for v in box)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected KIND:LON:LAT:W:H such as water:20:-20:60:25 (degrees), got {text!r}"
+        ) from None
+    if kind not in TEXTURE_KINDS:
+        raise argparse.ArgumentTypeError(
+            f"expected a kind in {', '.join(TEXTURE_KINDS)} before the box, got {kind!r}"
+        )
+    return kind, lon, lat, w, h
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``dmpano synth`` on ``subparsers``."""
     from dmpano.synth.sweep import VIDEO_CODECS, WOBBLES, SweepConfig
@@ -119,6 +137,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         metavar="AT:K",
         default=argparse.SUPPRESS,
         help="stop at fraction AT of the pan, zoom to K x focal and back (repeatable)",
+    )
+    parser.add_argument(
+        "--texture",
+        dest="cfg_dynamic_textures",
+        type=_texture,
+        action="append",
+        metavar="KIND:LON:LAT:W:H",
+        default=argparse.SUPPRESS,
+        help="a box of the panorama (centre longitude, latitude, width, height in degrees) "
+        "whose texture moves though nothing in it is an object: water (ripples, glints) or "
+        "foliage (leaves swaying, flickering); repeatable",
     )
     parser.add_argument(
         "--pan-steps",
@@ -174,6 +203,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 #: fields set by options outside ``_OPTIONS``, for the error messages
 _OTHER_FIELDS = (
     ("--zoom", "zoom_segments"),
+    ("--texture", "dynamic_textures"),
     ("--pan-steps", "pan_step_min_deg"),
     ("--pan-steps", "pan_step_max_deg"),
     ("--direction", "pan_direction"),

@@ -45,6 +45,7 @@ from dmpano.synth.camera import (
     supersampled_intrinsics,
 )
 from dmpano.synth.sprites import SpriteLayer, plan_sprites
+from dmpano.synth.textures import TEXTURE_KINDS, animate, cut, texture_box
 from dmpano.synth.truth import Truth, ZoomSegment
 
 #: largest per-frame focal ratio during a zoom ramp
@@ -144,6 +145,11 @@ class SweepConfig:
         of that angular size centred on that longitude / latitude of the panorama shows
         a new object (a textured, brightly coloured panel, drawn by :func:`changed_panorama`)
         and stays there. None (default): the scene does not change.
+    dynamic_textures : tuple of (kind, lon_deg, lat_deg, width_deg, height_deg)
+        Boxes of the panorama whose texture moves from frame to frame though nothing in
+        them is an object: ``kind`` ``"water"`` (travelling ripples, glints) or
+        ``"foliage"`` (leaves swaying and flickering), see :mod:`dmpano.synth.textures`.
+        They are background: no mask marks them. Default: none.
     """
 
     width: int = 384
@@ -176,6 +182,7 @@ class SweepConfig:
     tilt_return_deg: float | None = None
     roll_return_deg: float | None = None
     scene_change: tuple[float, float, float, float, int] | None = None
+    dynamic_textures: tuple[tuple[str, float, float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         def need_int(name: str, lo: int, hi: int) -> None:
@@ -288,6 +295,21 @@ class SweepConfig:
                 ch,
             )
             object.__setattr__(self, "scene_change", (*(float(v) for v in ch[:4]), int(ch[4])))
+        boxes = []
+        given = self.dynamic_textures
+        for tex in given if isinstance(given, list | tuple) else [given]:
+            ok = isinstance(tex, list | tuple) and len(tex) == 5 and tex[0] in TEXTURE_KINDS
+            ok = ok and all(_is_number(v) for v in tex[1:])
+            ok = ok and -90 < tex[2] < 90 and 0 < tex[3] <= 180 and 0 < tex[4] <= 90
+            check_param(
+                ok,
+                "dynamic_textures",
+                f"(kind in {TEXTURE_KINDS}, lon_deg, lat_deg in (-90, 90), "
+                "width_deg in (0, 180], height_deg in (0, 90]) boxes",
+                tex,
+            )
+            boxes.append((str(tex[0]), *(float(v) for v in tex[1:])))
+        object.__setattr__(self, "dynamic_textures", tuple(boxes))
 
     @property
     def total_pan_deg(self) -> float:
@@ -298,6 +320,7 @@ class SweepConfig:
         d = asdict(self)
         d["zoom_segments"] = [list(z) for z in self.zoom_segments]
         d["scene_change"] = None if self.scene_change is None else list(self.scene_change)
+        d["dynamic_textures"] = [list(b) for b in self.dynamic_textures]
         return d
 
     @classmethod
@@ -311,6 +334,8 @@ class SweepConfig:
             d["zoom_segments"] = tuple(tuple(z) for z in d["zoom_segments"])
         if d.get("scene_change") is not None:
             d["scene_change"] = tuple(d["scene_change"])
+        if "dynamic_textures" in d:
+            d["dynamic_textures"] = tuple(tuple(b) for b in d["dynamic_textures"])
         return cls(**d)
 
 
@@ -717,6 +742,16 @@ class Sweep:
             if config.scene_change is None
             else Equirect(changed_panorama(panorama, config.scene_change), panorama.name)
         )
+        # the boxes of the dynamic textures, their still pixels (of each scene), and the
+        # scenes' copies that each frame's look is pasted into
+        self._textures = []
+        self._live: dict[int, Equirect] = {}
+        if config.dynamic_textures:
+            w, h = panorama.width, panorama.height
+            for tex in config.dynamic_textures:
+                box = texture_box(w, h, tex)
+                stills = [cut(sc.image, box) for sc in (panorama, self._changed) if sc is not None]
+                self._textures.append((tex[0], box, stills))
         self._sprites = (
             SpriteLayer(list(self.truth.sprites), config.supersample, float(self.truth.focal.max()))
             if self.truth.sprites
@@ -746,8 +781,15 @@ class Sweep:
         tr = self.truth
         s = cfg.supersample
         scene = self.panorama
+        which = 0
         if self._changed is not None and t >= cfg.scene_change[4]:
-            scene = self._changed
+            scene, which = self._changed, 1
+        if self._textures:
+            if which not in self._live:
+                self._live[which] = Equirect(scene.image.copy(), scene.name)
+            scene = self._live[which]
+            for kind, (x0, y0, _, _), stills in self._textures:
+                scene.paste(x0, y0, animate(kind, stills[which], t, cfg.fps, cfg.seed))
         fine, rays = scene.render_fine(tr.R[t], tr.focal[t], cfg.width, cfg.height, s)
         mask = ids = None
         visible: tuple[int, ...] = ()
