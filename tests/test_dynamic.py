@@ -188,6 +188,42 @@ def test_detection_matches_the_true_sprite_masks(sweeps):
     assert res.reregistered > 0
 
 
+def test_specks_seed_no_object_and_a_blob_does():
+    """Sun glints on water leave specks of residual (a pixel or two, blurred), thousands
+    over a region: with the seeds opened they are no object, and a walker-sized blob
+    beside them still is, whole. With the opening off the specks group into regions."""
+    from dmpano.dynamic.detect import find_regions
+
+    rng = np.random.default_rng(5)
+    diff = rng.normal(3.0, 1.0, (288, 384)).astype(np.float32).clip(0)
+    # glints: single pixels 6-10 px apart (blurred to about 20 at their peaks)
+    gy, gx = np.mgrid[150:280:8, 10:250:8]
+    ys = (gy + rng.integers(-1, 2, gy.shape)).ravel()
+    xs = (gx + rng.integers(-1, 2, gx.shape)).ravel()
+    diff[ys, xs] = 200.0
+    diff[40:100, 300:330] += 40.0  # a mover: 30 x 60 px
+    got, _ = find_regions(diff, ObjectsConfig())
+    assert len(got) == 1
+    x0, y0, x1, y1 = got[0].bbox
+    assert abs(x0 - 300) <= 3 and abs(x1 - 329) <= 3 and abs(y0 - 40) <= 3 and abs(y1 - 99) <= 3
+    off, _ = find_regions(diff, ObjectsConfig(seed_px=0))
+    assert len(off) > 1 and any(r.bbox[1] >= 140 for r in off)
+
+
+def test_the_focal_length_is_found_from_far_off(sweeps):
+    """The first focal length can be far off (water and leaves throw the pairs' scale: 166
+    px for 384 on a test sweep): the calibration goes on past its range of 0.6-1.6 times
+    that while the frames align better, and lands within 5 %."""
+    from dmpano.dynamic.stage import calibrate_focal
+
+    d = sweeps("empty", **{**SHORT, "n_sprites": 0})
+    frames = [f.image for f in open_frames(d / "frames")][:12]
+    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames)]
+    for first in (384 / 2.3, 384 * 2.0, 384 * 0.9):
+        got = calibrate_focal(frames, motions, first)
+        assert abs(got / 384 - 1) < 0.05, (first, got)
+
+
 def test_sprite_alpha_is_feathered_inside_the_contour():
     """A disc's sprite alpha: 0 outside the mask, 255 two pixels in, a ramp between whose
     sum is the disc's area within about a pixel of perimeter (the edge is not thickened)."""

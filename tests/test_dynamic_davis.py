@@ -9,7 +9,10 @@ hardest of those: its false pixels are mostly the background inside the wheels a
 between the rider's arms and body, which the outline encloses.
 
 Two more clips of the folder, never tuned on, are held to their present figures only:
-dance-twirl (a dancer turning on the spot; recall 0.63) and soapbox (the camera
+dance-twirl (a dancer turning on the spot; recall 0.56: her thin arms' residual no
+longer seeds an object alone since the seeds are opened against specks, F 0.708 ->
+0.673, while the unlabelled objects of the five clips fell from 347 to 223) and
+soapbox (the camera
 follows a cart that grows to fill half the frame: by the end the cart is missed and the
 background flagged, as the pair motions follow the cart; outside what a panning camera
 assumes).
@@ -28,7 +31,7 @@ TARGET = 0.7
 #: sequence -> least F-measure of the main object (present figure less a margin)
 BOUNDS = {"scooter-black": 0.8, "car-shadow": 0.79, "bmx-trees": 0.72}
 #: clips outside the issue's target: least F-measure (present figure less a margin)
-HELD_OUT = {"dance-twirl": 0.68, "soapbox": 0.33}
+HELD_OUT = {"dance-twirl": 0.65, "soapbox": 0.33}
 
 
 def _score(seq: str) -> MainObjectScore:

@@ -106,15 +106,11 @@ def test_textures_are_recorded_and_rejected_with_the_parameter_named(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="issue 15: the objects stage's threshold does not yet know the background's "
-    "texture (2.7 % of pixels flagged, 90 false objects, when written)",
-)
-def test_the_objects_stage_sees_no_object_in_water_and_leaves(tmp_path):
-    """A sweep over water and foliage with no mover: at most 0.1 % of the pixels flagged
-    (the issue's target)."""
+def test_water_and_leaves_alone_are_no_object_on_a_short_sweep(tmp_path):
+    """A 60° sweep over water and foliage with no mover, through the stage as the tests of
+    tests/test_dynamic.py run it (the focal length from the pairs' scale, which the
+    textures throw to 166 px for 384: the stage's own calibration must find it): at most
+    0.1 % of the pixels flagged, at most two objects."""
     from test_dynamic import SHORT, _objects, _scores
 
     d = tmp_path / "empty"
@@ -122,5 +118,64 @@ def test_the_objects_stage_sees_no_object_in_water_and_leaves(tmp_path):
     write_sweep(bundled_panorama(), d, cfg, video="none")
     frames, res, _, _ = _objects(d)
     _, _, flagged = _scores(d, res, len(frames), frames[0].shape[:2])
-    print(f"flagged {100 * flagged:.3f} %, {res.count} objects")
+    print(f"flagged {100 * flagged:.3f} %, {res.count} objects, focal {res.focal:.0f} px")
+    assert abs(res.focal / 384 - 1) < 0.05
     assert flagged <= 0.001 and res.count <= 2, (flagged, res.count)
+
+
+#: a full turn with a box of water low in the view and one of foliage above the horizon
+#: every 45° of longitude, alternately
+TURN_TEXTURES = tuple(
+    ("water", float(lon), -12.0, 50.0, 10.0)
+    if i % 2 == 0
+    else ("foliage", float(lon), 8.0, 50.0, 8.0)
+    for i, lon in enumerate(range(-180, 180, 45))
+)
+
+
+@pytest.fixture(scope="module")
+def textured_turns(tmp_path_factory):
+    """Builds (run_pipeline, as dmpano build runs it) of a full 390° turn over the
+    textures, H.264 at 3.5 Mbit/s, with no mover and with four walkers."""
+    from dmpano.io import open_frames
+    from dmpano.pipeline import run_pipeline
+
+    out = {}
+    for name, sprites in (("empty", 0), ("walkers", 4)):
+        d = tmp_path_factory.mktemp("textured") / name
+        cfg = SweepConfig(n_sprites=sprites, seed=7, dynamic_textures=TURN_TEXTURES)
+        write_sweep(bundled_panorama(), d, cfg, video="h264", bitrate="3.5M")
+        out[name] = (d, run_pipeline(open_frames(d / "sweep.mp4")))
+    return out
+
+
+@pytest.mark.slow
+def test_water_and_leaves_over_a_whole_turn_raise_no_object(textured_turns):
+    """The issue's bound with the textures and no mover: at most 0.1 % of the pixels
+    flagged, no track. (0.030 % and 22 objects in no track when written; 0.585 % and 15
+    tracks before the objects' seeds were opened: the sun glints on the water grouped
+    into regions.)"""
+    from test_dynamic import _scores
+
+    d, res = textured_turns["empty"]
+    _, _, flagged = _scores(d, res.objects, len(res.motions), (288, 384))
+    print(f"flagged {100 * flagged:.3f} %, {res.objects.count} objects")
+    assert flagged <= 0.001, flagged
+    assert not res.objects.tracks, [len(t) for t in res.objects.tracks]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="issue 15: walkers over water and leaves, F 0.85 and IoU 0.67 when written (0.91 "
+    "and 0.77 without the textures) against the issue's 0.9 and 0.8",
+)
+def test_walkers_over_water_and_leaves_are_cut_out(textured_turns):
+    from test_dynamic import _scores
+
+    d, res = textured_turns["walkers"]
+    f, miou, flagged = _scores(d, res.objects, len(res.motions), (288, 384))
+    print(f"F {f:.3f}, IoU {miou:.3f}, flagged {100 * flagged:.3f} %")
+    assert flagged <= 0.001
+    assert f >= 0.9 and miou >= 0.8, (f, miou)

@@ -34,6 +34,11 @@ class ObjectsConfig:
     border_frac: float = _f(
         0.05, "the threshold doubles within this fraction of the frame's smaller side of its edges"
     )
+    seed_px: int = _f(
+        5,
+        "the pixels over the threshold must hold a disc this wide (px) to seed an object: "
+        "specks (sun glints on water, single leaves) do not; 0 or 1 = off",
+    )
     region_threshold_frac: float = _f(
         0.7, "within the regions of large residuals, the threshold is this fraction of it"
     )
@@ -92,6 +97,7 @@ class ObjectsConfig:
         check_param(
             self.threshold_mads > 0, "threshold_mads", "a positive number", self.threshold_mads
         )
+        check_param(self.seed_px >= 0, "seed_px", "an integer >= 0", self.seed_px)
         check_param(self.work_width >= 64, "work_width", "an integer >= 64", self.work_width)
         check_param(self.close_px >= 1, "close_px", "an integer >= 1", self.close_px)
         check_param(self.group_px >= 0, "group_px", "an integer >= 0", self.group_px)

@@ -286,7 +286,8 @@ def find_regions(
 ) -> tuple[list[Region], np.ndarray]:
     """Regions with large residuals -> one binary mask per moving object (step 1 of §4).
 
-    Region grouping of the smoothed difference, threshold, closing (gaps), hole filling,
+    Region grouping of the smoothed difference, threshold, an opening of the seeds
+    against specks, the threshold lowered around them, closing (gaps), hole filling,
     an opening against specks, large-scale grouping of nearby pieces and the minimum area.
 
     Parameters
@@ -327,6 +328,11 @@ def find_regions(
         edge[b:-b, b:-b] = 0.0
         thr = thr * (1.0 + edge)
     binary = (d > thr).astype(np.uint8)
+    if config.seed_px > 1:
+        # an object shows as a blob of residual, not as specks: sun glints on water,
+        # single leaves, a coding block (the smallest object, min_area_frac, is about
+        # twice this wide on the frames it was chosen for)
+        binary = cv2.morphologyEx(binary, cv2.MORPH_OPEN, _disc(config.seed_px))
     if config.region_threshold_frac < 1.0 and binary.any():
         # "in each region, the difference value is thresholded": around the regions of
         # large residuals a lower threshold takes in the object's weaker parts

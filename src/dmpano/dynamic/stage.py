@@ -183,6 +183,8 @@ class _Chain:
 #: frames the focal length is calibrated on, and the relative focal lengths tried
 _CALIB_FRAMES = 12
 _CALIB_FACTORS = np.geomspace(0.6, 1.6, 15)
+#: and, when the best is at an end of that range, at most this many steps further
+_CALIB_MORE_STEPS = 12
 
 
 def calibrate_focal(images: list, motions: list, focal: float) -> float:
@@ -191,7 +193,9 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
     The pan-induced scale the pipeline estimates the focal length from can be off by
     15 % on small frames, and the perspective term of the motion compensation (largest
     at the frame edges) depends on it: this picks, among ``focal`` times 0.6 .. 1.6, the
-    one with the smallest mean difference between frames two apart over the first frames.
+    one with the smallest mean difference between frames two apart over the first frames
+    (and, when that is at an end of the range, goes on in steps of 7 % while the
+    difference falls, up to 2.3 times further).
     """
     pairs = [
         (t, t + 2)
@@ -207,9 +211,8 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
     half = np.diag([0.5, 0.5, 1.0])
     # half-resolution pixels: x_half = (x + 0.5) / 2 - 0.5
     shift = np.array([[1.0, 0, -0.25], [0, 1.0, -0.25], [0, 0, 1.0]]) @ half
-    best, best_cost = focal, np.inf
-    for k in _CALIB_FACTORS:
-        f = focal * k
+
+    def cost_of(f: float) -> float:
         cost = 0.0
         for a, b in pairs:
             hb = pair_homography(motions[a + 1].result.to_prev, f, w, h) @ pair_homography(
@@ -219,7 +222,22 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
             warped, valid = warp_to(small[b], m, (w // 2, h // 2))
             d = np.abs(warped - small[a].astype(np.float32))[valid]
             cost += float(d.mean()) if d.size else 0.0
-        if cost < best_cost:
+        return cost
+
+    costs = [cost_of(focal * k) for k in _CALIB_FACTORS]
+    i = int(np.argmin(costs))
+    best, best_cost = focal * _CALIB_FACTORS[i], costs[i]
+    # the best at an end of the range: the first focal length was far off (the pairs'
+    # scale thrown by water or leaves gave 166 px for 384 on a test sweep); go on that
+    # way, a step at a time, while the alignment improves
+    if i in (0, len(costs) - 1):
+        step = _CALIB_FACTORS[1] / _CALIB_FACTORS[0]
+        step = step if i else 1 / step
+        for _ in range(_CALIB_MORE_STEPS):
+            f = best * step
+            cost = cost_of(f)
+            if not cost < best_cost:
+                break
             best, best_cost = f, cost
     return best
 

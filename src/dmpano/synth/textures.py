@@ -9,7 +9,9 @@ depends on ``(kind, t, fps, seed)`` only, so that frames can be rendered in any 
 * ``"water"``: the box's own colours, smoothed (a surface reflecting what is around it),
   under five travelling ripple trains (wavelengths 4-14 panorama pixels, 1.5-3 Hz,
   random directions): the slope of the waves shifts what is seen by up to 1.5 px
-  (refraction), shades it by up to 30 % and lights its crests (glints).
+  (refraction), shades it by up to 30 % and lights its crests; sun glints (one crest
+  pixel in 40, blurred over about 2 px, up to 110 grey levels brighter) twinkle, a new
+  set every frame.
 * ``"foliage"``: the box's content overlaid with leaves, small light and dark blobs
   (about 3 px) that sway with the wind (a smooth displacement field of about 1.8 px at
   most, 0.8-1.6 Hz) and flicker one by one (each leaf's brightness on its own phase,
@@ -74,6 +76,14 @@ def animate(kind: str, patch: np.ndarray, t: int, fps: float, seed: int) -> np.n
         k = 1.5 / max(float(np.abs(dx).max()), float(np.abs(dy).max()), 1e-6)
         seen = cv2.remap(surface, xx + k * dx, yy + k * dy, cv2.INTER_LINEAR, cv2.BORDER_REFLECT)
         out = seen * (1 + 0.3 * height[..., None]) + 60 * np.maximum(height, 0)[..., None] ** 2
+        # sun glints: on a few crest pixels, new ones every frame (a glint lasts a frame)
+        crest = np.flatnonzero(height.ravel() > 0.35)
+        sparkle = np.zeros(h * w, np.float32)
+        if crest.size:
+            now = np.random.default_rng([seed, 0x6714, t])
+            sparkle[now.choice(crest, max(1, crest.size // 40), replace=False)] = 1.0
+        sparkle = cv2.GaussianBlur(sparkle.reshape(h, w), (0, 0), 0.8) * 2 * math.pi * 0.64
+        out = out + 110 * np.minimum(sparkle, 1.0)[..., None]
     elif kind == "foliage":
         # the leaves: a fixed field of blobs, light and dark, about 3 px across
         leaves = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 1.2)
