@@ -37,7 +37,7 @@ def test_a_texture_moves_from_frame_to_frame_and_repeats_for_the_same_frame(pano
     assert a.shape == still.shape and a.dtype == np.uint8
     d = cv2.absdiff(a, b).astype(np.float32)
     # frame to frame like water or leaves: a few grey levels on average, tens here and
-    # there (5.8 / 23 and 4.3 / 16 when written)
+    # there (7.6 / 57 and 4.3 / 16 when written)
     assert 2.0 < d.mean() < 12.0 and np.percentile(d, 99) > 10, (d.mean(), np.percentile(d, 99))
     assert np.array_equal(a, animate(kind, still, 10, 30.0, 3))
     assert not np.array_equal(a, animate(kind, still, 10, 30.0, 4))  # the seed's own texture
