@@ -8,6 +8,9 @@
     python bench/objects.py stage       ms/frame of the stage alone (find_objects) on 384x288
                                         sweeps with two walkers and with none
     python bench/objects.py davis       F-measure on the DAVIS clips of ../shared/data
+    python bench/objects.py subtractors the stage against OpenCV's MOG2 and KNN run in
+                                        panorama coordinates, on turns with and without
+                                        water and foliage
     python bench/objects.py all
 
 Needs the ``bench`` extra (scikit-image) for ``snake``.
@@ -240,6 +243,115 @@ def bench_davis(tmp: Path) -> None:
             print(f"davis {seq}: {davis_score(seq)}")
 
 
+def _truth_scores(d: Path, masks: dict, n: int, shape) -> tuple[float, float, float]:
+    """Pixel F (confusion summed over the frames with a true object), mean IoU, and the
+    share of pixels flagged in frames with no true object, of ``masks`` (t -> (H, W) bool)."""
+    tp = fp = fn = flagged = total = 0
+    ious = []
+    for t in range(n):
+        path = d / "masks" / f"{t:05d}.png"
+        gt = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127 if path.is_file() else None
+        gt = np.zeros(shape, bool) if gt is None else gt
+        m = masks.get(t)
+        m = np.zeros(shape, bool) if m is None else m
+        if gt.any():
+            tp += (m & gt).sum()
+            fp += (m & ~gt).sum()
+            fn += (~m & gt).sum()
+            ious.append((m & gt).sum() / max((m | gt).sum(), 1))
+        else:
+            flagged += m.sum()
+            total += m.size
+    f = 2 * tp / max(2 * tp + fp + fn, 1)
+    return float(f), float(np.mean(ious)) if ious else float("nan"), flagged / max(total, 1)
+
+
+def _subtract(res, frames: list, make) -> tuple[dict, float]:
+    """An OpenCV background subtractor run in panorama coordinates, the usual way for a
+    turning camera (CDnet's PTZ methods): each frame warped onto the cylinder by the
+    build's own cameras, pasted over the build's background panorama (so that what the
+    frame does not show stays still), the subtractor's foreground read back into the
+    frame. The subtractor starts from that background (learning rate 1 on it), a head
+    start dmpano's stage does not get. Returns (t -> (H, W) bool, ms per frame for warp,
+    subtraction and read-back)."""
+    from dmpano.mosaic.rotations import frame_map
+
+    geo = res.geometry
+    cyl, model = geo.cylinder, geo.rotations
+    pano = res.panorama
+    ph, pw = pano.shape[:2]
+    h, w = frames[0].shape[:2]
+    pad = w  # a frame across the seam is laid past the right edge
+    canvas = np.concatenate([pano, pano[:, :pad]], axis=1)
+    sub = make()
+    sub.apply(canvas, learningRate=1.0)
+    ys, xs = np.mgrid[0:ph, 0 : pw + pad].astype(np.float64)
+    dirs = cyl.dirs(np.stack([xs, ys], axis=-1))
+    out, spent = {}, 0.0
+    for t, img in enumerate(frames):
+        if t >= len(model.v):
+            break
+        t0 = time.perf_counter()
+        mx, my = frame_map(cyl, model.v[t], model.focal, w, h)
+        # the frame's columns on the padded canvas: past the seam when it straddles it
+        if mx.max() - mx.min() > pw / 2:
+            mx = np.where(mx < pw / 2, mx + pw, mx)
+        x0, x1 = int(max(np.floor(mx.min()), 0)), int(min(np.ceil(mx.max()) + 1, pw + pad))
+        y0, y1 = int(max(np.floor(my.min()), 0)), int(min(np.ceil(my.max()) + 1, ph))
+        xy, front = model.dirs_to_frame(t, dirs[y0:y1, x0:x1])
+        fx, fy = xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32)
+        inside = front & (fx >= 0) & (fx <= w - 1) & (fy >= 0) & (fy <= h - 1)
+        warped = cv2.remap(img, fx, fy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        view = canvas.copy()
+        patch = view[y0:y1, x0:x1]
+        patch[inside] = warped[inside]
+        fg = sub.apply(view)
+        back = cv2.remap(fg, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
+        out[t] = back > 127
+        spent += time.perf_counter() - t0
+    return out, 1000 * spent / max(len(out), 1)
+
+
+def bench_subtractors(tmp: Path) -> None:
+    """dmpano's stage against OpenCV's MOG2 and KNN subtractors on the same frames and
+    cameras, on 384x288 turns (H.264 at 3.5 Mbit/s) with four walkers: the plain turn and
+    the same over water and foliage (:mod:`dmpano.synth.textures`), and each with no
+    mover; F and IoU against the true masks, the share of pixels flagged where there is
+    no mover, ms per frame (dmpano: the objects stage of the build)."""
+    from dmpano.pipeline import run_pipeline
+
+    boxes = tuple(
+        ("water", float(lon), -12.0, 50.0, 10.0)
+        if i % 2 == 0
+        else ("foliage", float(lon), 8.0, 50.0, 8.0)
+        for i, lon in enumerate(range(-180, 180, 45))
+    )
+    print("| turn | method | F | IoU | flagged, no mover | ms/frame |")
+    print("|---|---|---|---|---|---|")
+    for name, textures in (("plain", ()), ("water and foliage", boxes)):
+        for sprites in (4, 0):
+            d = tmp / f"sub-{len(textures)}-{sprites}"
+            if not d.exists():
+                cfg = SweepConfig(n_sprites=sprites, seed=7, dynamic_textures=textures)
+                write_sweep(bundled_panorama(), d, cfg, video="h264", bitrate="3.5M")
+            frames = [f.image for f in open_frames(d / "sweep.mp4")]
+            res = run_pipeline(open_frames(d / "sweep.mp4"))
+            n, shape = len(res.motions), frames[0].shape[:2]
+            ours = {t: res.objects.mask(t, 0) for t in res.objects.frames}
+            rows = [("dmpano", ours, 1000 * res.seconds["objects"] / n)]
+            for label, make in (
+                ("MOG2", lambda: cv2.createBackgroundSubtractorMOG2(detectShadows=False)),
+                ("KNN", lambda: cv2.createBackgroundSubtractorKNN(detectShadows=False)),
+            ):
+                masks, ms = _subtract(res, frames, make)
+                rows.append((label, masks, ms))
+            what = f"{name}, {'4 walkers' if sprites else 'no mover'}"
+            for label, masks, ms in rows:
+                f, iou, flagged = _truth_scores(d, masks, n, shape)
+                fs = f"{f:.3f} | {iou:.3f}" if sprites else "- | -"
+                print(f"| {what} | {label} | {fs} | {100 * flagged:.3f} % | {ms:.1f} |")
+
+
 def main(argv: list[str]) -> None:
     what = argv[1] if len(argv) > 1 else "all"
     tmp = Path(argv[2]) if len(argv) > 2 else Path(tempfile.mkdtemp(prefix="dmpano-bench-objects-"))
@@ -250,6 +362,7 @@ def main(argv: list[str]) -> None:
         "fps": bench_fps,
         "stage": bench_stage,
         "davis": bench_davis,
+        "subtractors": bench_subtractors,
     }
     for name, fn in todo.items():
         if what in (name, "all"):
