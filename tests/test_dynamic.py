@@ -364,6 +364,47 @@ def test_build_bundle_tracks_and_background(tmp_path):
     assert errs["on"] < 0.7 * errs["off"], errs
 
 
+@pytest.mark.slow
+def test_a_slow_walker_leaves_no_ghost_in_the_background(tmp_path):
+    """A walker 12° wide moving 0.2°/frame, so that most frames that see a place behind it
+    see the walker there: where it walked, the background is the true one (what no frame
+    saw is inpainted), not the walker. The detection drops it for a few frames at the
+    still phase of its gait; those frames keep the neighbours' objects out of the median.
+    (Ghost pixels, more than 80 grey levels off the truth, 2.9 % of the walker's region
+    when written, 14.5 % with hold_frames=0, 18.2 % without the objects stage; the
+    region's mean error 13.5 grey levels against 9.0 elsewhere, 36.3 with hold_frames=0.)"""
+    from dmpano.mosaic.score import score_panorama
+    from dmpano.pipeline import run_pipeline
+
+    d = tmp_path / "slow"
+    cfg = SweepConfig(n_sprites=1, seed=3, sprite_speed_deg=0.2, tilt_deg=1.0, roll_deg=1.0)
+    write_sweep(bundled_panorama(), d, cfg)
+    res = run_pipeline(open_frames(d / "sweep.mp4"))
+    assert res.objects.tracks
+    cyl = cv2.imread(str(d / "cylinder.png"))
+    s = score_panorama(res.panorama, cyl)
+    tw, th = cyl.shape[1], cyl.shape[0]
+    ours = cv2.resize(
+        res.panorama, (tw, round(res.panorama.shape[0] * s.scale)), interpolation=cv2.INTER_AREA
+    )
+    dx, dy = s.offset
+    wrapped = np.concatenate([ours, ours, ours], axis=1)
+    al = cv2.warpAffine(wrapped, np.float32([[1, 0, -dx - tw], [0, 1, -dy]]), (tw, th))
+    region = np.zeros((th, tw), bool)
+    for track in res.objects.tracks:
+        for o in track:
+            x0, y0, x1, y1 = (np.array(o.panorama_bbox) * s.scale).tolist()
+            xs = np.arange(int(x0 - dx), int(x1 - dx) + 1) % tw
+            region[max(int(y0 - dy), 0) : max(int(y1 - dy) + 1, 0), xs] = True
+    seen = (al.max(axis=2) > 0) & (cyl.max(axis=2) > 0)
+    diff = np.abs(al.astype(np.float32) - cyl.astype(np.float32)).max(axis=2)
+    there, rest = diff[region & seen], diff[~region & seen]
+    ghost = float((there > 80).mean())
+    print(f"ghost {100 * ghost:.2f} %, error {there.mean():.1f} there, {rest.mean():.1f} elsewhere")
+    assert ghost < 0.05, ghost
+    assert there.mean() < 2.0 * rest.mean(), (there.mean(), rest.mean())
+
+
 def _true_sprite(d, bundle, track) -> int:
     """The synthetic sprite most of a bundle track's pixels belong to (0 = none)."""
     votes = np.zeros(256, np.int64)

@@ -828,3 +828,19 @@ def test_cli_run_writes_a_sweep(tmp_path, capsys):
     with pytest.raises(OutputError, match="--force"):
         synth_cli.run(_parse(argv))
     assert synth_cli.run(_parse([*argv, "--force"])) == 0
+
+
+def test_a_sprite_speed_sets_every_sprite_and_changes_nothing_else():
+    free = plan_sweep(SweepConfig(n_sprites=3, seed=2))
+    slow = plan_sweep(SweepConfig(n_sprites=3, seed=2, sprite_speed_deg=0.2))
+    assert [s.speed_deg_per_frame for s in slow.sprites] == [0.2, -0.2, 0.2]
+    assert all(0.2 <= abs(s.speed_deg_per_frame) <= 0.6 for s in free.sprites)
+    for a, b in zip(free.sprites, slow.sprites, strict=True):  # the other draws stay
+        assert (a.height_deg, a.colour_a, a.texture_seed) == (
+            b.height_deg,
+            b.colour_a,
+            b.texture_seed,
+        )
+    assert np.array_equal(free.R, slow.R)
+    with pytest.raises(ParameterError, match="sprite_speed_deg"):
+        SweepConfig(sprite_speed_deg=-1.0)

@@ -773,6 +773,22 @@ def _project(problem: _RotationProblem, model, closure: Closure | None, focal_so
     )
 
 
+def _held(objects, cameras: Cameras, config) -> Callable[[int], np.ndarray | None]:
+    """The pixels of frame t the median background ignores: its objects and those of the
+    frames within ``config.hold_frames``, carried by the cameras (frames in the panorama
+    only: a zoomed frame's pixels are at another scale)."""
+    geo, keep = cameras.geometry, cameras.keep
+
+    def carry(s: int, t: int) -> np.ndarray | None:
+        if not (keep[s] and keep[t]):
+            return None
+        if geo.rotations is not None:
+            return geo.rotations.homography(s, t)
+        return np.linalg.inv(geo.to_mosaic[t]) @ geo.to_mosaic[s]
+
+    return lambda t: objects.held_mask(t, carry, config.hold_frames)
+
+
 def _mosaic(run: _Run, motion: MotionStage, cameras: Cameras, spots: list, objects):
     """Stage 4: the mosaic pass over the frames again (from the cache, the rest decoded
     again), keeping the zoom levels' images; the median ignores the moving objects.
@@ -790,7 +806,7 @@ def _mosaic(run: _Run, motion: MotionStage, cameras: Cameras, spots: list, objec
             cameras.geometry,
             run.config.mosaic,
             progress=lambda n: run.tick("mosaic", n, total),
-            exclude=None if objects is None else objects.mask,
+            exclude=None if objects is None else _held(objects, cameras, run.config.objects),
         )
     finally:
         again.close()

@@ -72,6 +72,12 @@ class ObjectsConfig:
     exclude_margin_px: int = _f(
         4, "the objects' masks grow by this much before registration and the median ignore them"
     )
+    hold_frames: int = _f(
+        5,
+        "a frame holding under 80 % of the object area of a frame this close keeps its "
+        "objects, carried by the cameras, out of the median background too (a mover the "
+        "detection missed for a frame or two is not painted in); 0 = off",
+    )
     track_max_jump_frac: float = _f(
         0.25, "a track continues to the nearest object within this fraction of the frame width"
     )
@@ -98,6 +104,7 @@ class ObjectsConfig:
             self.threshold_mads > 0, "threshold_mads", "a positive number", self.threshold_mads
         )
         check_param(self.seed_px >= 0, "seed_px", "an integer >= 0", self.seed_px)
+        check_param(self.hold_frames >= 0, "hold_frames", "an integer >= 0", self.hold_frames)
         check_param(self.work_width >= 64, "work_width", "an integer >= 64", self.work_width)
         check_param(self.close_px >= 1, "close_px", "an integer >= 1", self.close_px)
         check_param(self.group_px >= 0, "group_px", "an integer >= 0", self.group_px)

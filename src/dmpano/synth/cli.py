@@ -50,6 +50,13 @@ _OPTIONS: tuple[tuple[str, str, type, str, str], ...] = (
     ("--drift", "exposure_drift", float, "X", "gain ramps from 1 to 1+X over the sweep"),
     ("--sprites", "n_sprites", int, "N", "moving non-convex sprites"),
     ("--sprite-area", "sprite_max_area_frac", float, "FRAC", "largest sprite area / frame area"),
+    (
+        "--sprite-speed",
+        "sprite_speed_deg",
+        float,
+        "DEG",
+        "every sprite's speed along the azimuth, degrees a frame (default: each 0.2-0.6)",
+    ),
     ("--seed", "seed", int, "N", "seed of every random choice"),
 )
 

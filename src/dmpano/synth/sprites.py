@@ -249,6 +249,7 @@ def plan_sprites(
     max_area_frac: float,
     max_pitch_deg: float,
     base_pitch_deg: float = 0.0,
+    speed_deg: float | None = None,
 ) -> list[SpriteSpec]:
     """Draw ``n`` sprites, sprite ``i`` crossing the camera's axis near ``meet_frames[i]``.
 
@@ -256,6 +257,8 @@ def plan_sprites(
     its gait (measured on a raster), magnified by the largest zoom and by the off-axis
     factor of the frame corner (:func:`corner_area_factor`), stays below
     ``0.95 * max_area_frac`` of the frame; each sprite takes 75-100 % of that height.
+    Each drifts at ``speed_deg`` degrees per frame (None: drawn in 0.2-0.6), alternately
+    rightwards and leftwards.
     """
     specs = []
     bound = 0.95 * max_area_frac * width * height / corner_area_factor(width, height, focal_min)
@@ -263,7 +266,8 @@ def plan_sprites(
         kind = KINDS[i % 2]
         aspect = 0.5 if kind == "walker" else float(rng.uniform(0.8, 1.1))
         size = float(rng.uniform(0.75, 1.0))
-        speed = float(rng.uniform(0.2, 0.6)) * (1.0 if i % 2 == 0 else -1.0)
+        speed = float(rng.uniform(0.2, 0.6))  # drawn always: the later draws stay the same
+        speed = (speed if speed_deg is None else speed_deg) * (1.0 if i % 2 == 0 else -1.0)
         jitter = float(rng.uniform(-4.0, 4.0))
         pitch_u = float(rng.uniform(0.0, 1.0))
         ca, cb = rng.choice(len(_PALETTE), size=2, replace=False)

@@ -118,6 +118,9 @@ class SweepConfig:
         ``zoom_ramp_frames`` frames, per-frame ratio <= 1.15), holds for
         ``zoom_hold_frames`` frames, ramps back, and the pan resumes.
     zoom_ramp_frames, zoom_hold_frames : int
+    sprite_speed_deg : float or None
+        Azimuthal speed of every sprite (degrees per frame, alternately rightwards and
+        leftwards); None (default) draws each one's in 0.2-0.6.
     n_sprites : int
         Moving sprites (alternately walkers and stars).
     sprite_max_area_frac : float
@@ -174,6 +177,7 @@ class SweepConfig:
     zoom_hold_frames: int = 10
     n_sprites: int = 0
     sprite_max_area_frac: float = 0.10
+    sprite_speed_deg: float | None = None
     supersample: int = 2
     pan_direction: int = 1
     pan_step_min_deg: float | None = None
@@ -229,6 +233,8 @@ class SweepConfig:
         need_int("zoom_hold_frames", 1, 10000)
         need_int("n_sprites", 0, 64)
         need_num("sprite_max_area_frac", 0.0, 1.0, lo_open=True)
+        if self.sprite_speed_deg is not None:
+            need_num("sprite_speed_deg", 0.0, 5.0)
         need_int("supersample", 1, 4)
         check_param(
             isinstance(self.pan_direction, int | np.integer)
@@ -596,6 +602,7 @@ def plan_sweep(config: SweepConfig | None = None, panorama_name: str = "panorama
                 cfg.sprite_max_area_frac,
                 max_pitch_deg=half_v - pitch_bound - 1.0,
                 base_pitch_deg=cfg.base_pitch_deg,
+                speed_deg=cfg.sprite_speed_deg,
             )
         )
     return Truth(
