@@ -168,8 +168,9 @@ def test_water_and_leaves_over_a_whole_turn_raise_no_object(textured_turns):
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="issue 15: walkers over water and leaves, F 0.85 and IoU 0.67 when written (0.91 "
-    "and 0.77 without the textures) against the issue's 0.9 and 0.8",
+    reason="issue 15: walkers over water and leaves, F 0.85 and IoU 0.66 when written (0.88 "
+    "and 0.72 without the textures: bench/objects.py subtractors) against the issue's 0.9 "
+    "and 0.8",
 )
 def test_walkers_over_water_and_leaves_are_cut_out(textured_turns):
     from test_dynamic import _scores

@@ -774,9 +774,10 @@ def _project(problem: _RotationProblem, model, closure: Closure | None, focal_so
 
 
 def _held(objects, cameras: Cameras, config) -> Callable[[int], np.ndarray | None]:
-    """The pixels of frame t the median background ignores: its objects and those of the
-    frames within ``config.hold_frames``, carried by the cameras (frames in the panorama
-    only: a zoomed frame's pixels are at another scale)."""
+    """The pixels of frame t the median background ignores: its objects and, where it
+    dropped one, those of the frames within ``config.hold_frames`` carried by the cameras
+    (:meth:`~dmpano.dynamic.ObjectsResult.held_mask`; frames in the panorama only: a
+    zoomed frame's pixels are at another scale)."""
     geo, keep = cameras.geometry, cameras.keep
 
     def carry(s: int, t: int) -> np.ndarray | None:
