@@ -118,13 +118,13 @@ class SweepConfig:
         ``zoom_ramp_frames`` frames, per-frame ratio <= 1.15), holds for
         ``zoom_hold_frames`` frames, ramps back, and the pan resumes.
     zoom_ramp_frames, zoom_hold_frames : int
-    sprite_speed_deg : float or None
-        Azimuthal speed of every sprite (degrees per frame, alternately rightwards and
-        leftwards); None (default) draws each one's in 0.2-0.6.
     n_sprites : int
         Moving sprites (alternately walkers and stars).
     sprite_max_area_frac : float
         Upper bound of a sprite's area as a fraction of the frame.
+    sprite_speed_deg : float or None
+        Azimuthal speed of every sprite (degrees per frame, alternately rightwards and
+        leftwards); None (default) draws each one's in 0.2-0.6.
     supersample : int
         Anti-aliasing factor of the renderer (1 = off).
     pan_direction : {1, -1}
