@@ -25,6 +25,8 @@ import math
 import cv2
 import numpy as np
 
+from dmpano.errors import ParameterError
+
 #: the kinds of dynamic texture :func:`animate` draws
 TEXTURE_KINDS = ("water", "foliage")
 
@@ -52,6 +54,8 @@ def cut(image: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
 def animate(kind: str, patch: np.ndarray, t: int, fps: float, seed: int) -> np.ndarray:
     """The look at frame ``t`` of a dynamic texture of ``kind`` over ``patch`` (h, w, 3)
     uint8, the box's still pixels; returns (h, w, 3) uint8."""
+    if kind not in TEXTURE_KINDS:
+        raise ParameterError(f"kind: expected one of {', '.join(TEXTURE_KINDS)}, got {kind!r}")
     rng = np.random.default_rng([seed, 0x7E47, TEXTURE_KINDS.index(kind)])
     h, w = patch.shape[:2]
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -82,9 +86,10 @@ def animate(kind: str, patch: np.ndarray, t: int, fps: float, seed: int) -> np.n
         if crest.size:
             now = np.random.default_rng([seed, 0x6714, t])
             sparkle[now.choice(crest, max(1, crest.size // 40), replace=False)] = 1.0
+        # (a lone pixel blurred by sigma 0.8 peaks at 1 / (2 pi 0.8^2): brought back to 1)
         sparkle = cv2.GaussianBlur(sparkle.reshape(h, w), (0, 0), 0.8) * 2 * math.pi * 0.64
         out = out + 110 * np.minimum(sparkle, 1.0)[..., None]
-    elif kind == "foliage":
+    else:  # foliage
         # the leaves: a fixed field of blobs, light and dark, about 3 px across
         leaves = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 1.2)
         leaves /= max(float(leaves.std()), 1e-6)
@@ -106,6 +111,4 @@ def animate(kind: str, patch: np.ndarray, t: int, fps: float, seed: int) -> np.n
         green = np.array([60, 150, 70], np.float32)  # BGR
         leaf = green * (1 + 0.35 * moved[..., None])
         out = 0.35 * base + 0.65 * leaf * flicker[..., None]
-    else:
-        raise ValueError(f"unknown texture kind {kind!r}")
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
