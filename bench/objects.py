@@ -29,7 +29,7 @@ import numpy as np
 from dmpano.dynamic import ObjectsConfig, find_objects
 from dmpano.dynamic.contour import image_energy, outline, spacing_for
 from dmpano.dynamic.detect import difference_image, find_regions
-from dmpano.dynamic.score import objects_of, read_davis, score_main_object
+from dmpano.dynamic.score import objects_of, read_davis, score_main_object, sweep_scores
 from dmpano.dynamic.snake import SnakeParams, minimise, resample_closed
 from dmpano.io import open_frames
 from dmpano.mosaic.accumulate import estimate_focal
@@ -243,29 +243,6 @@ def bench_davis(tmp: Path) -> None:
             print(f"davis {seq}: {davis_score(seq)}")
 
 
-def _truth_scores(d: Path, masks: dict, n: int, shape) -> tuple[float, float, float]:
-    """Pixel F (confusion summed over the frames with a true object), mean IoU, and the
-    share of pixels flagged in frames with no true object, of ``masks`` (t -> (H, W) bool)."""
-    tp = fp = fn = flagged = total = 0
-    ious = []
-    for t in range(n):
-        path = d / "masks" / f"{t:05d}.png"
-        gt = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127 if path.is_file() else None
-        gt = np.zeros(shape, bool) if gt is None else gt
-        m = masks.get(t)
-        m = np.zeros(shape, bool) if m is None else m
-        if gt.any():
-            tp += (m & gt).sum()
-            fp += (m & ~gt).sum()
-            fn += (~m & gt).sum()
-            ious.append((m & gt).sum() / max((m | gt).sum(), 1))
-        else:
-            flagged += m.sum()
-            total += m.size
-    f = 2 * tp / max(2 * tp + fp + fn, 1)
-    return float(f), float(np.mean(ious)) if ious else float("nan"), flagged / max(total, 1)
-
-
 def _subtract(res, frames: list, make) -> tuple[dict, float]:
     """An OpenCV background subtractor run in panorama coordinates, the usual way for a
     turning camera (CDnet's PTZ methods): each frame warped onto the cylinder by the
@@ -319,13 +296,8 @@ def bench_subtractors(tmp: Path) -> None:
     mover; F and IoU against the true masks, the share of pixels flagged where there is
     no mover, ms per frame (dmpano: the objects stage of the build)."""
     from dmpano.pipeline import run_pipeline
+    from dmpano.synth.textures import TURN_TEXTURES as boxes
 
-    boxes = tuple(
-        ("water", float(lon), -12.0, 50.0, 10.0)
-        if i % 2 == 0
-        else ("foliage", float(lon), 8.0, 50.0, 8.0)
-        for i, lon in enumerate(range(-180, 180, 45))
-    )
     print("| turn | method | F | IoU | flagged, no mover | ms/frame |")
     print("|---|---|---|---|---|---|")
     for name, textures in (("plain", ()), ("water and foliage", boxes)):
@@ -347,7 +319,7 @@ def bench_subtractors(tmp: Path) -> None:
                 rows.append((label, masks, ms))
             what = f"{name}, {'4 walkers' if sprites else 'no mover'}"
             for label, masks, ms in rows:
-                f, iou, flagged = _truth_scores(d, masks, n, shape)
+                f, iou, flagged = sweep_scores(d / "masks", masks.get, n, shape)
                 fs = f"{f:.3f} | {iou:.3f}" if sprites else "- | -"
                 print(f"| {what} | {label} | {fs} | {100 * flagged:.3f} % | {ms:.1f} |")
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from dmpano.dynamic import ObjectsConfig, find_objects
+from dmpano.dynamic.score import sweep_scores
 from dmpano.dynamic.snake import SnakeParams, contour_energy, minimise, resample_closed
 from dmpano.io import open_frames
 from dmpano.mosaic.accumulate import estimate_focal
@@ -155,25 +156,7 @@ def _objects(d, config=None):
 
 
 def _scores(d, res, n, shape):
-    tp = fp = fn = 0
-    ious, flagged, total = [], 0, 0
-    for t in range(n):
-        path = d / "masks" / f"{t:05d}.png"
-        gt = np.zeros(shape, bool)
-        if path.is_file():
-            gt = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127
-        m = res.mask(t, 0)
-        m = np.zeros(gt.shape, bool) if m is None else m
-        if gt.any():
-            tp += (m & gt).sum()
-            fp += (m & ~gt).sum()
-            fn += (~m & gt).sum()
-            ious.append((m & gt).sum() / (m | gt).sum())
-        else:
-            flagged += m.sum()
-            total += m.size
-    f = 2 * tp / max(2 * tp + fp + fn, 1)
-    return f, float(np.mean(ious)) if ious else float("nan"), flagged / max(total, 1)
+    return sweep_scores(d / "masks", lambda t: res.mask(t, 0), n, shape)
 
 
 def test_detection_matches_the_true_sprite_masks(sweeps):
@@ -373,7 +356,6 @@ def test_a_slow_walker_leaves_no_ghost_in_the_background(tmp_path):
     (Ghost pixels, more than 80 grey levels off the truth, 2.9 % of the walker's region
     when written, 14.5 % with hold_frames=0, 18.2 % without the objects stage; the
     region's mean error 13.5 grey levels against 9.0 elsewhere, 36.3 with hold_frames=0.)"""
-    from dmpano.mosaic.score import score_panorama
     from dmpano.pipeline import run_pipeline
 
     d = tmp_path / "slow"
@@ -382,22 +364,8 @@ def test_a_slow_walker_leaves_no_ghost_in_the_background(tmp_path):
     res = run_pipeline(open_frames(d / "sweep.mp4"))
     assert res.objects.tracks
     cyl = cv2.imread(str(d / "cylinder.png"))
-    s = score_panorama(res.panorama, cyl)
-    tw, th = cyl.shape[1], cyl.shape[0]
-    ours = cv2.resize(
-        res.panorama, (tw, round(res.panorama.shape[0] * s.scale)), interpolation=cv2.INTER_AREA
-    )
-    dx, dy = s.offset
-    wrapped = np.concatenate([ours, ours, ours], axis=1)
-    al = cv2.warpAffine(wrapped, np.float32([[1, 0, -dx - tw], [0, 1, -dy]]), (tw, th))
-    region = np.zeros((th, tw), bool)
-    for track in res.objects.tracks:
-        for o in track:
-            x0, y0, x1, y1 = (np.array(o.panorama_bbox) * s.scale).tolist()
-            xs = np.arange(int(x0 - dx), int(x1 - dx) + 1) % tw
-            region[max(int(y0 - dy), 0) : max(int(y1 - dy) + 1, 0), xs] = True
-    seen = (al.max(axis=2) > 0) & (cyl.max(axis=2) > 0)
-    diff = np.abs(al.astype(np.float32) - cyl.astype(np.float32)).max(axis=2)
+    boxes = [o.panorama_bbox for track in res.objects.tracks for o in track]
+    diff, region, seen = _against_truth(res.panorama, cyl, boxes)
     there, rest = diff[region & seen], diff[~region & seen]
     ghost = float((there > 80).mean())
     print(f"ghost {100 * ghost:.2f} %, error {there.mean():.1f} there, {rest.mean():.1f} elsewhere")
@@ -418,9 +386,11 @@ def _true_sprite(d, bundle, track) -> int:
     return int(votes.argmax()) if votes.any() else 0
 
 
-def _sprite_region_error(pano, cyl, tracks):
-    """Mean absolute difference to the true cylinder over the sprites' panorama boxes, after
-    aligning the whole panorama to the truth by phase correlation (same width scale)."""
+def _against_truth(pano, cyl, boxes):
+    """The panorama aligned to the true cylinder by phase correlation (same width scale):
+    its largest channel difference to the truth (H, W) float32, the union of ``boxes``
+    (panorama ``[x0, y0, x1, y1]``, in the truth's pixels) and where both images have
+    content, both (H, W) bool."""
     from dmpano.mosaic.score import score_panorama
 
     s = score_panorama(pano, cyl)
@@ -430,14 +400,20 @@ def _sprite_region_error(pano, cyl, tracks):
     wrapped = np.concatenate([ours, ours, ours], axis=1)
     al = cv2.warpAffine(wrapped, np.float32([[1, 0, -dx - tw], [0, 1, -dy]]), (tw, th))
     region = np.zeros((th, tw), bool)
-    for tr in tracks:
-        for e in tr["frames"]:
-            x0, y0, x1, y1 = (np.array(e["panorama_bbox"]) * s.scale).tolist()
-            xs = np.arange(int(x0 - dx), int(x1 - dx) + 1) % tw
-            region[max(int(y0 - dy), 0) : max(int(y1 - dy) + 1, 0), xs] = True
-    both = region & (al.max(axis=2) > 0) & (cyl.max(axis=2) > 0)
+    for box in boxes:
+        x0, y0, x1, y1 = (np.array(box) * s.scale).tolist()
+        xs = np.arange(int(x0 - dx), int(x1 - dx) + 1) % tw
+        region[max(int(y0 - dy), 0) : max(int(y1 - dy) + 1, 0), xs] = True
+    seen = (al.max(axis=2) > 0) & (cyl.max(axis=2) > 0)
     diff = np.abs(al.astype(np.float32) - cyl.astype(np.float32)).max(axis=2)
-    return float(diff[both].mean())
+    return diff, region, seen
+
+
+def _sprite_region_error(pano, cyl, tracks):
+    """Mean absolute difference to the true cylinder over the sprites' panorama boxes."""
+    boxes = [e["panorama_bbox"] for tr in tracks for e in tr["frames"]]
+    diff, region, seen = _against_truth(pano, cyl, boxes)
+    return float(diff[region & seen].mean())
 
 
 def _blob(t: int, x: float, bgr, seed: int):

@@ -16,7 +16,7 @@ from dmpano.errors import ParameterError
 from dmpano.synth import SweepConfig, bundled_panorama, load_panorama, write_sweep
 from dmpano.synth.camera import Equirect
 from dmpano.synth.sweep import Sweep
-from dmpano.synth.textures import TEXTURE_KINDS, animate, cut, texture_box
+from dmpano.synth.textures import TEXTURE_KINDS, TURN_TEXTURES, animate, cut, texture_box
 
 #: a water band low in the view and foliage above the horizon, in view of a sweep that
 #: starts at yaw 0 and pans 60°
@@ -121,16 +121,6 @@ def test_water_and_leaves_alone_are_no_object_on_a_short_sweep(tmp_path):
     print(f"flagged {100 * flagged:.3f} %, {res.count} objects, focal {res.focal:.0f} px")
     assert abs(res.focal / 384 - 1) < 0.05
     assert flagged <= 0.001 and res.count <= 2, (flagged, res.count)
-
-
-#: a full turn with a box of water low in the view and one of foliage above the horizon
-#: every 45° of longitude, alternately
-TURN_TEXTURES = tuple(
-    ("water", float(lon), -12.0, 50.0, 10.0)
-    if i % 2 == 0
-    else ("foliage", float(lon), 8.0, 50.0, 8.0)
-    for i, lon in enumerate(range(-180, 180, 45))
-)
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
-"""The moving-object stage scored against a main object's true masks (DAVIS-style footage,
-where only the main object is annotated): the tests' and ``bench/objects.py``'s measure.
+"""The moving-object stage scored against true masks: a main object's (DAVIS-style footage,
+where only the main object is annotated) and a synthetic sweep's (every mover masked): the
+tests' and ``bench/objects.py``'s measures.
 
 Objects that overlap no annotated pixel are other movers (or parallax) and are counted
 apart, not as false positives of the main object; the confusion matrix is summed over the
@@ -8,6 +9,7 @@ frames, as CDnet's tools do.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,3 +87,35 @@ def score_main_object(result: ObjectsResult, masks: list) -> MainObjectScore:
         f=2 * tp / max(2 * tp + fp + fn, 1),
         other=other,
     )
+
+
+def sweep_scores(
+    masks_dir: Path, mask_of: Callable[[int], np.ndarray | None], n: int, shape: tuple[int, int]
+) -> tuple[float, float, float]:
+    """Detected masks against a synthetic sweep's true ones (``masks_dir/NNNNN.png``; a
+    missing file: no mover in that frame) over frames 0 .. n-1.
+
+    ``mask_of(t)`` gives frame t's detected pixels, (H, W) bool, or None. Returns the pixel
+    F-measure (confusion matrix summed over the frames with a true mover, as CDnet's tools
+    do), the mean IoU over those frames (nan: none) and the share of pixels flagged in the
+    frames with no true mover.
+    """
+    tp = fp = fn = flagged = total = 0
+    ious = []
+    for t in range(n):
+        path = Path(masks_dir) / f"{t:05d}.png"
+        gt = np.zeros(shape, bool)
+        if path.is_file():
+            gt = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 127
+        m = mask_of(t)
+        m = np.zeros(gt.shape, bool) if m is None else m
+        if gt.any():
+            tp += (m & gt).sum()
+            fp += (m & ~gt).sum()
+            fn += (~m & gt).sum()
+            ious.append((m & gt).sum() / (m | gt).sum())
+        else:
+            flagged += m.sum()
+            total += m.size
+    f = 2 * tp / max(2 * tp + fp + fn, 1)
+    return f, float(np.mean(ious)) if ious else float("nan"), flagged / max(total, 1)

@@ -30,6 +30,16 @@ from dmpano.errors import ParameterError
 #: the kinds of dynamic texture :func:`animate` draws
 TEXTURE_KINDS = ("water", "foliage")
 
+#: a full turn's textures, as the tests and bench/objects.py use them: every 45° of
+#: longitude, alternately, a box of water low in the view and one of foliage above the
+#: horizon, 50° wide
+TURN_TEXTURES = tuple(
+    ("water", float(lon), -12.0, 50.0, 10.0)
+    if i % 2 == 0
+    else ("foliage", float(lon), 8.0, 50.0, 8.0)
+    for i, lon in enumerate(range(-180, 180, 45))
+)
+
 
 def texture_box(width: int, height: int, texture: tuple) -> tuple[int, int, int, int]:
     """The equirect pixel box ``(x0, y0, x1, y1)`` (inclusive, rows clipped to the image;
@@ -51,6 +61,26 @@ def cut(image: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
     return image[y0 : y1 + 1][:, cols]
 
 
+def _wave(
+    rng: np.random.Generator,
+    wavelength: tuple[float, float],
+    freq: tuple[float, float],
+    xx: np.ndarray,
+    yy: np.ndarray,
+    s: float,
+    phase_hi: float = 2 * math.pi,
+) -> tuple[np.ndarray, float, float]:
+    """A travelling wave train drawn from ``rng`` (wavelength in px, frequency in Hz in
+    those ranges, a random direction and phase in [0, ``phase_hi``)): its phase (H, W)
+    float32 over the pixel grids ``xx``, ``yy`` at time ``s`` seconds, and its wave vector
+    (radians per px)."""
+    lam = rng.uniform(*wavelength)
+    f = rng.uniform(*freq)
+    ang = rng.uniform(0.0, 2 * math.pi)
+    kx, ky = math.cos(ang) * 2 * math.pi / lam, math.sin(ang) * 2 * math.pi / lam
+    return kx * xx + ky * yy - 2 * math.pi * f * s + rng.uniform(0, phase_hi), kx, ky
+
+
 def animate(kind: str, patch: np.ndarray, t: int, fps: float, seed: int) -> np.ndarray:
     """The look at frame ``t`` of a dynamic texture of ``kind`` over ``patch`` (h, w, 3)
     uint8, the box's still pixels; returns (h, w, 3) uint8."""
@@ -67,11 +97,7 @@ def animate(kind: str, patch: np.ndarray, t: int, fps: float, seed: int) -> np.n
         dx = np.zeros((h, w), np.float32)
         dy = np.zeros((h, w), np.float32)
         for _ in range(5):
-            lam = rng.uniform(4.0, 14.0)
-            freq = rng.uniform(1.5, 3.0)
-            ang = rng.uniform(0.0, 2 * math.pi)
-            kx, ky = math.cos(ang) * 2 * math.pi / lam, math.sin(ang) * 2 * math.pi / lam
-            phase = kx * xx + ky * yy - 2 * math.pi * freq * s + rng.uniform(0, 2 * math.pi)
+            phase, kx, ky = _wave(rng, (4.0, 14.0), (1.5, 3.0), xx, yy, s)
             height += np.sin(phase) / 5
             c = np.cos(phase) / 5
             dx += c * kx
@@ -96,11 +122,7 @@ def animate(kind: str, patch: np.ndarray, t: int, fps: float, seed: int) -> np.n
         sway_x = np.zeros((h, w), np.float32)
         sway_y = np.zeros((h, w), np.float32)
         for _ in range(3):
-            lam = rng.uniform(20.0, 45.0)
-            freq = rng.uniform(0.8, 1.6)
-            ang = rng.uniform(0.0, 2 * math.pi)
-            kx, ky = math.cos(ang) * 2 * math.pi / lam, math.sin(ang) * 2 * math.pi / lam
-            wave = np.sin(kx * xx + ky * yy - 2 * math.pi * freq * s + rng.uniform(0, 6.3))
+            wave = np.sin(_wave(rng, (20.0, 45.0), (0.8, 1.6), xx, yy, s, phase_hi=6.3)[0])
             sway_x += 0.6 * wave * rng.uniform(0.6, 1.0)
             sway_y += 0.5 * wave * rng.uniform(0.0, 0.5)
         moved = cv2.remap(leaves, xx + sway_x, yy + sway_y, cv2.INTER_LINEAR, cv2.BORDER_REFLECT)

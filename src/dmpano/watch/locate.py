@@ -305,6 +305,10 @@ class Found:
     reason: str = ""
     #: registered on local contrast (:func:`normalised`), not on grey levels
     normalised: bool = False
+    #: the background seen through ``camera`` at the size of the frame placed, when the
+    #: placing drew it (a track does): who checks the placement at that size need not
+    #: draw it again
+    view: View | None = None
 
     @property
     def ok(self) -> bool:
@@ -458,7 +462,7 @@ def track(
     src = normalised(grey) if normalise else grey
     cur = prepare(src, config)
     cam = predicted
-    met: list[tuple[Camera, np.ndarray, np.ndarray, float]] = []  # camera, view, valid, gain
+    met: list[tuple[Camera, View, np.ndarray, float]] = []  # camera, view, its grey, gain
     corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
     settled = False
     for k in range(passes + 1):
@@ -466,9 +470,11 @@ def track(
         bgrey = to_grey(view.image)
         g = exposure(grey, bgrey, view.valid)
         if k > 0 or not search:
-            met.append((cam, bgrey, view.valid, g))
+            met.append((cam, view, bgrey, g))
         if settled or k == passes:
-            cam, *_, g = min(met, key=lambda m: _mismatch(src, *m[1:], normalise))
+            cam, view, _, g = min(
+                met, key=lambda m: _mismatch(src, m[2], m[1].valid, m[3], normalise)
+            )
             break
         # the background brought to the frame's exposure (uncovered pixels stay dark)
         adj = normalised(bgrey) if normalise else cv2.convertScaleAbs(bgrey, alpha=g)
@@ -481,7 +487,7 @@ def track(
         cam = _update(cam, result.to_prev, w, h)
         moved = corners @ result.to_prev[:2, :2].T + result.to_prev[:2, 2] - corners
         settled = float(np.abs(moved).max()) < settled_px
-    return Found(cam, g, float("nan"), "tracked", normalised=normalise)
+    return Found(cam, g, float("nan"), "tracked", normalised=normalise, view=view)
 
 
 def _mismatch(
@@ -493,11 +499,19 @@ def _mismatch(
     of the frame seen)."""
     if valid.sum() < 0.1 * valid.size:
         return float("inf")
-    b = normalised(view_grey) if normalise else view_grey
-    b = b[valid].astype(np.float32)
     if not normalise:
-        b = np.minimum(b * np.float32(gain), 255)
+        return _grey_difference(frame, view_grey, valid, gain)
+    b = normalised(view_grey)[valid].astype(np.float32)
     return float(np.abs(frame[valid].astype(np.float32) - b).mean())
+
+
+def _grey_difference(
+    frame: np.ndarray, view_grey: np.ndarray, valid: np.ndarray, gain: float
+) -> float:
+    """Mean absolute grey-level difference over ``valid`` of a frame and a grey view at
+    exposure ``gain`` (both (H, W) uint8)."""
+    b = view_grey[valid].astype(np.float32) * np.float32(gain)
+    return float(np.abs(frame[valid].astype(np.float32) - np.minimum(b, 255)).mean())
 
 
 def residual(frame_grey: np.ndarray, view: View, gain: float) -> float:
@@ -505,8 +519,7 @@ def residual(frame_grey: np.ndarray, view: View, gain: float) -> float:
     its camera at exposure ``gain``, over the view's valid pixels (nan: none)."""
     if not view.valid.any():
         return float("nan")
-    b = to_grey(view.image)[view.valid].astype(np.float32) * np.float32(gain)
-    return float(np.abs(frame_grey[view.valid].astype(np.float32) - np.minimum(b, 255)).mean())
+    return _grey_difference(frame_grey, to_grey(view.image), view.valid, gain)
 
 
 def structure_fit(
@@ -518,13 +531,10 @@ def structure_fit(
     up and down. About 0.3-0.7 for a true placement, near 1 for a false one (the
     structure fits nowhere in particular)."""
     h, w = frame_grey.shape
-    nf = normalised(frame_grey).astype(np.float32)
+    nf = normalised(frame_grey)
 
     def res(v: View) -> float:
-        use = v.valid & view.valid
-        if use.sum() < 0.1 * w * h:
-            return float("inf")
-        return float(np.abs(nf - normalised(to_grey(v.image)))[use].mean())
+        return _mismatch(nf, to_grey(v.image), v.valid & view.valid, 1.0, normalise=True)
 
     a = probe_px / camera.focal
     near = []

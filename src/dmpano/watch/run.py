@@ -183,7 +183,9 @@ def _checked(
         return found, None
     h, w = grey_c.shape
     cam = _scaled(found.camera, s)
-    view = ref.render(cam, w, h)
+    view = found.view
+    if s != 1.0 or view is None or view.valid.shape != (h, w):
+        view = ref.render(cam, w, h)
     gain = exposure(grey_c, to_grey(view.image), view.valid)
     res = residual(grey_c, view, gain)
     if found.normalised or found.method == "found" or res > config.max_residual / 2:
@@ -326,7 +328,9 @@ def watch(
                     img, si = light, light.shape[1] / w
                 got = track(ref, img, _scaled(pred, si / st), motion, search=search, normalise=norm)
                 if got.ok:
-                    got = replace(got, camera=_scaled(got.camera, st / si))
+                    # (the view it drew is at the track's size: of use only unscaled)
+                    view_kept = got.view if si == st else None
+                    got = replace(got, camera=_scaled(got.camera, st / si), view=view_kept)
                 found, view = _checked(ref, got, grey_c, sc / st, config)
                 if found.ok:
                     break
