@@ -429,7 +429,7 @@ def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
     placed = [(t, p.camera) for t, p in enumerate(result.placed) if p.camera is not None]
     n = len(result.placed)
     print(f"{len(placed)} of {n} frames placed, {len(result.events)} events")
-    assert len(placed) >= 0.8 * n  # 552-562 of 639 in three runs (the end looks at fog)
+    assert len(placed) >= 0.8 * n  # 538-562 of 639 in four runs (the end looks at fog)
     t = np.array([k for k, _ in placed])
     yaw = np.unwrap(np.radians([c.angles_deg()[0] for _, c in placed]))
     # a smooth pan: yaw is a parabola in time to within a pixel or two
@@ -440,7 +440,7 @@ def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
     want = float(bundle.manifest["panorama"]["projection"]["focal_px"]) * 640 / 854
     print(f"yaw off a smooth pan by {rms:.2f} px rms, {off.max():.1f} px at most; focal")
     print(f"{focal.min():.0f}-{focal.max():.0f} px against {want:.0f}")
-    # three runs: 0.51-0.58 px rms, 3.1-6.5 px at most (before a track kept the
+    # four runs: 0.39-0.58 px rms, 3.1-6.5 px at most (before a track kept the
     # best-fitting camera of its passes: 0.47-0.57 px rms, 3.2-7.4 px at most)
     assert rms < 1.0
     assert off.max() < 10.0
