@@ -7,10 +7,12 @@ Inputs: three synthetic 384x288 sweeps of the bundled panorama (``static``: a 36
 ``walkers``: two moving sprites; ``zoom``: a 2x zoom halfway), FFV1 (lossless) as the
 source; with ``--real``, the shared real clips too (``../shared/data/videos``). For each:
 
-* DMP: the bundle built once (objects on), then ``encode`` at qualities 30, 50, 70, 90,
-  and at quality 50 with the residual layer at x265 CRFs 22, 27, 32, 37;
-* x264 ``-preset veryslow``, x265 ``-preset slow`` and SVT-AV1 ``-preset 6`` (Debian's
-  ffmpeg) at four CRFs each, from the same source, 4:2:0;
+* DMP: the bundle built once (objects on), then ``encode`` at qualities 30, 50, 70, 90
+  (the panorama fitted to the frames, the default), and with the residual layer at
+  (quality, CRF) 30/27, 50/22, 70/17, 90/12;
+* x264 ``-preset veryslow`` and x265 ``-preset slow``, both ``-tune psnr``, and SVT-AV1
+  ``-preset 6`` (Debian's ffmpeg) at four CRFs each, from the same source, 4:2:0, the
+  RGB <-> YUV conversions rounded exactly (``scale=flags=accurate_rnd+full_chroma_int``);
 
 every output decoded and scored against the source frames, every frame: Y-PSNR (pooled
 squared error) and SSIM on the luma; every byte of each file counted (containers,
@@ -29,18 +31,24 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "videos"
 
+#: the peers tuned for PSNR, the measure they are scored by (their default psycho-visual
+#: tuning spends bits on texture that PSNR counts as error)
 PEERS = {
-    "x264 veryslow": (["-c:v", "libx264", "-preset", "veryslow"], "-crf", (23, 28, 33, 38)),
-    "x265 slow": (["-c:v", "libx265", "-preset", "slow", "-x265-params", "log-level=0"],
-                  "-crf", (23, 28, 33, 38)),
-    "SVT-AV1 preset 6": (["-c:v", "libsvtav1", "-preset", "6"], "-crf", (42, 49, 56, 63)),
+    "x264 veryslow": (["-c:v", "libx264", "-preset", "veryslow", "-tune", "psnr"], "-crf",
+                      (18, 23, 28, 33)),
+    "x265 slow": (["-c:v", "libx265", "-preset", "slow", "-tune", "psnr",
+                   "-x265-params", "log-level=0"], "-crf", (18, 23, 28, 33)),
+    "SVT-AV1 preset 6": (["-c:v", "libsvtav1", "-preset", "6"], "-crf", (20, 28, 35, 42)),
 }  # fmt: skip
 QUALITIES = (30, 50, 70, 90)
-#: the residual layer's x265 CRFs, over the panorama and sprites of quality 50
-RESIDUAL_CRFS = (22, 27, 32, 37)
+#: the residual layer's points: (quality of the panorama and sprites, x265 CRF of the
+#: residual), the residual finer as the prediction is
+RESIDUAL = ((30, 27), (50, 22), (70, 17), (90, 12))
 
 
 def _sweeps(work: Path) -> dict[str, Path]:
@@ -62,14 +70,71 @@ def _sweeps(work: Path) -> dict[str, Path]:
 
 
 def _score(path: Path, source: list) -> tuple[float, float]:
+    """A peer's file decoded by ffmpeg with exact YUV -> RGB rounding (OpenCV's reader
+    shifts the luma by about -1.5 levels) and scored against the source."""
+    from dmpano.coding.codec import ACCURATE_RGB
     from dmpano.coding.quality import score_frames
-    from dmpano.io import open_frames
 
-    return score_frames((f.image for f in open_frames(path)), source)
+    h, w = source[0].shape[:2]
+    cmd = ["ffmpeg", "-v", "error", "-i", str(path), *ACCURATE_RGB, "-f", "rawvideo",
+           "-pix_fmt", "bgr24", "-"]  # fmt: skip
+    raw = subprocess.run(cmd, capture_output=True, check=True).stdout
+    n = len(raw) // (w * h * 3)
+    return score_frames(np.frombuffer(raw, np.uint8, n * w * h * 3).reshape(n, h, w, 3), source)
+
+
+def _by_zoom(name: str, q: int, zoom, rebuilt: list, source: list) -> None:
+    """For a video that zooms: the median Y-PSNR of its unzoomed and of its zoomed frames
+    (is the coded panorama fine enough for the zoomed ones?)."""
+    from dmpano.coding.quality import score_frames
+
+    zoom = np.asarray(zoom)
+    if not (zoom > 1.2).any():
+        return
+    out = []
+    for label, pick in (("unzoomed", np.abs(zoom - 1) < 0.01), ("zoom > 1.5x", zoom > 1.5)):
+        ps = [score_frames([rebuilt[t]], [source[t]])[0] for t in np.flatnonzero(pick)]
+        out.append(f"{label}: {len(ps)} frames, median {np.median(ps):.2f} dB")
+    print(f"{name} DMP q{q} " + "; ".join(out), flush=True)
+
+
+def _by_mask(name: str, q: int, sweep: Path, rebuilt: list, source: list) -> None:
+    """For a sweep with moving sprites: the Y-PSNR inside their true masks (grown by 2 px)
+    and outside (where do the errors come from?)."""
+    import cv2
+
+    from dmpano.coding.quality import luma
+
+    if not (sweep / "truth.json").is_file() or not (sweep / "masks").is_dir():
+        return
+    from dmpano.synth.truth import load_truth
+
+    truth = load_truth(sweep)
+    err = {True: [0.0, 0], False: [0.0, 0]}
+    grow = np.ones((5, 5), np.uint8)
+    for t, (a, b) in enumerate(zip(rebuilt, source, strict=True)):
+        m = cv2.imread(str(truth.mask_path(t)), cv2.IMREAD_GRAYSCALE)
+        if m is None:
+            return
+        inside = cv2.dilate((m > 0).astype(np.uint8), grow) > 0
+        e = (luma(a).astype(np.float64) - luma(b)) ** 2
+        for key, pick in ((True, inside), (False, ~inside)):
+            err[key][0] += float(e[pick].sum())
+            err[key][1] += int(pick.sum())
+    if err[True][1] == 0:
+        return
+    db = {k: 10 * np.log10(255**2 / (v[0] / max(v[1], 1))) for k, v in err.items()}
+    share = err[True][1] / (err[True][1] + err[False][1])
+    print(f"{name} DMP q{q}: inside the movers' masks ({100 * share:.1f} % of pixels) "
+          f"{db[True]:.1f} dB, outside {db[False]:.1f} dB", flush=True)  # fmt: skip
 
 
 def _peer(src: Path, out: Path, args: list[str], flag: str, value: int) -> None:
-    cmd = ["ffmpeg", "-v", "error", "-y", "-i", str(src), *args, flag, str(value),
+    """A peer's file from the source, its RGB -> YUV conversion rounded exactly (ffmpeg's
+    default rounding costs the peers about 2 levels of luma)."""
+    from dmpano.coding.codec import ACCURATE_RGB
+
+    cmd = ["ffmpeg", "-v", "error", "-y", "-i", str(src), *ACCURATE_RGB, *args, flag, str(value),
            "-pix_fmt", "yuv420p", str(out)]  # fmt: skip
     # SVT-AV1 prints its settings unless told its log level (1: errors)
     subprocess.run(cmd, check=True, env={**os.environ, "SVT_LOG": "1"})
@@ -92,20 +157,26 @@ def measure(name: str, video: Path, work: Path) -> dict:
     built = time.perf_counter() - t0
     for q in QUALITIES:
         clip = d / f"dmp_q{q}.dmpv"
-        encode_file(bundle, clip, q)
         t1 = time.perf_counter()
-        rebuilt = list(frames(read_stream(clip)))
+        encode_file(bundle, clip, q, source=source)
+        enc = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        stream = read_stream(clip)
+        rebuilt = list(frames(stream))
         dec = time.perf_counter() - t1
         psnr, ssim = score_frames(rebuilt, source)
+        _by_zoom(name, q, stream.zoom, rebuilt, source)
+        _by_mask(name, q, video.parent, rebuilt, source)
         curves.setdefault("DMP", []).append((clip.stat().st_size, psnr, ssim, q))
         print(f"{name} DMP q{q}: {clip.stat().st_size} B {psnr:.2f} dB {ssim:.4f} "
-              f"(decode {len(rebuilt) / dec:.0f} frames/s)", flush=True)  # fmt: skip
-    for crf in RESIDUAL_CRFS:
-        clip = d / f"dmp_q50_r{crf}.dmpv"
-        encode_file(bundle, clip, 50, residual=crf, source=source)
+              f"(encode {enc:.1f} s, decode {len(rebuilt) / dec:.0f} frames/s)",
+              flush=True)  # fmt: skip
+    for q, crf in RESIDUAL:
+        clip = d / f"dmp_q{q}_r{crf}.dmpv"
+        encode_file(bundle, clip, q, residual=crf, source=source)
         psnr, ssim = score_frames(frames(read_stream(clip)), source)
         curves.setdefault("DMP + residual", []).append((clip.stat().st_size, psnr, ssim, crf))
-        print(f"{name} DMP q50 + residual CRF {crf}: {clip.stat().st_size} B {psnr:.2f} dB")
+        print(f"{name} DMP q{q} + residual CRF {crf}: {clip.stat().st_size} B {psnr:.2f} dB")
     for peer, (args, flag, values) in PEERS.items():
         for v in values:
             out = d / f"{peer.split()[0]}_{v}.mp4"

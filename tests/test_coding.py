@@ -4,6 +4,7 @@ and a synthetic sweep with two walkers coded and rebuilt against its source fram
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +13,8 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cli_helpers import assert_one_error_line
 from dmpano.bundle import Bundle
@@ -100,9 +103,10 @@ def test_the_rebuilt_video_is_the_source_at_a_fraction_of_its_bytes(coded):
     size = clip.stat().st_size
     raw = n * 192 * 144 * 3
     print(f"{size} bytes ({raw / size:.0f}:1 against raw), Y-PSNR {psnr:.2f} dB, SSIM {ssim:.3f}")
-    # 28.0 dB / 0.85 and 274:1 when written; a camera off by a pixel costs some 6 dB
-    assert psnr > 26.5 and ssim > 0.8
-    assert raw / size > 200
+    # 31.2 dB / 0.92 and 182:1 when written (the median panorama as it was: 28.0 dB at
+    # 274:1); a camera off by a pixel costs some 6 dB
+    assert psnr > 29.5 and ssim > 0.88
+    assert raw / size > 150
     # the cameras cost a few bytes a frame and come back as they were written
     cams = next(s for s in sections if s.name == "cameras")
     assert len(cams.data) < 12 * n
@@ -142,7 +146,11 @@ def test_encode_and_decode_on_the_command_line(coded, tmp_path):
     clip = tmp_path / "c.dmpv"
     proc = dmpano("encode", str(bundle.path), "-o", str(clip), "--report")
     assert proc.returncode == 0, proc.stderr
-    assert "Y-PSNR" in proc.stdout and "panorama" in proc.stdout and "dB" in proc.stdout
+    assert "Y-PSNR" in proc.stdout and "panorama" in proc.stdout
+    # the report's score is the decoded frames' against the source
+    claimed = float(re.search(r"([0-9.]+) dB / ([0-9.]+)", proc.stdout).group(1))
+    source = [f.image for f in open_frames(bundle.manifest["source"]["path"])]
+    assert claimed == pytest.approx(score_frames(frames(read_stream(clip)), source)[0], abs=0.01)
     out = tmp_path / "out.mp4"
     proc = dmpano("decode", str(clip), "-o", str(out), "-q")
     assert proc.returncode == 0 and proc.stdout == "", proc.stderr
@@ -153,6 +161,27 @@ def test_encode_and_decode_on_the_command_line(coded, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in folder.iterdir()) == [f"{t:05d}.png" for t in range(3, 7)]
     assert not [p for p in tmp_path.iterdir() if "tmp" in p.name]  # nothing half-written
+
+
+def test_a_bundle_without_its_source_is_coded_with_refine_0(coded, tmp_path):
+    """The fit reads the source video: without it, one line naming the fix (``--refine
+    0``) and no file; with ``--refine 0`` the bundle's median is coded."""
+    import json
+    import shutil
+
+    _, bundle, _, _ = coded
+    moved = tmp_path / "bundle"
+    shutil.copytree(bundle.path, moved)
+    manifest = json.loads((moved / "manifest.json").read_text())
+    manifest["source"]["path"] = str(tmp_path / "gone.mp4")
+    (moved / "manifest.json").write_text(json.dumps(manifest))
+    clip = tmp_path / "c.dmpv"
+    proc = dmpano("encode", str(moved), "-o", str(clip))
+    assert_one_error_line(proc, "--refine 0")
+    assert not clip.exists()
+    proc = dmpano("encode", str(moved), "-o", str(clip), "--refine", "0", "-q")
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    assert read_stream(clip).panorama.shape[:2] == bundle.panorama_image().shape[:2]
 
 
 @pytest.mark.parametrize(
@@ -229,6 +258,20 @@ def test_bd_rate_of_curves_a_known_ratio_apart():
     assert math.isnan(bd_rate(rate, psnr, rate, psnr + 20))
 
 
+def test_bd_rate_of_a_published_example():
+    """The example of the ``bjontegaard`` package (FAU-LMS, PyPI 1.3.0: x265 at four
+    presets), whose PCHIP variant matches the JCT-VC common-test-conditions sheet: that
+    package gives -4.417485350589045 % for it (run here, in a throwaway venv)."""
+    from dmpano.coding.bdrate import bd_rate
+
+    rate_anchor = [9487.76, 4593.60, 2486.44, 1358.24]
+    psnr_anchor = [40.037, 38.615, 36.845, 34.851]
+    rate_test = [9787.80, 4469.00, 2451.52, 1356.24]
+    psnr_test = [40.121, 38.651, 36.970, 34.987]
+    got = 100 * bd_rate(rate_anchor, psnr_anchor, rate_test, psnr_test)
+    assert got == pytest.approx(-4.417485350589045, abs=1e-9)
+
+
 def test_the_residual_layer_brings_the_frames_closer_to_the_source(coded, tmp_path):
     """With the residual layer (what the prediction misses, coded by x265) the rebuilt
     frames are nearer the source, by more the lower its CRF; decoding a range gives those
@@ -248,3 +291,142 @@ def test_the_residual_layer_brings_the_frames_closer_to_the_source(coded, tmp_pa
         assert len(part) == 4 and all((a == b).all() for a, b in zip(part, whole[5:], strict=True))
     print(f"without {plain:.2f} dB; residual CRF 34: {scores[0]:.2f}, CRF 22: {scores[1]:.2f}")
     assert plain < scores[0] < scores[1] and scores[1] > plain + 3
+
+
+# --- the coded panorama fitted to the frames ------------------------------------------------
+
+
+def _turn_of_frames(n: int = 48, size: tuple[int, int] = (96, 72)):
+    """A true panorama on a cylinder 1.5x finer than the frames, and ``n`` frames of a
+    wobbling full turn sampled from it exactly as the decoder samples."""
+    from scipy.spatial.transform import Rotation
+
+    from dmpano.coding.refine import finer
+    from dmpano.mosaic.rotations import CylinderProjection, PanoramaSampler, frame_map
+
+    cyl = CylinderProjection(64.0, round(2 * math.pi * 64), 90, 45.0, 0.0, True)
+    fine = finer(cyl, 1.5)
+    eq = cv2.imread(str(bundled_panorama()))
+    mid = eq.shape[0] // 2
+    truth = cv2.resize(
+        eq[mid - 220 : mid + 220], (fine.width, fine.height), interpolation=cv2.INTER_AREA
+    )
+    rng = np.random.default_rng(1)
+    yaw = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    wobble = np.column_stack([yaw, rng.uniform(-0.05, 0.05, n), rng.uniform(-0.03, 0.03, n)])
+    rots = Rotation.from_euler("yxz", wobble).as_matrix()
+    sampler = PanoramaSampler(truth.astype(np.float32), fine)
+    w, h = size
+    frames_ = [
+        np.clip(sampler.sample(*frame_map(fine, r, 64.0, w, h)) + 0.5, 0, 255).astype(np.uint8)
+        for r in rots
+    ]
+    return cyl, fine, truth, rots, frames_
+
+
+def _psnr_through(pano, cyl, rots, frames_) -> float:
+    from dmpano.mosaic.rotations import PanoramaSampler, frame_map
+
+    h, w = frames_[0].shape[:2]
+    s = PanoramaSampler(pano.astype(np.float32), cyl)
+    err = np.mean(
+        [
+            np.mean((s.sample(*frame_map(cyl, r, 64.0, w, h)) - f) ** 2)
+            for r, f in zip(rots, frames_, strict=True)
+        ]
+    )
+    return 10 * math.log10(255**2 / err)
+
+
+def test_the_fit_rebuilds_the_frames_a_panorama_was_sampled_into():
+    """Frames sampled from a known panorama on the finer cylinder: from a blurred coarse
+    start (what a median gives) the fit converges on panoramas that rebuild the frames
+    almost exactly, and that lie nearer the true panorama than the start."""
+    from dmpano.coding.config import RefineConfig
+    from dmpano.coding.refine import Cameras, fit_panorama, resample
+
+    cyl, fine, truth, rots, frames_ = _turn_of_frames()
+    start = cv2.resize(truth, (cyl.width, cyl.height), interpolation=cv2.INTER_AREA)
+    start = cv2.GaussianBlur(start, (0, 0), 0.8)
+    cams = Cameras(rots, np.full(len(rots), 64.0), np.ones(len(rots)), (96, 72))
+    before = _psnr_through(start, cyl, rots, frames_)
+    got, on = fit_panorama(start, cyl, cams, lambda: iter(frames_), RefineConfig(iterations=8))
+    assert (on.width, on.height, on.focal) == (fine.width, fine.height, fine.focal)
+    after = _psnr_through(got, on, rots, frames_)
+    # 28.2 -> 47.3 dB when written (52.0 after 16 passes)
+    assert before < 30 and after > 44, (before, after)
+    rows = slice(30, fine.height - 30)  # the rows every frame sees
+    far = lambda p: np.abs(p[rows].astype(float) - truth[rows]).mean()  # noqa: E731
+    assert far(got) < 0.8 * far(resample(start, cyl, fine)), (
+        far(got),
+        far(resample(start, cyl, fine)),
+    )
+
+
+@given(st.integers(-500, 500), st.integers(1, 400), st.integers(50, 300), st.booleans())
+@settings(max_examples=200, deadline=None)
+def test_column_runs_tile_a_footprint_across_the_seam(x0, length, width, wraps):
+    from dmpano.coding.refine import _column_runs
+
+    runs = _column_runs(x0, x0 + length, width, wraps)
+    cols = np.concatenate([np.arange(c, c + n) for c, _, n in runs] or [np.zeros(0, int)])
+    offs = np.concatenate([np.arange(o, o + n) for _, o, n in runs] or [np.zeros(0, int)])
+    want = np.arange(x0, x0 + length)
+    if wraps:  # every column, taken modulo the width
+        assert (cols == want % width).all() and (offs == np.arange(length)).all()
+    else:  # the columns inside the panorama
+        inside = (want >= 0) & (want < width)
+        assert (cols == want[inside]).all() and (offs == np.flatnonzero(inside)).all()
+    assert all(c >= 0 and c + n <= width for c, _, n in runs)
+
+
+def test_a_finer_cylinder_sees_the_same_directions():
+    from dmpano.coding.refine import finer
+    from dmpano.mosaic.rotations import CylinderProjection
+
+    for wraps in (True, False):
+        cyl = CylinderProjection(100.0, 628 if wraps else 300, 120, 55.5, 0.3, wraps)
+        fine = finer(cyl, 1.5)
+        xy = np.array([[0.0, 0.0], [10.0, 7.0], [cyl.width - 1.0, cyl.height - 1.0]])
+        assert np.allclose(fine.dirs(1.5 * xy), cyl.dirs(xy))
+        assert fine.height == math.floor((cyl.height - 1) * 1.5) + 1
+        if wraps:
+            assert fine.width == round(2 * math.pi * 150.0)
+
+
+def test_the_fit_beats_the_median_on_the_walkers(coded):
+    """The coded sweep (fitted, the default, quality 60) against the same bundle coded with
+    its median as it is at a quality that spends more bytes: the fit's frames are still
+    nearer the source."""
+    from dmpano.coding.config import RefineConfig
+
+    work, bundle, clip, _ = coded
+    source = [f.image for f in open_frames(work / "sweep" / "sweep.mp4")]
+    median = work / "median.dmpv"
+    encode_file(bundle, median, quality=85, refine=RefineConfig(scale=1.0, iterations=0))
+    fitted, _ = score_frames(frames(read_stream(clip)), source)
+    plain, _ = score_frames(frames(read_stream(median)), source)
+    sizes = clip.stat().st_size, median.stat().st_size
+    print(f"median {plain:.2f} dB at {sizes[1]} B, fitted {fitted:.2f} dB at {sizes[0]} B")
+    assert sizes[0] < sizes[1] and fitted > plain + 1.5, (plain, fitted, sizes)
+
+
+def test_a_version_1_file_is_still_read(coded):
+    """Version 1 had no cylinder focal (the panorama at the cameras' scale): such a file
+    decodes as it did."""
+    import json
+    import struct
+    import zlib
+
+    from dmpano.coding.codec import stream_of
+    from dmpano.coding.config import RefineConfig
+
+    _, bundle, _, _ = coded
+    sections = encode(bundle, 60, RefineConfig(scale=1.0, iterations=0))
+    head = json.loads(zlib.decompress(sections[0].data))
+    assert head["cylinder"].pop("focal_px") == head["focal_px"]
+    old = [Section("header", "zlib-json", zlib.compress(json.dumps(head).encode())), *sections[1:]]
+    data = bytearray(pack(old))
+    struct.pack_into("<H", data, 4, 1)
+    a, b = stream_of(bytes(data)), stream_of(pack(sections))
+    assert (render(a, 5) == render(b, 5)).all()

@@ -36,6 +36,24 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="add the residual layer (what the DMP misses, coded by x265 at this CRF, "
         "e.g. 28); needs the source video",
     )
+    from dmpano.coding.config import RefineConfig
+
+    fit = RefineConfig()
+    enc.add_argument(
+        "--refine",
+        type=int,
+        default=fit.iterations,
+        metavar="N",
+        help=f"passes fitting the coded panorama to the frames (default {fit.iterations}; "
+        "0 codes the bundle's median as it is and does not read the source video)",
+    )
+    enc.add_argument(
+        "--panorama-scale",
+        type=float,
+        default=fit.scale,
+        metavar="S",
+        help=f"coded panorama pixels per frame pixel, 1-4 (default {fit.scale:g})",
+    )
     enc.add_argument(
         "--report",
         action="store_true",
@@ -81,17 +99,24 @@ def run(args: argparse.Namespace) -> int:
 def _encode(args) -> int:
     from dmpano.bundle import Bundle
     from dmpano.coding.codec import encode_file
+    from dmpano.coding.config import RefineConfig
 
+    fit = RefineConfig(scale=args.panorama_scale, iterations=args.refine)
+
+    def tell(done: int, total: int) -> None:  # a plain line a pass: a pass takes seconds
+        print(f"fitting the panorama to the frames: pass {done} of {total}", file=sys.stderr)
+
+    opts = dict(refine=fit, progress=None if args.quiet else tell)
     src = args.input
     if src.is_dir():
         bundle = Bundle.open(src)
-        sections = encode_file(bundle, args.output, args.quality, args.residual)
+        sections = encode_file(bundle, args.output, args.quality, args.residual, **opts)
     else:
         from dmpano.pipeline import build
 
         with tempfile.TemporaryDirectory(prefix="dmpano-encode-") as tmp:
             bundle = build(src, Path(tmp) / "bundle")
-            sections = encode_file(bundle, args.output, args.quality, args.residual)
+            sections = encode_file(bundle, args.output, args.quality, args.residual, **opts)
             if args.report:
                 _report(args, sections, bundle)
                 return 0
@@ -145,7 +170,7 @@ def _decode(args) -> int:
 
 def _write_video(out: Path, images, size: tuple[int, int], fps: float) -> None:
     """``images`` as an H.264 file ``out``, written under a temporary name first."""
-    from dmpano.coding.codec import write_raw_frames
+    from dmpano.coding.codec import ACCURATE_RGB, write_raw_frames
     from dmpano.io.atomic import atomic_path
 
     exe = shutil.which("ffmpeg")
@@ -155,7 +180,7 @@ def _write_video(out: Path, images, size: tuple[int, int], fps: float) -> None:
     with atomic_path(out) as tmp:
         cmd = [
             exe, "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{w}x{h}",
-            "-r", f"{fps:g}", "-i", "-", "-c:v", "libx264", "-crf", "12",
+            "-r", f"{fps:g}", "-i", "-", *ACCURATE_RGB, "-c:v", "libx264", "-crf", "12",
             "-pix_fmt", "yuv420p", str(tmp),
         ]  # fmt: skip
         write_raw_frames(cmd, images, f"write {out}")

@@ -6,7 +6,8 @@ coded once as a panorama, each frame as its camera, the moving objects apart).
 
 * ``header`` (zlib JSON): the frames' input numbers, size and rate, the cameras' focal
   length, the cylinder, and each track's frames and sprite boxes;
-* ``panorama`` (AVIF, through Pillow): the background, once;
+* ``panorama`` (AVIF, through Pillow): the background, once, fitted to the frames on a
+  finer cylinder (:mod:`dmpano.coding.refine`);
 * ``cameras`` (LZMA): per frame the rotation vector of its camera (the bundle's one camera
   model, :class:`dmpano.mosaic.rotations.RotationModel`), the log of its zoom and of its
   exposure, quantised (1e-6 rad: 4e-4 px at a focal of 400 px) and delta-coded;
@@ -39,6 +40,7 @@ import numpy as np
 
 from dmpano.coding.container import Section, pack, unpack
 from dmpano.errors import InputError, OutputError, check_param
+from dmpano.mosaic.rotations import CylinderProjection
 
 #: quantisation steps of the cameras section
 ROT_STEP = 1e-6  # radians of rotation vector
@@ -85,6 +87,15 @@ def write_raw_frames(cmd: list[str], images, what: str) -> None:
             proc.kill()
             proc.wait()
         proc.stderr.close()
+
+
+#: ffmpeg's RGB <-> YUV conversion with exact rounding: its default shifts the luma by
+#: about -2 levels over a round trip (measured on flat and random colours), which capped
+#: the sprites' and the residual's accuracy
+ACCURATE_RGB = ["-vf", "scale=flags=accurate_rnd+full_chroma_int"]
+
+
+_TO_BGR = [*ACCURATE_RGB, "-f", "rawvideo", "-pix_fmt", "bgr24", "-"]
 
 
 def _ffmpeg() -> str:
@@ -152,7 +163,7 @@ def _track_video(sprites: list[np.ndarray], fps: float, quality: int) -> tuple[b
         out = Path(tmp) / "track.mp4"
         cmd = [
             _ffmpeg(), "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24",
-            "-s", f"{w}x{2 * h}", "-r", f"{fps:g}", "-i", "-",
+            "-s", f"{w}x{2 * h}", "-r", f"{fps:g}", "-i", "-", *ACCURATE_RGB,
             "-c:v", "libx264", "-preset", "veryslow", "-crf", str(_crf(quality)),
             "-pix_fmt", "yuv444p", "-movflags", "+faststart", str(out),
         ]  # fmt: skip
@@ -163,7 +174,7 @@ def _track_video(sprites: list[np.ndarray], fps: float, quality: int) -> tuple[b
         return out.read_bytes(), [w, h]
 
 
-def encode(bundle, quality: int = 60) -> list[Section]:
+def encode(bundle, quality: int = 60, refine=None, source=None, progress=None) -> list[Section]:
     """The sections of a bundle's ``.dmpv`` (see the module docstring).
 
     Parameters
@@ -172,9 +183,20 @@ def encode(bundle, quality: int = 60) -> list[Section]:
         A bundle whose cameras are rotations (the default build).
     quality : int
         1-100: the panorama's AVIF quality, and the sprites' H.264 CRF ``51 - 0.45 q``.
+    refine : dmpano.coding.config.RefineConfig, optional
+        How the coded panorama is fitted to the frames (default: ``RefineConfig()``;
+        ``iterations=0`` codes the bundle's median as it is).
+    source : sequence or callable, optional
+        The frames the bundle was built from (BGR uint8, in its frames' order), or a
+        callable returning them afresh; default: the bundle's source video, read again
+        for each pass of the fit.
+    progress : callable(done, total), optional
+        Called after each pass of the fit.
     """
     from scipy.spatial.transform import Rotation
 
+    from dmpano.coding.config import RefineConfig
+    from dmpano.coding.refine import Cameras, fit_panorama
     from dmpano.mosaic.accumulate import accumulate_gains
 
     check_param(
@@ -201,14 +223,13 @@ def encode(bundle, quality: int = 60) -> list[Section]:
         pair_gain = np.array([float(f.get("gain", 1.0)) for f in frames])
         gain = accumulate_gains(pair_gain) if cfg.get("gain_compensation", True) else np.ones(n)
     params = np.column_stack([rotvec, np.log(zoom), np.log(gain)])
-    cameras = lzma.compress(
-        _quantise(params[:, :3], ROT_STEP) + _quantise(params[:, 3:], LOG_STEP),
-        preset=9 | lzma.PRESET_EXTREME,
-    )
+    raw = _quantise(params[:, :3], ROT_STEP) + _quantise(params[:, 3:], LOG_STEP)
+    cameras = lzma.compress(raw, preset=9 | lzma.PRESET_EXTREME)
     src = m["source"]
     fps = float(src.get("fps") or 30.0)
     position = {int(f["index"]): t for t, f in enumerate(frames)}
     tracks, videos = [], []
+    in_frame: dict[int, list] = {}  # position -> the sprites over that frame
     for tr in (m.get("objects") or {}).get("tracks", []):
         entries, sprites = [], []
         for e in tr["frames"]:
@@ -218,24 +239,51 @@ def encode(bundle, quality: int = 60) -> list[Section]:
             x0, y0 = (round(v) for v in e["sprite_origin"])
             entries.append([position[e["index"]], x0, y0, img.shape[1], img.shape[0]])
             sprites.append(img)
+            in_frame.setdefault(position[e["index"]], []).append((x0, y0, img))
         if not sprites:
             continue
         data, canvas = _track_video(sprites, fps, quality)
         name = f"track{len(videos) + 1}"
         tracks.append({"section": name, "canvas": canvas, "frames": entries})
         videos.append(Section(name, "h264-mp4", data))
+    focal = float(proj["focal_px"])
+    cyl = CylinderProjection(
+        focal=focal,
+        width=int(pano["width"]),
+        height=int(pano["height"]),
+        horizon=float(proj["horizon_row"]),
+        yaw0=float(proj["yaw0_rad"]),
+        wraps=bool(proj["wraps"]),
+    )
+    background = fill_uncovered_rows(bundle.panorama_image())
+    refine = RefineConfig() if refine is None else refine
+    if refine.iterations > 0:
+        # the fit sees the cameras the decoder will see: quantised
+        got = np.column_stack(
+            [_dequantise(raw[: n * 12], n, 3, ROT_STEP), _dequantise(raw[n * 12 :], n, 2, LOG_STEP)]
+        )
+        cams = Cameras(
+            rotations=Rotation.from_rotvec(got[:, :3]).as_matrix(),
+            focal=focal * np.exp(got[:, 3]),
+            gain=np.exp(got[:, 4]),
+            size=(int(src["width"]), int(src["height"])),
+        )
+        background, cyl = fit_panorama(
+            background, cyl, cams, _replayable(bundle, source, _FIT), refine, in_frame, progress
+        )
     header = {
         "frames": [int(f["index"]) for f in frames],
         "width": int(src["width"]),
         "height": int(src["height"]),
         "fps": fps,
-        "focal_px": float(proj["focal_px"]),
+        "focal_px": focal,
         "cylinder": {
-            "width": int(pano["width"]),
-            "height": int(pano["height"]),
-            "horizon_row": float(proj["horizon_row"]),
-            "yaw0_rad": float(proj["yaw0_rad"]),
-            "wraps": bool(proj["wraps"]),
+            "focal_px": cyl.focal,
+            "width": cyl.width,
+            "height": cyl.height,
+            "horizon_row": cyl.horizon,
+            "yaw0_rad": cyl.yaw0,
+            "wraps": cyl.wraps,
         },
         "tracks": tracks,
     }
@@ -243,9 +291,25 @@ def encode(bundle, quality: int = 60) -> list[Section]:
     return [
         Section("header", "zlib-json", head),
         Section("cameras", "lzma-delta-i32", cameras),
-        Section("panorama", "avif", _avif(fill_uncovered_rows(bundle.panorama_image()), quality)),
+        Section("panorama", "avif", _avif(background, quality)),
         *videos,
     ]
+
+
+#: what the source is read for, and the way out when it is gone
+_FIT = "to fit the panorama to its frames; put it back, or encode with --refine 0"
+_RESIDUAL = "for the residual layer; put it back, or encode without --residual"
+
+
+def _replayable(bundle, source, why: str):
+    """``source`` (a sequence of frames, a callable returning them, or None: the bundle's
+    source video, read for ``why``) as a callable that returns the frames afresh."""
+    if source is None:
+        return lambda: _source_frames(bundle, why)
+    if callable(source):
+        return source
+    frames_ = list(source)
+    return lambda: iter(frames_)
 
 
 def residual_section(sections: list[Section], source, fps: float, crf: int) -> Section:
@@ -264,9 +328,9 @@ def residual_section(sections: list[Section], source, fps: float, crf: int) -> S
         out = Path(tmp) / "residual.mp4"
         cmd = [
             _ffmpeg(), "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24",
-            "-s", f"{w}x{h}", "-r", f"{fps:g}", "-i", "-",
+            "-s", f"{w}x{h}", "-r", f"{fps:g}", "-i", "-", *ACCURATE_RGB,
             "-c:v", "libx265", "-preset", "slow", "-crf", str(crf),
-            "-x265-params", "log-level=0", "-pix_fmt", "yuv420p",
+            "-tune", "psnr", "-x265-params", "log-level=0", "-pix_fmt", "yuv420p",
             "-movflags", "+faststart", str(out),
         ]  # fmt: skip
         count = 0
@@ -290,14 +354,23 @@ def residual_section(sections: list[Section], source, fps: float, crf: int) -> S
 
 
 def encode_file(
-    bundle, out: str | Path, quality: int = 60, residual: int | None = None, source=None
+    bundle,
+    out: str | Path,
+    quality: int = 60,
+    residual: int | None = None,
+    source=None,
+    refine=None,
+    progress=None,
 ) -> list[Section]:
     """Encode ``bundle`` into the file ``out`` (written whole, then renamed into place);
-    with ``residual`` (an x265 CRF) the residual layer too, from ``source`` (default: the
-    bundle's source video)."""
+    with ``residual`` (an x265 CRF) the residual layer too. ``source``, ``refine``,
+    ``progress``: as for :func:`encode` (the source is what the fit and the residual are
+    measured on)."""
     from dmpano.io.atomic import atomic_write_bytes
 
-    sections = encode(bundle, quality)
+    if source is not None and not callable(source):
+        source = list(source)
+    sections = encode(bundle, quality, refine, source, progress)
     if residual is not None:
         check_param(
             isinstance(residual, int) and 0 <= residual <= 51,
@@ -305,15 +378,14 @@ def encode_file(
             "an x265 CRF, an int in 0-51",
             residual,
         )
-        if source is None:
-            source = _source_frames(bundle)
+        source = _replayable(bundle, source, _RESIDUAL)()
         fps = float(bundle.manifest["source"].get("fps") or 30.0)
         sections.append(residual_section(sections, source, fps, residual))
     atomic_write_bytes(out, pack(sections))
     return sections
 
 
-def _source_frames(bundle) -> Iterator[np.ndarray]:
+def _source_frames(bundle, why: str) -> Iterator[np.ndarray]:
     """The bundle's input frames, in its frames' order (its source must be readable)."""
     from dmpano.errors import DmpanoError
     from dmpano.io import open_frames
@@ -322,9 +394,8 @@ def _source_frames(bundle) -> Iterator[np.ndarray]:
     try:
         frames_in = open_frames(path)
     except DmpanoError as exc:
-        raise InputError(
-            f"the residual layer needs the video the bundle was built from ({exc})"
-        ) from None
+        what = "encoding reads the video the bundle was built from"
+        raise InputError(f"{what} ({exc}) {why}") from None
     wanted = {int(f["index"]) for f in bundle.manifest["frames"]}
     return (f.image for f in frames_in if f.index in wanted)
 
@@ -334,7 +405,7 @@ def _source_frames(bundle) -> Iterator[np.ndarray]:
 
 def _read_track(data: bytes, canvas: tuple[int, int], count: int) -> Iterator[np.ndarray]:
     w, h = canvas
-    cmd = [_ffmpeg(), "-v", "error", "-i", "-", "-f", "rawvideo", "-pix_fmt", "bgr24", "-"]
+    cmd = [_ffmpeg(), "-v", "error", "-i", "-", *_TO_BGR]
     run = subprocess.run(cmd, input=data, capture_output=True, check=False)
     size = w * 2 * h * 3
     if run.returncode != 0 or len(run.stdout) < size * count:
@@ -399,11 +470,9 @@ def stream_of(data: bytes, path: str | Path = "input") -> Stream:
 
 
 def _cylinder(stream: Stream):
-    from dmpano.mosaic.rotations import CylinderProjection
-
     c = stream.header["cylinder"]
     return CylinderProjection(
-        focal=stream.header["focal_px"],
+        focal=c.get("focal_px", stream.header["focal_px"]),  # version 1: the cameras' focal
         width=c["width"],
         height=c["height"],
         horizon=c["horizon_row"],
@@ -489,7 +558,7 @@ class _video_frames:
     def __enter__(self) -> Iterator[np.ndarray]:
         import threading
 
-        cmd = [_ffmpeg(), "-v", "error", "-i", "-", "-f", "rawvideo", "-pix_fmt", "bgr24", "-"]
+        cmd = [_ffmpeg(), "-v", "error", "-i", "-", *_TO_BGR]
         self.proc = subprocess.Popen(
             cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL
         )

@@ -25,7 +25,10 @@ from pathlib import Path
 from dmpano.errors import InputError
 
 MAGIC = b"DMPV"
-VERSION = 1
+#: the version written; 2 added the cylinder's own ``focal_px`` to the header (a panorama
+#: finer than the frames). Versions 1 and 2 are read.
+VERSION = 2
+READS = (1, 2)
 _HEAD = struct.Struct("<4sHHI")
 _FIX = "encode it again with `dmpano encode`"
 
@@ -69,10 +72,11 @@ def unpack(data: bytes, name: str | Path = "input") -> dict[str, Section]:
     if len(data) < _HEAD.size or data[:4] != MAGIC:
         raise InputError(f"{name}: not a .dmpv file (it does not start with DMPV); {_FIX}")
     _, version, _, toc_len = _HEAD.unpack_from(data)
-    if version != VERSION:
+    if version not in READS:
         newer = "newer than" if version > VERSION else "not"
         raise InputError(
-            f"{name}: .dmpv version {version} is {newer} what this dmpano reads ({VERSION}); "
+            f"{name}: .dmpv version {version} is {newer} what this dmpano reads "
+            f"({', '.join(map(str, READS))}); "
             "decode it with the dmpano that wrote it"
         )
     start = _HEAD.size + toc_len

@@ -513,6 +513,33 @@ def plan_cylinder(model: RotationModel, wraps: bool, margin: int = 2) -> Cylinde
 MAP_GRID = 8
 
 
+def grid_interpolated(exact, width: int, height: int, grid: int = MAP_GRID) -> np.ndarray:
+    """A smooth map of every pixel of a (height, width) image, computed exactly every
+    ``grid`` pixels (one beyond each edge) and bilinearly in between.
+
+    Parameters
+    ----------
+    exact : callable
+        ``exact(xy)``: pixel coordinates (ny, nx, 2) float64 of the image -> the map's
+        values there, (ny, nx, 2).
+    width, height : int
+        The image's size.
+
+    Returns
+    -------
+    ndarray, shape (height, width, 2), float32
+    """
+    nx, ny = math.ceil(width / grid) + 2, math.ceil(height / grid) + 2
+    # coarse sample i sits where cv2.resize puts it: fine (i - 1 + 0.5) grid - 0.5
+    gx = (np.arange(nx) - 1 + 0.5) * grid - 0.5
+    gy = (np.arange(ny) - 1 + 0.5) * grid - 0.5
+    xx, yy = np.meshgrid(gx, gy)
+    coarse = np.asarray(exact(np.stack([xx, yy], axis=-1)), dtype=np.float32)
+    return cv2.resize(coarse, (nx * grid, ny * grid), interpolation=cv2.INTER_LINEAR)[
+        grid : grid + height, grid : grid + width
+    ]
+
+
 def frame_map(
     cyl: CylinderProjection,
     rotation: np.ndarray,
@@ -544,21 +571,18 @@ def frame_map(
         ``[-0.5, cyl.width - 0.5)`` (see :func:`sample_panorama`).
     """
     model = RotationModel(v=np.asarray(rotation)[None], focal=focal, width=width, height=height)
-    nx, ny = math.ceil(width / grid) + 2, math.ceil(height / grid) + 2
-    # coarse sample i sits where cv2.resize puts it: fine (i - 1 + 0.5) grid - 0.5
-    gx = (np.arange(nx) - 1 + 0.5) * grid - 0.5
-    gy = (np.arange(ny) - 1 + 0.5) * grid - 0.5
-    xx, yy = np.meshgrid(gx, gy)
-    lr = cyl.to_panorama(model.frame_to_dirs(0, np.stack([xx, yy], axis=-1)))
-    if cyl.wraps:  # continuous across the seam inside one frame (wrapped back below)
-        lr[..., 0] = np.unwrap(lr[..., 0] * (2 * np.pi / cyl.width), axis=1) * (
-            cyl.width / (2 * np.pi)
-        )
-    fine = cv2.resize(
-        lr.astype(np.float32), (nx * grid, ny * grid), interpolation=cv2.INTER_LINEAR
-    )[grid : grid + height, grid : grid + width]
+
+    def exact(xy: np.ndarray) -> np.ndarray:
+        lr = cyl.to_panorama(model.frame_to_dirs(0, xy))
+        if cyl.wraps:  # continuous across the seam inside one frame (wrapped back below)
+            lr[..., 0] = np.unwrap(lr[..., 0] * (2 * np.pi / cyl.width), axis=1) * (
+                cyl.width / (2 * np.pi)
+            )
+        return lr
+
+    fine = grid_interpolated(exact, width, height, grid)
     mx = fine[..., 0]
-    if cyl.wraps and (lr[..., 0].min() < -0.5 or lr[..., 0].max() >= cyl.width - 0.5):
+    if cyl.wraps and (mx.min() < -0.5 or mx.max() >= cyl.width - 0.5):
         mx = np.mod(mx + 0.5, cyl.width) - 0.5  # only a frame across the seam needs it
     return np.ascontiguousarray(mx), np.ascontiguousarray(fine[..., 1])
 
