@@ -21,8 +21,9 @@ it was, which is what the frames showed: the fit serves the rebuilt frames' erro
 bundle's median stays the picture to look at. (A Cauchy weight on large residuals was
 tried and dropped: -0.04 dB on the static sweep, -0.35 dB on the walkers.)
 
-Measured on the static sweep (``python bench/coding.py``): 32.8 dB for the median, 37.3
-after 8 passes at scale 1, 41.2 at scale 1.5.
+Measured on the static sweep (``python bench/coding.py``): the rebuilt frames at 35.6 dB
+for 119 kB and 40.7 dB for 441 kB (AVIF quality 50 and 90), where the median gave 30.7 dB
+for 56 kB and 32.7 dB for 192 kB.
 
 Panorama pixel (x, y), origin at the centre of the top-left pixel; a cylinder ``s`` times
 finer has its pixel ``(s x, s y)`` where the coarse one has ``(x, y)``.
