@@ -170,6 +170,8 @@ def _decode(args) -> int:
 
 def _write_video(out: Path, images, size: tuple[int, int], fps: float) -> None:
     """``images`` as an H.264 file ``out``, written under a temporary name first."""
+    import cv2
+
     from dmpano.coding.codec import ACCURATE_RGB, write_raw_frames
     from dmpano.io.atomic import atomic_path
 
@@ -177,11 +179,17 @@ def _write_video(out: Path, images, size: tuple[int, int], fps: float) -> None:
     if exe is None:
         raise OutputError("writing a video needs ffmpeg; install it, or give a folder")
     w, h = size
+    if w % 2 == 0 and h % 2 == 0:
+        # BT.601 4:2:0 by OpenCV, exact and some 30x faster than ffmpeg's exact rounding
+        fmt, convert = ["-pix_fmt", "yuv420p"], []
+        images = (cv2.cvtColor(f, cv2.COLOR_BGR2YUV_I420) for f in images)
+    else:
+        fmt, convert = ["-pix_fmt", "bgr24"], ACCURATE_RGB
     with atomic_path(out) as tmp:
         cmd = [
-            exe, "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{w}x{h}",
-            "-r", f"{fps:g}", "-i", "-", *ACCURATE_RGB, "-c:v", "libx264", "-crf", "12",
-            "-pix_fmt", "yuv420p", str(tmp),
+            exe, "-v", "error", "-y", "-f", "rawvideo", *fmt, "-s", f"{w}x{h}",
+            "-r", f"{fps:g}", "-i", "-", *convert, "-c:v", "libx264", "-preset", "veryfast",
+            "-crf", "12", "-pix_fmt", "yuv420p", str(tmp),
         ]  # fmt: skip
         write_raw_frames(cmd, images, f"write {out}")
 
