@@ -69,18 +69,33 @@ def _sweeps(work: Path) -> dict[str, Path]:
     return out
 
 
-def _score(path: Path, source: list) -> tuple[float, float]:
-    """A peer's file decoded by ffmpeg with exact YUV -> RGB rounding (OpenCV's reader
-    shifts the luma by about -1.5 levels) and scored against the source."""
+def _score(path: Path, source: list, exact: bool) -> tuple[float, float]:
+    """A peer's file decoded and scored against the source. ``exact``: decoded by ffmpeg
+    with exact YUV -> RGB rounding, for a source that never was YUV (the synthetic FFV1
+    sweeps; OpenCV's reader shifts the luma by about -1.5 levels); else by the reader the
+    source itself was read with (a real clip, H.264: both then share its rounding)."""
     from dmpano.coding.codec import ACCURATE_RGB
     from dmpano.coding.quality import score_frames
+    from dmpano.io import open_frames
 
+    if not exact:
+        return score_frames((f.image for f in open_frames(path)), source)
     h, w = source[0].shape[:2]
     cmd = ["ffmpeg", "-v", "error", "-i", str(path), *ACCURATE_RGB, "-f", "rawvideo",
            "-pix_fmt", "bgr24", "-"]  # fmt: skip
     raw = subprocess.run(cmd, capture_output=True, check=True).stdout
     n = len(raw) // (w * h * 3)
     return score_frames(np.frombuffer(raw, np.uint8, n * w * h * 3).reshape(n, h, w, 3), source)
+
+
+def _never_yuv(video: Path) -> bool:
+    """Whether ``video`` holds RGB frames (the synthetic FFV1 sweeps), not YUV."""
+    probe = subprocess.run(
+        ["ffprobe", "-v", "error", "-select_streams", "v:0", "-show_entries",
+         "stream=pix_fmt", "-of", "csv=p=0", str(video)],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    return probe.stdout.strip().startswith(("bgr", "rgb", "gbr"))
 
 
 def _by_zoom(name: str, q: int, zoom, rebuilt: list, source: list) -> None:
@@ -140,7 +155,7 @@ def _peer(src: Path, out: Path, args: list[str], flag: str, value: int) -> None:
     subprocess.run(cmd, check=True, env={**os.environ, "SVT_LOG": "1"})
 
 
-def measure(name: str, video: Path, work: Path) -> dict:
+def measure(name: str, video: Path, work: Path, reuse: bool = False) -> dict:
     from dmpano.bundle import Bundle
     from dmpano.coding.codec import encode_file, frames, read_stream
     from dmpano.coding.quality import score_frames
@@ -158,7 +173,8 @@ def measure(name: str, video: Path, work: Path) -> dict:
     for q in QUALITIES:
         clip = d / f"dmp_q{q}.dmpv"
         t1 = time.perf_counter()
-        encode_file(bundle, clip, q, source=source)
+        if not (reuse and clip.is_file()):
+            encode_file(bundle, clip, q, source=source)
         enc = time.perf_counter() - t1
         t1 = time.perf_counter()
         stream = read_stream(clip)
@@ -173,15 +189,17 @@ def measure(name: str, video: Path, work: Path) -> dict:
               flush=True)  # fmt: skip
     for q, crf in RESIDUAL:
         clip = d / f"dmp_q{q}_r{crf}.dmpv"
-        encode_file(bundle, clip, q, residual=crf, source=source)
+        if not (reuse and clip.is_file()):
+            encode_file(bundle, clip, q, residual=crf, source=source)
         psnr, ssim = score_frames(frames(read_stream(clip)), source)
         curves.setdefault("DMP + residual", []).append((clip.stat().st_size, psnr, ssim, crf))
         print(f"{name} DMP q{q} + residual CRF {crf}: {clip.stat().st_size} B {psnr:.2f} dB")
     for peer, (args, flag, values) in PEERS.items():
         for v in values:
             out = d / f"{peer.split()[0]}_{v}.mp4"
-            _peer(video, out, args, flag, v)
-            psnr, ssim = _score(out, source)
+            if not (reuse and out.is_file()):
+                _peer(video, out, args, flag, v)
+            psnr, ssim = _score(out, source, exact=_never_yuv(video))
             curves.setdefault(peer, []).append((out.stat().st_size, psnr, ssim, v))
             print(f"{name} {peer} {flag} {v}: {out.stat().st_size} B {psnr:.2f} dB", flush=True)
     return {"frames": len(source), "build_s": built, "curves": curves}
@@ -249,6 +267,9 @@ def main() -> int:
     ap.add_argument("--only", nargs="+", metavar="NAME")
     ap.add_argument("--real", action="store_true", help="the shared real clips too")
     ap.add_argument("--svg", type=Path, default=ROOT / "docs" / "img" / "coding-rd.svg")
+    ap.add_argument(
+        "--reuse", action="store_true", help="score the coded files already in --work again"
+    )
     a = ap.parse_args()
     work = a.work or Path(tempfile.mkdtemp(prefix="dmpano-coding-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -257,7 +278,7 @@ def main() -> int:
         inputs.update({p.stem: p for p in sorted(SHARED.glob("*.mp4"))})
     if a.only:
         inputs = {k: v for k, v in inputs.items() if k in a.only}
-    results = {name: measure(name, video, work) for name, video in inputs.items()}
+    results = {name: measure(name, video, work, a.reuse) for name, video in inputs.items()}
     print(
         "\n| input | codec | kB at each point | Y-PSNR (dB) | SSIM "
         "| BD-rate of DMP | of DMP + residual |"
