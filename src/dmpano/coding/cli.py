@@ -9,8 +9,13 @@ import sys
 import tempfile
 from pathlib import Path
 
-from dmpano.cli import command_help
+from dmpano.cli import add_config_options, command_help, config_from_args
+from dmpano.coding.config import RefineConfig
 from dmpano.errors import InputError, OutputError
+
+PREFIX = "refine_"
+#: the fit's options as users know them
+OPTION_NAMES = {"iterations": "--refine", "scale": "--panorama-scale"}
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -36,30 +41,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="add the residual layer (what the DMP misses, coded by x265 at this CRF, "
         "e.g. 28); needs the source video",
     )
-    from dmpano.coding.config import RefineConfig
-
-    fit = RefineConfig()
-    enc.add_argument(
-        "--refine",
-        type=int,
-        default=fit.iterations,
-        metavar="N",
-        help=f"passes fitting the coded panorama to the frames (default {fit.iterations}; "
-        "0 codes the bundle's median as it is and does not read the source video)",
-    )
-    enc.add_argument(
-        "--panorama-scale",
-        type=float,
-        default=fit.scale,
-        metavar="S",
-        help=f"coded panorama pixels per frame pixel, 1-4 (default {fit.scale:g})",
-    )
     enc.add_argument(
         "--report",
         action="store_true",
         help="print each section's bytes and the rebuilt frames' PSNR/SSIM against the source",
     )
     enc.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    group = enc.add_argument_group(
+        "fitting the coded panorama", "see dmpano.coding.config.RefineConfig"
+    )
+    add_config_options(group, RefineConfig, prefix=PREFIX, option_names=OPTION_NAMES)
     enc.set_defaults(coding="encode")
     dec = subparsers.add_parser(
         "decode",
@@ -99,9 +90,8 @@ def run(args: argparse.Namespace) -> int:
 def _encode(args) -> int:
     from dmpano.bundle import Bundle
     from dmpano.coding.codec import encode_file
-    from dmpano.coding.config import RefineConfig
 
-    fit = RefineConfig(scale=args.panorama_scale, iterations=args.refine)
+    fit = config_from_args(RefineConfig, args, prefix=PREFIX, option_names=OPTION_NAMES)
 
     def tell(done: int, total: int) -> None:  # a plain line a pass: a pass takes seconds
         print(f"fitting the panorama to the frames: pass {done} of {total}", file=sys.stderr)

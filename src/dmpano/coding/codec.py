@@ -385,19 +385,24 @@ def encode_file(
     return sections
 
 
-def _source_frames(bundle, why: str) -> Iterator[np.ndarray]:
-    """The bundle's input frames, in its frames' order (its source must be readable)."""
-    from dmpano.errors import DmpanoError
-    from dmpano.io import open_frames
+def source_frames(bundle) -> tuple[Iterator[np.ndarray] | None, str | None]:
+    """The bundle's input frames as its build read them (shrunk like it, when it worked at
+    a smaller size; :func:`dmpano.report.source_reader`), in its frames' order, and None;
+    or None and why they cannot be read."""
+    from dmpano.report import source_reader
 
-    path = bundle.manifest["source"]["path"]
-    try:
-        frames_in = open_frames(path)
-    except DmpanoError as exc:
-        what = "encoding reads the video the bundle was built from"
-        raise InputError(f"{what} ({exc}) {why}") from None
-    wanted = {int(f["index"]) for f in bundle.manifest["frames"]}
-    return (f.image for f in frames_in if f.index in wanted)
+    read, problem = source_reader(bundle.manifest, bundle.path)
+    if read is None:
+        return None, problem
+    return (read(int(f["index"])) for f in bundle.manifest["frames"]), None
+
+
+def _source_frames(bundle, why: str) -> Iterator[np.ndarray]:
+    """:func:`source_frames`, or an :class:`InputError` naming ``why`` they are read."""
+    frames_in, problem = source_frames(bundle)
+    if frames_in is None:
+        raise InputError(f"{problem}: encoding reads it {why}")
+    return frames_in
 
 
 # ---- decoding ---------------------------------------------------------------------------

@@ -15,7 +15,9 @@ class RefineConfig:
     mosaic as it is)."""
 
     scale: float = _f(1.5, "coded panorama pixels per frame pixel (1 keeps the bundle's size)")
-    iterations: int = _f(8, "back-projection passes over the frames (0: the bundle's median)")
+    iterations: int = _f(
+        8, "back-projection passes over the frames (0: the bundle's median, the source unread)"
+    )
     #: sprite pixels and this many pixels around them are left out of the fit
     sprite_margin: int = _f(2, "pixels around each sprite left out of the fit")
 

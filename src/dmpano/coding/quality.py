@@ -43,14 +43,7 @@ def score_frames(ours: Iterable[np.ndarray], truth: Iterable[np.ndarray]) -> tup
 
 def compare_to_source(rebuilt: Iterable[np.ndarray], bundle) -> tuple[float, float] | None:
     """Score the rebuilt frames against the bundle's source (None when it cannot be read)."""
-    from dmpano.errors import DmpanoError
-    from dmpano.io import open_frames
+    from dmpano.coding.codec import source_frames
 
-    src = bundle.manifest["source"]
-    try:
-        source = open_frames(src["path"])
-    except DmpanoError:
-        return None
-    wanted = {int(f["index"]) for f in bundle.manifest["frames"]}
-    truth = (getattr(f, "image", f) for f in source if getattr(f, "index", None) in wanted)
-    return score_frames(rebuilt, truth)
+    truth, _ = source_frames(bundle)
+    return None if truth is None else score_frames(rebuilt, truth)
