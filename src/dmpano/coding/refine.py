@@ -210,9 +210,9 @@ def fit_panorama(
             back = grid_interpolated(to_frame, x1 - x0, y1 - y0)
             bx, by = np.ascontiguousarray(back[..., 0]), np.ascontiguousarray(back[..., 1])
             wb = cv2.remap(weight, bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-            rb = cv2.remap(
-                res * weight[..., None], bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
-            )
+            if keep is not None:
+                res *= keep[..., None]
+            rb = cv2.remap(res, bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
             for col, off, length in _column_runs(x0, x1, fine.width, fine.wraps):
                 num[y0:y1, col : col + length] += rb[:, off : off + length]
                 den[y0:y1, col : col + length] += wb[:, off : off + length]
