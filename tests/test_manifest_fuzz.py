@@ -223,3 +223,29 @@ def test_deep_nesting_and_infinite_numbers_are_bundle_errors(valid, text):
     (folder / "manifest.json").write_text(text, encoding="utf-8")
     with pytest.raises(BundleError):
         Bundle.open(folder)
+
+
+@settings(
+    max_examples=300,
+    database=None,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(data=st.data())
+def test_the_fast_schema_check_agrees_with_jsonschema(valid, data):
+    """The build's yes/no check (fastjsonschema) and jsonschema, which names the problem,
+    give every mutated manifest the same verdict (the schema is draft 2020-12; the fast
+    check reads it as draft 7)."""
+    import jsonschema
+
+    from dmpano.bundle.manifest import _schema_valid, _value_problem, manifest_schema
+
+    _, manifest, _ = valid
+    try:
+        doc = json.loads(data.draw(mutated(manifest)))
+    except RecursionError:
+        return  # too deep for Python's parser: refused before any schema is asked
+    if not isinstance(doc, dict) or _value_problem(doc) is not None:
+        return  # refused before the schema is asked (depth, huge or infinite numbers)
+    expected = jsonschema.Draft202012Validator(manifest_schema()).is_valid(doc)
+    assert _schema_valid(doc) == expected

@@ -164,3 +164,24 @@ def test_focal_length_from_the_long_links():
         (t, t - 8, np.array([[1.0, 0, -90.0 - t % 3], [0, 1.0, 0.5], [0, 0, 1]])) for t in range(30)
     ]
     assert estimate_focal_links(flat, 384, 288) is None
+
+
+def test_a_band_without_texture_keeps_its_procrustes_rotation():
+    """A pair whose band had no information (every cell's weight zero, as on a blank
+    stretch of a grid panorama) once left the band-projection solve singular and raised
+    LinAlgError out of the build; it keeps the rotation read off its similarity, and the
+    other pairs of the batch are solved as they are alone."""
+    from dmpano.mosaic.rotations import pair_rotations
+
+    w, h, f = 384, 288, 221.0
+    m = np.array([[0.9782, -1e-4, -10.92], [1e-4, 0.9782, 0.458], [0.0, 0.0, 1.0]])
+    m2 = np.array([[1.0, -2e-3, 8.0], [2e-3, 1.0, 1.5], [0.0, 0.0, 1.0]])
+    pts = np.zeros((2, 16, 2))
+    wts = np.zeros((2, 16, 2, 2))
+    pts[1] = np.stack(np.meshgrid([-20.0, 20.0], np.linspace(-130, 130, 8)), -1).reshape(-1, 2)
+    wts[1] = np.eye(2) * 50.0
+    got = pair_rotations(np.stack([m, m2]), f, w, h, (pts, wts))
+    assert np.allclose(got[0], pair_rotations(m, f, w, h), atol=1e-12)
+    alone = pair_rotations(m2[None], f, w, h, (pts[1:], wts[1:]))[0]
+    assert np.allclose(got[1], alone, atol=1e-9)
+    assert not np.allclose(alone, pair_rotations(m2, f, w, h), atol=1e-6)  # it did undo

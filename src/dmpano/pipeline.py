@@ -223,6 +223,7 @@ def run_pipeline(
     progress: Callable[[str, int, int | None], None] | None = None,
     debug_dir: Path | None = None,
     memory: PeakMemory | None = None,
+    cache: FrameCache | None = None,
 ) -> BuildResult:
     """Run stages 1-4 on an opened frame source (see :func:`dmpano.io.open_frames`).
 
@@ -239,8 +240,12 @@ def run_pipeline(
         ``debug_dir / "2_mosaic"`` (see :func:`debug_images`).
     memory : PeakMemory, optional
         Records the peak memory of each stage (default: one that resets nothing).
+    cache : FrameCache, optional
+        The decoded frames' cache, kept by the caller after the build (the report reads
+        its frames from it instead of seeking the video); the caller clears it. Default:
+        one of ``config.frame_cache_mb``, dropped after the mosaic pass.
     """
-    run = _Run.start(source, config, progress, memory)
+    run = _Run.start(source, config, progress, memory, cache)
     with run.stage("motion"):  # 1. pairs, long links, closing-frame candidates
         motion = _motion(run, None if debug_dir is None else Path(debug_dir) / "1_motion")
     objects = None
@@ -290,10 +295,13 @@ class _Run:
     cache: FrameCache
     tick: Callable[[str, int, int | None], None]
     memory: PeakMemory
+    own_cache: bool = True  #: the cache is dropped after the last pass over the frames
     seconds: dict[str, float] = field(default_factory=dict)
 
     @classmethod
-    def start(cls, source, config: BuildConfig, progress, memory: PeakMemory | None) -> _Run:
+    def start(
+        cls, source, config: BuildConfig, progress, memory: PeakMemory | None, cache=None
+    ) -> _Run:
         """Check the build's own parameters and set the size every pass reads frames at."""
         check_param(
             isinstance(config.frame_cache_mb, int | float)
@@ -322,9 +330,10 @@ class _Run:
         return cls(
             source,
             config,
-            FrameCache(int(config.frame_cache_mb * 2**20)),
+            FrameCache(int(config.frame_cache_mb * 2**20)) if cache is None else cache,
             progress or (lambda stage, n, total: None),
             memory if memory is not None else PeakMemory(),
+            own_cache=cache is None,
         )
 
     @property
@@ -811,7 +820,8 @@ def _mosaic(run: _Run, motion: MotionStage, cameras: Cameras, spots: list, objec
         )
     finally:
         again.close()
-        run.cache.clear()  # the last pass over the frames
+        if run.own_cache:
+            run.cache.clear()  # the last pass over the frames
     run.tick("mosaic", len(motion.motions) - used, total)
     return mosaic, panorama, zoom_images
 
@@ -1044,14 +1054,19 @@ def build(
         debug = None if debug_dir is None else make_folder(Path(debug_dir), "--debug")
         stack.enter_context(writer)
         memory = PeakMemory(reset=True)  # per-stage peaks (see PeakMemory)
-        result = run_pipeline(source, config, progress, debug_dir=debug, memory=memory)
-        write_result(
-            writer,
-            result,
-            read_frame=lambda index: source.read_frame(index).image,
-            memory=memory,
-            progress=progress,
-        )
+        # the frames stay cached until the report has read its own (seeking an FFV1 video
+        # costs 75 ms a frame here, 16 ms for H.264)
+        cache = FrameCache(int(config.frame_cache_mb * 2**20))
+        result = run_pipeline(source, config, progress, debug_dir=debug, memory=memory, cache=cache)
+
+        def read_frame(index: int) -> np.ndarray:
+            cached = cache.image(index)
+            return source.read_frame(index).image if cached is None else cached
+
+        try:
+            write_result(writer, result, read_frame=read_frame, memory=memory, progress=progress)
+        finally:
+            cache.clear()
     return Bundle.open(output)
 
 

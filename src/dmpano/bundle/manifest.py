@@ -68,6 +68,29 @@ def _validator():
     return jsonschema.Draft202012Validator(manifest_schema())
 
 
+@functools.cache
+def _fast_validator():
+    """The schema compiled to Python by fastjsonschema: 4 ms a 247-frame manifest against
+    90 ms for jsonschema, which a build paid three times. It only says yes or no;
+    jsonschema still names the problem. The schema uses no keyword whose meaning changed
+    after draft 7, so the verdicts agree (``tests/test_bundle.py`` mutates manifests and
+    compares them)."""
+    import fastjsonschema
+
+    return fastjsonschema.compile(manifest_schema())
+
+
+def _schema_valid(doc: dict) -> bool:
+    """Whether ``doc`` passes the schema (the fast check)."""
+    import fastjsonschema
+
+    try:
+        _fast_validator()(doc)
+    except fastjsonschema.JsonSchemaException:
+        return False
+    return True
+
+
 def json_path(parts) -> str:
     """JSON path of a location given as keys and indices: ``$.frames[1].to_prev[0]``."""
     out = "$"
@@ -286,12 +309,13 @@ def manifest_problem(doc: object) -> str | None:
     value = _value_problem(doc)
     if value is not None:
         return f"{json_path(value[0])}: {value[1]}"
-    import jsonschema
+    if not _schema_valid(doc):
+        import jsonschema
 
-    error = jsonschema.exceptions.best_match(_validator().iter_errors(doc))
-    if error is not None:
-        parts, problem = _describe(error)
-        return f"{json_path(parts)}: {problem}"
+        error = jsonschema.exceptions.best_match(_validator().iter_errors(doc))
+        if error is not None:
+            parts, problem = _describe(error)
+            return f"{json_path(parts)}: {problem}"
     sem = _semantic_problem(doc)
     if sem is not None:
         return f"{json_path(sem[0])}: {sem[1]}"

@@ -42,6 +42,7 @@ class FrameCache:
         self.frames: list[Frame] = []
         self.nbytes = 0
         self.complete = False  # every frame of the stream is cached
+        self._by_index: dict | None = None
         self._full = budget == 0
 
     def tap(self, frames: Iterable[Frame]) -> Iterator[Frame]:
@@ -78,7 +79,14 @@ class FrameCache:
         with reopen(start) as rest:
             yield from prefetch(rest)
 
+    def image(self, index: int):
+        """The cached image of input frame ``index`` (read-only), or None."""
+        if self._by_index is None or len(self._by_index) != len(self.frames):
+            self._by_index = {f.index: f.image for f in self.frames}
+        return self._by_index.get(index)
+
     def clear(self) -> None:
         """Drop the cached frames (the passes that needed them are done)."""
         self.frames = []
         self.nbytes = 0
+        self._by_index = None

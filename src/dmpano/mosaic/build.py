@@ -484,8 +484,8 @@ class MosaicBuilder:
             exclude = exclude.astype(np.uint8)
         for lo, hi, turn in self.view.ranges(t):
             for b, (b0, b1) in enumerate(self._bands):
-                if not (b0 <= hi and b1 - 1 >= lo):
-                    continue
+                if not (b0 <= hi and b1 - 1 >= lo) or b in self._done:
+                    continue  # a band already reduced to its median takes no more samples
                 mx, my, seen = self.view.frame_map(t, self._band_data(b, turn))
                 ok = seen
                 if exclude is not None:  # moving objects (§4) do not feed the background
@@ -495,8 +495,6 @@ class MosaicBuilder:
                 sample = cv2.remap(image, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
                 if gain != 1.0:
                     sample = cv2.convertScaleAbs(sample, alpha=gain)
-                if b in self._done:
-                    continue
                 stack = self._stacks.setdefault(b, [])
                 # the object pixels are kept apart: a place every sample of which is a
                 # mover is known as such, and filled from around it (_median_band, finish)

@@ -297,13 +297,19 @@ def _onto_first(
     h, w = grey0.shape
     back = cv2.warpPerspective(grey_e, m, (w, h), flags=_INVERSE_LINEAR)
     ones = np.full(grey_e.shape, 255, np.uint8)
-    cover = cv2.warpPerspective(ones, m, (w, h), flags=_INVERSE_LINEAR) == 255
-    if cover.sum() < 64:
+    inside = cv2.warpPerspective(ones, m, (w, h), flags=_INVERSE_LINEAR)
+    cover = inside == 255
+    mask = cover.view(np.uint8)
+    count = cv2.countNonZero(mask)
+    if count < 64:
         return back, cover
-    hs = np.bincount(back[cover], minlength=256).cumsum() / cover.sum()
-    hr = np.bincount(grey0[cover], minlength=256).cumsum() / cover.sum()
+    # OpenCV's histograms and table lookup: the same counts as NumPy's masked bincount
+    # and fancy indexing, at a fifth of their cost (the remeasure rounds call this 700
+    # times a turn)
+    hs = cv2.calcHist([back], [0], mask, [256], [0, 256]).ravel().astype(float).cumsum() / count
+    hr = cv2.calcHist([grey0], [0], mask, [256], [0, 256]).ravel().astype(float).cumsum() / count
     lut = np.searchsorted(hr, hs, side="left").clip(0, 255).astype(np.uint8)
-    return lut[back], cover
+    return cv2.LUT(back, lut), cover
 
 
 def _overlap_residual(grey0: np.ndarray, back: np.ndarray, cover: np.ndarray) -> float:

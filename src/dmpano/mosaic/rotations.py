@@ -199,12 +199,18 @@ def _undo_band_projection(
         jac = np.stack(
             [(resid(exp_so3(eps * np.eye(3)[k]) @ r) - e0) / eps for k in range(3)], axis=-1
         )
-        jtj = np.swapaxes(jac, -1, -2) @ jac + 1e-12 * np.eye(3)
+        jtj = np.swapaxes(jac, -1, -2) @ jac
+        # damped relative to its own size: an angle a pair's band does not see (a grid's
+        # few textured blocks in a row) left the matrix singular at 1e5-1e6 px^2 a radian
+        # (hard sweep 17, a LinAlgError out of the build)
+        damp = 1e-9 * np.trace(jtj, axis1=-2, axis2=-1) + 1e-12
+        jtj = jtj + damp[..., None, None] * np.eye(3)
         step = -np.linalg.solve(jtj, (np.swapaxes(jac, -1, -2) @ e0[..., None]))[..., 0]
         r = exp_so3(step) @ r
         if np.abs(step).max() < 1e-10:
             break
-    return r
+    # a band with no texture at all has no projection to undo: its Procrustes rotation
+    return np.where((tr > 0)[:, None, None], r, r0)
 
 
 def pair_rotation(m_pix: np.ndarray, focal: float, width: int, height: int) -> np.ndarray:

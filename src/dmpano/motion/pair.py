@@ -218,14 +218,14 @@ def _residual(
     """:func:`residual` of a motion in working pixels."""
     level = min(level, len(ref.pyr) - 1)
     warped = _warp(cur.as_float(level), m_pix, level, cv2.BORDER_CONSTANT, -1e4)
-    valid = warped > -1.0
-    n = int(valid.sum())
+    valid = (warped > -1.0).view(np.uint8)
+    n = cv2.countNonZero(valid)
     if n == 0:
         return float("inf"), 0.0, 1.0
-    a = ref.pyr[level][valid].astype(np.float32)
-    b = warped[valid]
-    gain = float(a.mean() / max(float(b.mean()), 1e-3))
-    return float(np.abs(b - a).mean()), n / valid.size, gain
+    # masked means in OpenCV: no copies of the overlap (a millisecond a pair at 384x288)
+    gain = cv2.mean(ref.pyr[level], valid)[0] / max(cv2.mean(warped, valid)[0], 1e-3)
+    mad = cv2.mean(cv2.absdiff(warped, ref.as_float(level)), valid)[0]
+    return mad, n / valid.size, gain
 
 
 #: with an exclusion mask, a block is dropped when more than this fraction of it is

@@ -150,6 +150,12 @@ def band_information(model: BandModel, wgt: np.ndarray) -> dict:
     return {"points": np.stack([u, v], axis=1) / s, "weights": t * s * s}
 
 
+def _below(x: float) -> np.float32:
+    """The largest float32 not above ``x``."""
+    f = np.float32(x)
+    return f if f <= x else np.nextafter(f, np.float32(0.0))
+
+
 def refine_direct(
     model: BandModel,
     ref: np.ndarray,
@@ -234,7 +240,11 @@ def refine_direct(
         mad = float(absr.mean())
         # per-pixel re-weighting in the form of eq. 10-11 (rho has a floor): pixels of an
         # object that moves differently (a walker on the centre band) stop pulling
-        rho = max(1.4826 * fast_median(absr), rho_min)
+        rho = rho_min
+        # the scale has a floor: when more than half the residuals lie under it, so does
+        # their median, and a count is far cheaper than the partition that finds it
+        if 2 * np.count_nonzero(absr < _below(rho_min / 1.4826)) <= absr.size:
+            rho = max(1.4826 * fast_median(absr), rho_min)
         wgt = err * np.float32(1.0 / rho)  # base / (1 + (err / rho)^2), in place
         np.multiply(wgt, wgt, out=wgt)
         wgt += np.float32(1.0)
