@@ -6,6 +6,7 @@ and close."""
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -107,7 +108,8 @@ def test_stills_register_near_the_similarity_floor(rendered, case):
     assert excess.max() <= 2e-3 * w, (err.round(2), floor.round(2))
     assert excess.mean() <= 0.6e-3 * w, (err.round(2), floor.round(2))
     side = max(motions[1].frame.grey.shape)
-    assert side == min(max(w, h), MotionConfig().work_max_side)  # the working resolution
+    k = math.ceil(max(w, h) / MotionConfig().work_max_side)  # shrunk by a whole factor
+    assert side == max(w, h) // k  # the working resolution
 
 
 def test_without_the_wide_start_the_stills_do_not_register(rendered):
@@ -167,7 +169,7 @@ def test_a_full_turn_of_stills_builds_and_closes(rendered, tmp_path, case):
 @pytest.mark.slow
 def test_a_full_turn_of_6000px_stills_builds_within_2_gb(tmp_path):
     """18 stills of 6000x4000, 24° apart: read at 1600x1067 for the build (frame_max_side),
-    registered at 1280x853; every pair registers, the turn closes with the true focal
+    registered at 800x533; every pair registers, the turn closes with the true focal
     length (in the build's pixels) within 1 %, and no stage peaks above 2 GB."""
     w, h = 6000, 4000
     sweep = Sweep(Equirect.load(bundled_panorama()), stills_config(w, h, 6000.0, 24.0))

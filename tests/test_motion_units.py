@@ -246,3 +246,8 @@ def test_working_size():
     assert working_size(4000, 6000, 1280) == (853, 1280)
     assert working_size(1280, 720, 1280) == (1280, 720)
     assert working_size(3072, 2048, 0) == (3072, 2048)
+    # the motion stage's: by the smallest whole factor (INTER_AREA's fast path)
+    assert working_size(1600, 900, 1280, whole=True) == (800, 450)
+    assert working_size(3840, 2160, 1280, whole=True) == (1280, 720)
+    assert working_size(6000, 4000, 1280, whole=True) == (1200, 800)
+    assert working_size(1280, 720, 1280, whole=True) == (1280, 720)

@@ -594,7 +594,7 @@ def _closing_match(
     gain = 1.0
     if config.mosaic.gain_compensation:
         # mean(frame 0) / mean(frame E) over the overlap
-        _, _, ratio = residual(prepare(closure.image), motion.first, closure.m_e1)
+        _, _, ratio = residual(prepare(closure.image, config.motion), motion.first, closure.m_e1)
         gain = 1.0 / (ratio * chain.gains[closure.frame])
     if chain.spans:
         zs = chain.zooms

@@ -410,15 +410,22 @@ class MosaicBuilder:
         self._object_only = np.zeros((ph, pw), bool) if self._median else None
 
     # -- strips (§3.2) --
-    def _strip_weight(self, t: int) -> np.ndarray:
+    def _strip_weight(self, t: int, c0: int, c1: int) -> np.ndarray:
+        """The strip's weight over frame columns ``c0 .. c1 - 1`` (H, c1 - c0) float32."""
         half = self.geo.strip_half[t]
-        wcol = np.clip(1.0 - np.abs(self._cols) / half, 0.0, 1.0)
-        return np.broadcast_to(wcol, (self.geo.height, self.geo.width)).astype(np.float32)
+        wcol = np.clip(1.0 - np.abs(self._cols[c0:c1]) / half, 0.0, 1.0)
+        return np.ascontiguousarray(
+            np.broadcast_to(wcol, (self.geo.height, c1 - c0)), dtype=np.float32
+        )
 
     def _paste_strip(self, t: int, image: np.ndarray) -> None:
         geo = self.geo
         cx = (geo.width - 1) / 2.0
         hs = geo.strip_half[t]
+        # only the strip's columns (and a margin for the interpolation) are warped: the
+        # weight is 0 outside them, so the sums are those of the whole frame's warp
+        c0 = max(0, math.floor(cx - hs) - 2)
+        c1 = min(geo.width, math.ceil(cx + hs) + 3)
         pts = np.array(
             [[cx - hs, 0], [cx + hs, 0], [cx - hs, geo.height - 1], [cx + hs, geo.height - 1]]
         )
@@ -430,12 +437,13 @@ class MosaicBuilder:
             return
         ox, oy = geo.mosaic_origin
         shift = np.array([[1.0, 0, -ox - x0], [0, 1.0, -oy - y0], [0, 0, 1.0]])
-        a = (shift @ geo.to_mosaic[t])[:2]
+        crop = np.array([[1.0, 0, c0], [0, 1.0, 0], [0, 0, 1.0]])  # crop px -> frame px
+        a = (shift @ geo.to_mosaic[t] @ crop)[:2]
         size = (x1 - x0, y1 - y0)
         border = cv2.BORDER_CONSTANT
-        img = cv2.warpAffine(image, a, size, flags=cv2.INTER_LINEAR, borderMode=border)
+        img = cv2.warpAffine(image[:, c0:c1], a, size, flags=cv2.INTER_LINEAR, borderMode=border)
         wgt = cv2.warpAffine(
-            self._strip_weight(t), a, size, flags=cv2.INTER_LINEAR, borderMode=border
+            self._strip_weight(t, c0, c1), a, size, flags=cv2.INTER_LINEAR, borderMode=border
         )
         gain = np.float32(geo.gains[t])
         self._acc[y0:y1, x0:x1] += img.astype(np.float32) * (wgt * gain)[..., None]
@@ -526,10 +534,11 @@ class MosaicBuilder:
         """The temporal median of one band's samples (§3.4), written into the background."""
         raw = np.stack([s for s, _, _ in items]).astype(np.uint16)  # (K, H, B, 3)
         ok = np.stack([m for _, m, _ in items])  # (K, H, B)
-        med, count = _masked_median(raw.copy(), ok)
+        movers = any(seen is not None for _, _, seen in items)
+        med, count = _masked_median(raw.copy() if movers else raw, ok)  # sorts in place
         b0, b1 = band
         filled = count > 0
-        if any(seen is not None for _, _, seen in items):
+        if movers:
             # a place every sample of which shows a mover (one that stayed there while the
             # camera looked): neither a hole nor the mover; marked, and filled from the
             # background around it once every band is done (finish)
@@ -540,7 +549,7 @@ class MosaicBuilder:
                 med[lost] = med_all[lost]
                 filled |= lost
                 self._object_only[:, b0:b1] |= lost
-        self.background[:, b0:b1][filled] = med[filled].astype(np.uint8)
+        np.copyto(self.background[:, b0:b1], med.astype(np.uint8), where=filled[..., None])
         self._filled[:, b0:b1] |= filled
 
     def _wait(self) -> None:
@@ -647,7 +656,8 @@ class MosaicBuilder:
 def _masked_median(vals: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel median of the samples ``vals`` (K, H, B, 3) uint16 where ``ok`` (K, H, B):
     (H, B, 3) and the count (H, B). ``vals`` is sorted in place."""
-    vals[~ok] = 256  # invalid samples sort last
+    # invalid samples sort last (256 and above; a broadcast OR, no boolean gather)
+    vals |= (~ok)[..., None].astype(np.uint16) << 8
     vals.sort(axis=0)
     count = ok.sum(axis=0)
     idx = np.maximum(count - 1, 0) // 2
@@ -655,12 +665,14 @@ def _masked_median(vals: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def _normalise(acc: np.ndarray, wsum: np.ndarray) -> np.ndarray:
-    """Weighted sums (H, W, 3) float32 over weights (H, W) -> uint8 image, 0 where unseen."""
-    # 1 / w where seen and 0 elsewhere: one multiply, no boolean gather and scatter
+    """Weighted sums (H, W, 3) float32 over weights (H, W) -> uint8 image, 0 where unseen.
+    ``acc`` is overwritten (the builder's last use of it)."""
+    # 1 / w where seen and 0 elsewhere: one multiply, no boolean gather and scatter; in
+    # place, then rounded and saturated by OpenCV in one pass (a 10186 x 1228 conic mosaic
+    # at 1080p: 0.49 s and a 150 MB temporary before)
     inv = np.divide(1.0, wsum, out=np.zeros_like(wsum), where=wsum > 1e-6)
-    img = acc * inv[..., None]
-    img += 0.5
-    return np.clip(img, 0, 255, out=img).astype(np.uint8)
+    np.multiply(acc, inv[..., None], out=acc)
+    return cv2.convertScaleAbs(acc)
 
 
 def build_panorama(

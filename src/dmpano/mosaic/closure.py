@@ -32,7 +32,7 @@ import numpy as np
 
 from dmpano.geometry import Similarity
 from dmpano.motion import MotionConfig, register_pair
-from dmpano.motion.pair import prepare, refine_motion
+from dmpano.motion.pair import Prepared, prepare, prepare_like, refine_motion
 from dmpano.motion.wide import feature_seed
 
 _THUMB = 8  # thumbnail reduction factor
@@ -422,17 +422,19 @@ def remeasure_on_rotation(
     for i, j in links:
         back_to.setdefault(i, []).append(j)
     oldest = {i: min(js) for i, js in back_to.items()}
-    window: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}  # pos -> (grey, objects)
+    # pos -> (the frame as prepared, its objects at the working resolution): frames larger
+    # than the working size are warped and refined there (a 1600-pixel frame warped at full
+    # size and shrunk again cost 10 ms a link)
+    window: dict[int, tuple[Prepared, np.ndarray | None]] = {}
     out: dict[tuple[int, int], np.ndarray] = {}
     for pos, frame in enumerate(frames):
-        grey = _grey(getattr(frame, "image", frame))
-        mask = None if exclude is None else exclude(pos)  # once a frame, kept with it
-        window[pos] = (grey, mask)
-        cur = prepare(grey, config) if back_to.get(pos) else None  # once for all its links
+        cur = prepare(_grey(getattr(frame, "image", frame)), config)
+        mask = None if exclude is None else cur.mask_to_work(exclude(pos))  # once a frame
+        window[pos] = (cur, mask)
         for j in back_to.get(pos, []):
             if j in window:
-                grey_j, mask_j = window[j]
-                m = _remeasure(grey, cur, grey_j, predict(pos, j), config, mask, mask_j)
+                ref, mask_j = window[j]
+                m = _remeasure(cur, ref, predict(pos, j), config, mask, mask_j)
                 if m is not None:
                     out[(pos, j)] = m
         # keep only the frames a later link reaches back to
@@ -445,30 +447,32 @@ def remeasure_on_rotation(
 
 
 def _remeasure(
-    grey_i: np.ndarray,
-    cur,
-    grey_j: np.ndarray,
+    cur: Prepared,
+    ref: Prepared,
     hom: np.ndarray,
     config: MotionConfig,
     mask_i: np.ndarray | None = None,
     mask_j: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """The homography frame i px -> frame j px, ``hom`` corrected by the direct refinement
-    of frame i (``grey_i``, and ``cur`` as prepared) against frame j warped back onto it
-    (the remainder is a pixel or so: no block matching, as for the long links), the
-    objects' pixels ``mask_i``, ``mask_j`` (H, W) bool left out; None when the refinement
-    fails or the remainder is large."""
-    back, cover = _onto_first(grey_i, grey_j, hom)
+    of frame i (``cur``) against frame j (``ref``) warped back onto it (the remainder is a
+    pixel or so: no block matching, as for the long links), at the working resolution;
+    the objects' pixels ``mask_i``, ``mask_j`` (working size, bool) left out; None when
+    the refinement fails or the remainder is large."""
+    hom_w = cur.motion_to_work(hom)
+    back, cover = _onto_first(cur.grey, ref.grey, hom_w)
     if cover.mean() < 0.1:
         return None
     ignore = ~cover
     if mask_i is not None:
         ignore |= mask_i
     if mask_j is not None:
-        h, w = grey_i.shape
-        moved = cv2.warpPerspective(mask_j.astype(np.uint8), hom, (w, h), flags=_INVERSE_LINEAR)
+        h, w = cur.grey.shape
+        moved = cv2.warpPerspective(mask_j.astype(np.uint8), hom_w, (w, h), flags=_INVERSE_LINEAR)
         ignore |= moved > 0
-    m, mad = refine_motion(prepare(back, config), cur, np.eye(3), config, exclude=ignore)
+    m, mad = refine_motion(
+        prepare_like(back, cur, config), cur, np.eye(3), config, exclude_work=ignore
+    )
     if not np.isfinite(mad) or not np.all(np.isfinite(m)):
         return None
     theta = Similarity.from_pixel_matrix(m, cur.width, cur.height)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -127,20 +128,24 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def working_size(width: int, height: int, max_side: int) -> tuple[int, int]:
+def working_size(width: int, height: int, max_side: int, whole: bool = False) -> tuple[int, int]:
     """The size ``(w, h)`` a ``width x height`` frame is worked at: its own, or shrunk
-    (aspect kept, INTER_AREA) so that its longer side is ``max_side`` (0: never shrunk).
+    (aspect kept, INTER_AREA) so that its longer side is at most ``max_side`` (0: never
+    shrunk); with ``whole``, by the smallest whole factor that does it.
 
     The one place that decides a working resolution: :func:`prepare` registers frames
-    at ``MotionConfig.work_max_side`` (a 6000 x 4000 still is matched at 1280 x 853, as
-    cheaply as a 1280-pixel frame, and the block matching's search windows, thresholds
-    and the similarity's keystone error stay in the pixels the method is tuned for), and
-    the build reads its frames at ``BuildConfig.frame_max_side``
-    (:func:`dmpano.pipeline.run_pipeline`).
+    at ``MotionConfig.work_max_side`` by a whole factor (a 1600 x 900 frame at 800 x 450,
+    a 6000 x 4000 still at 1200 x 800: the cost of a frame of that size, the block
+    matching's search windows, thresholds and the similarity's keystone error in the
+    pixels the method is tuned for, and INTER_AREA's fast path), and the build reads its
+    frames at ``BuildConfig.frame_max_side`` (:func:`dmpano.pipeline.run_pipeline`).
     """
     if max_side <= 0 or max(width, height) <= max_side:
         return width, height
     k = max(width, height) / max_side
+    if whole:
+        k = math.ceil(k)
+        return max(1, width // k), max(1, height // k)
     return max(1, round(width / k)), max(1, round(height / k))
 
 
@@ -162,7 +167,7 @@ def prepare(image: np.ndarray, config: MotionConfig = MotionConfig()) -> Prepare
     )
     grey = to_grey(image)
     full = grey.shape[::-1]
-    size = working_size(*full, config.work_max_side)
+    size = working_size(*full, config.work_max_side, whole=True)
     if size != full:
         grey = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
     grey = np.ascontiguousarray(grey)
@@ -175,6 +180,22 @@ def prepare(image: np.ndarray, config: MotionConfig = MotionConfig()) -> Prepare
     return Prepared(
         grey=grey, pyr=build_pyramid(grey, levels), full_size=None if size == full else full
     )
+
+
+def prepare_like(grey: np.ndarray, like: Prepared, config: MotionConfig) -> Prepared:
+    """A grey image at ``like``'s working resolution (h, w) uint8, prepared as a frame of
+    ``like``'s full size (an image warped at the working resolution: motions in and out
+    stay in full-resolution pixels); :func:`prepare` of it when ``like`` is not shrunk."""
+    if not like.shrunk:
+        return prepare(grey, config)
+    check_param(
+        grey.shape == like.grey.shape,
+        "grey",
+        f"an image of the working size {like.grey.shape}",
+        grey.shape,
+    )
+    grey = np.ascontiguousarray(grey)
+    return Prepared(grey=grey, pyr=build_pyramid(grey, len(like.pyr)), full_size=like.full_size)
 
 
 def _level_matrix(m_pix: np.ndarray, level: int) -> np.ndarray:
@@ -572,6 +593,8 @@ def refine_motion(
     config: MotionConfig = MotionConfig(),
     info_out: dict | None = None,
     exclude: np.ndarray | None = None,
+    *,
+    exclude_work: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Refine a predicted motion (current -> reference, pixels) by the direct centre-band
     refinement alone, with no block matching: for pairs whose motion is already known to a
@@ -579,7 +602,8 @@ def refine_motion(
 
     ``m_pix``, the result and ``info_out`` are in full-resolution pixels (the refinement
     itself runs at the working resolution, see :func:`prepare`); ``exclude`` (H, W) bool,
-    optional: reference pixels to ignore (moving objects).
+    optional: reference pixels to ignore (moving objects); ``exclude_work``: the same at
+    the working resolution (h, w), for a caller that warped there.
 
     Returns
     -------
@@ -587,7 +611,7 @@ def refine_motion(
         The refined motion and the band's mean absolute residual (grey levels).
     """
     top = min(config.direct_level + config.direct_levels, len(ref.pyr) - 1)
-    exclude = ref.mask_to_work(exclude)
+    exclude = ref.mask_to_work(exclude) if exclude_work is None else exclude_work
     mask = None if exclude is None else (~np.asarray(exclude, bool)).astype(np.float32)
     info: dict | None = None if info_out is None else {}
     m, mad = _refine_levels(ref, cur, ref.motion_to_work(m_pix), top, config, mask, info_out=info)
