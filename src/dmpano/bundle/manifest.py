@@ -73,8 +73,8 @@ def _fast_validator():
     """The schema compiled to Python by fastjsonschema: 4 ms a 247-frame manifest against
     90 ms for jsonschema, which a build paid three times. It only says yes or no;
     jsonschema still names the problem. The schema uses no keyword whose meaning changed
-    after draft 7, so the verdicts agree (``tests/test_bundle.py`` mutates manifests and
-    compares them)."""
+    after draft 7, so the verdicts agree (``tests/test_manifest_fuzz.py`` mutates
+    manifests and compares them)."""
     import fastjsonschema
 
     return fastjsonschema.compile(manifest_schema())
