@@ -65,7 +65,10 @@ def _sweep(work: Path, size: int, fps: int) -> Path:
             seed=3,
         )
         t = time.perf_counter()
-        write_sweep(bundled_panorama(), d, cfg, video="h264", bitrate=rate, force=True)
+        # no PNG frames: a 4K turn would keep 12 MB of them a frame
+        write_sweep(
+            bundled_panorama(), d, cfg, video="h264", bitrate=rate, force=True, frames=False
+        )
         print(f"rendered {d.name} in {time.perf_counter() - t:.0f} s", flush=True)
     return d
 

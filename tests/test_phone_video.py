@@ -5,6 +5,8 @@ the panorama stay in the pixels the frames were read at."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -24,11 +26,20 @@ SWEEP = SweepConfig(
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     d = tmp_path_factory.mktemp("phone") / "sweep"
-    truth = write_sweep(bundled_panorama(), d, SWEEP, video="h264", bitrate="16M")
+    truth = write_sweep(bundled_panorama(), d, SWEEP, video="h264", bitrate="16M", frames=False)
     result = run_pipeline(
         open_frames(d / "sweep.mp4"), BuildConfig(objects=ObjectsConfig(enabled=False))
     )
-    return truth, result
+    return truth, result, d
+
+
+def test_a_sweep_without_frames_is_its_video_and_truth(built):
+    """``write_sweep(frames=False)`` (what bench/phone.py renders 4K turns with): no PNG
+    frames, ``truth.json`` says so, and the video holds every frame."""
+    truth, result, d = built
+    assert not (d / "frames").exists()
+    assert json.loads((d / "truth.json").read_text())["frames_dir"] is None
+    assert len(result.motions) == truth.n_frames
 
 
 def _in_read_pixels(m: np.ndarray, k: float) -> np.ndarray:
@@ -39,7 +50,7 @@ def _in_read_pixels(m: np.ndarray, k: float) -> np.ndarray:
 
 
 def test_1080p_is_read_at_1600_and_registered_at_800(built):
-    _, result = built
+    _, result, _ = built
     assert (result.source["width"], result.source["height"]) == (1600, 900)
     sizes = {m.result.diagnostics.get("working_size") for m in result.motions[1:]}
     assert sizes == {(800, 450)}
@@ -49,7 +60,7 @@ def test_1080p_pairs_are_registered_to_a_fraction_of_a_working_pixel(built):
     """Every pair registers; the central band's error against the truth (in the read
     pixels, 1600 wide) is at most 0.5 working pixels (1 read pixel) for every pair (0.22
     median, 0.26 px worst when written)."""
-    truth, result = built
+    truth, result, _ = built
     assert all(m.result.ok for m in result.motions[1:]), [m.result.reason for m in result.motions]
     k = 1600 / W
     est = np.array([m.result.to_prev for m in result.motions])
@@ -62,7 +73,7 @@ def test_1080p_pairs_are_registered_to_a_fraction_of_a_working_pixel(built):
 def test_1080p_panorama_keeps_the_read_resolution(built):
     """The open pan's focal length is the read frames' (f = 1600 at 1600 px) within 5 %,
     and the panorama is as tall as a frame read."""
-    _, result = built
+    _, result, _ = built
     geo = result.geometry
     assert not geo.wraps
     assert abs(geo.focal / 1600.0 - 1.0) < 0.05, geo.focal

@@ -844,3 +844,22 @@ def test_a_sprite_speed_sets_every_sprite_and_changes_nothing_else():
     assert np.array_equal(free.R, slow.R)
     with pytest.raises(ParameterError, match="sprite_speed_deg"):
         SweepConfig(sprite_speed_deg=-1.0)
+
+
+def test_a_4k_cameras_cylinder_renders_in_runs():
+    """The true cylinder of a 3840-px camera, supersampled, is 48 000 columns: more than
+    OpenCV's remap takes at once (it raised). Rendered in runs of columns, it equals the
+    one-piece render wherever that one fits."""
+    from dmpano.synth import cylinder as cyl
+
+    wide = cyl.render_cylinder(bundled_panorama(), 3840.0, 8, supersample=2)
+    assert wide.shape == (8, cyl.cylinder_width(3840.0), 3)
+    assert wide.std() > 5  # real content, not a blank fill
+    one = cyl.render_cylinder(bundled_panorama(), 800.0, 40, supersample=2)
+    default = cyl._RUN_COLUMNS
+    try:
+        cyl._RUN_COLUMNS = 1000  # five runs for this 5027-column cylinder
+        again = cyl.render_cylinder(bundled_panorama(), 800.0, 40, supersample=2)
+    finally:
+        cyl._RUN_COLUMNS = default
+    assert np.array_equal(again, one)

@@ -95,12 +95,24 @@ def render_cylinder(
     yaw = math.radians(yaw0_deg) + TWO_PI * xs / width
     lam = np.mod(yaw + math.pi, TWO_PI) - math.pi  # longitude of (sin yaw, h, cos yaw)
     phi = -np.arctan((ys - horizon_row) / focal_px)  # atan2(-h, 1)
-    lam2 = np.broadcast_to(lam[None, :], (len(ys), len(xs)))
-    phi2 = np.broadcast_to(phi[:, None], (len(ys), len(xs)))
-    fine = pano.sample_lonlat(lam2, phi2)
-    if s == 1:
-        return fine
-    return cv2.resize(fine, (width, height_px), interpolation=cv2.INTER_AREA)
+    # in runs of columns: OpenCV's remap takes fewer than 32767 of them (a 4K camera's
+    # cylinder, supersampled, is 48 000 wide), and the fine grid of a run is what is held;
+    # each run spans whole output columns, so INTER_AREA averages the same s x s blocks
+    out = []
+    for c0 in range(0, width, _RUN_COLUMNS):
+        c1 = min(width, c0 + _RUN_COLUMNS)
+        cols = lam[c0 * s : c1 * s]
+        lam2 = np.broadcast_to(cols[None, :], (len(ys), len(cols)))
+        phi2 = np.broadcast_to(phi[:, None], (len(ys), len(cols)))
+        fine = pano.sample_lonlat(lam2, phi2)
+        if s > 1:
+            fine = cv2.resize(fine, (c1 - c0, height_px), interpolation=cv2.INTER_AREA)
+        out.append(fine)
+    return out[0] if len(out) == 1 else np.concatenate(out, axis=1)
+
+
+#: output columns rendered at a time by :func:`render_cylinder`
+_RUN_COLUMNS = 4096
 
 
 def _border_points(width: int, height: int, step: float = 4.0) -> np.ndarray:

@@ -1060,6 +1060,7 @@ def write_sweep(
     cylinder: bool = True,
     progress: Callable[[int, int], None] | None = None,
     bitrate: str | int | None = None,
+    frames: bool = True,
 ) -> Truth:
     """Render a sweep and write it to ``out_dir`` atomically.
 
@@ -1092,6 +1093,10 @@ def write_sweep(
         ``lossless`` tells whether every frame came back bit-exact).
     cylinder : bool
         Also render ``cylinder.png``.
+    frames : bool
+        Also write every frame as ``frames/NNNNN.png`` (default). Without them (a 4K turn
+        would keep 12 MB of PNG a frame) the video is not verified against them and
+        ``truth.json`` says ``"frames_dir": null``.
     progress : callable(done, total), optional
         Called after each frame (``total`` counts frames plus one step for the cylinder).
     bitrate : str or int, optional
@@ -1137,7 +1142,9 @@ def write_sweep(
     total_steps = n + (1 if cylinder else 0)
     tmp = parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
-        (tmp / "frames").mkdir(parents=True)
+        tmp.mkdir(parents=True)
+        if frames:
+            (tmp / "frames").mkdir()
         has_sprites = bool(sweep.truth.sprites)
         if has_sprites:
             (tmp / "masks").mkdir()
@@ -1150,7 +1157,8 @@ def write_sweep(
         visible = []
         try:
             for fr in sweep:
-                _imwrite(tmp / "frames" / f"{fr.index:05d}.png", fr.image)
+                if frames:
+                    _imwrite(tmp / "frames" / f"{fr.index:05d}.png", fr.image)
                 if has_sprites:
                     _imwrite(tmp / "masks" / f"{fr.index:05d}.png", fr.mask)
                     _imwrite(tmp / "sprite_ids" / f"{fr.index:05d}.png", fr.ids)
@@ -1180,7 +1188,7 @@ def write_sweep(
                         "crf": None if bps is not None else H264_CRF,
                     }
                 )
-            if verify_video:
+            if verify_video and frames:
                 nread, mean_db, min_db = video_psnr(tmp / "sweep.mp4", tmp / "frames")
                 video_info.update(
                     {
@@ -1214,9 +1222,10 @@ def write_sweep(
                 "video": video_info,
             }
         )
-        (tmp / "truth.json").write_text(
-            json.dumps(truth.to_json_dict(), indent=1) + "\n", encoding="utf-8"
-        )
+        doc = truth.to_json_dict()
+        if not frames:
+            doc["frames_dir"] = None
+        (tmp / "truth.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
         check_replaceable(out, force, _is_sweep_folder, "a sweep folder (with truth.json)")
         if out.exists():
             trash = parent / f".{out.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"
