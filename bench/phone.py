@@ -13,7 +13,8 @@ For each frame size (1920x1080, 3840x2160) and frame rate (30, 60 fps) it render
 hand-held turn of the bundled panorama with :mod:`dmpano.synth` (f = the frame width,
 a 55.6° lens; 390° of pan at 3°/frame at 30 fps and 1.5°/frame at 60 fps, i.e. the same
 turn in the same 4.3 s; bounded wobble ±1.5°; H.264 at a phone's bit rate, 16 Mbit/s at
-1080p and 45 Mbit/s at 4K), then, in the same run and each in a fresh process:
+1080p and 45 Mbit/s at 4K; no PNG frames, ``write_sweep(frames=False)``), then, in the
+same run and each in a fresh process:
 
 * decoding alone: ``ffmpeg -threads 0 -i sweep.mp4 -f null -`` (Debian's ffmpeg, every
   core), and OpenCV's reader (``cv2.VideoCapture.read`` over every frame, what dmpano's
