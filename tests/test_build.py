@@ -182,3 +182,18 @@ def test_memory_does_not_follow_the_video_length(tmp_path):
     # 4 MiB hold 50 of the 418 frames: the cache stops there (the rest are read again);
     # 1 MiB of slack for the median worker's timing (two bands may wait for it)
     assert peaks[1] + 3.0 * 2**20 < peaks[2] < peaks[1] + 5.0 * 2**20, mib
+
+
+def test_a_bad_frame_cache_is_named_and_nothing_is_written(tmp_path):
+    """``build`` keeps its frame cache for the report, made before the pipeline runs: a
+    bad ``frame_cache_mb`` is still refused by that name (not as the cache's byte budget),
+    and no output folder is left."""
+    from dmpano.errors import ParameterError
+    from dmpano.pipeline import build
+
+    src = tmp_path / "sweep"
+    cfg = SweepConfig(width=192, height=144, focal_px=192.0, pan_deg=40.0, overlap_deg=0.0)
+    write_sweep(bundled_panorama(), src, cfg, video="none", verify_video=False)
+    with pytest.raises(ParameterError, match=r"^frame_cache_mb: expected a finite number"):
+        build(src / "frames", tmp_path / "out", config=BuildConfig(frame_cache_mb=-5))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep"]

@@ -285,6 +285,20 @@ def run_pipeline(
     return result
 
 
+def frame_cache(config: BuildConfig) -> FrameCache:
+    """An empty cache of decoded frames of ``config.frame_cache_mb`` MiB (checked here)."""
+    check_param(
+        isinstance(config.frame_cache_mb, int | float)
+        and not isinstance(config.frame_cache_mb, bool)
+        and math.isfinite(config.frame_cache_mb)
+        and config.frame_cache_mb >= 0,
+        "frame_cache_mb",
+        "a finite number of MiB >= 0",
+        config.frame_cache_mb,
+    )
+    return FrameCache(int(config.frame_cache_mb * 2**20))
+
+
 @dataclass
 class _Run:
     """What the stages of one build share: the frames (read at the build's size), the
@@ -303,15 +317,8 @@ class _Run:
         cls, source, config: BuildConfig, progress, memory: PeakMemory | None, cache=None
     ) -> _Run:
         """Check the build's own parameters and set the size every pass reads frames at."""
-        check_param(
-            isinstance(config.frame_cache_mb, int | float)
-            and not isinstance(config.frame_cache_mb, bool)
-            and math.isfinite(config.frame_cache_mb)
-            and config.frame_cache_mb >= 0,
-            "frame_cache_mb",
-            "a finite number of MiB >= 0",
-            config.frame_cache_mb,
-        )
+        own = cache is None
+        cache = frame_cache(config) if own else cache
         check_param(
             isinstance(config.frame_max_side, int) and config.frame_max_side >= 0,
             "frame_max_side",
@@ -330,10 +337,10 @@ class _Run:
         return cls(
             source,
             config,
-            FrameCache(int(config.frame_cache_mb * 2**20)) if cache is None else cache,
+            cache,
             progress or (lambda stage, n, total: None),
             memory if memory is not None else PeakMemory(),
-            own_cache=cache is None,
+            own_cache=own,
         )
 
     @property
@@ -1056,7 +1063,7 @@ def build(
         memory = PeakMemory(reset=True)  # per-stage peaks (see PeakMemory)
         # the frames stay cached until the report has read its own (seeking an FFV1 video
         # costs 75 ms a frame here, 16 ms for H.264)
-        cache = FrameCache(int(config.frame_cache_mb * 2**20))
+        cache = frame_cache(config)
         result = run_pipeline(source, config, progress, debug_dir=debug, memory=memory, cache=cache)
 
         def read_frame(index: int) -> np.ndarray:
