@@ -21,6 +21,14 @@ from dmpano.errors import BundleError, DmpanoError
 from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
 from dmpano.view.site import assemble
 
+#: how the fuzz tests run: reproducible from the seed alone, without a deadline (a build
+#: of the module fixture is slow) and sharing that fixture
+FUZZ = dict(
+    database=None,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+
 SWEEP = SweepConfig(
     width=192, height=144, focal_px=192.0, seed=1, pan_deg=150.0, overlap_deg=0.0,
     pan_speed_deg=2.5,
@@ -155,12 +163,7 @@ def test_the_valid_manifest_opens(valid):
     use(Bundle.open(folder), dist)
 
 
-@settings(
-    max_examples=200,
-    database=None,
-    deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
+@settings(max_examples=200, **FUZZ)
 @given(data=st.data())
 def test_a_mutated_manifest_opens_or_is_a_bundle_error(valid, data):
     folder, manifest, dist = valid
@@ -225,12 +228,7 @@ def test_deep_nesting_and_infinite_numbers_are_bundle_errors(valid, text):
         Bundle.open(folder)
 
 
-@settings(
-    max_examples=300,
-    database=None,
-    deadline=None,
-    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-)
+@settings(max_examples=300, **FUZZ)
 @given(data=st.data())
 def test_the_fast_schema_check_agrees_with_jsonschema(valid, data):
     """The build's yes/no check (fastjsonschema) and jsonschema, which names the problem,

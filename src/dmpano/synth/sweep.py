@@ -1222,10 +1222,9 @@ def write_sweep(
                 "video": video_info,
             }
         )
-        doc = truth.to_json_dict()
-        if not frames:
-            doc["frames_dir"] = None
-        (tmp / "truth.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        (tmp / "truth.json").write_text(
+            json.dumps(truth.to_json_dict(frames), indent=1) + "\n", encoding="utf-8"
+        )
         check_replaceable(out, force, _is_sweep_folder, "a sweep folder (with truth.json)")
         if out.exists():
             trash = parent / f".{out.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"

@@ -18,7 +18,8 @@
       "zoom_segments": [{"at_fraction": 0.5, "first": f, "last": l, "peak_scale": k,
                          "hold": [h0, h1]}],
       "sprites": [{"id": 1, "kind": "walker", "yaw0_deg": ..., ...}],
-      "frames_dir": "frames/", "masks": "masks/" or null, "sprite_ids": "sprite_ids/" or null,
+      "frames_dir": "frames/" or null, "masks": "masks/" or null,
+      "sprite_ids": "sprite_ids/" or null,
       "video": {"file": "sweep.mp4", "fourcc": "FFV1" | "mp4v" | "avc1", "frames": N,
                 "psnr_db": mean, "min_psnr_db": worst, "lossless": bool,
                 H.264 only: "encoder": "libx264", "pix_fmt": "yuv420p",
@@ -207,8 +208,9 @@ class Truth:
 
     # -------------------------------------------------------------- serialisation
 
-    def to_json_dict(self) -> dict:
-        """The ``truth.json`` document (see the module docstring)."""
+    def to_json_dict(self, with_frames: bool = True) -> dict:
+        """The ``truth.json`` document (see the module docstring); ``with_frames``: whether the
+        sweep's PNG frames were written (``"frames_dir"`` null when not)."""
         n = self.n_frames
         vis = self.sprite_ids_visible or tuple(() for _ in range(n))
         frames = []
@@ -241,7 +243,7 @@ class Truth:
             "frames": frames,
             "zoom_segments": [z.to_dict() for z in self.zoom_segments],
             "sprites": [s.to_dict() for s in self.sprites],
-            "frames_dir": "frames/",
+            "frames_dir": "frames/" if with_frames else None,
             "masks": "masks/" if has_sprites else None,
             "sprite_ids": "sprite_ids/" if has_sprites else None,
             "video": self.video,
