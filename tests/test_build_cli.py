@@ -111,11 +111,21 @@ def test_closing_sweep_builds_a_360_bundle(tmp_path, sweeps):
     assert "partial panorama" not in err
 
 
-def test_quiet_prints_nothing(tmp_path, sweeps):
-    proc = dmpano("build", sweeps["closing"], "-o", "out", "--quiet", cwd=tmp_path)
+def test_quiet_prints_nothing_and_the_texture_cap_shrinks_only_the_equirect(tmp_path, sweeps):
+    proc = dmpano(
+        "build", sweeps["closing"], "-o", "out", "--quiet", "--max-texture-px", "400", cwd=tmp_path
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "" and proc.stderr == ""
-    assert Bundle.open(tmp_path / "out").manifest["panorama"]["wraps"] is True
+    bundle = Bundle.open(tmp_path / "out")
+    pano = bundle.manifest["panorama"]
+    assert pano["wraps"] is True and pano["width"] > 400
+    eq = pano["equirect"]
+    img = cv2.imread(str(bundle.path / eq["image"]))
+    assert img.shape[1] == eq["FullPanoWidthPixels"] == 400
+    assert eq["scale"] == pytest.approx(400 / pano["width"])
+    # the panorama itself (what the video coding and the watch read) keeps its resolution
+    assert cv2.imread(str(bundle.path / pano["image"])).shape[1] == pano["width"]
 
 
 def test_partial_pan_is_a_result(tmp_path, sweeps):

@@ -531,7 +531,7 @@ def test_xmp_written_and_parsed(tmp_path, tilted):
     assert xmp["CroppedAreaImageHeightPixels"] == img.shape[0]
     assert xmp["CroppedAreaLeftPixels"] == 0
     assert 0 < xmp["CroppedAreaTopPixels"] < tilted.width // 4
-    assert {k: v for k, v in eq.items() if k != "image"} == xmp
+    assert {k: v for k, v in eq.items() if k not in ("image", "scale")} == xmp
 
 
 def test_read_xmp_attribute_form_and_no_xmp(tmp_path):
@@ -619,6 +619,39 @@ def test_equirect_matches_the_true_sphere():
     assert err < 4.0 and err < 0.5 * off_by_one_row, (err, off_by_one_row)
 
 
+def test_a_capped_equirect_is_the_true_sphere_at_the_cap():
+    """A cylinder wider than max_width: the equirect comes out max_width wide and still
+    matches the sphere it was rendered from, shrunk to that width (rows and columns)."""
+    from dmpano.synth.cylinder import render_cylinder
+
+    img = cv2.imread(str(ROOT / "src" / "dmpano" / "data" / "examplepano.jpg"))
+    if img is None:
+        pytest.skip("bundled panorama missing")
+    w, h, hz, cap = 2048, 440, 240.0, 1000
+    sphere = cv2.resize(img, (w, w // 2), interpolation=cv2.INTER_AREA)
+    f = w / (2 * math.pi)
+    yaw0 = math.degrees((0.5 / w - 0.5) * 2 * math.pi)
+    cyl = render_cylinder(sphere, f, h, horizon_row=hz, width=w, yaw0_deg=yaw0, supersample=1)
+    eq, gp = cylinder_to_equirect(cyl, f, hz, max_width=cap)
+    assert eq.shape[1] == cap == gp["FullPanoWidthPixels"] == gp["CroppedAreaImageWidthPixels"]
+    assert gp["FullPanoHeightPixels"] == cap // 2
+    assert gp["CroppedAreaImageHeightPixels"] == eq.shape[0]
+    small = cv2.resize(sphere, (cap, cap // 2), interpolation=cv2.INTER_AREA)
+    top = gp["CroppedAreaTopPixels"]
+    ref = small[top : top + eq.shape[0]].astype(int)
+    err = np.abs(eq.astype(int) - ref).mean()
+    off_by_one_row = np.abs(eq.astype(int) - np.roll(ref, 1, axis=0)).mean()
+    off_by_one_col = np.abs(eq.astype(int) - np.roll(ref, 1, axis=1)).mean()
+    assert err < 4.0 and err < 0.5 * min(off_by_one_row, off_by_one_col), (
+        err,
+        off_by_one_row,
+        off_by_one_col,
+    )
+    # a cylinder narrower than the cap is left as it is
+    same, gp_same = cylinder_to_equirect(cyl, f, hz, max_width=w)
+    assert gp_same == cylinder_to_equirect(cyl, f, hz)[1] and same.shape[1] == w
+
+
 def test_equirect_keeps_columns():
     w, h = 360, 120
     pano = np.zeros((h, w, 3), np.uint8)
@@ -634,6 +667,9 @@ def test_equirect_parameters_checked(tmp_path):
         cylinder_to_equirect(np.zeros((4, 4), np.uint8), 0.0, 2.0)
     with pytest.raises(ParameterError, match="horizon_row"):
         cylinder_to_equirect(np.zeros((4, 4), np.uint8), 1.0, float("nan"))
+    for bad in (1, -3, 2.5, True):
+        with pytest.raises(ParameterError, match="max_width"):
+            cylinder_to_equirect(np.zeros((4, 4), np.uint8), 1.0, 2.0, max_width=bad)
     with pytest.raises(OutputError, match="JPEG only"):
         write_jpeg_with_xmp(tmp_path / "x.png", np.zeros((4, 4, 3), np.uint8), {})
     with pytest.raises(ParameterError, match="gpano"):

@@ -139,6 +139,15 @@ def add_build_options(parser: argparse.ArgumentParser) -> None:
         f"build, bounding the panorama's size and memory (default {BuildConfig.frame_max_side}"
         "; 0 reads them as they are)",
     )
+    parser.add_argument(
+        "--max-texture-px",
+        type=int,
+        default=BuildConfig.max_texture_px,
+        metavar="PX",
+        help="widest panorama_equirect.jpg, the plain 360° image a WebGL viewer loads as one "
+        f"texture (default {BuildConfig.max_texture_px}; a wider panorama is shrunk for it, "
+        "its tiles keep the full resolution; 0: never shrunk)",
+    )
     motion = parser.add_argument_group(
         "motion parameters",
         "inter-frame registration, as for `dmpano motion`; see dmpano.motion.MotionConfig",
@@ -188,6 +197,7 @@ def build_config_from_args(args: argparse.Namespace):
         ),
         frame_cache_mb=args.frame_cache_mb,
         frame_max_side=args.frame_max_side,
+        max_texture_px=args.max_texture_px,
     )
 
 

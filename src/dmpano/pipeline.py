@@ -109,6 +109,11 @@ class BuildConfig:
     #: whole build, so the panorama's resolution and memory stay bounded (6000 x 4000
     #: stills at full resolution would need a 150-megapixel mosaic, some 15 GB); 0: never
     frame_max_side: int = 1600
+    #: widest panorama_equirect.jpg (px): the plain 360° image other viewers load as one
+    #: WebGL texture, and 8192 is the MAX_TEXTURE_SIZE nearly every GPU and phone offers
+    #: (4096 on some old phones); a wider panorama is shrunk for it, its tiles and
+    #: panorama.jpg keep the full resolution; 0: never shrunk
+    max_texture_px: int = 8192
 
 
 @dataclass
@@ -324,6 +329,13 @@ class _Run:
             "frame_max_side",
             "an integer number of pixels >= 0",
             config.frame_max_side,
+        )
+        cap = config.max_texture_px
+        check_param(
+            isinstance(cap, int) and not isinstance(cap, bool) and (cap == 0 or cap >= 2),
+            "max_texture_px",
+            "0 (no cap) or an integer number of pixels >= 2",
+            cap,
         )
         size = working_size(*source.decoded_size, config.frame_max_side)
         if size != (source.width, source.height):
@@ -1119,9 +1131,20 @@ def write_result(
     horizon = _horizon_row(geo)
     equirect = None
     if geo.wraps:
-        img, gpano = cylinder_to_equirect(result.panorama, geo.focal, horizon)
+        img, gpano = cylinder_to_equirect(
+            result.panorama, geo.focal, horizon, max_width=result.config.max_texture_px
+        )
         write_jpeg_with_xmp(writer.path / "panorama_equirect.jpg", img, gpano, quality=q)
-        equirect = {"image": "panorama_equirect.jpg", **gpano}
+        # its pixels against the panorama's (1 unless max_texture_px shrank it)
+        scale = gpano["FullPanoWidthPixels"] / result.panorama.shape[1]
+        equirect = {"image": "panorama_equirect.jpg", **gpano, "scale": scale}
+        if scale < 1:
+            log.info(
+                "panorama_equirect.jpg is %d px wide (the panorama's %d shrunk to "
+                "max_texture_px); the tiles keep the full resolution",
+                gpano["FullPanoWidthPixels"],
+                result.panorama.shape[1],
+            )
     objects_doc = {"tracks": [], "dynamic_mosaic": None}
     if result.objects is not None:
         from dmpano.dynamic import write_objects

@@ -88,7 +88,7 @@ def equirect_rows(
 
 
 def cylinder_to_equirect(
-    pano: np.ndarray, focal_px: float, horizon_row: float
+    pano: np.ndarray, focal_px: float, horizon_row: float, max_width: int = 0
 ) -> tuple[np.ndarray, dict]:
     """Reproject a 360° cylindrical panorama to a cropped equirectangular image.
 
@@ -99,6 +99,11 @@ def cylinder_to_equirect(
     Far from the horizon the cylinder is sampled more sparsely than its own rows (by
     ``(2 pi f / W) / cos(lat)^2``); no anti-aliasing filter is applied.
 
+    A cylinder wider than ``max_width`` is first shrunk to that width (``cv2.INTER_AREA``,
+    both axes by the same factor, the focal length and the horizon row with it), so that
+    the image fits the largest texture a WebGL viewer loads in one piece; ``W`` below is
+    then the shrunk width.
+
     Parameters
     ----------
     pano : ndarray, shape (H, W) or (H, W, C), uint8
@@ -108,6 +113,8 @@ def cylinder_to_equirect(
     horizon_row : float
         Row of the horizon in ``pano`` (pixel-centre coordinates; may be fractional or
         outside the image).
+    max_width : int, optional
+        Widest output in pixels (>= 2); 0 (the default) keeps the cylinder's width.
 
     Returns
     -------
@@ -124,7 +131,8 @@ def cylinder_to_equirect(
     ------
     ParameterError
         ``pano`` is not a uint8 image at least 2 px wide, ``focal_px`` is not a finite
-        number > 0 or ``horizon_row`` not a finite number.
+        number > 0, ``horizon_row`` not a finite number or ``max_width`` neither 0 nor
+        an integer >= 2.
     """
     _check_image(pano, "pano")
     check_param(pano.shape[1] >= 2, "pano", "an image at least 2 pixels wide", pano.shape)
@@ -145,8 +153,26 @@ def cylinder_to_equirect(
         "a finite number",
         horizon_row,
     )
+    check_param(
+        isinstance(max_width, int | np.integer)
+        and not isinstance(max_width, bool)
+        and (max_width == 0 or max_width >= 2),
+        "max_width",
+        "0 (no cap) or an integer number of pixels >= 2",
+        max_width,
+    )
     h, w = pano.shape[:2]
     f, hz = float(focal_px), float(horizon_row)
+    if max_width and w > max_width:
+        # one factor for both axes keeps it a cylinder; the rows' own factor (the height
+        # is rounded) says where the horizon and the focal length went
+        new_h = max(1, round(h * int(max_width) / w))
+        one_channel = pano.ndim == 3 and pano.shape[2] == 1
+        pano = cv2.resize(pano, (int(max_width), new_h), interpolation=cv2.INTER_AREA)
+        if one_channel:  # cv2 drops a single channel axis
+            pano = pano[:, :, None]
+        sy = new_h / h
+        h, w, f, hz = new_h, int(max_width), f * sy, (hz + 0.5) * sy - 0.5
     full, top, rows = equirect_rows(h, w, f, hz)
     lat = math.pi * (top + np.arange(rows, dtype=np.float64) + 0.5) / full - math.pi / 2
     src_y = np.clip(hz + f * np.tan(lat), -2.0, h + 1.0)
