@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 import tracemalloc
 from pathlib import Path
 
@@ -25,6 +27,7 @@ from dmpano.io import (
     open_frames,
     require_frames,
 )
+from dmpano.io.frames import VideoSource
 
 W, H = 64, 48
 
@@ -567,3 +570,64 @@ def test_read_at_delivers_shrunk_frames(tmp_path):
     assert "decoded_width" not in open_frames(tmp_path).info()
     with pytest.raises(ParameterError, match=r"^size: expected a \(width, height\) tuple"):
         src.read_at((0, 45))
+
+
+def _rotated_copy(video: Path, out: Path, degrees: int) -> bool:
+    """``video`` with a display rotation in its metadata (ffmpeg's -display_rotation, or
+    the older rotate tag); False when this ffmpeg can write neither."""
+    for args in (
+        ["-display_rotation", str(degrees), "-i", str(video)],
+        ["-i", str(video), "-metadata:s:v:0", f"rotate={degrees}"],
+    ):
+        proc = subprocess.run(
+            ["ffmpeg", "-v", "error", "-y", *args, "-c", "copy", str(out)],
+            capture_output=True,
+            timeout=60,
+        )
+        if proc.returncode == 0 and open_frames(out).orientation_deg != 0:
+            return True
+    return False
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs the ffmpeg program")
+@pytest.mark.parametrize("rotation", [0, 90, 270])
+def test_shrunk_frames_by_pyav_are_opencvs_frames_shrunk(tmp_path, monkeypatch, rotation):
+    """A shrunk read from frame 0 decodes with PyAV (scaled in swscale): the same frames,
+    selection and display rotation as OpenCV's frames shrunk by cv2.resize, within a grey
+    level or so of rounding."""
+    # a photograph's texture (smooth at the pixel scale: shrinking 4:2:0 chroma before
+    # or after the colour conversion differs on pixel-sized colour noise)
+    pano = cv2.imread(str(Path(__file__).parents[1] / "src/dmpano/data/examplepano.jpg"))
+    writer = cv2.VideoWriter(
+        str(tmp_path / "v.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (320, 240)
+    )
+    for i in range(24):
+        writer.write(np.ascontiguousarray(pano[400:640, 1000 + 7 * i : 1320 + 7 * i]))
+    writer.release()
+    video = tmp_path / "v.mp4"
+    if rotation:
+        if not _rotated_copy(video, tmp_path / "r.mp4", rotation):
+            pytest.skip("this ffmpeg writes no display rotation")
+        video = tmp_path / "r.mp4"
+    ref = open_frames(video, stop=20, step=3)
+    expected = [(f.index, f.image) for f in ref]
+    w, h = ref.width // 2, ref.height // 2
+    assert (ref.width, ref.height) == ((240, 320) if rotation in (90, 270) else (320, 240))
+    opencv = VideoSource._iter_opencv
+    monkeypatch.setattr(VideoSource, "_iter_opencv", lambda self: pytest.fail("not PyAV"))
+    src = open_frames(video, stop=20, step=3)
+    src.read_at((w, h))
+    got = list(src)
+    assert [f.index for f in got] == [i for i, _ in expected] == [0, 3, 6, 9, 12, 15, 18]
+    for f, (_, image) in zip(got, expected, strict=True):
+        small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA).astype(int)
+        err = np.abs(f.image.astype(int) - small).mean()
+        # a frame rotated the wrong way or one frame off is tens of levels away
+        off = np.abs(f.image.astype(int) - np.rot90(small, 2)).mean()
+        assert err < 3.0 < off, (f.index, err, off)
+    assert (src.frames_read, src.frames_undecodable) == (7, 0)
+    # frames past the first are read by OpenCV, which seeks to them
+    monkeypatch.setattr(VideoSource, "_iter_opencv", opencv)
+    late = open_frames(video, start=6, stop=20, step=3)
+    late.read_at((w, h))
+    assert [f.index for f in late] == [6, 9, 12, 15, 18]

@@ -21,7 +21,7 @@ from cli_helpers import assert_one_error_line
 from dmpano.bundle import Bundle, BundleWriter
 from dmpano.errors import OutputError
 from dmpano.io import open_frames
-from dmpano.io.frames import MAX_UNDECODABLE_RUN, warn_shortfall
+from dmpano.io.frames import MAX_UNDECODABLE_RUN, VideoSource, warn_shortfall
 from dmpano.io.names import display_path, utf8_alias
 from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
 from dmpano.view.export import export_site
@@ -292,6 +292,38 @@ def test_a_damaged_h264_video_is_read_past_the_damage(tmp_path, sweeps):
     )
     damaged_copy(h264, tmp_path / "damaged.mp4")
     check_reads_past_the_damage(tmp_path / "damaged.mp4")
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs the ffmpeg program (libx264)")
+def test_a_damaged_h264_video_read_shrunk_by_pyav_skips_the_same_frames(
+    tmp_path, sweeps, monkeypatch
+):
+    """Frames delivered smaller than decoded go through PyAV (VideoSource._iter_pyav): the
+    damaged stretch costs the same frames as OpenCV's reader, and the rest keep their
+    input indices."""
+    h264 = tmp_path / "h264.mp4"
+    subprocess.run(
+        [
+            *("ffmpeg", "-v", "error", "-i", str(sweeps["closing"] / "sweep.mp4")),
+            *("-c:v", "libx264", "-g", "30", "-pix_fmt", "yuv420p", "-y", str(h264)),
+        ],
+        check=True,
+        timeout=120,
+    )
+    read, fails = damaged_copy(h264, tmp_path / "damaged.mp4")
+    full = open_frames(tmp_path / "damaged.mp4")
+    expected = [f.index for f in full]
+
+    def not_opencv(self):
+        raise AssertionError("a shrunk read from frame 0 must go through PyAV")
+
+    monkeypatch.setattr(VideoSource, "_iter_opencv", not_opencv)
+    shrunk = open_frames(tmp_path / "damaged.mp4")
+    shrunk.read_at((W // 2, H // 2))
+    frames = list(shrunk)
+    assert [f.index for f in frames] == expected and len(expected) == read
+    assert (shrunk.frames_read, shrunk.frames_undecodable) == (read, fails)
+    assert {f.image.shape for f in frames} == {(H // 2, W // 2, 3)}
 
 
 def test_a_truncated_video_says_how_many_frames_are_missing(tmp_path, sweeps, caplog):

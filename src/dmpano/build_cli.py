@@ -131,6 +131,15 @@ def add_build_options(parser: argparse.ArgumentParser) -> None:
         f"decoded again (default {BuildConfig.frame_cache_mb:g} MiB; 0 keeps none)",
     )
     parser.add_argument(
+        "--frame-spill-mb",
+        type=finite_float,
+        default=BuildConfig.frame_spill_mb,
+        metavar="MB",
+        help="decoded frames past --frame-cache-mb written to an unnamed temporary file "
+        "(in TMPDIR) that the later passes read back instead of decoding again (default "
+        f"{BuildConfig.frame_spill_mb:g} MiB, at most half the free space there; 0 writes none)",
+    )
+    parser.add_argument(
         "--frame-max-side",
         type=int,
         default=BuildConfig.frame_max_side,
@@ -196,6 +205,7 @@ def build_config_from_args(args: argparse.Namespace):
             ObjectsConfig, args, prefix=OBJECTS_PREFIX, option_names=objects_option_names()
         ),
         frame_cache_mb=args.frame_cache_mb,
+        frame_spill_mb=args.frame_spill_mb,
         frame_max_side=args.frame_max_side,
         max_texture_px=args.max_texture_px,
     )

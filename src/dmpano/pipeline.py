@@ -26,6 +26,8 @@ import contextlib
 import itertools
 import logging
 import math
+import shutil
+import tempfile
 import time
 from collections import deque
 from collections.abc import Callable
@@ -105,6 +107,10 @@ class BuildConfig:
     jpeg_quality: int = 92
     #: decoded frames kept for the later passes (MiB); the rest are decoded again
     frame_cache_mb: float = 256.0
+    #: decoded frames past frame_cache_mb written to an unnamed temporary file for the
+    #: later passes (MiB, at most half the free space of the temporary folder), which
+    #: read them back instead of decoding them again; 0: none
+    frame_spill_mb: float = 8192.0
     #: frames whose longer side exceeds this are read shrunk to it (INTER_AREA) for the
     #: whole build, so the panorama's resolution and memory stay bounded (6000 x 4000
     #: stills at full resolution would need a 150-megapixel mosaic, some 15 GB); 0: never
@@ -291,17 +297,27 @@ def run_pipeline(
 
 
 def frame_cache(config: BuildConfig) -> FrameCache:
-    """An empty cache of decoded frames of ``config.frame_cache_mb`` MiB (checked here)."""
-    check_param(
-        isinstance(config.frame_cache_mb, int | float)
-        and not isinstance(config.frame_cache_mb, bool)
-        and math.isfinite(config.frame_cache_mb)
-        and config.frame_cache_mb >= 0,
-        "frame_cache_mb",
-        "a finite number of MiB >= 0",
-        config.frame_cache_mb,
-    )
-    return FrameCache(int(config.frame_cache_mb * 2**20))
+    """An empty cache of decoded frames: ``config.frame_cache_mb`` MiB in memory, then
+    ``config.frame_spill_mb`` MiB in a temporary file, at most half the free space there
+    (both checked here)."""
+    for name in ("frame_cache_mb", "frame_spill_mb"):
+        value = getattr(config, name)
+        check_param(
+            isinstance(value, int | float)
+            and not isinstance(value, bool)
+            and math.isfinite(value)
+            and value >= 0,
+            name,
+            "a finite number of MiB >= 0",
+            value,
+        )
+    spill = int(config.frame_spill_mb * 2**20)
+    if spill:
+        try:  # leave the disk at least half of what it had
+            spill = min(spill, shutil.disk_usage(tempfile.gettempdir()).free // 2)
+        except OSError:
+            spill = 0
+    return FrameCache(int(config.frame_cache_mb * 2**20), spill_budget=spill)
 
 
 @dataclass

@@ -361,7 +361,74 @@ class VideoSource(FrameSource):
         announces, or after :data:`MAX_UNDECODABLE_RUN` failures in a row (a truncated
         file). Once the end is reached, :attr:`frames_read` and
         :attr:`frames_undecodable` hold the counts (see :meth:`shortfall`).
+
+        Frames delivered smaller than decoded (:meth:`read_at`) from the first frame on
+        are decoded by PyAV when it is installed, which scales them in the decoder's own
+        pixel format (swscale's area filter) before converting them to BGR: a 4K frame
+        costs about half of OpenCV's full-size conversion and ``cv2.resize``.
         """
+        if self.start == 0 and (self.width, self.height) != self.decoded_size and _pyav():
+            return self._iter_pyav()
+        return self._iter_opencv()
+
+    def _iter_pyav(self) -> Iterator[Frame]:
+        """:meth:`__iter__` by PyAV, frames scaled by swscale (see there)."""
+        import av
+
+        self.frames_read = None
+        read = undecodable = 0
+        rotate = _ROTATE.get(self.orientation_deg)
+        w, h = (self.width, self.height)
+        if self.orientation_deg in (90, 270):  # scaled before the rotation
+            w, h = h, w
+        index = run = 0
+        with av.open(str(self._openable_path())) as container:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"  # frame and slice threads, as OpenCV's decoder
+            for packet in container.demux(stream):
+                try:
+                    decoded = packet.decode()
+                except av.error.FFmpegError:
+                    if packet.size:  # a damaged frame; the flush packet has no data
+                        undecodable += self.selects(index)
+                        index += 1
+                        run += 1
+                        if run >= MAX_UNDECODABLE_RUN:
+                            break
+                    continue
+                for vf in decoded:
+                    run = 0
+                    if self.stop is not None and index >= self.stop:
+                        break
+                    if self.selects(index):
+                        if (vf.width, vf.height) != self._coded_size():
+                            self._size_changed(index, vf.width, vf.height)
+                        image = vf.to_ndarray(
+                            width=w, height=h, format="bgr24", interpolation="AREA"
+                        )
+                        if rotate is not None:
+                            image = cv2.rotate(image, rotate)
+                        read += 1
+                        yield Frame(index, image)
+                    index += 1
+                if self.stop is not None and index >= self.stop:
+                    break
+        self.frames_read, self.frames_undecodable = read, undecodable
+
+    def _coded_size(self) -> tuple[int, int]:
+        """(W, H) of the frames as stored, before the display rotation."""
+        w, h = self.decoded_size
+        return (h, w) if self.orientation_deg in (90, 270) else (w, h)
+
+    def _size_changed(self, index: int, width: int, height: int):
+        w, h = self.decoded_size
+        raise InputError(
+            f"frame {index} of video {self.path} is {width}x{height} but "
+            f"the first frame is {w}x{h}; re-encode it at one size"
+        )
+
+    def _iter_opencv(self) -> Iterator[Frame]:
+        """:meth:`__iter__` by OpenCV's FFmpeg backend (see there)."""
         self.frames_read = None
         read = undecodable = 0
         cap = self._capture()
@@ -653,6 +720,19 @@ def input_stamp(paths: list[Path]) -> dict:
         except OSError:
             continue  # gone or unreadable: the stamp then matches no later state
     return {"input_bytes": size, "input_mtime_ns": newest}
+
+
+#: cv2.rotate code of each display rotation OpenCV applies (CAP_PROP_ORIENTATION_META)
+_ROTATE = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_COUNTERCLOCKWISE}
+
+
+def _pyav() -> bool:
+    """Whether PyAV can be imported (the fast path of shrunk frames, see VideoSource)."""
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def _as_bgr(image: np.ndarray) -> np.ndarray:
