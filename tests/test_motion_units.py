@@ -41,6 +41,28 @@ def test_solve_level_finds_integer_shift_both_paths(texture):
     assert np.all(m.disp[inner] == [5, -3])
 
 
+@pytest.mark.parametrize(("ny", "nx", "sy", "sx"), [(3, 6, 46, 70), (2, 2, 80, 90)])
+def test_a_large_sad_cube_computed_block_by_block_is_the_sum_of_absolute_differences(
+    ny, nx, sy, sx
+):
+    """The coarse level of a large frame (many blocks, thousands of displacements) goes
+    block by block: each cell is the plain sum of |window - block| over the block."""
+    rng = np.random.default_rng(5)
+    b = 16
+    grid = bm.Grid.for_image((b * ny, b * nx), b)
+    ref = rng.integers(0, 256, (b * ny, b * nx), dtype=np.uint8)
+    win = rng.integers(0, 256, (grid.count, sy, sx), dtype=np.uint8)
+    assert grid.count * (sy - b + 1) * (sx - b + 1) * b * b > bm._CUBE_CHUNK
+    sad = bm._sad_broadcast(ref, win, grid)
+    blocks = bm._ref_blocks(ref, grid).transpose(0, 2, 1, 3).reshape(grid.count, b, b)
+    for i, dy, dx in [(0, 0, 0), (grid.count - 1, sy - b, sx - b), (1, 7, 11)]:
+        cell = np.abs(win[i, dy : dy + b, dx : dx + b].astype(int) - blocks[i]).sum()
+        assert sad[i, dy, dx] == cell
+    # every cell, against a brute-force NumPy cube
+    cand = np.lib.stride_tricks.sliding_window_view(win, (b, b), axis=(1, 2)).astype(int)
+    assert np.array_equal(sad, np.abs(cand - blocks[:, None, None]).sum(axis=(3, 4)))
+
+
 def test_ties_take_the_smallest_displacement():
     flat = np.full((64, 64), 128, np.uint8)
     grid = bm.Grid.for_image(flat.shape, 16)
