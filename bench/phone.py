@@ -5,16 +5,17 @@ Usage
 ::
 
     python bench/phone.py [--work DIR] [--sizes 1080 2160] [--fps 30 60] [--objects]
-                          [--out bench/results/phone.md]
+                          [--frames N] [--out bench/results/phone.md]
 
 What it does
 ------------
 For each frame size (1920x1080, 3840x2160) and frame rate (30, 60 fps) it renders a
 hand-held turn of the bundled panorama with :mod:`dmpano.synth` (f = the frame width,
 a 55.6° lens; 390° of pan at 3°/frame at 30 fps and 1.5°/frame at 60 fps, i.e. the same
-turn in the same 4.3 s; bounded wobble ±1.5°; H.264 at a phone's bit rate, 16 Mbit/s at
-1080p and 45 Mbit/s at 4K; no PNG frames, ``write_sweep(frames=False)``), then, in the
-same run and each in a fresh process:
+turn in the same 4.3 s, or with ``--frames N`` the turn over N frames, a slow pan whose
+memory shows what the video's length costs; bounded wobble ±1.5°; H.264 at a phone's bit
+rate, 16 Mbit/s at 1080p and 45 Mbit/s at 4K; no PNG frames,
+``write_sweep(frames=False)``), then, in the same run and each in a fresh process:
 
 * decoding alone: ``ffmpeg -threads 0 -i sweep.mp4 -f null -`` (Debian's ffmpeg, every
   core), and OpenCV's reader (``cv2.VideoCapture.read`` over every frame, what dmpano's
@@ -49,13 +50,14 @@ SIZES = {1080: (1920, 1080, "16M"), 2160: (3840, 2160, "45M")}
 PAN_STEP = {30: 3.0, 60: 1.5}
 
 
-def _sweep(work: Path, size: int, fps: int) -> Path:
+def _sweep(work: Path, size: int, fps: int, frames: int | None = None) -> Path:
     from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
 
     w, h, rate = SIZES[size]
-    d = work / f"phone_{size}p{fps}"
+    d = work / (f"phone_{size}p{fps}" + (f"_{frames}f" if frames else ""))
     if not (d / "truth.json").is_file():
-        step = PAN_STEP[fps]
+        # 390° of pan (SweepConfig's default) over the frames asked for
+        step = PAN_STEP[fps] if frames is None else 390.0 / (frames - 1)
         cfg = SweepConfig(
             width=w,
             height=h,
@@ -121,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[1080, 2160], choices=SIZES)
     ap.add_argument("--fps", type=int, nargs="+", default=[30, 60], choices=PAN_STEP)
     ap.add_argument("--objects", action="store_true", help="moving-object stage on")
+    ap.add_argument(
+        "--frames", type=int, help="the turn over this many frames (a slower pan), e.g. 900"
+    )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     a = ap.parse_args(argv)
     from dmpano.motion import MotionConfig
@@ -131,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for size in a.sizes:
         for fps in a.fps:
-            d = _sweep(work, size, fps)
+            d = _sweep(work, size, fps, a.frames)
             video = d / "sweep.mp4"
             frames = len(json.loads((d / "truth.json").read_text())["frames"])
             ff = _wall(

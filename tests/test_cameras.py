@@ -209,6 +209,12 @@ def test_drifting_hand_held_turn_closes(tmp_path, i):
     assert score.spread <= 1.0, score.summary()
     assert score.psnr_db >= 30.0, score.summary()
     assert max(abs(score.wrap_dx), abs(score.wrap_dy)) <= 1.0, score.summary()
+    # every frame's exposure factor brings it to frame 0's true exposure, within 1 %
+    # (the chain of the similarities' ratios once drifted 8 % and left the panorama 4 % dark)
+    true_factor = truth.gain[0] / np.asarray(truth.gain)
+    e = geo.closure.frame
+    off = np.abs(np.log(geo.gains[: e + 1] / true_factor[: e + 1]))
+    assert off.max() < 0.01, (off.max(), int(off.argmax()))
 
 
 @pytest.mark.slow

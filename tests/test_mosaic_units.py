@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dmpano.geometry import Similarity
-from dmpano.mosaic.accumulate import accumulate
+from dmpano.mosaic.accumulate import accumulate, accumulate_gains, solve_gains
 from dmpano.mosaic.cone import ConeGeometry
 from dmpano.mosaic.graph import solve_chain
 
@@ -185,3 +185,31 @@ def test_a_band_without_texture_keeps_its_procrustes_rotation():
     alone = pair_rotations(m2[None], f, w, h, (pts[1:], wts[1:]))[0]
     assert np.allclose(got[1], alone, atol=1e-9)
     assert not np.allclose(alone, pair_rotations(m2, f, w, h), atol=1e-6)  # it did undo
+
+
+def test_exposures_from_a_closed_graph_spread_the_chains_error():
+    """Pairs each measured 0.05 % bright (the bias of a similarity's keystone), a turn of
+    200 frames closed by a ratio measured right: the chain ends 10 % off, the graph
+    spreads the error and ends within the pairs' share of it."""
+    rng = np.random.default_rng(2)
+    n = 200
+    true = np.exp(np.cumsum(rng.normal(0, 0.002, n)))  # the factor to frame 0's exposure
+    true /= true[0]
+    exact = {(t, t - 1): true[t] / true[t - 1] for t in range(1, n)}
+    exact[(n - 1, 0)] = true[n - 1]
+    pair = np.concatenate([[1.0], [exact[(t, t - 1)] for t in range(1, n)]])
+    # exact ratios: the exposures themselves, chain or graph
+    assert np.allclose(solve_gains(pair, exact), true, rtol=1e-9)
+    assert np.allclose(accumulate_gains(pair), true, rtol=1e-9)
+    biased = {k: v * 1.0005 for k, v in exact.items() if k != (n - 1, 0)}
+    biased[(n - 1, 0)] = exact[(n - 1, 0)]
+    chain = accumulate_gains(np.concatenate([[1.0], [biased[(t, t - 1)] for t in range(1, n)]]))
+    graph = solve_gains(pair, biased)
+    assert np.abs(np.log(chain / true)).max() > 0.09
+    assert np.abs(np.log(graph / true)).max() < 0.03
+    assert graph[0] == 1.0
+    # a pair with no ratio keeps the chain's own; nonsense ratios are ignored
+    partial = {k: v for k, v in exact.items() if k != (50, 49)}
+    partial[(10, 3)] = float("nan")
+    partial[(11, 4)] = -1.0
+    assert np.allclose(solve_gains(pair, partial), true, rtol=1e-9)

@@ -34,6 +34,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from dmpano import __version__
@@ -48,12 +49,14 @@ from dmpano.mosaic.accumulate import (
     estimate_focal,
     estimate_focal_links,
     fill_failed,
+    solve_gains,
     to_cylindrical,
 )
 from dmpano.mosaic.build import MosaicGeometry, build_panorama, plan_geometry
 from dmpano.mosaic.closure import (
     Closure,
     ClosureSearch,
+    overlap_gain,
     refine_on_rotation,
     remeasure_on_rotation,
 )
@@ -595,12 +598,14 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
         geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
         if config.mosaic.rectify != "rotations":
             break
-        problem, model = _solve_rotations(run, motion, chain, closure, geo.focal, objects)
+        problem, model, ratios = _solve_rotations(run, motion, chain, closure, geo.focal, objects)
         if _refuted(closure, model, problem, chain.focal or geo.focal):
             closure = None
             continue
         cylinder, model, focal_source = _project(problem, model, closure, focal_source)
         geo.rotations, geo.cylinder, geo.focal = model, cylinder, model.focal
+        if config.mosaic.gain_compensation and ratios:
+            geo.gains = _exposures(motion, chain, closure, model, ratios)
         break
     geo.extra["focal_source"] = "length of the closed turn" if geo.wraps else focal_source
     keep = chain.keep
@@ -611,6 +616,28 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
     geo.excluded = None if keep.all() else ~keep
     geo.zoom = chain.zooms if chain.spans else None
     return Cameras(geo, closure, keep)
+
+
+def _exposures(motion: MotionStage, chain: Chain, closure, model, ratios: dict) -> np.ndarray:
+    """Every frame's exposure factor from the ratios measured through the solved cameras
+    (the pairs', the links' and the closing match's: :func:`solve_gains`), instead of the
+    chain of the similarities' ratios (eq. 19), which their keystone biases: on a drifting
+    hand-held turn the chain drifted 8 % and the closing match read 5 % where the frames
+    differ by 0.2 %, and the panorama came out 4 % dark."""
+    ratios = dict(ratios)
+    zs = chain.zooms
+    if closure is not None and zs[closure.frame] == 1.0 and zs[0] == 1.0:
+        grey = [_grey_of(im) for im in (closure.image, motion.search.first)]
+        r = overlap_gain(*grey, model.homography(closure.frame, 0))
+        if r is not None:
+            ratios[(closure.frame, 0)] = r
+    g = chain.gains
+    pair = np.concatenate([[1.0], g[1:] / np.maximum(g[:-1], 1e-9)])
+    return solve_gains(pair, ratios)
+
+
+def _grey_of(image: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
 def _closing_match(
@@ -721,7 +748,9 @@ def _solve_rotations(
 ):
     """The cameras' one solve, then (``remeasure_rounds`` times) the consecutive pairs and
     the long links measured again as rotations from those cameras and the solve once more.
-    Returns the problem and the :class:`~dmpano.mosaic.rotations.RotationModel`."""
+    Returns the problem, the :class:`~dmpano.mosaic.rotations.RotationModel` and the last
+    round's exposure ratios ``(i, j) -> mean(frame j) / mean(frame i)`` (see
+    :func:`_exposures`; empty without a round)."""
     w, h = run.size
     # where each band fit had its information: the rotations undo its keystone (a zoomed
     # pair's band lies in the zoomed frames: read it as a plain similarity)
@@ -743,8 +772,10 @@ def _solve_rotations(
     # round removes what the similarities' keystone (then the last solve's error) left
     again_ij = [(i, j) for i, j, _ in sim_links if not (zs[i] != 1.0 or zs[j] != 1.0)]
     again_ij += [(t, t - 1) for t in range(1, len(zs)) if not zoomed[t]]
+    ratios: dict = {}  # exposure ratios through the last round's cameras (see _exposures)
     for _ in range(run.config.mosaic.remeasure_rounds):
         frames = run.frames_again(motion.motions)
+        ratios = {}
         try:
             measured = remeasure_on_rotation(
                 frames,
@@ -752,11 +783,12 @@ def _solve_rotations(
                 model.homography,
                 run.config.motion,
                 exclude=None if objects is None else objects.mask,
+                gains=ratios,
             )
         finally:
             frames.close()
         model = problem.solve(closure, model.focal, start=model, link_homographies=measured)
-    return problem, model
+    return problem, model, ratios
 
 
 def _refuted(closure: Closure | None, model, problem: _RotationProblem, focal: float) -> bool:

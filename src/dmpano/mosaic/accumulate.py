@@ -57,6 +57,50 @@ def accumulate_gains(gains: np.ndarray) -> np.ndarray:
     return np.cumprod(g)
 
 
+def solve_gains(pair_gains: np.ndarray, ratios: dict[tuple[int, int], float]) -> np.ndarray:
+    """Exposure of every frame relative to frame 0's from every overlap's ratio at once.
+
+    ``log g_i - log g_j = log ratios[(i, j)]`` (``ratios[(i, j)]`` is mean(frame j) /
+    mean(frame i) over their overlap, so ``g_i = g_j * ratio``, eq. 19 read as a graph)
+    for the pairs, the long links and the closing match, solved by linear least squares
+    with ``g_0 = 1``; a pair with no ratio keeps its own from ``pair_gains`` (the
+    chain's, eq. 19). A chain accumulates every pair's error; a closed graph spreads it.
+
+    Parameters
+    ----------
+    pair_gains : ndarray, shape (N,)
+        ``pair_gains[t]``: reference / current of pair (t, t - 1), as in
+        :func:`accumulate_gains` (``pair_gains[0]`` is ignored).
+    ratios : dict (i, j) -> float
+        Measured ratios, ``i != j`` both in ``[0, N)``; non-positive or non-finite ones
+        are ignored.
+
+    Returns
+    -------
+    ndarray, shape (N,), float64
+        The factor that brings each frame to frame 0's exposure (``[0] == 1``).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import lsqr
+
+    n = len(pair_gains)
+    if n < 2:
+        return np.ones(n)
+    eqs = {k: v for k, v in ratios.items() if np.isfinite(v) and v > 0 and k[0] != k[1]}
+    for t in range(1, n):
+        if (t, t - 1) not in eqs and (t - 1, t) not in eqs:
+            eqs[(t, t - 1)] = float(pair_gains[t]) if pair_gains[t] > 0 else 1.0
+    keys = list(eqs)
+    rows = np.repeat(np.arange(len(keys)), 2)
+    cols = np.array([c for i, j in keys for c in (i, j)])
+    vals = np.tile([1.0, -1.0], len(keys))
+    rhs = np.log([eqs[k] for k in keys])
+    keep = cols != 0  # frame 0 is the reference: its unknown is not solved for
+    a = coo_matrix((vals[keep], (rows[keep], cols[keep] - 1)), shape=(len(keys), n - 1))
+    x = lsqr(a.tocsr(), rhs, atol=1e-12, btol=1e-12)[0]
+    return np.exp(np.concatenate([[0.0], x]))
+
+
 def to_cylindrical(
     m_pix: np.ndarray, focal: float, width: int, height: int, rigid: bool = True
 ) -> np.ndarray:

@@ -287,13 +287,12 @@ def _plausible(theta: Similarity, max_log_scale: float) -> bool:
 _INVERSE_LINEAR = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
 
 
-def _onto_first(
-    grey0: np.ndarray, grey_e: np.ndarray, m: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def _onto_first(grey0: np.ndarray, grey_e: np.ndarray, m: np.ndarray, with_raw: bool = False):
     """Frame E warped onto frame 0 by ``m`` (frame 0 px -> frame E px), its histogram
     specified to frame 0's over the pixels both see (§3.3's illumination correction, on
     the overlap alone: a return a third of a frame higher sees another mix of sky and
-    ground, and a whole-frame specification would distort it), and that overlap."""
+    ground, and a whole-frame specification would distort it), and that overlap; with
+    ``with_raw``, also the warped frame before the specification."""
     h, w = grey0.shape
     back = cv2.warpPerspective(grey_e, m, (w, h), flags=_INVERSE_LINEAR)
     ones = np.full(grey_e.shape, 255, np.uint8)
@@ -302,14 +301,14 @@ def _onto_first(
     mask = cover.view(np.uint8)
     count = cv2.countNonZero(mask)
     if count < 64:
-        return back, cover
+        return (back, cover, back) if with_raw else (back, cover)
     # OpenCV's histograms and table lookup: the same counts as NumPy's masked bincount
     # and fancy indexing, at a fifth of their cost (the remeasure rounds call this 700
     # times a turn)
     hs = cv2.calcHist([back], [0], mask, [256], [0, 256]).ravel().astype(float).cumsum() / count
     hr = cv2.calcHist([grey0], [0], mask, [256], [0, 256]).ravel().astype(float).cumsum() / count
     lut = np.searchsorted(hr, hs, side="left").clip(0, 255).astype(np.uint8)
-    return cv2.LUT(back, lut), cover
+    return (cv2.LUT(back, lut), cover, back) if with_raw else (cv2.LUT(back, lut), cover)
 
 
 def _overlap_residual(grey0: np.ndarray, back: np.ndarray, cover: np.ndarray) -> float:
@@ -389,6 +388,7 @@ def remeasure_on_rotation(
     predict,
     config: MotionConfig = MotionConfig(),
     exclude: Callable[[int], np.ndarray | None] | None = None,
+    gains: dict[tuple[int, int], float] | None = None,
 ) -> dict[tuple[int, int], np.ndarray]:
     """Long links (and consecutive pairs) measured again as rotations, from the cameras
     solved so far.
@@ -413,6 +413,12 @@ def remeasure_on_rotation(
         Frame t's pixels to ignore (moving objects, §4): a walker in a tenth of the frame
         would pull a pair's refinement by a pixel.
 
+    gains : dict, optional
+        Filled with ``(i, j) -> mean(frame j) / mean(frame i)`` over the pixels both see
+        through the cameras' homography (moving objects left out): the exposure ratio of
+        every link and pair, measured where the frames truly overlap (the similarities'
+        own ratio, read through their keystone, drifted 8 % over a drifting turn).
+
     Returns
     -------
     dict (i, j) -> ndarray (3, 3)
@@ -434,9 +440,11 @@ def remeasure_on_rotation(
         for j in back_to.get(pos, []):
             if j in window:
                 ref, mask_j = window[j]
-                m = _remeasure(cur, ref, predict(pos, j), config, mask, mask_j)
+                m, ratio = _remeasure(cur, ref, predict(pos, j), config, mask, mask_j)
                 if m is not None:
                     out[(pos, j)] = m
+                if gains is not None and ratio is not None:
+                    gains[(pos, j)] = ratio
         # keep only the frames a later link reaches back to
         keep = min((oldest[i] for i in back_to if i > pos), default=pos + 1)
         for k in [k for k in window if k < keep]:
@@ -453,16 +461,18 @@ def _remeasure(
     config: MotionConfig,
     mask_i: np.ndarray | None = None,
     mask_j: np.ndarray | None = None,
-) -> np.ndarray | None:
+) -> tuple[np.ndarray | None, float | None]:
     """The homography frame i px -> frame j px, ``hom`` corrected by the direct refinement
     of frame i (``cur``) against frame j (``ref``) warped back onto it (the remainder is a
     pixel or so: no block matching, as for the long links), at the working resolution;
     the objects' pixels ``mask_i``, ``mask_j`` (working size, bool) left out; None when
-    the refinement fails or the remainder is large."""
+    the refinement fails or the remainder is large. Then the exposure ratio mean(frame j)
+    / mean(frame i) over the pixels both see through ``hom`` and no object covers (None
+    when they overlap on under a tenth of the frame)."""
     hom_w = cur.motion_to_work(hom)
-    back, cover = _onto_first(cur.grey, ref.grey, hom_w)
+    back, cover, raw = _onto_first(cur.grey, ref.grey, hom_w, with_raw=True)
     if cover.mean() < 0.1:
-        return None
+        return None, None
     ignore = ~cover
     if mask_i is not None:
         ignore |= mask_i
@@ -470,16 +480,32 @@ def _remeasure(
         h, w = cur.grey.shape
         moved = cv2.warpPerspective(mask_j.astype(np.uint8), hom_w, (w, h), flags=_INVERSE_LINEAR)
         ignore |= moved > 0
+    ratio = _mean_ratio(raw, cur.grey, ~ignore)
     m, mad = refine_motion(
         prepare_like(back, cur, config), cur, np.eye(3), config, exclude_work=ignore
     )
     if not np.isfinite(mad) or not np.all(np.isfinite(m)):
-        return None
+        return None, ratio
     theta = Similarity.from_pixel_matrix(m, cur.width, cur.height)
     if not _plausible(theta, 0.01):
-        return None
+        return None, ratio
     w = cur.width
     if abs(theta.tu) + abs(theta.tv) + abs(theta.alpha) * w > 0.05 * w:
-        return None  # the prediction was far off: not a small remainder
+        return None, None  # the prediction was far off: not a small remainder
     m = hom @ m
-    return m / m[2, 2]
+    return m / m[2, 2], ratio
+
+
+def _mean_ratio(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float | None:
+    """mean(a) / mean(b) over the pixels ``where`` (None when b is black there)."""
+    mask = where.view(np.uint8) if where.dtype == bool else where
+    den = cv2.mean(b, mask)[0]
+    return None if den < 1.0 else cv2.mean(a, mask)[0] / den
+
+
+def overlap_gain(grey_i: np.ndarray, grey_j: np.ndarray, hom: np.ndarray) -> float | None:
+    """mean(frame j) / mean(frame i) over the pixels of frame i that ``hom`` (frame i px ->
+    frame j px, the frames' own size) brings inside frame j (None when they overlap on
+    under a tenth of frame i, or frame i is black there)."""
+    _, cover, raw = _onto_first(grey_i, grey_j, hom, with_raw=True)
+    return None if cover.mean() < 0.1 else _mean_ratio(raw, grey_i, cover)

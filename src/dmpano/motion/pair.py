@@ -238,7 +238,7 @@ def _residual(
 ) -> tuple[float, float, float]:
     """:func:`residual` of a motion in working pixels."""
     level = min(level, len(ref.pyr) - 1)
-    warped = _warp(cur.as_float(level), m_pix, level, cv2.BORDER_CONSTANT, -1e4)
+    warped = _warp(cur.as_float(level), m_pix, level, cv2.BORDER_CONSTANT, -1e9)
     valid = (warped > -1.0).view(np.uint8)
     n = cv2.countNonZero(valid)
     if n == 0:
