@@ -572,6 +572,19 @@ def test_read_at_delivers_shrunk_frames(tmp_path):
         src.read_at((0, 45))
 
 
+def _photo_video(path: Path, n: int, size: tuple[int, int]) -> Path:
+    """An mp4v pan over the bundled photograph: smooth at the pixel scale, unlike
+    :func:`write_video`'s noise (shrinking 4:2:0 chroma before or after the colour
+    conversion differs by tens of levels on pixel-sized colour noise)."""
+    pano = cv2.imread(str(Path(__file__).parents[1] / "src/dmpano/data/examplepano.jpg"))
+    w, h = size
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, size)
+    for i in range(n):
+        writer.write(np.ascontiguousarray(pano[400 : 400 + h, 1000 + 7 * i : 1000 + w + 7 * i]))
+    writer.release()
+    return path
+
+
 def _rotated_copy(video: Path, out: Path, degrees: int) -> bool:
     """``video`` with a display rotation in its metadata (ffmpeg's -display_rotation, or
     the older rotate tag); False when this ffmpeg can write neither."""
@@ -595,16 +608,7 @@ def test_shrunk_frames_by_pyav_are_opencvs_frames_shrunk(tmp_path, monkeypatch, 
     """A shrunk read from frame 0 decodes with PyAV (scaled in swscale): the same frames,
     selection and display rotation as OpenCV's frames shrunk by cv2.resize, within a grey
     level or so of rounding."""
-    # a photograph's texture (smooth at the pixel scale: shrinking 4:2:0 chroma before
-    # or after the colour conversion differs on pixel-sized colour noise)
-    pano = cv2.imread(str(Path(__file__).parents[1] / "src/dmpano/data/examplepano.jpg"))
-    writer = cv2.VideoWriter(
-        str(tmp_path / "v.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, (320, 240)
-    )
-    for i in range(24):
-        writer.write(np.ascontiguousarray(pano[400:640, 1000 + 7 * i : 1320 + 7 * i]))
-    writer.release()
-    video = tmp_path / "v.mp4"
+    video = _photo_video(tmp_path / "v.mp4", 24, (320, 240))
     if rotation:
         if not _rotated_copy(video, tmp_path / "r.mp4", rotation):
             pytest.skip("this ffmpeg writes no display rotation")
@@ -631,3 +635,46 @@ def test_shrunk_frames_by_pyav_are_opencvs_frames_shrunk(tmp_path, monkeypatch, 
     late = open_frames(video, start=6, stop=20, step=3)
     late.read_at((w, h))
     assert [f.index for f in late] == [6, 9, 12, 15, 18]
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs the ffmpeg program (libx265)")
+def test_a_10_bit_hdr_hevc_video_is_read_and_said_to_be_hdr(tmp_path, caplog):
+    """A phone's HDR clip (HEVC, 10 bits, PQ): its frames decode to 8-bit BGR through both
+    readers, and the build is told once that they are not tone mapped, with the fix."""
+    from dmpano.io.frames import hdr_warning
+
+    sdr = _photo_video(tmp_path / "v.mp4", 8, (160, 120))
+    hdr = tmp_path / "hdr.mp4"
+    proc = subprocess.run(
+        [
+            *("ffmpeg", "-v", "error", "-y", "-i", str(sdr), "-c:v", "libx265"),
+            *("-pix_fmt", "yuv420p10le", "-x265-params", "log-level=error:transfer=smpte2084"),
+            *("-color_trc", "smpte2084", str(hdr)),
+        ],
+        capture_output=True,
+        timeout=120,
+    )
+    if proc.returncode != 0:
+        pytest.skip(f"this ffmpeg cannot write 10-bit HEVC: {proc.stderr[-200:]!r}")
+    coded = [f.image.astype(int) for f in open_frames(sdr)]  # the pictures as coded
+    src = open_frames(hdr, start=1, step=2)
+    assert src.hdr_transfer == "PQ, SMPTE ST 2084"
+    assert src.info()["hdr_transfer"] == "PQ, SMPTE ST 2084"
+    # the pictures as coded, not tone mapped (OpenCV's reader gives a saturated blue)
+    full = {f.index: f.image for f in src}
+    assert sorted(full) == [1, 3, 5, 7] and full[1].dtype == np.uint8
+    for i, image in full.items():
+        assert np.abs(image.astype(int) - coded[i]).mean() < 3.0, i
+    assert np.abs(src.read_frame(4).image.astype(int) - coded[4]).mean() < 3.0
+    src.read_at((80, 60))
+    small = {f.index: f.image for f in src}
+    assert sorted(small) == [1, 3, 5, 7] and small[3].shape == (60, 80, 3)
+    ref = cv2.resize(full[3], (80, 60), interpolation=cv2.INTER_AREA).astype(int)
+    assert np.abs(small[3].astype(int) - ref).mean() < 3.0
+    with caplog.at_level("WARNING", logger="dmpano.io.frames"):
+        line = hdr_warning(src)
+    assert line is not None and "HDR (PQ, SMPTE ST 2084)" in line and "tonemap" in line
+    assert [r.getMessage() for r in caplog.records] == [line]
+    plain = open_frames(sdr)
+    assert plain.hdr_transfer is None and "hdr_transfer" not in plain.info()
+    assert hdr_warning(plain) is None

@@ -43,7 +43,7 @@ from dmpano.errors import InputError, check_param
 from dmpano.geometry import apply_homography, image_centre
 from dmpano.io import imwrite, make_folder, open_frames, prefetch, require_frames
 from dmpano.io.cache import FrameCache
-from dmpano.io.frames import warn_shortfall
+from dmpano.io.frames import hdr_warning, warn_shortfall
 from dmpano.mosaic.accumulate import (
     accumulate_gains,
     estimate_focal,
@@ -470,6 +470,7 @@ def _motion(run: _Run, debug_dir: Path | None) -> MotionStage:
         motions.append(FrameMotion(index=fm.index, result=fm.result))  # drop the frame
         run.tick("motion", 1, source.frame_count)
     warn_shortfall(source)  # frames skipped or missing: said once, recorded in the manifest
+    hdr_warning(source)
     _check_input(motions, w, h, getattr(source, "orientation_deg", 0))
     first_focal = estimate_focal_links(links, w, h) or estimate_focal(
         np.array([m.result.to_prev for m in motions]),

@@ -16,7 +16,7 @@ import re
 import shutil
 import tempfile
 import weakref
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -201,7 +201,8 @@ class FrameSource:
             that a bundle is still the input's), and, once the frames
             have been read to the end, ``frames_announced`` (= ``frame_count``),
             ``frames_read`` (decoded) and ``frames_undecodable`` (skipped); a video whose
-            metadata rotates its frames (applied on reading) adds ``orientation_deg``.
+            metadata rotates its frames (applied on reading) adds ``orientation_deg``,
+            an HDR video ``hdr_transfer``.
         """
         doc = {
             "path": display_path(self.path),
@@ -223,6 +224,8 @@ class FrameSource:
         }
         if getattr(self, "orientation_deg", 0):
             doc["orientation_deg"] = self.orientation_deg
+        if getattr(self, "hdr_transfer", None):
+            doc["hdr_transfer"] = self.hdr_transfer
         if self.frames_read is not None:
             doc["frames_announced"] = self.frame_count
             doc["frames_read"] = self.frames_read
@@ -331,6 +334,9 @@ class VideoSource(FrameSource):
         #: the rotation (degrees, 0, 90, 180 or 270) the video's metadata asks for and
         #: that OpenCV applied to every frame
         self.orientation_deg = int(orientation) % 360 if math.isfinite(orientation) else 0
+        #: the HDR transfer the stream declares ("PQ, SMPTE ST 2084", "HLG, ARIB
+        #: STD-B67"), or None; its frames are read without tone mapping (see hdr_warning)
+        self.hdr_transfer = _hdr_transfer(self._openable_path())
         self._cap: cv2.VideoCapture | None = None
         self._cap_next = 0  #: input index the random-access capture reads next
 
@@ -365,18 +371,44 @@ class VideoSource(FrameSource):
         Frames delivered smaller than decoded (:meth:`read_at`) from the first frame on
         are decoded by PyAV when it is installed, which scales them in the decoder's own
         pixel format (swscale's area filter) before converting them to BGR: a 4K frame
-        costs about half of OpenCV's full-size conversion and ``cv2.resize``.
+        costs about half of OpenCV's full-size conversion and ``cv2.resize``. So are the
+        frames of an HDR video (:attr:`hdr_transfer`), whatever the selection: OpenCV's
+        reader turns a PQ clip's frames into a saturated blue, PyAV converts them as
+        they are coded (without tone mapping, see :func:`hdr_warning`).
         """
-        if self.start == 0 and (self.width, self.height) != self.decoded_size and _pyav():
+        scaled = self.start == 0 and (self.width, self.height) != self.decoded_size
+        if self.hdr_transfer or (scaled and _pyav()):
             return self._iter_pyav()
         return self._iter_opencv()
 
     def _iter_pyav(self) -> Iterator[Frame]:
         """:meth:`__iter__` by PyAV, frames scaled by swscale (see there)."""
-        import av
-
         self.frames_read = None
         read = undecodable = 0
+        stop = self.stop
+
+        def wanted(i: int) -> bool:  # the selection, and the stop to break at
+            return self.selects(i) or (stop is not None and i >= stop)
+
+        for index, image in self._decode_pyav(wanted):
+            if stop is not None and index >= stop:
+                break
+            if image is None:
+                undecodable += 1
+            else:
+                read += 1
+                yield Frame(index, image)
+        self.frames_read, self.frames_undecodable = read, undecodable
+
+    def _decode_pyav(
+        self, wanted: Callable[[int], bool]
+    ) -> Iterator[tuple[int, np.ndarray | None]]:
+        """(input index, BGR image at the delivered size) of every frame ``wanted``
+        accepts, decoded by PyAV from the first frame (the others are decoded, not
+        converted); a wanted frame that fails to decode comes as (index, None). Ends after
+        :data:`MAX_UNDECODABLE_RUN` failures in a row."""
+        import av
+
         rotate = _ROTATE.get(self.orientation_deg)
         w, h = (self.width, self.height)
         if self.orientation_deg in (90, 270):  # scaled before the rotation
@@ -390,30 +422,23 @@ class VideoSource(FrameSource):
                     decoded = packet.decode()
                 except av.error.FFmpegError:
                     if packet.size:  # a damaged frame; the flush packet has no data
-                        undecodable += self.selects(index)
+                        if wanted(index):
+                            yield index, None
                         index += 1
                         run += 1
                         if run >= MAX_UNDECODABLE_RUN:
-                            break
+                            return
                     continue
                 for vf in decoded:
                     run = 0
-                    if self.stop is not None and index >= self.stop:
-                        break
-                    if self.selects(index):
+                    if wanted(index):
                         if (vf.width, vf.height) != self._coded_size():
                             self._size_changed(index, vf.width, vf.height)
                         image = vf.to_ndarray(
                             width=w, height=h, format="bgr24", interpolation="AREA"
                         )
-                        if rotate is not None:
-                            image = cv2.rotate(image, rotate)
-                        read += 1
-                        yield Frame(index, image)
+                        yield index, image if rotate is None else cv2.rotate(image, rotate)
                     index += 1
-                if self.stop is not None and index >= self.stop:
-                    break
-        self.frames_read, self.frames_undecodable = read, undecodable
 
     def _coded_size(self) -> tuple[int, int]:
         """(W, H) of the frames as stored, before the display rotation."""
@@ -482,6 +507,15 @@ class VideoSource(FrameSource):
         """
         check_param(_is_index(index) and index >= 0, "index", "an integer >= 0", index)
         index = int(index)
+        if self.hdr_transfer:  # through PyAV, as the iteration (see __iter__)
+            for at, image in self._decode_pyav(lambda i: i == index):
+                if at == index and image is not None:
+                    return Frame(index, image)
+                break
+            count = "" if self.input_count is None else f" (it reports {self.input_count} frames)"
+            raise InputError(
+                f"cannot read frame {index} of video {self.path}{count}; ask for an earlier frame"
+            )
         if self._cap is None:
             self._cap = self._capture()
             self._cap_next = 0
@@ -726,6 +760,24 @@ def input_stamp(paths: list[Path]) -> dict:
 _ROTATE = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_COUNTERCLOCKWISE}
 
 
+#: FFmpeg's transfer characteristics (AVColorTransferCharacteristic) of HDR video
+_HDR_TRANSFERS = {16: "PQ, SMPTE ST 2084", 18: "HLG, ARIB STD-B67"}
+
+
+def _hdr_transfer(path: Path) -> str | None:
+    """The HDR transfer a video's stream declares (PyAV reads the header), or None."""
+    if not _pyav():
+        return None
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            trc = container.streams.video[0].codec_context.color_trc
+    except (av.error.FFmpegError, IndexError, OSError):
+        return None
+    return _HDR_TRANSFERS.get(int(trc)) if trc is not None else None
+
+
 def _pyav() -> bool:
     """Whether PyAV can be imported (the fast path of shrunk frames, see VideoSource)."""
     try:
@@ -875,6 +927,22 @@ def open_frames(
         f"{path} does not exist; pass a video file, a folder of images or a glob pattern "
         "such as 'frames/*.png'"
     )
+
+
+def hdr_warning(source: FrameSource) -> str | None:
+    """Log, once per call, that an HDR video's frames are read without tone mapping (logger
+    ``dmpano.io.frames``), with the fix; return the line (None for SDR or images)."""
+    transfer = getattr(source, "hdr_transfer", None)
+    if not transfer:
+        return None
+    line = (
+        f"video {source.path} is HDR ({transfer}): its frames are read without tone "
+        "mapping, so the panorama's colours come out flat and pale; film or export it as "
+        "SDR (a phone's 'most compatible' setting), or convert it first: ffmpeg -i IN -vf "
+        "zscale=t=linear:npl=100,tonemap=hable,zscale=t=bt709:m=bt709:r=tv,format=yuv420p OUT"
+    )
+    log.warning("%s", line)
+    return line
 
 
 def warn_shortfall(source: FrameSource) -> str | None:

@@ -30,7 +30,7 @@ from dmpano.io import (
     open_frames,
     require_frames,
 )
-from dmpano.io.frames import warn_shortfall
+from dmpano.io.frames import hdr_warning, warn_shortfall
 
 #: fewest frames the motion stage accepts (one pair)
 MIN_FRAMES = 2
@@ -105,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         motions.extend(estimate_motion(frames, config, progress=advance, **kwargs))
     elapsed = time.perf_counter() - t0
     warn_shortfall(source)
+    hdr_warning(source)
 
     doc = motion_to_json(motions, source.info(), config=config)
     text = json.dumps(doc, indent=2, allow_nan=False, default=_json_value)
