@@ -247,3 +247,20 @@ def test_a_closing_match_a_grid_cell_off_is_refused(tmp_path, caplog):
         )
     assert "taken as a false match" in caplog.text
     assert not res.geometry.wraps and res.geometry.closure is None
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_real_pan_keeps_one_exposure_where_the_light_does_not_change():
+    """sample-cut (a real 125° pan at sunrise, every third frame): the frames see the same
+    light, and the exposure factors measured through the cameras stay within 2 % of frame
+    0's. The chain of the similarities' ratios had reached 1.15 here (1.52 on every frame),
+    washing out the lake and the sky of the pan's second half."""
+    from dmpano.dynamic.config import ObjectsConfig
+    from dmpano.io import open_frames
+    from dmpano.pipeline import BuildConfig, run_pipeline
+
+    source = open_frames(shared_path("videos", "sample-cut.mp4"), step=3)
+    res = run_pipeline(source, BuildConfig(objects=ObjectsConfig(enabled=False)))
+    gains = res.geometry.gains
+    assert np.abs(np.log(gains)).max() < 0.02, (gains.min(), gains.max())
