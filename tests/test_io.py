@@ -678,3 +678,16 @@ def test_a_10_bit_hdr_hevc_video_is_read_and_said_to_be_hdr(tmp_path, caplog):
     plain = open_frames(sdr)
     assert plain.hdr_transfer is None and "hdr_transfer" not in plain.info()
     assert hdr_warning(plain) is None
+
+
+def test_only_deep_pixel_formats_are_probed_for_hdr():
+    """PyAV (0.15 s to import) reads the transfer only of streams that may hold more than
+    8 bits, as HDR needs: FFmpeg's 10-bit tags carry the depth as a byte."""
+    from dmpano.io.frames import _deep_pixels
+
+    def tag(b: bytes) -> float:
+        return float(int.from_bytes(b, "little"))
+
+    assert not _deep_pixels(tag(b"I420")) and not _deep_pixels(tag(b"BGRA"))
+    assert _deep_pixels(tag(b"Y3\x0b\n"))  # yuv420p10le
+    assert _deep_pixels(0.0) and _deep_pixels(float("nan")) and _deep_pixels(-1.0)

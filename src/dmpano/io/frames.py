@@ -315,6 +315,7 @@ class VideoSource(FrameSource):
             # the display rotation the container asks for (a phone held upright); OpenCV
             # applies it (CAP_PROP_ORIENTATION_AUTO), so the frames come out as shown
             orientation = cap.get(cv2.CAP_PROP_ORIENTATION_META)
+            pixel_format = cap.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)
         finally:
             cap.release()
         first = _as_bgr(first)
@@ -336,7 +337,9 @@ class VideoSource(FrameSource):
         self.orientation_deg = int(orientation) % 360 if math.isfinite(orientation) else 0
         #: the HDR transfer the stream declares ("PQ, SMPTE ST 2084", "HLG, ARIB
         #: STD-B67"), or None; its frames are read without tone mapping (see hdr_warning)
-        self.hdr_transfer = _hdr_transfer(self._openable_path())
+        self.hdr_transfer = (
+            _hdr_transfer(self._openable_path()) if _deep_pixels(pixel_format) else None
+        )
         self._cap: cv2.VideoCapture | None = None
         self._cap_next = 0  #: input index the random-access capture reads next
 
@@ -762,6 +765,18 @@ _ROTATE = {90: cv2.ROTATE_90_CLOCKWISE, 180: cv2.ROTATE_180, 270: cv2.ROTATE_90_
 
 #: FFmpeg's transfer characteristics (AVColorTransferCharacteristic) of HDR video
 _HDR_TRANSFERS = {16: "PQ, SMPTE ST 2084", 18: "HLG, ARIB STD-B67"}
+
+
+def _deep_pixels(fourcc: float) -> bool:
+    """Whether the stream's pixel format (OpenCV's CAP_PROP_CODEC_PIXEL_FORMAT, FFmpeg's
+    raw tag) may hold more than 8 bits, as HDR needs: FFmpeg tags those formats with their
+    bit depth as a byte (``Y3`` 11 10 for 10-bit 4:2:0), the 8-bit ones with letters
+    (``I420``, ``NV12``); an unknown format is probed too. Reading the transfer takes
+    PyAV, whose import costs 0.15 s: spared on the 8-bit clips."""
+    if not math.isfinite(fourcc) or fourcc <= 0:
+        return True
+    tag = int(fourcc).to_bytes(4, "little", signed=False) if fourcc < 2**32 else b""
+    return not tag or any(c < 32 or c > 126 for c in tag)
 
 
 def _hdr_transfer(path: Path) -> str | None:
