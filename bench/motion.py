@@ -72,6 +72,7 @@ from dmpano.synth import (
     render_sweep,
     write_sweep,
 )
+from orb import ORB_FEATURES, orb_motions  # bench/orb.py (this script's folder)
 
 cv2.setNumThreads(1)
 
@@ -104,7 +105,6 @@ SWITCHES = (
     ("refine_cycles", 2),
     ("match_finest_level", 0),
 )
-ORB_FEATURES = 1000
 ECC_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-5)
 ECC_GAUSS = 5
 #: a dmpano pair whose band error exceeds this is listed in the report
@@ -293,37 +293,9 @@ def phase_runner(frames: Sequence[np.ndarray]) -> tuple[np.ndarray, int]:
 
 
 def orb_runner(frames: Sequence[np.ndarray]) -> tuple[np.ndarray, int]:
-    """ORB features + Hamming cross-check matching + RANSAC similarity.
-
-    Features are detected and described once per frame (cached for the next pair), as
-    dmpano prepares each frame once. ``estimateAffinePartial2D(cur_pts, prev_pts)`` maps
-    current points onto previous ones: it is ``to_prev`` directly.
-    """
-    orb = cv2.ORB_create(nfeatures=ORB_FEATURES)
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
-    est = np.tile(np.eye(3), (len(frames), 1, 1))
-    failed = 0
-    prev = None
-    for t, image in enumerate(frames):
-        kp, des = orb.detectAndCompute(_grey(image), None)
-        cur = (np.array([k.pt for k in kp], np.float32).reshape(-1, 2), des)
-        if prev is not None:
-            try:
-                m = None
-                if cur[1] is not None and prev[1] is not None:
-                    matches = matcher.match(cur[1], prev[1])
-                    if len(matches) >= 3:
-                        src = cur[0][[mt.queryIdx for mt in matches]]
-                        dst = prev[0][[mt.trainIdx for mt in matches]]
-                        m, _ = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC)
-                if m is None:
-                    failed += 1
-                else:
-                    est[t] = _affine3(m)
-            except cv2.error:
-                failed += 1
-        prev = cur
-    return est, failed
+    """ORB features + Hamming cross-check matching + RANSAC similarity (``bench/orb.py``)."""
+    est, failed = orb_motions(frames)
+    return np.array(est, np.float64), failed
 
 
 def ecc_warp(prev: np.ndarray, cur: np.ndarray, init: np.ndarray) -> np.ndarray:

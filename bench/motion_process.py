@@ -17,8 +17,8 @@ included):
 
 * decoding alone (OpenCV's reader over every frame);
 * ``dmpano motion sweep.mp4 -o motion.json -q``;
-* ORB + RANSAC: OpenCV's reader, ORB (1000 features, as ``bench/motion.py``) detected once
-  a frame, brute-force Hamming matching with cross-check and
+* ORB + RANSAC (``bench/orb.py``, as in ``bench/motion.py``): OpenCV's reader, ORB
+  (1000 features) detected once a frame, brute-force Hamming matching with cross-check and
   ``cv2.estimateAffinePartial2D(..., cv2.RANSAC)`` for each pair's similarity, written to
   a JSON file of ``to_prev`` matrices (this file run with ``--orb VIDEO OUT``).
 
@@ -39,7 +39,6 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = REPO / "bench/results/motion_process.md"
-ORB_FEATURES = 1000
 
 _DECODE = (
     "import sys, cv2\n"
@@ -50,35 +49,22 @@ _DECODE = (
 
 
 def orb_motion(video: str, out: str) -> None:
-    """The ORB + RANSAC pass over ``video``; ``to_prev`` of every frame written to ``out``."""
+    """The ORB + RANSAC pass over ``video`` (``bench/orb.py``), decoded by OpenCV's
+    reader; ``to_prev`` of every frame written to ``out``."""
     import cv2
-    import numpy as np
 
-    orb = cv2.ORB_create(nfeatures=ORB_FEATURES)
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
-    cap = cv2.VideoCapture(video, cv2.CAP_FFMPEG)
-    est, failed, prev = [np.eye(3).tolist()], 0, None
-    while True:
-        ok, image = cap.read()
-        if not ok:
-            break
-        kp, des = orb.detectAndCompute(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), None)
-        cur = (np.array([k.pt for k in kp], np.float32).reshape(-1, 2), des)
-        if prev is not None:
-            m = None
-            if cur[1] is not None and prev[1] is not None:
-                matches = matcher.match(cur[1], prev[1])
-                if len(matches) >= 3:
-                    src = cur[0][[mt.queryIdx for mt in matches]]
-                    dst = prev[0][[mt.trainIdx for mt in matches]]
-                    m, _ = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC)
-            if m is None:
-                failed += 1
-                est.append(np.eye(3).tolist())
-            else:
-                est.append(np.vstack([m, [0.0, 0.0, 1.0]]).tolist())
-        prev = cur
-    Path(out).write_text(json.dumps({"to_prev": est, "failed": failed}))
+    from orb import orb_motions  # bench/orb.py (this script's folder)
+
+    def frames():
+        cap = cv2.VideoCapture(video, cv2.CAP_FFMPEG)
+        while True:
+            ok, image = cap.read()
+            if not ok:
+                return
+            yield image
+
+    est, failed = orb_motions(frames())
+    Path(out).write_text(json.dumps({"to_prev": [m.tolist() for m in est], "failed": failed}))
 
 
 def _best(cmd: list[str], repeats: int) -> float:
