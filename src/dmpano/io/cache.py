@@ -89,8 +89,10 @@ class FrameCache:
             self._closer = weakref.finalize(self, self._file.close)  # a cache never cleared
         data = np.ascontiguousarray(frame.image)
         try:
-            os.pwrite(self._file.fileno(), memoryview(data).cast("B"), self.spilled_bytes)
+            written = os.pwrite(self._file.fileno(), memoryview(data).cast("B"), self.spilled_bytes)
         except OSError:  # the disk is full: the frames past here are decoded again
+            return False
+        if written != size:  # a short write: the disk filled up
             return False
         self.spilled.append((frame.index, self.spilled_bytes, data.shape, data.dtype))
         self.spilled_bytes += size
