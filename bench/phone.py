@@ -103,8 +103,10 @@ def _score(bundle: Path, sweep: Path) -> dict:
     pano = cv2.imread(str(bundle / "panorama.jpg"))
     truth = cv2.imread(str(sweep / "cylinder.png"))
     k = pano.shape[1] / truth.shape[1]
-    truth = cv2.resize(truth, (pano.shape[1], round(truth.shape[0] * k)), cv2.INTER_AREA)
-    s = score_panorama(pano, truth)
+    size = (pano.shape[1], round(truth.shape[0] * k))
+    truth = cv2.resize(truth, size, interpolation=cv2.INTER_AREA)
+    # a JPEG's uncovered black is not exactly 0 (as bench/accuracy.py)
+    s = score_panorama(pano, truth, black_level=16)
     src = m["source"]
     return {
         "wraps": m["panorama"]["wraps"],
