@@ -160,7 +160,9 @@ def test_pairs_that_do_not_register_are_not_a_static_camera(tmp_path):
     the pairs that failed and why, and does not blame a static camera."""
     stills = tmp_path / "stills"
     stills.mkdir()
-    pano = cv2.resize(cv2.imread(str(bundled_panorama())), (2048, 1024), cv2.INTER_AREA)
+    pano = cv2.resize(
+        cv2.imread(str(bundled_panorama())), (2048, 1024), interpolation=cv2.INTER_AREA
+    )
     for k, x in enumerate((0, 500, 1000, 1500)):  # 320x240 views 90° apart: no overlap
         cv2.imwrite(str(stills / f"IMG_{k}.png"), pano[380:620, x : x + 320])
     proc = dmpano("build", stills, "-o", "out", cwd=tmp_path)

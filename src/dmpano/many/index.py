@@ -121,7 +121,9 @@ def _thumbnail(out: Path, name: str) -> str | None:
         return None
     h, w = image.shape[:2]
     if w > THUMB_WIDTH:
-        image = cv2.resize(image, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))), cv2.INTER_AREA)
+        image = cv2.resize(
+            image, (THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))), interpolation=cv2.INTER_AREA
+        )
     (out / THUMBS).mkdir(exist_ok=True)
     _, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 85])
     atomic_write_bytes(thumb, data.tobytes())

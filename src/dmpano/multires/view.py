@@ -230,8 +230,10 @@ def _gain(img, alpha, plane, pano: PanoramaFrame, panorama, px_per_radian) -> np
     compared at the panorama's resolution (the level's own detail is not a difference)."""
     basis, a, b, width, height = plane
     step = max(1, round(px_per_radian / pano.focal_px))
-    small = cv2.resize(img, (max(1, width // step), max(1, height // step)), cv2.INTER_AREA)
-    weight = cv2.resize(alpha, small.shape[1::-1], cv2.INTER_AREA) > 0.99
+    small = cv2.resize(
+        img, (max(1, width // step), max(1, height // step)), interpolation=cv2.INTER_AREA
+    )
+    weight = cv2.resize(alpha, small.shape[1::-1], interpolation=cv2.INTER_AREA) > 0.99
     sh, sw = small.shape[:2]
     gj, gi = np.mgrid[0:sh, 0:sw]
     ij = np.column_stack(
