@@ -34,7 +34,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from dmpano import __version__
@@ -64,7 +63,7 @@ from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
 from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder, stack_band_info
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
-from dmpano.motion.pair import prepare, refine_motion, residual, working_size
+from dmpano.motion.pair import prepare, refine_motion, residual, to_grey, working_size
 from dmpano.motion.result import FrameMotion
 from dmpano.multires import MultiresConfig
 from dmpano.multires.zoom import (
@@ -628,17 +627,13 @@ def _exposures(motion: MotionStage, chain: Chain, closure, model, ratios: dict) 
     ratios = dict(ratios)
     zs = chain.zooms
     if closure is not None and zs[closure.frame] == 1.0 and zs[0] == 1.0:
-        grey = [_grey_of(im) for im in (closure.image, motion.search.first)]
+        grey = [to_grey(im) for im in (closure.image, motion.search.first)]
         r = overlap_gain(*grey, model.homography(closure.frame, 0))
         if r is not None:
             ratios[(closure.frame, 0)] = r
     g = chain.gains
     pair = np.concatenate([[1.0], g[1:] / np.maximum(g[:-1], 1e-9)])
     return solve_gains(pair, ratios)
-
-
-def _grey_of(image: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
 def _closing_match(

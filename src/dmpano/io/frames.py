@@ -515,10 +515,7 @@ class VideoSource(FrameSource):
                 if at == index and image is not None:
                     return Frame(index, image)
                 break
-            count = "" if self.input_count is None else f" (it reports {self.input_count} frames)"
-            raise InputError(
-                f"cannot read frame {index} of video {self.path}{count}; ask for an earlier frame"
-            )
+            raise self._unreadable(index)
         if self._cap is None:
             self._cap = self._capture()
             self._cap_next = 0
@@ -527,12 +524,15 @@ class VideoSource(FrameSource):
         ok, image = self._cap.read()
         if not ok or image is None:
             self._cap_next = -1  # unknown position: seek next time
-            count = "" if self.input_count is None else f" (it reports {self.input_count} frames)"
-            raise InputError(
-                f"cannot read frame {index} of video {self.path}{count}; ask for an earlier frame"
-            )
+            raise self._unreadable(index)
         self._cap_next = index + 1
         return Frame(index, self._checked(image, index))
+
+    def _unreadable(self, index: int) -> InputError:
+        count = "" if self.input_count is None else f" (it reports {self.input_count} frames)"
+        return InputError(
+            f"cannot read frame {index} of video {self.path}{count}; ask for an earlier frame"
+        )
 
     def close(self) -> None:
         if self._cap is not None:

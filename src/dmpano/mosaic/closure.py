@@ -32,7 +32,7 @@ import numpy as np
 
 from dmpano.geometry import Similarity
 from dmpano.motion import MotionConfig, register_pair
-from dmpano.motion.pair import Prepared, prepare, prepare_like, refine_motion
+from dmpano.motion.pair import Prepared, prepare, prepare_like, refine_motion, to_grey
 from dmpano.motion.wide import feature_seed
 
 _THUMB = 8  # thumbnail reduction factor
@@ -287,12 +287,14 @@ def _plausible(theta: Similarity, max_log_scale: float) -> bool:
 _INVERSE_LINEAR = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
 
 
-def _onto_first(grey0: np.ndarray, grey_e: np.ndarray, m: np.ndarray, with_raw: bool = False):
+def _onto_first(
+    grey0: np.ndarray, grey_e: np.ndarray, m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frame E warped onto frame 0 by ``m`` (frame 0 px -> frame E px), its histogram
     specified to frame 0's over the pixels both see (§3.3's illumination correction, on
     the overlap alone: a return a third of a frame higher sees another mix of sky and
-    ground, and a whole-frame specification would distort it), and that overlap; with
-    ``with_raw``, also the warped frame before the specification."""
+    ground, and a whole-frame specification would distort it), that overlap, and the
+    warped frame before the specification (for the exposure ratio)."""
     h, w = grey0.shape
     back = cv2.warpPerspective(grey_e, m, (w, h), flags=_INVERSE_LINEAR)
     ones = np.full(grey_e.shape, 255, np.uint8)
@@ -301,14 +303,14 @@ def _onto_first(grey0: np.ndarray, grey_e: np.ndarray, m: np.ndarray, with_raw: 
     mask = cover.view(np.uint8)
     count = cv2.countNonZero(mask)
     if count < 64:
-        return (back, cover, back) if with_raw else (back, cover)
+        return back, cover, back
     # OpenCV's histograms and table lookup: the same counts as NumPy's masked bincount
     # and fancy indexing, at a fifth of their cost (the remeasure rounds call this 700
     # times a turn)
     hs = cv2.calcHist([back], [0], mask, [256], [0, 256]).ravel().astype(float).cumsum() / count
     hr = cv2.calcHist([grey0], [0], mask, [256], [0, 256]).ravel().astype(float).cumsum() / count
     lut = np.searchsorted(hr, hs, side="left").clip(0, 255).astype(np.uint8)
-    return (cv2.LUT(back, lut), cover, back) if with_raw else (cv2.LUT(back, lut), cover)
+    return cv2.LUT(back, lut), cover, back
 
 
 def _overlap_residual(grey0: np.ndarray, back: np.ndarray, cover: np.ndarray) -> float:
@@ -316,10 +318,6 @@ def _overlap_residual(grey0: np.ndarray, back: np.ndarray, cover: np.ndarray) ->
     if cover.mean() < 0.1:
         return float("inf")
     return float(np.abs(back[cover].astype(np.float32) - grey0[cover]).mean())
-
-
-def _grey(image: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
 def refine_on_rotation(
@@ -360,17 +358,17 @@ def refine_on_rotation(
     kinv = np.linalg.inv(k)
     m = closure.m_e1 if closure.homography is None else closure.homography
     best = None
-    grey0, grey_e = _grey(first), _grey(closure.image)
+    grey0, grey_e = to_grey(first), to_grey(closure.image)
     for _ in range(iterations):
         hr = k @ pair_rotation(m, focal, w, h) @ kinv
-        back, cover = _onto_first(grey0, grey_e, hr)
+        back, cover, _ = _onto_first(grey0, grey_e, hr)
         # frame E brought back onto frame 0 by the rotation; what it does not cover is
         # excluded from the registration (a reference pixel there has no content)
         r = register_pair(back, grey0, config, init=Similarity(), exclude=~cover)
         if not r.ok or not _plausible(r.theta, 0.01):
             break
         m = hr @ r.to_prev  # frame 0 -> warped E (the remainder) -> frame E
-        sad = _overlap_residual(grey0, *_onto_first(grey0, grey_e, m))
+        sad = _overlap_residual(grey0, *_onto_first(grey0, grey_e, m)[:2])
         step = abs(r.theta.tu) + abs(r.theta.tv) + abs(r.theta.alpha) * w + abs(r.theta.s - 1) * w
         if best is not None and sad > best[1] * 1.05:
             break  # getting worse: keep the best so far
@@ -434,7 +432,7 @@ def remeasure_on_rotation(
     window: dict[int, tuple[Prepared, np.ndarray | None]] = {}
     out: dict[tuple[int, int], np.ndarray] = {}
     for pos, frame in enumerate(frames):
-        cur = prepare(_grey(getattr(frame, "image", frame)), config)
+        cur = prepare(to_grey(getattr(frame, "image", frame)), config)
         mask = None if exclude is None else cur.mask_to_work(exclude(pos))  # once a frame
         window[pos] = (cur, mask)
         for j in back_to.get(pos, []):
@@ -470,7 +468,7 @@ def _remeasure(
     / mean(frame i) over the pixels both see through ``hom`` and no object covers (None
     when they overlap on under a tenth of the frame)."""
     hom_w = cur.motion_to_work(hom)
-    back, cover, raw = _onto_first(cur.grey, ref.grey, hom_w, with_raw=True)
+    back, cover, raw = _onto_first(cur.grey, ref.grey, hom_w)
     if cover.mean() < 0.1:
         return None, None
     ignore = ~cover
@@ -497,8 +495,8 @@ def _remeasure(
 
 
 def _mean_ratio(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float | None:
-    """mean(a) / mean(b) over the pixels ``where`` (None when b is black there)."""
-    mask = where.view(np.uint8) if where.dtype == bool else where
+    """mean(a) / mean(b) over the pixels ``where`` (bool; None when b is black there)."""
+    mask = where.view(np.uint8)
     den = cv2.mean(b, mask)[0]
     return None if den < 1.0 else cv2.mean(a, mask)[0] / den
 
@@ -507,5 +505,5 @@ def overlap_gain(grey_i: np.ndarray, grey_j: np.ndarray, hom: np.ndarray) -> flo
     """mean(frame j) / mean(frame i) over the pixels of frame i that ``hom`` (frame i px ->
     frame j px, the frames' own size) brings inside frame j (None when they overlap on
     under a tenth of frame i, or frame i is black there)."""
-    _, cover, raw = _onto_first(grey_i, grey_j, hom, with_raw=True)
+    _, cover, raw = _onto_first(grey_i, grey_j, hom)
     return None if cover.mean() < 0.1 else _mean_ratio(raw, grey_i, cover)
