@@ -197,3 +197,9 @@ def test_a_bad_frame_cache_is_named_and_nothing_is_written(tmp_path):
     with pytest.raises(ParameterError, match=r"^frame_cache_mb: expected a finite number"):
         build(src / "frames", tmp_path / "out", config=BuildConfig(frame_cache_mb=-5))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep"]
+    # the spill's budget and the texture cap, refused by name before any work
+    with pytest.raises(ParameterError, match=r"^frame_spill_mb: expected a finite number"):
+        build(src / "frames", tmp_path / "out", config=BuildConfig(frame_spill_mb=float("inf")))
+    with pytest.raises(ParameterError, match=r"^max_texture_px: expected 0 \(no cap\)"):
+        build(src / "frames", tmp_path / "out", config=BuildConfig(max_texture_px=1))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep"]
