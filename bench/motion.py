@@ -349,7 +349,9 @@ def ecc_runner(init_from_phase: bool) -> Runner:
 
 def methods() -> list[Method]:
     """Every method, in table order."""
-    default = MotionConfig()
+    # every pair is scored against the truth's pair: no frame stride (the pipeline's
+    # default, which registers a slow pan every few frames)
+    default = MotionConfig(stride_frac=0.0)
     out = [
         Method("dmpano default", dmpano_runner(default), dmpano=True),
         Method("dmpano paper baseline", dmpano_runner(MotionConfig.paper()), dmpano=True),
@@ -509,7 +511,7 @@ def memory_run(panorama: Equirect, n_frames: int, seed: int = 1) -> MemoryRun:
     reset = _reset_peak_rss()
     tracemalloc.start()
     try:
-        for fm in estimate_motion(frames(), MotionConfig()):
+        for fm in estimate_motion(frames(), MotionConfig(stride_frac=0.0)):
             if fm.index == 0:
                 continue
             pair = np.stack([np.eye(3), fm.result.to_prev])

@@ -112,9 +112,10 @@ def main(argv: list[str] | None = None) -> int:
         w, h = truth.width, truth.height
         dec = _best([sys.executable, "-c", _DECODE, mp4], a.repeats)
         mj = work / f"motion_{video}.json"
-        ours = _best(
-            [sys.executable, "-m", "dmpano", "motion", mp4, "-o", str(mj), "-q"], a.repeats
-        )
+        # every pair, as ORB registers them (on this 1.5°-a-frame turn the frame stride
+        # registers every frame anyway; said, so that a slower turn stays like for like)
+        cmd = [sys.executable, "-m", "dmpano", "motion", mp4, "-o", str(mj), "-q"]
+        ours = _best([*cmd, "--stride-frac", "0"], a.repeats)
         oj = work / f"orb_{video}.json"
         orb = _best([sys.executable, __file__, "--orb", mp4, str(oj)], a.repeats)
         s_ours = score_motion_json(json.loads(mj.read_text()), true, w, h)

@@ -33,7 +33,7 @@ from dmpano.dynamic.score import objects_of, read_davis, score_main_object, swee
 from dmpano.dynamic.snake import SnakeParams, minimise, resample_closed
 from dmpano.io import open_frames
 from dmpano.mosaic.accumulate import estimate_focal
-from dmpano.motion import estimate_motion
+from dmpano.motion import MotionConfig, estimate_motion
 from dmpano.motion.result import FrameMotion
 from dmpano.synth import SweepConfig, bundled_panorama, load_truth, write_sweep
 
@@ -61,8 +61,12 @@ def boundary_f(pred: np.ndarray, truth: np.ndarray, tol: int = 2) -> float:
     return float(2 * p * r / max(p + r, 1e-9))
 
 
+_EVERY_FRAME = MotionConfig(stride_frac=0.0)
+
+
 def _motions(frames):
-    return [FrameMotion(m.index, m.result) for m in estimate_motion(frames)]
+    # every frame registered (no frame stride): the masks are scored frame by frame
+    return [FrameMotion(m.index, m.result) for m in estimate_motion(frames, _EVERY_FRAME)]
 
 
 def _focal(motions, w, h):

@@ -151,7 +151,8 @@ def test_no_done_line_after_an_error():
 
 def test_closing_table_times_add_up_to_the_total():
     stats = {
-        "frames": 10, "pairs": 9, "ok": 9, "not_ok": {}, "span_deg": 360.0, "wraps": True,
+        "frames": 10, "registered": 10, "pairs": 9, "ok": 9, "not_ok": {}, "span_deg": 360.0,
+        "wraps": True,
         "closing_frame": 9, "residual_before_px": 3.0, "residual_after_px": 0.1,
         "panorama_size": (100, 20), "focal_px": 50.0, "focal_assumed": False,
         "seconds": {"motion": 1.0, "closure": 0.5}, "total_seconds": 2.0,

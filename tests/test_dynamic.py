@@ -15,11 +15,14 @@ from dmpano.dynamic.score import sweep_scores
 from dmpano.dynamic.snake import SnakeParams, contour_energy, minimise, resample_closed
 from dmpano.io import open_frames
 from dmpano.mosaic.accumulate import estimate_focal
-from dmpano.motion import estimate_motion
+from dmpano.motion import MotionConfig, estimate_motion
 from dmpano.motion.result import FrameMotion
 from dmpano.synth import SweepConfig, bundled_panorama, write_sweep
 
 SHORT = dict(pan_deg=60, overlap_deg=0, pan_speed_deg=1.8, n_sprites=2, seed=1)
+
+#: the objects stage on a list of frames needs a motion for every one (no frame stride)
+EVERY_FRAME = MotionConfig(stride_frac=0.0)
 
 
 def _star(n: int = 240) -> tuple[np.ndarray, np.ndarray]:
@@ -146,7 +149,7 @@ def sweeps(tmp_path_factory):
 
 def _objects(d, config=None):
     frames = [f.image for f in open_frames(d / "frames")]
-    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames)]
+    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames, EVERY_FRAME)]
     h, w = frames[0].shape[:2]
     to_prev = np.array([m.result.to_prev for m in motions])
     ok = np.array([m.result.ok for m in motions])
@@ -201,7 +204,7 @@ def test_the_focal_length_is_found_from_far_off(sweeps):
 
     d = sweeps("empty", **{**SHORT, "n_sprites": 0})
     frames = [f.image for f in open_frames(d / "frames")][:12]
-    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames)]
+    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames, EVERY_FRAME)]
     for first in (384 / 2.3, 384 * 2.0, 384 * 0.9):
         got = calibrate_focal(frames, motions, first)
         assert abs(got / 384 - 1) < 0.05, (first, got)

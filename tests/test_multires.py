@@ -156,8 +156,10 @@ def test_rezooming_registers_scale_steps_up_to_1_15(built):
     steps = truth.focal[a + 1 : seg.last + 1] / truth.focal[a : seg.last]
     for rezoom in (True, False):
         # the control has the wide-baseline start off too: its features also register a
-        # zoom step the blocks miss
-        ms = list(estimate_motion(frames, MotionConfig(rezoom=rezoom, wide_init=rezoom)))
+        # zoom step the blocks miss; every frame registered (no stride: the steps are the
+        # truth's frame to frame)
+        cfg = MotionConfig(rezoom=rezoom, wide_init=rezoom, stride_frac=0.0)
+        ms = list(estimate_motion(frames, cfg))
         est = np.array([m.result.theta.s for m in ms[1:]])
         ok = np.array([m.result.ok for m in ms[1:]])
         err = np.abs(est / steps - 1)
@@ -183,18 +185,27 @@ def test_rezooming_leaves_a_pan_alone(built):
 @pytest.mark.parametrize("name", ["nozoom", "zoom2.5", "two-zooms", "zoom-out"])
 def test_every_segment_is_found(built, name):
     _, truth, res = built(name)
-    found = [(s.span.first, s.span.last) for s in res.zoom_spots]
+    # the result's arrays are over the registered frames (the frame stride may skip some
+    # of a slow pan): spans and flags are read by input frame number
+    index = np.array([m.index for m in res.motions])
+    found = [(index[s.span.first], index[s.span.last]) for s in res.zoom_spots]
     true = [(z.first, z.last) for z in truth.zoom_segments]
     assert len(found) == len(true), (found, true)
     for (a, b), (ta, tb) in zip(found, true, strict=True):
         assert abs(a - ta) <= 1 and abs(b - tb) <= 1, (found, true)
-    keep = res.in_panorama
+    for z in truth.zoom_segments:  # every frame of a zoom is registered
+        assert set(range(z.first, z.last + 1)) <= set(index.tolist())
+    keep = np.zeros(truth.n_frames, bool)
+    keep[index[res.in_panorama]] = True
     for z in truth.zoom_segments:  # zoomed frames stay out of the panorama
         assert not keep[z.first + 2 : z.last - 1].any()
-    # every other frame is in, up to the closing one (the frames after it go round again)
-    end = len(keep) if res.geometry.closure is None else res.geometry.closure.frame + 1
+    # every other registered frame is in, up to the closing one (the frames after it go
+    # round again)
+    closure = res.geometry.closure
+    end = len(keep) if closure is None else index[closure.frame] + 1
     assert not keep[end:].any()
-    assert keep[:end].sum() >= end - sum(z.last - z.first for z in truth.zoom_segments)
+    zoomed = sum(z.last - z.first for z in truth.zoom_segments)
+    assert keep[:end].sum() >= (index < end).sum() - zoomed
 
 
 @pytest.mark.parametrize("name", ["zoom2.5", "two-zooms"])

@@ -27,7 +27,7 @@ pytestmark = [pytest.mark.shared, pytest.mark.slow]
 def _spots(images):
     """The zoom stage on its own: motion, segments, levels measured on the images."""
     h, w = images[0].shape[:2]
-    ms = list(estimate_motion(images, MotionConfig()))
+    ms = list(estimate_motion(images, MotionConfig(stride_frac=0.0)))  # pos = image
     ok = np.array([m.result.ok for m in ms])
     to_prev = fill_failed(np.array([m.result.to_prev for m in ms]), ok, w, h)
     spans = find_zoom_spans(to_prev, ok, w, h, MultiresConfig())
@@ -63,8 +63,10 @@ def test_dance_twirl_bundle(tmp_path):
     assert (y1 - y0) == pytest.approx(480 / lv1["scale"], rel=0.02)
     assert x0 > 100 and 0 < y0 < 120
     frames = b.manifest["frames"]
+    assert [f["index"] for f in frames] == list(range(len(frames)))  # every frame listed
     assert not any(f["in_panorama"] for f in frames[:10])
-    assert all(f["in_panorama"] for f in frames[22:80])
+    # the registered ones (the frame stride gives the others interpolated cameras)
+    assert all(f["in_panorama"] for f in frames[22:80] if f["status"] != "interpolated")
 
 
 @pytest.fixture(scope="module")

@@ -297,8 +297,10 @@ def summary_stats(
     Returns
     -------
     dict
-        ``frames``, ``pairs``, ``ok``, ``not_ok`` (status -> count over the pairs that
-        failed), ``wraps``, ``span_deg``, ``closing_frame`` (input frame number or None),
+        ``frames``, ``registered`` (frames registered: the others' cameras were
+        interpolated by the frame stride), ``pairs``, ``ok``, ``not_ok`` (status -> count
+        over the pairs that failed), ``wraps``, ``span_deg``, ``closing_frame`` (input
+        frame number or None),
         ``residual_before_px``, ``residual_after_px`` (None when unknown),
         ``panorama_size`` ((width, height)), ``focal_px``, ``focal_assumed``,
         ``zoom_spots`` ((first, last, [level scales]) per spot), ``seconds`` (stage ->
@@ -306,7 +308,8 @@ def summary_stats(
         ``outputs`` (paths written: the bundle folder, its files, the debug folder).
     """
     frames = manifest["frames"]
-    statuses = [f["status"] for f in frames if f["status"] != "first"]
+    # the pairs registered: the first frame and those the frame stride interpolated are none
+    statuses = [f["status"] for f in frames if f["status"] not in ("first", "interpolated")]
     pano = manifest["panorama"]
     closure = pano["closure"]
     outputs = [bundle_path, bundle_path / "manifest.json", bundle_path / pano["image"]]
@@ -326,6 +329,7 @@ def summary_stats(
         outputs.append(Path(debug_dir))
     return {
         "frames": len(frames),
+        "registered": len(statuses) + 1,
         "pairs": len(statuses),
         "ok": statuses.count("ok"),
         "not_ok": dict(sorted(Counter(s for s in statuses if s != "ok").items())),
@@ -360,7 +364,10 @@ def summary_table(stats: dict) -> Table:
     table = Table(title="dmpano build", show_header=False, title_justify="left")
     table.add_column(style="bold")
     table.add_column()
-    table.add_row("frames", str(stats["frames"]))
+    frames = str(stats["frames"])
+    if stats["registered"] < stats["frames"]:
+        frames += f" ({stats['registered']} registered, the rest interpolated)"
+    table.add_row("frames", frames)
     table.add_row("pairs OK", f"{stats['ok']} / {stats['pairs']}")
     others = ", ".join(f"{k} {v}" for k, v in stats["not_ok"].items())
     table.add_row("pairs not OK", others or "none")

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from dmpano import __version__
+from dmpano.cameras.between import frames_between
 from dmpano.dynamic.config import ObjectsConfig
 from dmpano.errors import InputError, check_param
 from dmpano.geometry import apply_homography, image_centre
@@ -215,19 +216,6 @@ def _typical_residual(motions: list) -> float:
     least 1 grey level: the scale of a closing match's residual."""
     sads = [m.result.residual_sad for m in motions[1:] if m.result.ok]
     return max(float(np.median(sads)), 1.0) if sads else 1.0
-
-
-class _Tee:
-    """Passes frames through while remembering the current one (for the closure search)."""
-
-    def __init__(self, frames):
-        self._it = iter(frames)
-        self.current = None
-
-    def __iter__(self):
-        for f in self._it:
-            self.current = f
-            yield f
 
 
 def run_pipeline(
@@ -430,7 +418,7 @@ def _motion(run: _Run, debug_dir: Path | None) -> MotionStage:
     config, source = run.config, run.source
     w, h = run.size
     cx, cy = image_centre(w, h)
-    tee = _Tee(prefetch(run.cache.tap(require_frames(source, 2))))
+    frames = prefetch(run.cache.tap(require_frames(source, 2)))
     search = first = None
     p_t = np.eye(3)
     motions: list = []
@@ -439,8 +427,12 @@ def _motion(run: _Run, debug_dir: Path | None) -> MotionStage:
     # frames further back than any link reaches are dropped: at 1280x720 each holds some
     # 5 MB of pyramid, and a fast pan needs a few, not link_max
     far = (max(config.mosaic.link_fracs, default=0.0) + _LINK_SLACK) * w
-    for pos, fm in enumerate(estimate_motion(tee, config.motion, debug_dir=debug_dir)):
-        image = tee.current.image
+
+    def done(n: int) -> None:  # input frames dealt with (a registered frame and its gap)
+        run.tick("motion", n, source.frame_count)
+
+    for pos, fm in enumerate(estimate_motion(frames, config.motion, done, debug_dir)):
+        image = fm.image
         if pos == 0:
             search = ClosureSearch(
                 image,
@@ -466,8 +458,7 @@ def _motion(run: _Run, debug_dir: Path | None) -> MotionStage:
         recent.append((pos, fm.frame, p_t.copy(), pan))
         while len(recent) > 2 and abs(pan - recent[1][3]) > far:
             recent.popleft()
-        motions.append(FrameMotion(index=fm.index, result=fm.result))  # drop the frame
-        run.tick("motion", 1, source.frame_count)
+        motions.append(FrameMotion(fm.index, fm.result, skipped=fm.skipped))  # drop the frame
     warn_shortfall(source)  # frames skipped or missing: said once, recorded in the manifest
     hdr_warning(source)
     _check_input(motions, w, h, getattr(source, "orientation_deg", 0))
@@ -1197,7 +1188,13 @@ def write_result(
     tiles = _write_tiles(writer, result, horizon)
     motion_doc = motion_to_json(result.motions, result.source)
     zoom_spots = _write_zoom_spots(writer, result, horizon)
-    frames = _frames_doc(result, motion_doc["frames"])
+    # every input frame: those frame selection skipped get the cameras between (issue 14)
+    frames = frames_between(
+        _frames_doc(result, motion_doc["frames"]),
+        [m.skipped for m in result.motions],
+        geo.width,
+        geo.height,
+    )
     manifest = {
         "format": "dmpano-bundle",
         "version": 1,

@@ -85,10 +85,38 @@ def _schema_valid(doc: dict) -> bool:
     import fastjsonschema
 
     try:
-        _fast_validator()(doc)
+        _fast_validator()(_contours_cut(doc))
     except fastjsonschema.JsonSchemaException:
         return False
     return True
+
+
+def _is_point(p: object) -> bool:
+    return type(p) is list and len(p) == 2 and all(type(v) in (float, int) for v in p)
+
+
+def _contours_cut(doc: dict) -> dict:
+    """``doc`` with every track entry's contour cut to its first three points, when all its
+    points are pairs of numbers (what the schema asks of them; bool is not a number): the
+    same verdict, without the compiled validator's 40 µs a point (1.8 s on a clip with
+    83 tracks). Anything else is left whole, for the validator to judge."""
+    objects = doc.get("objects")
+    tracks = objects.get("tracks") if isinstance(objects, dict) else None
+    if not isinstance(tracks, list):
+        return doc
+    cut_tracks = []
+    for track in tracks:
+        entries = track.get("frames") if isinstance(track, dict) else None
+        if not isinstance(entries, list):
+            return doc
+        cut = []
+        for entry in entries:
+            contour = entry.get("contour") if isinstance(entry, dict) else None
+            if isinstance(contour, list) and len(contour) > 3 and all(map(_is_point, contour)):
+                entry = {**entry, "contour": contour[:3]}
+            cut.append(entry)
+        cut_tracks.append({**track, "frames": cut})
+    return {**doc, "objects": {**objects, "tracks": cut_tracks}}
 
 
 def json_path(parts) -> str:
@@ -271,22 +299,43 @@ def _value_problem(doc: object) -> tuple[list, str] | None:
     """The first value no field can hold: nesting deeper than :data:`MAX_DEPTH`, an
     integer beyond :data:`MAX_INT` or a number that is not finite (``1e400`` parses as
     infinity). Iterative, so that any depth is reported rather than overflowing."""
-    stack = [(doc, [])]
+    # each value carries its path as a linked (parent, key, depth) node, made into a list
+    # only for the value reported: a contour-heavy manifest holds a million numbers
+    stack: list = [(doc, None)]
     while stack:
-        value, where = stack.pop()
-        if len(where) > MAX_DEPTH:
-            return where, f"nested deeper than {MAX_DEPTH} levels"
+        value, node = stack.pop()
+        depth = 0 if node is None else node[2]
+        if depth > MAX_DEPTH:
+            return _path_of(node), f"nested deeper than {MAX_DEPTH} levels"
         if isinstance(value, bool) or value is None or isinstance(value, str):
             continue
         if isinstance(value, int) and abs(value) > MAX_INT:
-            return where, f"an integer of {value.bit_length()} bits is too large (at most 63)"
+            return (
+                _path_of(node),
+                f"an integer of {value.bit_length()} bits is too large (at most 63)",
+            )
         if isinstance(value, float) and not math.isfinite(value):
-            return where, f"{value} is not a finite number"
+            return _path_of(node), f"{value} is not a finite number"
         if isinstance(value, dict):
-            stack.extend((v, [*where, k]) for k, v in reversed(value.items()))
+            stack.extend((v, (node, k, depth + 1)) for k, v in reversed(value.items()))
         elif isinstance(value, list):
-            stack.extend((v, [*where, i]) for i, v in reversed(list(enumerate(value))))
+            if (
+                depth < MAX_DEPTH
+                and all(type(v) is float for v in value)
+                and all(map(math.isfinite, value))
+            ):
+                continue  # a point or a matrix row, all finite: checked at C speed
+            stack.extend((v, (node, i, depth + 1)) for i, v in reversed(list(enumerate(value))))
     return None
+
+
+def _path_of(node: tuple | None) -> list:
+    """The JSON path (keys and indices) of a :func:`_value_problem` node."""
+    out = []
+    while node is not None:
+        node, key, _ = node
+        out.append(key)
+    return out[::-1]
 
 
 def manifest_problem(doc: object) -> str | None:

@@ -75,6 +75,8 @@ def to_json_ready(obj: object, where: tuple = ()) -> object:
     if isinstance(obj, np.ndarray):
         obj = obj.tolist()
     if isinstance(obj, list | tuple):
+        if obj and all(type(v) is float for v in obj) and all(map(math.isfinite, obj)):
+            return list(obj)  # a point or a matrix row: the bulk of a manifest, at C speed
         return [to_json_ready(v, (*where, i)) for i, v in enumerate(obj)]
     raise ParameterError(
         f"obj: {json_path(where)} is a {type(obj).__name__}, which JSON cannot hold; "

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from dmpano.dynamic.stage import ObjectsResult
@@ -10,8 +11,25 @@ from dmpano.dynamic.stage import ObjectsResult
 DYNAMIC_MOSAIC = "dynamic_mosaic.jpg"
 
 
+#: the manifest's contours: simplified within this many pixels, coordinates to 0.01 px
+OUTLINE_TOLERANCE_PX = 0.25
+
+
 def _floats(a) -> list[float]:
     return [float(x) for x in np.asarray(a, np.float64).ravel()]
+
+
+def _outline(contour: np.ndarray) -> list[list[float]]:
+    """A contour ((N, 2) float, frame pixels) for the manifest: the DP snake's points lie a
+    pixel or less apart (322 on a runner of 480x848), so the polygon within
+    ``OUTLINE_TOLERANCE_PX`` of it (Douglas-Peucker, ``cv2.approxPolyDP``), at least a
+    triangle, rounded to 0.01 px. A build's manifest was 18.6 MB on a clip with 83
+    tracks, and writing and checking it took longer than the mosaic."""
+    pts = np.asarray(contour, np.float32).reshape(-1, 1, 2)
+    simple = cv2.approxPolyDP(pts, OUTLINE_TOLERANCE_PX, True).reshape(-1, 2)
+    if len(simple) < 3:
+        simple = pts.reshape(-1, 2)
+    return [[round(float(x), 2), round(float(y), 2)] for x, y in simple]
 
 
 def write_objects(writer, result: ObjectsResult, dynamic: np.ndarray | None, quality: int = 92):
@@ -34,7 +52,7 @@ def write_objects(writer, result: ObjectsResult, dynamic: np.ndarray | None, qua
             entries.append(
                 {
                     "index": int(o.index),
-                    "contour": [_floats(p) for p in o.contour],
+                    "contour": _outline(o.contour),
                     "bbox": o.bbox,
                     "sprite": name,
                     "sprite_origin": [float(o.region.x0), float(o.region.y0)],

@@ -18,7 +18,7 @@ import numpy as np
 
 from dmpano.dynamic.stage import ObjectsResult, find_objects
 from dmpano.mosaic.accumulate import estimate_focal
-from dmpano.motion import estimate_motion
+from dmpano.motion import MotionConfig, estimate_motion
 from dmpano.motion.result import FrameMotion
 
 
@@ -57,7 +57,9 @@ def read_davis(root: Path, seq: str, scale: float = 0.5) -> tuple[list, list]:
 def objects_of(frames: list) -> ObjectsResult:
     """The stage on a list of frames with their estimated motion (focal length from the
     pairs, else the frame width)."""
-    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames)]
+    # every frame registered (no frame stride): the masks are scored frame by frame
+    every = MotionConfig(stride_frac=0.0)
+    motions = [FrameMotion(m.index, m.result) for m in estimate_motion(frames, every)]
     h, w = frames[0].shape[:2]
     to_prev = np.array([m.result.to_prev for m in motions])
     ok = np.array([m.result.ok for m in motions])

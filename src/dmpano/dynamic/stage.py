@@ -296,7 +296,7 @@ def _shrunk_motion(m: FrameMotion, k: int) -> FrameMotion:
         return m
     s = _shrink_matrix(k)
     to_prev = s @ m.result.to_prev @ np.linalg.inv(s)
-    return FrameMotion(index=m.index, result=replace(m.result, to_prev=to_prev))
+    return replace(m, result=replace(m.result, to_prev=to_prev))
 
 
 def _grown(contour: np.ndarray, region: Region, k: int, width: int, height: int):
@@ -414,7 +414,7 @@ def find_objects(
         )
         if not again.ok:
             return False
-        motions[t + 1] = FrameMotion(index=motions[t + 1].index, result=again)
+        motions[t + 1] = replace(motions[t + 1], result=again)
         chain.update(t + 1, _shrunk_motion(motions[t + 1], shrink).result)
         result.reregistered += 1
         return True

@@ -152,7 +152,8 @@ def summary_stats(motions: list, elapsed: float) -> dict:
     Returns
     -------
     dict
-        ``frames``, ``pairs`` (entries other than ``first``), ``by_status`` (name -> count,
+        ``frames`` (input frames), ``registered`` (those the frame stride registered),
+        ``pairs`` (entries other than ``first``), ``by_status`` (name -> count,
         pairs only), ``ok``, ``corrected``, ``mean_confidence``, ``mean_residual_sad``,
         ``mean_abs_tu`` (the three means over OK pairs; NaN when there are none),
         ``seconds``, ``pairs_per_second``.
@@ -161,7 +162,8 @@ def summary_stats(motions: list, elapsed: float) -> dict:
     ok = [m.result for m in pairs if m.result.ok]
     by_status = Counter(_status_name(m.result.status) for m in pairs)
     return {
-        "frames": len(motions),
+        "frames": len(motions) + sum(len(m.skipped) for m in motions),
+        "registered": len(motions),
         "pairs": len(pairs),
         "by_status": dict(sorted(by_status.items(), key=lambda kv: (kv[0] != "ok", kv[0]))),
         "ok": len(ok),
@@ -184,7 +186,10 @@ def summary_table(motions: list, elapsed: float, output: Path) -> Table:
     table = Table(title="dmpano motion", show_header=False, title_justify="left")
     table.add_column(style="bold")
     table.add_column(justify="right")
-    table.add_row("frames", str(s["frames"]))
+    frames = str(s["frames"])
+    if s["registered"] < s["frames"]:
+        frames += f" ({s['registered']} registered)"
+    table.add_row("frames", frames)
     table.add_row("pairs OK", f"{s['ok']} / {s['pairs']}")
     others = ", ".join(f"{k} {v}" for k, v in s["by_status"].items() if k != "ok")
     table.add_row("pairs not OK", others or "none")

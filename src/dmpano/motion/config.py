@@ -88,6 +88,15 @@ class MotionConfig:
     direct_rho_min: float = _f(
         5.0, "floor (grey levels) of the robust scale of the refinement's pixel re-weighting"
     )
+    # --- the frame stride (dmpano's: a slow pan repeats itself from frame to frame) ---
+    stride_frac: float = _f(
+        0.025,
+        "register a frame only once the camera has moved about this fraction of the frame "
+        "width since the last one registered (the last pair's motion says how many frames "
+        "on); the frames in between get cameras interpolated from their neighbours and do "
+        "not enter the panorama; 0: every frame (the paper)",
+    )
+    max_stride: int = _f(6, "most input frames from one registered frame to the next")
     # --- zooming (§5, Fig. 8) ---
     rezoom: bool = _f(
         True,
@@ -208,6 +217,10 @@ class MotionConfig:
         )
         check_param(self.wide_cycles >= 1, "wide_cycles", "an integer >= 1", self.wide_cycles)
         check_param(
+            0 <= self.stride_frac < 0.5, "stride_frac", "a fraction in [0, 0.5)", self.stride_frac
+        )
+        check_param(self.max_stride >= 1, "max_stride", "an integer >= 1", self.max_stride)
+        check_param(
             self.correction_window >= 1,
             "correction_window",
             "an integer >= 1",
@@ -218,12 +231,14 @@ class MotionConfig:
     def paper(cls, **overrides) -> MotionConfig:
         """The paper's method without dmpano's improvements (the baseline).
 
-        The wide-baseline start is off (the paper starts every pair from no motion, §2.2);
+        The wide-baseline start is off (the paper starts every pair from no motion, §2.2)
+        and every frame is registered (no frame stride);
         the working resolution stays: it only shrinks frames larger than ``work_max_side``
         (the paper's video is 320 x 240) to a size the method is tuned for.
         """
         base = dict(
             wide_init=False,
+            stride_frac=0.0,
             subpixel=False,
             hard_reject=False,
             direct_refine=False,

@@ -386,6 +386,15 @@ def _register_work(
             f"only {int(textured.sum())} of {grid.count} blocks have texture "
             f"(mean gradient >= {config.min_gradient:g})",
         )
+    # the current frame too: a blank one (a lens cap, a flash) "registered" with the
+    # identity and a huge residual, since the reference's blocks all match a flat field
+    cur_textured = int((cur.block_grad(grid, lm) >= config.min_gradient).sum())
+    if cur_textured < min(config.min_blocks, grid.count):
+        return _identity_result(
+            PairStatus.LOW_TEXTURE,
+            f"the current frame has only {cur_textured} of {grid.count} blocks with texture "
+            f"(mean gradient >= {config.min_gradient:g})",
+        )
     keep = np.ones(grid.count, bool)
     if exclude is not None:
         side = int(b * unit)

@@ -66,9 +66,14 @@ class FrameMotion:
     """One entry of ``motion.json``: the motion of input frame ``index`` to its predecessor.
 
     ``frame`` is the frame as prepared for matching (see :func:`dmpano.motion.pair.prepare`),
-    for callers that register it again (long-range links); not serialised.
+    for callers that register it again (long-range links), and ``image`` the frame as read
+    ((H, W[, 3]) uint8); neither is serialised. ``skipped``: the input frames between the
+    frame registered before this one and this one that the frame stride left out (their
+    cameras are interpolated, see :func:`dmpano.cameras.between.frames_between`).
     """
 
     index: int
     result: PairResult
     frame: object = field(default=None, compare=False, repr=False)
+    image: object = field(default=None, compare=False, repr=False)
+    skipped: tuple[int, ...] = ()

@@ -131,37 +131,110 @@ def _register(
     return replace(result, reason="; ".join(reasons))
 
 
+def _scaled(theta: Similarity, k: float) -> Similarity:
+    """``theta`` as if the camera moved ``k`` times as far (translation and roll times k,
+    scale to the power k): a motion over one gap read over another."""
+    return Similarity(theta.tu * k, theta.tv * k, theta.alpha * k, theta.s**k)
+
+
+def _reach(theta: Similarity, width: int) -> float:
+    """How far (px) a motion moves the frame's content: the translation, and what the roll
+    and the scale add at the frame's side."""
+    return math.hypot(theta.tu, theta.tv) + (abs(theta.alpha) + abs(math.log(theta.s))) * width / 2
+
+
+#: input frames after a pair that zoomed during which every frame is registered: a zoom's
+#: hold (the camera still, magnified) is part of the zoom, whose frames §5 all measures
+_ZOOM_CALM_FRAMES = 30
+
+
+def _zooms(result: PairResult, config: MotionConfig) -> bool:
+    """Whether a registered pair changes scale by more than a quarter of the re-zooming
+    threshold (a pan's own perspective changes it by far less)."""
+    return result.ok and abs(math.log(result.theta.s)) > 0.25 * math.log(config.rezoom_min_scale)
+
+
+def _next_gap(result: PairResult, gap: int, width: int, config: MotionConfig) -> int:
+    """How many input frames on the next registered frame is (the frame stride).
+
+    The pair just registered moved ``_reach / gap`` px a frame; the next frame registered
+    is the one about ``stride_frac`` widths on, at most ``max_stride`` frames. A pair
+    that did not register or was corrected goes back to every frame: a doubtful stretch
+    is where the detail is needed (as is a zoom: see the caller).
+    """
+    if config.stride_frac <= 0 or not result.ok or result.corrected:
+        return 1
+    per_frame = _reach(result.theta, width) / gap
+    room = config.stride_frac * width / max(per_frame, 1e-6)
+    return int(min(max(1, math.floor(room)), config.max_stride))
+
+
 def estimate_motion(
     frames: Iterable,
     config: MotionConfig = MotionConfig(),
     progress: Callable[[int], None] | None = None,
     debug_dir: Path | None = None,
 ) -> Iterator[FrameMotion]:
-    """Register every frame to its predecessor, streaming.
+    """Register the frames in order, each to the frame registered before it, streaming.
+
+    With the frame stride (``config.stride_frac`` > 0) a frame is registered only when the
+    camera has moved about ``stride_frac`` of the frame width since the last one (judged
+    from the last pair's motion, at most ``max_stride`` frames on): a slow pan costs what
+    its turn does, not what its frame count does. The frames in between are not prepared
+    and yield nothing (the next registered frame lists them as ``skipped``); the last
+    frame of the stream is always registered. When a pair over a gap fails, is corrected,
+    or has a residual well above the recent pairs of its gap, the frames of that gap are
+    registered one by one instead (they are held until then).
 
     Parameters
     ----------
     frames : iterable of Frame (``.index``, ``.image``) or of ndarray
-        Frames in order; only two are held at a time, so memory stays flat.
+        Frames in order; only two (and, with the frame stride, those of one stride) are held
+        at a time, so memory stays flat.
     config : MotionConfig
     progress : callable, optional
-        Called with 1 after every frame.
+        Called with the number of input frames dealt with after every registered one.
     debug_dir : Path, optional
         Where numbered per-pair debug images are written (see :mod:`dmpano.motion.debug`).
 
     Yields
     ------
     FrameMotion
-        One per input frame; the first has status ``FIRST`` and the identity.
+        One per registered frame: its input ``index`` and its motion to the frame
+        registered before it; the first has status ``FIRST`` and the identity.
     """
     prev: Prepared | None = None
     prev_image = None
-    history: deque = deque(maxlen=config.correction_window)
+    prev_n = 0  # stream position of ``prev``
+    history: deque = deque(maxlen=config.correction_window)  # motions per input frame
+    # (gap, residual) of the recent pairs: a pair's residual grows with its gap (the
+    # similarity's error at the frame's sides), so a pair is judged against its own gap's
     residuals: deque = deque(maxlen=config.correction_window)
-    for n, frame in enumerate(frames):
+    gap_next = 1
+    zoomed_at = -_ZOOM_CALM_FRAMES  # stream position of the last pair that zoomed
+    held: list = []  # (stream position, frame) skipped since ``prev``
+    stream = iter(enumerate(frames))
+    todo: list = []
+    while True:
+        if todo:
+            n, frame = todo.pop(0)
+        else:
+            item = next(stream, None)
+            if item is None:
+                if not held:
+                    return
+                # the stream's last frame is always registered (the rest of its gap stays
+                # held, for the one-by-one fallback)
+                (n, frame), held = held[-1], held[:-1]
+            else:
+                n, frame = item
+                if prev is not None and n - prev_n < gap_next:
+                    held.append((n, frame))
+                    continue
         index = getattr(frame, "index", n)
         image = getattr(frame, "image", frame)
         cur = prepare(image, config)
+        gap = n - prev_n
         if prev is None:
             result = PairResult(theta=Similarity(), to_prev=np.eye(3), status=PairStatus.FIRST)
         else:
@@ -172,19 +245,39 @@ def estimate_motion(
                     f"frame {index} is {cur.width}x{cur.height} but earlier frames are "
                     f"{prev.width}x{prev.height}; all frames must have one size"
                 )
-            result = _register(prev, cur, history, residuals, config)
-            result = correct(prev, cur, result, history, residuals, config)
+            seen = deque((_scaled(t, gap) for t in history), maxlen=history.maxlen)
+            sads = deque(r for g, r in residuals if g == gap)
+            result = _register(prev, cur, seen, sads, config)
+            result = correct(prev, cur, result, seen, sads, config)
+            typical = float(np.median(sads)) if sads else float("inf")
+            doubtful = result.residual_sad > config.correction_sad_ratio * typical
+            if gap > 1 and (
+                not result.ok or result.corrected or doubtful or _zooms(result, config)
+            ):
+                # a pair over a gap that needed help, whose residual is well above the
+                # recent ones, or that zooms (every frame of a zoom is registered, §5):
+                # the gap's frames one by one instead
+                todo = [*held, (n, frame), *todo]
+                held, gap_next = [], 1
+                continue
             if result.ok:
-                history.append(result.theta)
-                residuals.append(result.residual_sad)
+                history.append(_scaled(result.theta, 1.0 / gap))
+                residuals.append((gap, result.residual_sad))
             if debug_dir is not None:
                 from dmpano.motion.debug import write_pair_debug
 
                 write_pair_debug(debug_dir, index, prev_image, image, result)
-        yield FrameMotion(index=index, result=result, frame=cur)
+        skipped = tuple(getattr(f, "index", k) for k, f in held)
+        held = []
+        if prev is not None and _zooms(result, config):
+            zoomed_at = n
+        gap_next = 1
+        if prev is not None and n - zoomed_at >= _ZOOM_CALM_FRAMES:
+            gap_next = _next_gap(result, gap, cur.width, config)
+        yield FrameMotion(index, result, frame=cur, image=image, skipped=skipped)
         if progress is not None:
-            progress(1)
-        prev, prev_image = cur, image
+            progress(max(gap, 1))
+        prev, prev_image, prev_n = cur, image, n
 
 
 def motion_to_json(
@@ -192,9 +285,11 @@ def motion_to_json(
 ) -> dict:
     """The ``motion.json`` document.
 
-    ``frames[i].to_prev`` maps pixel (x, y, 1) of frame i to the previous frame (the
-    identity for the first frame and for pairs that could not be registered; their
-    ``status`` and ``reason`` say why).
+    ``frames[i].to_prev`` maps pixel (x, y, 1) of frame i to the previous entry's frame
+    (the identity for the first frame and for pairs that could not be registered; their
+    ``status`` and ``reason`` say why). The entries are the registered frames: with the
+    frame stride, ``skipped`` lists the input frames between an entry and the one before
+    it that were not registered.
     """
     out = []
     for fm in motions:
@@ -213,6 +308,8 @@ def motion_to_json(
                 "reason": r.reason,
             }
         )
+        if fm.skipped:
+            out[-1]["skipped"] = [int(i) for i in fm.skipped]
     doc = {"format": "dmpano-motion", "version": 1, "source": source, "frames": out}
     if config is not None:
         doc["config"] = config.to_dict()

@@ -74,12 +74,22 @@ def series(manifest: dict) -> dict:
     return out
 
 
+#: statuses of frames that are not a failed pair: the first, a registered one, and one
+#: the frame stride left out (its camera interpolated, see dmpano.cameras.between)
+NOT_FAILED = ("ok", "first", "interpolated")
+
+
+def registered_count(manifest: dict) -> int:
+    """How many frames the build registered (the interpolated ones left out)."""
+    return sum(f["status"] != "interpolated" for f in manifest["frames"])
+
+
 def failed_pairs(manifest: dict) -> list[dict]:
     """Every pair not registered: ``position``, ``index``, ``status``, ``reason``."""
     return [
         {"position": t, "index": int(f["index"]), "status": f["status"], "reason": f["reason"]}
         for t, f in enumerate(manifest["frames"])
-        if f["status"] not in ("ok", "first")
+        if f["status"] not in NOT_FAILED
     ]
 
 
@@ -174,8 +184,7 @@ def problems(manifest: dict, config: ReportConfig) -> list[dict]:
         ``detail``. An ``"ok"`` entry alone when nothing is wrong.
     """
     pano = manifest["panorama"]
-    frames = manifest["frames"]
-    pairs = max(0, len(frames) - 1)
+    pairs = max(0, registered_count(manifest) - 1)
     out = []
     failed = failed_pairs(manifest)
     if failed:

@@ -191,12 +191,14 @@ class Thumbnails:
         if self.frames is None:
             return {"missing": "the source frames are not available"}
         try:
-            ref = self._read(int(frames[position - 1]["index"]))
+            # the pair as registered: after a stride, with the frame it was
+            # registered to, not the interpolated one before it
+            ref = self._read(int(entry.get("registered_to", frames[position - 1]["index"])))
             cur = self._read(int(entry["index"]))
             images, meta = pair_images(
                 ref,
                 cur,
-                np.array(entry["to_prev"], np.float64),
+                np.array(entry.get("to_registered", entry["to_prev"]), np.float64),
                 _motion_config(manifest),
                 config.thumb_width,
                 before_is_rejected=bool(entry.get("corrected")),

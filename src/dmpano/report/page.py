@@ -9,6 +9,8 @@ import math
 from html import escape
 from pathlib import Path
 
+from dmpano.report.data import NOT_FAILED, registered_count
+
 _CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:0 auto;max-width:1240px;padding:12px 20px;
 color:#222;background:#fafafa}
@@ -46,6 +48,14 @@ _CLOSURE_CAPTIONS = {
     "diff_before": "|E − frame 0| ×3, initial match",
     "diff_after": "|E − frame 0| ×3, refined M_E1",
 }
+
+
+def _frames_row(manifest: dict) -> str:
+    """The frames, and how many were registered when the frame stride left some out."""
+    n, k = len(manifest["frames"]), registered_count(manifest)
+    if k == n:
+        return str(n)
+    return f"{n} ({k} registered; the frame stride gave the other {n - k} interpolated cameras)"
 
 
 def _fmt(x, digits: int = 3) -> str:
@@ -95,7 +105,7 @@ def _pair_block(
     else:
         before = escape(fig.get("before", ""))
         after = "the build's motion"
-        if entry["status"] not in ("ok", "first"):
+        if entry["status"] not in NOT_FAILED:
             after = "the stored identity (not registered)"
         out.append(
             f'<div class="muted">difference before: {before}, mean '
@@ -163,8 +173,8 @@ def render(
                     f"{escape(str(src.get('kind', '')))} {src['width']}x{src['height']}"
                     f" at {_fmt(float(src['fps']), 2)} fps; {escape(sel)}",
                 ),
-                ("frames", str(len(frames))),
-                ("pairs registered", f"{ok} of {max(0, len(frames) - 1)}"),
+                ("frames", _frames_row(manifest)),
+                ("pairs registered", f"{ok} of {max(0, registered_count(manifest) - 1)}"),
                 ("corrected pairs", str(len(data["corrected"]))),
                 (
                     "panorama",
