@@ -211,10 +211,19 @@ def test_drifting_hand_held_turn_closes(tmp_path, i):
     assert max(abs(score.wrap_dx), abs(score.wrap_dy)) <= 1.0, score.summary()
     # every frame's exposure factor brings it to frame 0's true exposure, within 1 %
     # (the chain of the similarities' ratios once drifted 8 % and left the panorama 4 % dark)
-    true_factor = truth.gain[0] / np.asarray(truth.gain)
+    # (the result's arrays are over the registered frames: the frame stride skips some of
+    # the slow stretches)
+    index = np.array([m.index for m in res.motions])
+    true_factor = truth.gain[0] / np.asarray(truth.gain)[index]
     e = geo.closure.frame
     off = np.abs(np.log(geo.gains[: e + 1] / true_factor[: e + 1]))
     assert off.max() < 0.01, (off.max(), int(off.argmax()))
+    # the panorama's top and bottom edges follow the frames' without notches: the rolled
+    # frames' slanted edges once left black teeth between their central parts (0.5 % of
+    # the panorama on hard 12; the outer parts fill them)
+    cover = (res.panorama.max(axis=2) > 0).astype(np.uint8)
+    closed = cv2.morphologyEx(cover, cv2.MORPH_CLOSE, np.ones((1, 41), np.uint8))
+    assert ((closed > 0) & (cover == 0)).mean() < 0.002
 
 
 @pytest.mark.slow

@@ -408,6 +408,13 @@ class MosaicBuilder:
         self._filled = np.zeros((ph, pw), bool) if self._median else None
         #: background pixels whose every sample was a moving object's (filled around)
         self._object_only = np.zeros((ph, pw), bool) if self._median else None
+        #: the first sample of every place some frame saw outside its central part (the
+        #: median's): fills the notches a rolled frame's slanted top and bottom edges leave
+        #: between the central parts along the panorama's edges (black teeth otherwise)
+        outer = self._median and geo.rotations is not None and config.median_frac < 1.0
+        self._fallback = np.zeros((ph, pw, 3), np.uint8) if outer else None
+        self._fell = np.zeros((ph, pw), bool) if outer else None
+        self._full_half = (geo.width - 1) / 2.0
 
     # -- strips (§3.2) --
     def _strip_weight(self, t: int, c0: int, c1: int) -> np.ndarray:
@@ -490,19 +497,38 @@ class MosaicBuilder:
         gain = float(self.geo.gains[t])
         if exclude is not None:
             exclude = exclude.astype(np.uint8)
-        for lo, hi, turn in self.view.ranges(t):
+        outer = self._fallback is not None
+        cx = np.float32((self.geo.width - 1) / 2.0)
+        # the whole frame's columns: its central part feeds the median, the rest only the
+        # fallback of the places no central part reaches
+        ranges = self.view.ranges(t, self._full_half) if outer else self.view.ranges(t)
+        for lo, hi, turn in ranges:
             for b, (b0, b1) in enumerate(self._bands):
-                if not (b0 <= hi and b1 - 1 >= lo) or b in self._done:
-                    continue  # a band already reduced to its median takes no more samples
-                mx, my, seen = self.view.frame_map(t, self._band_data(b, turn))
-                ok = seen
-                if exclude is not None:  # moving objects (§4) do not feed the background
-                    ok = seen & (cv2.remap(exclude, mx, my, cv2.INTER_NEAREST, borderValue=0) == 0)
-                if not seen.any():
+                if not (b0 <= hi and b1 - 1 >= lo):
                     continue
+                done = b in self._done  # a band reduced to its median takes no more samples
+                if done and not outer:
+                    continue
+                half = self._full_half if outer else None
+                mx, my, inside = self.view.frame_map(t, self._band_data(b, turn), half=half)
+                if not inside.any():
+                    continue
+                # the central part (what frame_map gives without ``half``)
+                seen = inside & (np.abs(mx - cx) <= self.view.half) if outer else inside
+                clear = inside
+                if exclude is not None:  # moving objects (§4) do not feed the background
+                    moving = cv2.remap(exclude, mx, my, cv2.INTER_NEAREST, borderValue=0) > 0
+                    clear = inside & ~moving
                 sample = cv2.remap(image, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
                 if gain != 1.0:
                     sample = cv2.convertScaleAbs(sample, alpha=gain)
+                if outer:
+                    new = clear & ~self._fell[:, b0:b1]
+                    np.copyto(self._fallback[:, b0:b1], sample, where=new[..., None])
+                    self._fell[:, b0:b1] |= new
+                if done or not seen.any():
+                    continue
+                ok = seen if exclude is None else seen & clear
                 stack = self._stacks.setdefault(b, [])
                 # the object pixels are kept apart: a place every sample of which is a
                 # mover is known as such, and filled from around it (_median_band, finish)
@@ -638,6 +664,11 @@ class MosaicBuilder:
             hole = cv2.dilate(self._object_only.astype(np.uint8), np.ones((3, 3), np.uint8))
             self.background = cv2.inpaint(self.background, hole, 5, cv2.INPAINT_TELEA)
         pano = np.where(self._filled[..., None], self.background, strips)
+        if self._fell is not None:
+            # where neither the median nor a strip reached: a frame's outer part (the
+            # notches between rolled frames' slanted edges)
+            bare = self._fell & ~self._filled & ~(self._pw > 1e-6)
+            np.copyto(pano, self._fallback, where=bare[..., None])
         return mosaic, cover, pano
 
     def rectify(self, mosaic: np.ndarray) -> np.ndarray:
