@@ -22,6 +22,8 @@ An interpolated frame never enters the panorama (``in_panorama`` false, ``status
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg
 from scipy.spatial.transform import Rotation, Slerp
@@ -32,9 +34,31 @@ INTERPOLATED = "interpolated"  #: the status of a frame whose camera is interpol
 
 
 def _root(m: np.ndarray, g: int) -> np.ndarray:
-    """The principal ``g``-th root of a 3x3 pixel motion (near the identity: real)."""
-    r = np.real(scipy.linalg.fractional_matrix_power(m / m[2, 2], 1.0 / g))
-    return r / r[2, 2]
+    """The ``g``-th root of a 3x3 pixel motion: ``r`` with ``r^g = m``.
+
+    A similarity ``[s R(a), t]`` (what registration gives) has the closed form
+    ``[s^(1/g) R(a/g), c]`` with ``(I + B + ... + B^(g-1)) c = t``; anything else goes
+    through the principal matrix root (:func:`scipy.linalg.fractional_matrix_power`,
+    about a millisecond a call).
+    """
+    m = m / m[2, 2]
+    a = m[:2, :2]
+    similar = not m[2, :2].any() and np.allclose([a[0, 0], a[0, 1]], [a[1, 1], -a[1, 0]])
+    if not similar:
+        r = np.real(scipy.linalg.fractional_matrix_power(m, 1.0 / g))
+        return r / r[2, 2]
+    scale, angle = math.hypot(a[0, 0], a[1, 0]), math.atan2(a[1, 0], a[0, 0])
+    k, c, sn = scale ** (1.0 / g), math.cos(angle / g), math.sin(angle / g)
+    b = k * np.array([[c, -sn], [sn, c]])
+    powers = np.eye(2)
+    total = np.zeros((2, 2))
+    for _ in range(g):
+        total += powers
+        powers = powers @ b
+    out = np.eye(3)
+    out[:2, :2] = b
+    out[:2, 2] = np.linalg.solve(total, m[:2, 2])
+    return out
 
 
 def _mat(m: np.ndarray) -> list[list[float]]:

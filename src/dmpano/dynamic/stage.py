@@ -30,6 +30,7 @@ from dmpano.dynamic.detect import (
     texture,
     warp_to,
 )
+from dmpano.geometry import band_error
 from dmpano.motion.config import MotionConfig
 from dmpano.motion.pair import prepare, register_pair, to_grey
 from dmpano.motion.result import FrameMotion
@@ -284,6 +285,12 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
     return best
 
 
+#: a re-registration that moves the pair by less than this (px of the analysed frames, on
+#: the central band) leaves the draft's difference image and regions standing: a tenth of
+#: the misregistration the threshold already allows for
+_SAME_MOTION_PX = 0.1
+
+
 def _shrink_matrix(k: int) -> np.ndarray:
     """Full-size pixels -> pixels of the frame shrunk k times: ``x_s = (x + 0.5) / k - 0.5``."""
     c = 0.5 / k - 0.5
@@ -359,19 +366,27 @@ def find_objects(
             grads[t] = texture(window[t])
         return grads[t]
 
+    drafts: dict[int, tuple] = {}  # t -> the draft's regions, while its motion holds
+
     def analyse(t: int, draft: bool = False) -> None:
         """Frame t's objects. A draft (before the re-registration) keeps only the masks:
         the re-registration excludes them grown by a margin, so neither their contours
-        nor their sprites matter, and the frame is analysed again after it."""
+        nor their sprites matter, and the frame is analysed again after it (from the
+        draft's regions when the re-registration left the motion as it was)."""
         cur = window[t]
-        others = []
-        for s in _neighbours(t, n, k, chain):
-            h, gain = chain.to(t, s)
-            others.append((window[s], h, gain))
-        if len(others) < 2:
-            return
-        diff = difference_image(cur, others)
-        regions, smooth = find_regions(diff, config, lambda: grad(t))
+        if not draft and t in drafts:
+            regions, smooth = drafts.pop(t)
+        else:
+            others = []
+            for s in _neighbours(t, n, k, chain):
+                h, gain = chain.to(t, s)
+                others.append((window[s], h, gain))
+            if len(others) < 2:
+                return
+            diff = difference_image(cur, others)
+            regions, smooth = find_regions(diff, config, lambda: grad(t))
+            if draft:
+                drafts[t] = (regions, smooth)
         least = config.min_area_frac * result.width * result.height
         objs = []
         for reg in regions:
@@ -414,6 +429,10 @@ def find_objects(
         )
         if not again.ok:
             return False
+        old = motions[t + 1].result.to_prev
+        moved = band_error(again.to_prev, old, result.width, result.height) / shrink
+        if moved > _SAME_MOTION_PX:
+            drafts.pop(t, None)  # the difference image moves with it: analysed again
         motions[t + 1] = replace(motions[t + 1], result=again)
         chain.update(t + 1, _shrunk_motion(motions[t + 1], shrink).result)
         result.reregistered += 1
@@ -451,6 +470,7 @@ def find_objects(
             if draft and nxt in result.frames:
                 reregister(nxt)
                 analyse(nxt)  # in full, with the motion that ignored the objects
+            drafts.pop(nxt, None)
             nxt += 1
             for old in [p for p in window if p < min(nxt - 1 - 4 * k, j - _CALIB_FRAMES)]:
                 del window[old]

@@ -506,8 +506,9 @@ class MosaicBuilder:
             for b, (b0, b1) in enumerate(self._bands):
                 if not (b0 <= hi and b1 - 1 >= lo):
                     continue
-                done = b in self._done  # a band reduced to its median takes no more samples
-                if done and not outer:
+                if b in self._done:  # a band reduced to its median takes no more samples
+                    if outer:
+                        self._fill_only(t, image, exclude, b, turn, gain)
                     continue
                 half = self._full_half if outer else None
                 mx, my, inside = self.view.frame_map(t, self._band_data(b, turn), half=half)
@@ -526,7 +527,7 @@ class MosaicBuilder:
                     new = clear & ~self._fell[:, b0:b1]
                     np.copyto(self._fallback[:, b0:b1], sample, where=new[..., None])
                     self._fell[:, b0:b1] |= new
-                if done or not seen.any():
+                if not seen.any():
                     continue
                 ok = seen if exclude is None else seen & clear
                 stack = self._stacks.setdefault(b, [])
@@ -536,6 +537,30 @@ class MosaicBuilder:
                 self._fed[b] = t
                 if len(stack) >= 2 * self.config.median_stack:
                     del stack[::2]  # keep the stack bounded: thin it evenly
+
+    def _fill_only(self, t, image, exclude, b: int, turn: int, gain: float) -> None:
+        """The fallback of a finished band from frame t's outer part: only the rows at its
+        top and bottom that no sample has reached yet are mapped."""
+        b0, b1 = self._bands[b]
+        fell = self._fell[:, b0:b1]
+        full = np.flatnonzero(fell.all(axis=1))
+        h = fell.shape[0]
+        spans = [(0, h)] if not len(full) else [(0, full[0]), (full[-1] + 1, h)]
+        sc, rows = self._band_data(b, turn)
+        for r0, r1 in spans:
+            if r1 <= r0:
+                continue
+            mx, my, inside = self.view.frame_map(t, (sc, rows[r0:r1]), half=self._full_half)
+            if exclude is not None:
+                inside &= cv2.remap(exclude, mx, my, cv2.INTER_NEAREST, borderValue=0) == 0
+            new = inside & ~fell[r0:r1]
+            if not new.any():
+                continue
+            sample = cv2.remap(image, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+            if gain != 1.0:
+                sample = cv2.convertScaleAbs(sample, alpha=gain)
+            np.copyto(self._fallback[r0:r1, b0:b1], sample, where=new[..., None])
+            fell[r0:r1] |= new
 
     def _finish_band(self, b: int) -> None:
         self._done.add(b)
