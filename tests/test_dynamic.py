@@ -427,12 +427,14 @@ def _blob(t: int, x: float, bgr, seed: int):
     rng = np.random.default_rng(seed * 1000 + t)
     img = np.clip(np.array(bgr) + rng.normal(0, 12, (16, 12, 3)), 0, 255).astype(np.uint8)
     _, png = cv2.imencode(".png", np.dstack([img, np.full((16, 12), 255, np.uint8)]))
-    square = np.array([[0.0, 0.0], [11.0, 0.0], [11.0, 15.0], [0.0, 15.0]])
+    # in the middle of its 384x288 frame (an object at the frame's edge in most of its
+    # frames is taken for the border's misregistration, link_tracks)
+    square = np.array([[180.0, 130.0], [191.0, 130.0], [191.0, 145.0], [180.0, 145.0]])
     return FrameObject(
         t=t,
         index=t,
         contour=square,
-        region=Region(0, 0, np.ones((16, 12), bool)),
+        region=Region(180, 130, np.ones((16, 12), bool)),
         sprite_png=png.tobytes(),
         panorama_xy=np.array([x, 100.0]),
         panorama_bbox=np.array([x - 6, 92.0, x + 6, 108.0]),
@@ -574,3 +576,42 @@ def test_dp_step_is_the_exact_minimum_over_every_combination(seed):
     )
     assert e == pytest.approx(best[0], rel=1e-9, abs=1e-9)
     assert contour_energy(cand[np.arange(n), x], emap, params) == pytest.approx(e, abs=1e-9)
+
+
+def test_tracks_that_do_not_move_through_the_scene_are_dropped():
+    """Static scenes reported tracks: a high-contrast part of the background (still in the
+    panorama) and the frame's border moving with the camera (its box at the frame's edge
+    in every frame). A walker entering at that edge and walking in stays a track."""
+    from dataclasses import replace as copy
+    from types import SimpleNamespace
+
+    from dmpano.dynamic import ObjectsResult, link_tracks
+    from dmpano.dynamic.detect import Region
+
+    def at(o, x_frame: float, x_pano: float):
+        contour = o.contour - o.contour.min(axis=0) + np.array([x_frame, 130.0])
+        return copy(
+            o,
+            contour=contour,
+            region=Region(int(x_frame), 130, o.region.mask),
+            panorama_xy=np.array([x_pano, 100.0]),
+            panorama_bbox=np.array([x_pano - 6, 92.0, x_pano + 6, 108.0]),
+        )
+
+    frames: dict = {}
+    for t in range(10):  # background: the panorama position jitters by a pixel
+        frames.setdefault(t, []).append(at(_blob(t, 0, (30, 30, 200), 1), 200 - 8 * t, 300 + t % 2))
+    for t in range(20, 30):  # the border: at the frame's right edge, 8 px a frame in the pano
+        frames.setdefault(t, []).append(at(_blob(t, 0, (200, 60, 20), 2), 372, 600 + 8 * t))
+    for t in range(40, 52):  # a walker: in at the right edge, then 10 px a frame inwards
+        x = 372 - 10 * (t - 40)
+        frames.setdefault(t, []).append(
+            at(_blob(t, 0, (20, 200, 20), 3), x, 800 + 8 * t - 10 * (t - 40))
+        )
+    geo = SimpleNamespace(panorama_size=(2000, 200), wraps=False)
+    res = ObjectsResult(width=384, height=288, frames=frames)
+    kept = link_tracks(res, geo, ObjectsConfig(join_max_distance=0.0))
+    assert [[o.t for o in tr] for tr in kept] == [list(range(40, 52))]
+    res = ObjectsResult(width=384, height=288, frames=frames)
+    every = link_tracks(res, geo, ObjectsConfig(join_max_distance=0.0, still_frac=0.0))
+    assert len(every) == 3

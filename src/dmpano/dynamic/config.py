@@ -82,6 +82,12 @@ class ObjectsConfig:
         0.25, "a track continues to the nearest object within this fraction of the frame width"
     )
     min_track_frames: int = _f(5, "shorter tracks are dropped as noise")
+    still_frac: float = _f(
+        0.25,
+        "a track whose position in the panorama spans less than this fraction of its "
+        "object's size is background (a high-contrast edge misregistered), not a mover; "
+        "nor is one that stays at the frame's edge, moving with the camera (0 = keep both)",
+    )
     join_max_distance: float = _f(
         0.3,
         "a track continues an earlier one (the same object seen again after the camera "
@@ -125,6 +131,7 @@ class ObjectsConfig:
             self.motion_weight,
         )
         check_param(self.max_iter >= 1, "max_iter", "an integer >= 1", self.max_iter)
+        check_param(0 <= self.still_frac < 1, "still_frac", "a fraction in [0, 1)", self.still_frac)
         check_param(
             self.min_track_frames >= 1, "min_track_frames", "an integer >= 1", self.min_track_frames
         )

@@ -82,6 +82,12 @@ def link_tracks(result: ObjectsResult, geo, config: ObjectsConfig) -> list[list[
                 tracks.append([o])
     kept = [tr for tr in tracks if len(tr) >= config.min_track_frames]
     kept = join_tracks(kept, width, result.width, config)
+    if config.still_frac > 0:
+        kept = [
+            tr
+            for tr in kept
+            if not standing_still(tr, width, result.width, result.height, config.still_frac)
+        ]
     for o in (o for objs in result.frames.values() for o in objs):
         o.track = 0
     for tid, tr in enumerate(kept, start=1):
@@ -89,6 +95,44 @@ def link_tracks(result: ObjectsResult, geo, config: ObjectsConfig) -> list[list[
             o.track = tid
     result.tracks = kept
     return kept
+
+
+#: a track "stays at the frame's edge" when its box touches it (within this many pixels)
+#: in at least this share of its frames
+_EDGE_PX, _EDGE_SHARE = 2.0, 0.8
+
+
+def standing_still(
+    track: list[FrameObject], width: float | None, frame_w: int, frame_h: int, frac: float
+) -> bool:
+    """Whether a track is not a mover (static scenes reported tracks that were neither).
+
+    * Still in the panorama: its centroid's panorama positions span less than ``frac``
+      of its object's size (the median of its panorama boxes' larger side): a
+      high-contrast part of the background (a red backpack on a still hiker) that the
+      difference images flag where the registration is a fraction of a pixel off.
+    * Fixed at the frame's edge: its box touches the frame's edge in most of its frames
+      (:data:`_EDGE_SHARE`): the border, where fewer neighbours see the scene and the
+      motion is least exact, moving with the camera (200-260 px through the panorama on
+      the drifting sweeps; its shape changes from frame to frame, its centroid with it).
+
+    A walker that enters at the edge walks in; one the camera follows stays near the
+    frame's middle: neither is either.
+    """
+    pano = np.array([o.panorama_xy for o in track], np.float64)
+    pano[:, 0] = _unwrap(pano[:, 0], pano[0, 0], width)
+    boxes = np.array([o.panorama_bbox for o in track], np.float64)
+    size = float(np.median(np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])))
+    if max(np.ptp(pano[:, 0]), np.ptp(pano[:, 1])) < frac * size:
+        return True
+    fb = np.array([o.bbox for o in track], np.float64)
+    edge = (
+        (fb[:, 0] <= _EDGE_PX)
+        | (fb[:, 1] <= _EDGE_PX)
+        | (fb[:, 2] >= frame_w - 1 - _EDGE_PX)
+        | (fb[:, 3] >= frame_h - 1 - _EDGE_PX)
+    )
+    return bool(edge.mean() >= _EDGE_SHARE)
 
 
 #: hue and saturation bins of a track's colour histogram
