@@ -433,6 +433,38 @@ def test_fullscreen_takes_the_whole_application(page):
     assert page.errors == []
 
 
+def test_a_strided_track_holds_its_sprite_until_its_next_registered_frame(browser, tour, tmp_path):
+    """With the frame stride a slow pan's objects are found on the registered frames only,
+    a few input frames apart, the frames between interpolated: the sprite holds until the
+    next registered frame, where it used to vanish after MAX_SKIP + 1 input frames."""
+    copy = tmp_path / "tour"
+    shutil.copytree(tour, copy)
+    path = copy / "bundles" / "hall" / "manifest.json"
+    m = json.loads(path.read_text())
+    track = m["objects"]["tracks"][0]
+    kept = track["frames"][:10:2]  # sprites 6 frames apart (the tour's are 3 apart)
+    assert [f["index"] for f in kept] == list(range(kept[0]["index"], kept[-1]["index"] + 1, 6))
+    track["frames"] = kept
+    registered = {f["index"] for f in kept}
+    for fr in m["frames"]:
+        if kept[0]["index"] < fr["index"] < kept[-1]["index"] and fr["index"] not in registered:
+            fr["status"], fr["in_panorama"] = "interpolated", False
+    path.write_text(json.dumps(m))
+    site = Served(copy)
+    p = Page(browser, site.url, tmp_path)
+    try:
+        wait_for(p.page, "dmpano.dynamic.allLoaded()")
+        f = kept[1]
+        p.js(f"dmpano.dynamic.setTime({f['index'] + 5})")
+        assert [q["index"] for q in p.js("dmpano.dynamic.positions()")] == [f["index"]]
+        p.js(f"dmpano.dynamic.setTime({f['index'] + 6})")
+        assert [q["index"] for q in p.js("dmpano.dynamic.positions()")] == [kept[2]["index"]]
+        assert p.errors == []
+    finally:
+        p.close()
+        site.close()
+
+
 def test_space_plays_and_pauses_the_objects(page):
     assert page.js("dmpano.dynamic.isPlaying()") is False
     page.page.keyboard.press(" ")

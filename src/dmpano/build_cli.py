@@ -308,8 +308,10 @@ def summary_stats(
         ``outputs`` (paths written: the bundle folder, its files, the debug folder).
     """
     frames = manifest["frames"]
+    from dmpano.bundle.manifest import INTERPOLATED
+
     # the pairs registered: the first frame and those the frame stride interpolated are none
-    statuses = [f["status"] for f in frames if f["status"] not in ("first", "interpolated")]
+    statuses = [f["status"] for f in frames if f["status"] not in ("first", INTERPOLATED)]
     pano = manifest["panorama"]
     closure = pano["closure"]
     outputs = [bundle_path, bundle_path / "manifest.json", bundle_path / pano["image"]]

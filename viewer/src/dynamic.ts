@@ -29,6 +29,10 @@ export interface Playback {
   /** frame numbers between two frames of the source: a sprite holds for at most
    * MAX_SKIP + 1 of them, then its object is not seen until its next frame */
   step: number;
+  /** the input frames the build registered, ascending (the frame stride interpolates
+   * the others): a sprite holds for at most MAX_SKIP + 1 of them (default: every frame
+   * ``step`` apart) */
+  registered?: number[];
   /** the clock's first and last frame (default: the tracks' first and last; without
    * tracks, the bar is hidden) */
   range?: [number, number];
@@ -45,12 +49,18 @@ export function bundlePlayback(bundle: string, manifest: Manifest): Playback {
   // input frames between two selected frames (--step)
   const sel = (manifest.frames ?? []).map((f) => f.index);
   const gaps = sel.slice(1).map((v, i) => v - sel[i]).filter((d) => d > 0);
+  // the objects are found on the registered frames only (a slow pan's stride)
+  const registered = (manifest.frames ?? [])
+    .filter((f) => f.status !== 'interpolated')
+    .map((f) => f.index)
+    .sort((a, b) => a - b);
   return {
     base: bundle,
     manifest,
     tracks: manifest.objects?.tracks ?? [],
     fps: manifest.source?.fps > 0 ? manifest.source.fps : 30,
     step: gaps.length ? Math.min(...gaps) : 1,
+    registered,
     name: 'Time of the moving objects',
   };
 }
@@ -153,6 +163,7 @@ export class Dynamic {
   private valueTextOf: (t: number) => string = (t) => `input frame ${Math.floor(t)}`;
   private readonly listeners: ((t: number) => void)[] = [];
   private step = 1; // input frame numbers between selected frames
+  private registered: number[] | null = null; // ascending, when the stride skipped some
   private speed = 1;
   private playing = false;
   private last = 0;
@@ -209,6 +220,7 @@ export class Dynamic {
     this.manifest = p.manifest;
     this.fps = p.fps > 0 ? p.fps : 30;
     this.step = p.step > 0 ? p.step : 1;
+    this.registered = p.registered && p.registered.length ? p.registered : null;
     this.name = p.name;
     this.labelOf = p.label ?? ((t) => `frame ${Math.floor(t)}`);
     this.valueTextOf = p.valueText ?? ((t) => `input frame ${Math.floor(t)}`);
@@ -243,6 +255,24 @@ export class Dynamic {
 
   /** A sprite image has been decoded: show it if it is the one due (a paused clock does
    * not tick). */
+  /** How many frames the sprite of frame ``from`` has been held at the clock's time: the
+   * registered frames after it up to now (or the frames ``step`` apart without a list). */
+  private held(from: number): number {
+    const reg = this.registered;
+    if (!reg) return (this.t - from) / this.step;
+    const upto = (x: number): number => {
+      let lo = 0;
+      let hi = reg.length;
+      while (lo < hi) {
+        const mid = (lo + hi) >> 1;
+        if (reg[mid] <= x) lo = mid + 1;
+        else hi = mid;
+      }
+      return lo;
+    };
+    return upto(this.t) - upto(from);
+  }
+
   imageReady(): void {
     if (!this.playing) this.setTime(this.t);
   }
@@ -349,7 +379,7 @@ export class Dynamic {
         }
         // a gap longer than the tracker bridges (one object met again later, joined into
         // its track): hidden rather than frozen at its old place meanwhile
-        if (f && this.t - f.index > (MAX_SKIP + 1) * this.step) f = null;
+        if (f && this.held(f.index) > MAX_SKIP + 1) f = null;
       }
       const key = `sprite:${tr.id}`;
       const cur = this.shown.get(tr.id);

@@ -76,7 +76,7 @@ export interface ZoomSpot {
 
 export interface Manifest {
   source: { fps: number };
-  frames: { index: number }[];
+  frames: { index: number; status?: string }[];
   panorama: {
     width: number;
     height: number;

@@ -288,6 +288,10 @@ def _objects_problem(doc: Mapping) -> tuple[list, str] | None:
     return None
 
 
+#: the status of a frame whose camera the frame stride interpolated between its registered
+#: neighbours (see dmpano.cameras.between)
+INTERPOLATED = "interpolated"
+
 #: deepest nesting a manifest may have (a valid one nests about 8 deep); deeper input
 #: would only exhaust the recursion of the schema validator and of the consumers
 MAX_DEPTH = 32

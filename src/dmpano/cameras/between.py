@@ -28,9 +28,8 @@ import numpy as np
 import scipy.linalg
 from scipy.spatial.transform import Rotation, Slerp
 
+from dmpano.bundle.manifest import INTERPOLATED
 from dmpano.geometry import Similarity
-
-INTERPOLATED = "interpolated"  #: the status of a frame whose camera is interpolated
 
 
 def _root(m: np.ndarray, g: int) -> np.ndarray:

@@ -14,6 +14,7 @@ from importlib import metadata
 
 import numpy as np
 
+from dmpano.bundle.manifest import INTERPOLATED
 from dmpano.report.config import ReportConfig
 
 #: the per-frame series plotted, in order: (key, axis label)
@@ -76,12 +77,12 @@ def series(manifest: dict) -> dict:
 
 #: statuses of frames that are not a failed pair: the first, a registered one, and one
 #: the frame stride left out (its camera interpolated, see dmpano.cameras.between)
-NOT_FAILED = ("ok", "first", "interpolated")
+NOT_FAILED = ("ok", "first", INTERPOLATED)
 
 
 def registered_count(manifest: dict) -> int:
     """How many frames the build registered (the interpolated ones left out)."""
-    return sum(f["status"] != "interpolated" for f in manifest["frames"])
+    return sum(f["status"] != INTERPOLATED for f in manifest["frames"])
 
 
 def failed_pairs(manifest: dict) -> list[dict]:

@@ -33,6 +33,7 @@ from pathlib import Path, PurePosixPath
 
 from dmpano.bundle.jsonfile import is_http_url
 from dmpano.bundle.jsonfile import slug as _slug
+from dmpano.bundle.manifest import INTERPOLATED
 from dmpano.errors import BundleError, InputError
 from dmpano.view.events import URL_PREFIX as EVENTS_PREFIX
 from dmpano.view.events import WatchEvents, load_events, watched_bundle
@@ -254,10 +255,15 @@ def _open_bundle(path: Path):
 MANIFEST = "manifest.json"
 
 
+def _interpolated(frame: dict) -> bool:
+    return frame.get("status") == INTERPOLATED
+
+
 def viewer_manifest(manifest: dict) -> dict:
     """What the viewer reads of a bundle's manifest: the panorama (its tiles included), the
-    zoom spots, each frame's input number, each object frame's sprite and place in the
-    panorama, the frame rate and the build's date.
+    zoom spots, each frame's input number (and whether the frame stride interpolated it),
+    each object frame's sprite and place in the panorama, the frame rate and the build's
+    date.
 
     The rest (the cameras, the frames' transforms, the objects' contours and frame boxes,
     the build's settings) serves the report and the Python API, and is most of the file:
@@ -270,7 +276,12 @@ def viewer_manifest(manifest: dict) -> dict:
         "format": manifest.get("format"),
         "version": manifest.get("version"),
         "source": {"fps": (manifest.get("source") or {}).get("fps")},
-        "frames": [{"index": f["index"]} for f in manifest["frames"]],
+        # which frames were interpolated by the frame stride: a sprite holds until its
+        # track's next registered frame
+        "frames": [
+            {"index": f["index"], **({"status": INTERPOLATED} if _interpolated(f) else {})}
+            for f in manifest["frames"]
+        ],
         "panorama": manifest["panorama"],
         "zoom_spots": manifest.get("zoom_spots") or [],
         "objects": {
