@@ -1012,6 +1012,11 @@ def _failed_pairs(motions: list, then: str = "") -> str | None:
     )
 
 
+def _frames_seen(motions: list) -> int:
+    """The input frames behind the registered ones (the frame stride's skipped included)."""
+    return len(motions) + sum(len(m.skipped) for m in motions)
+
+
 def _check_input(motions: list, width: int, height: int = 0, orientation: int = 0) -> None:
     """A blank video, a sequence whose pairs mostly do not register or a static camera is
     an error; a short pan is a partial result (failed pairs among registered ones are
@@ -1046,7 +1051,8 @@ def _check_input(motions: list, width: int, height: int = 0, orientation: int = 
                 "rotate the frames so that the camera pans left or right"
             )
         raise InputError(
-            f"the camera hardly moves (it pans {travel:.0f} px over {len(motions)} frames, "
+            f"the camera hardly moves (it pans {travel:.0f} px over {_frames_seen(motions)} "
+            "frames, "
             f"a quarter frame width is needed): film a turn around you, panning steadily"
         )
 
@@ -1188,7 +1194,7 @@ def write_result(
     tiles = _write_tiles(writer, result, horizon)
     motion_doc = motion_to_json(result.motions, result.source)
     zoom_spots = _write_zoom_spots(writer, result, horizon)
-    # every input frame: those frame selection skipped get the cameras between (issue 14)
+    # every input frame: those the frame stride skipped get the cameras between (issue 14)
     frames = frames_between(
         _frames_doc(result, motion_doc["frames"]),
         [m.skipped for m in result.motions],

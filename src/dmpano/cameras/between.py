@@ -87,6 +87,8 @@ def frames_between(
         the interpolated frame before them), ``registered_to`` and ``to_registered``.
     """
     out: list[dict] = []
+    # the motion document's own record of a stride ("skipped") is said by the entries here
+    entries = [{key: v for key, v in e.items() if key != "skipped"} for e in entries]
     for k, (entry, gap) in enumerate(zip(entries, skipped, strict=True)):
         if k == 0 or not gap:
             out.append(entry)
