@@ -203,3 +203,20 @@ def test_a_bad_frame_cache_is_named_and_nothing_is_written(tmp_path):
     with pytest.raises(ParameterError, match=r"^max_texture_px: expected 0 \(no cap\)"):
         build(src / "frames", tmp_path / "out", config=BuildConfig(max_texture_px=1))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep"]
+
+
+def test_the_papers_cone_builds_its_median_background(tmp_path):
+    """``--rectify cone`` (the paper's rectification) has no outer-part fill (the cone's view
+    maps the central parts only): its median background is built, the frames' pixels in
+    it, and nothing is left black where the frames' centres passed."""
+    from dataclasses import replace
+
+    d = tmp_path / "sweep"
+    write_sweep(bundled_panorama(), d, SweepConfig(**BASE, pan_deg=60, overlap_deg=0, seed=2))
+    cfg = BuildConfig(objects=ObjectsConfig(enabled=False))
+    cfg = replace(cfg, mosaic=replace(cfg.mosaic, rectify="cone"))
+    res = run_pipeline(open_frames(d / "frames"), cfg)
+    assert res.geometry.rotations is None
+    covered = res.panorama.max(axis=2) > 0
+    middle = covered[res.panorama.shape[0] // 2]
+    assert middle[5:-5].all() and covered.mean() > 0.6

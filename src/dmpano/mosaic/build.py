@@ -501,7 +501,9 @@ class MosaicBuilder:
         cx = np.float32((self.geo.width - 1) / 2.0)
         # the whole frame's columns: its central part feeds the median, the rest only the
         # fallback of the places no central part reaches
-        ranges = self.view.ranges(t, self._full_half) if outer else self.view.ranges(t)
+        # (the cone's view knows no outer part: it maps the central part only)
+        wide = {"half": self._full_half} if outer else {}
+        ranges = self.view.ranges(t, **{"half_px": self._full_half} if outer else {})
         for lo, hi, turn in ranges:
             for b, (b0, b1) in enumerate(self._bands):
                 if not (b0 <= hi and b1 - 1 >= lo):
@@ -510,8 +512,7 @@ class MosaicBuilder:
                     if outer:
                         self._fill_only(t, image, exclude, b, turn, gain)
                     continue
-                half = self._full_half if outer else None
-                mx, my, inside = self.view.frame_map(t, self._band_data(b, turn), half=half)
+                mx, my, inside = self.view.frame_map(t, self._band_data(b, turn), **wide)
                 if not inside.any():
                     continue
                 # the central part (what frame_map gives without ``half``)
@@ -520,9 +521,7 @@ class MosaicBuilder:
                 if exclude is not None:  # moving objects (§4) do not feed the background
                     moving = cv2.remap(exclude, mx, my, cv2.INTER_NEAREST, borderValue=0) > 0
                     clear = inside & ~moving
-                sample = cv2.remap(image, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-                if gain != 1.0:
-                    sample = cv2.convertScaleAbs(sample, alpha=gain)
+                sample = _sampled(image, mx, my, gain)
                 if outer:
                     new = clear & ~self._fell[:, b0:b1]
                     np.copyto(self._fallback[:, b0:b1], sample, where=new[..., None])
@@ -556,9 +555,7 @@ class MosaicBuilder:
             new = inside & ~fell[r0:r1]
             if not new.any():
                 continue
-            sample = cv2.remap(image, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-            if gain != 1.0:
-                sample = cv2.convertScaleAbs(sample, alpha=gain)
+            sample = _sampled(image, mx, my, gain)
             np.copyto(self._fallback[r0:r1, b0:b1], sample, where=new[..., None])
             fell[r0:r1] |= new
 
@@ -707,6 +704,12 @@ class MosaicBuilder:
         mos -= np.asarray(geo.mosaic_origin)
         mx, my = mos[..., 0].astype(np.float32), mos[..., 1].astype(np.float32)
         return cv2.remap(mosaic, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
+def _sampled(image: np.ndarray, mx: np.ndarray, my: np.ndarray, gain: float) -> np.ndarray:
+    """Frame ``image`` sampled at the panorama's map (bicubic), times the exposure ``gain``."""
+    sample = cv2.remap(image, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    return sample if gain == 1.0 else cv2.convertScaleAbs(sample, alpha=gain)
 
 
 def _masked_median(vals: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
