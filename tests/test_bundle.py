@@ -11,6 +11,8 @@ import cv2
 import jsonschema
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dmpano.bundle import (
     FORMAT,
@@ -23,6 +25,7 @@ from dmpano.bundle import (
     validate_manifest,
     write_jpeg_with_xmp,
 )
+from dmpano.bundle.jsonfile import dumps_lines
 from dmpano.bundle.manifest import manifest_schema
 from dmpano.errors import BundleError, OutputError, ParameterError
 from dmpano.geometry import Similarity, apply_homography
@@ -372,6 +375,51 @@ def test_write_json_converts_numpy_and_refuses_nan(tmp_path):
             w.write_json("../escape.json", {})
         raise RuntimeError
     assert not (tmp_path / "escape.json").exists()
+
+
+_JSON = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=8),
+    lambda inner: (
+        st.lists(inner, max_size=6) | st.dictionaries(st.text(max_size=6), inner, max_size=6)
+    ),
+    max_leaves=60,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(doc=_JSON, depth=st.integers(0, 3))
+def test_dumps_lines_is_the_document(doc, depth):
+    """Whatever the layout, the text parses back to the document (strings with newlines,
+    quotes and non-ASCII, nested empties, keys that look like JSON)."""
+    assert json.loads(dumps_lines(doc, expand_depth=depth)) == doc
+
+
+def test_dumps_lines_puts_a_frame_a_line():
+    """A manifest's frames and sprites are a line each (a contour of 300 points stays on
+    its line), its top two levels a member a line, and it is the C encoder's size."""
+    contour = [[float(i), float(i) + 0.5] for i in range(300)]
+    frames = [{"index": i, "params": {"s": 1.0}, "to_prev": np.eye(3).tolist()} for i in range(50)]
+    sprites = [{"index": i, "contour": contour} for i in range(4)]
+    doc = {
+        "format": "x",
+        "source": {"a": 1, "b": "é\n"},
+        "frames": frames,
+        "objects": {"tracks": [{"id": 1, "frames": sprites}]},
+    }
+    text = dumps_lines(doc)
+    assert json.loads(text) == doc
+    lines = text.split("\n")
+    assert sum('"to_prev"' in ln for ln in lines) == 50  # each frame whole on one line
+    assert sum('"contour"' in ln for ln in lines) == 4
+    assert ' "source":{' in lines and '  "a":1,' in lines  # the top two levels opened
+    compact = json.dumps(doc, separators=(",", ":"), ensure_ascii=False)
+    assert len(text) < 1.1 * len(compact)
+    with pytest.raises(TypeError):
+        dumps_lines({"frames": [{"a": 1}], "k": {1: {"x": {}}}})  # a key JSON would rename
 
 
 # ---- Bundle.open errors ----------------------------------------------------------------

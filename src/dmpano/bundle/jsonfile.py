@@ -28,6 +28,67 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not valid JSON")
 
 
+#: a dict, or a list of dicts, whose compact text is longer than this is laid out
+#: one member a line (see :func:`dumps_lines`)
+LINE_CHARS = 2000
+
+
+def dumps_lines(doc: object, expand_depth: int = 2, default=None) -> str:
+    """``doc`` as JSON text, laid out for reading and for line-wise diffs at the speed of
+    the compact encoder.
+
+    ``json.dumps(indent=...)`` runs Python's pure encoder, 4-5x slower than its C one on a
+    manifest of many frames and sprites (0.8 s against 0.18 s, and 2.8x the bytes, for a
+    3.4 MB manifest of 383 frames and 76 tracks). Here the top ``expand_depth`` levels of
+    objects, and below them any dict or list of dicts longer than :data:`LINE_CHARS`,
+    have one member a line (indented by one space a level); all else is compact (``","``
+    and ``":"``, no spaces), so that each frame and each sprite, its contour included, is
+    one line. NaN and infinity are refused (ValueError); the text is UTF-8-ready (not
+    ASCII-escaped) and ends without a newline. ``default`` is ``json.dumps``'s: it turns
+    what JSON cannot hold into what it can, or raises TypeError.
+    """
+
+    def compact(x: object) -> str:
+        return json.dumps(
+            x, ensure_ascii=False, allow_nan=False, separators=(",", ":"), default=default
+        )
+
+    def dicts(x: object) -> bool:  # a non-empty list of dicts
+        return isinstance(x, list) and bool(x) and all(isinstance(v, dict) for v in x)
+
+    def nested(x: object) -> bool:  # a dict or list of dicts with such members
+        if isinstance(x, dict):
+            return any(isinstance(v, dict) or dicts(v) for v in x.values())
+        return dicts(x)
+
+    def lay(x: object, depth: int) -> tuple[str, bool]:
+        """x's text from its members' (each encoded once), and whether it spans lines."""
+        if not (nested(x) or (depth < expand_depth and isinstance(x, dict) and x)):
+            return compact(x), False
+        if isinstance(x, dict):
+            if not all(isinstance(k, str) for k in x):
+                raise TypeError("a key that is not a str")
+            keys = [compact(k) + ":" for k in x]
+            values = x.values()
+            brackets = "{}"
+        else:
+            keys, values, brackets = [""] * len(x), x, "[]"
+        texts = [lay(v, depth + 1) for v in values]
+        flat = not any(multi for _, multi in texts)
+        if depth >= expand_depth and flat and sum(len(t) + 1 for t, _ in texts) <= LINE_CHARS:
+            body = ",".join(k + t for k, (t, _) in zip(keys, texts, strict=True))
+            return brackets[0] + body + brackets[1], False
+        # one space a level: a member's lines move in with it (JSON text has no raw
+        # newline inside a string)
+        body = ",\n".join(
+            " " + k + (t.replace("\n", "\n ") if multi else t)
+            for k, (t, multi) in zip(keys, texts, strict=True)
+        )
+        return f"{brackets[0]}\n{body}\n{brackets[1]}", True
+
+    return lay(doc, 0)[0]
+
+
 def read_json(file: Path, fix: str) -> object:
     """Parse ``file`` (UTF-8 JSON; NaN and Infinity refused).
 

@@ -35,7 +35,21 @@ from dmpano.io.atomic import (
 )
 from dmpano.io.image import imwrite
 
+from .jsonfile import dumps_lines
 from .manifest import FORMAT, MANIFEST_NAME, json_path, manifest_problem
+
+
+def _plain(obj: object) -> object:
+    """``json.dumps``'s ``default``: numpy's arrays and scalars as plain JSON values."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON")
 
 
 def to_json_ready(obj: object, where: tuple = ()) -> object:
@@ -211,7 +225,8 @@ class BundleWriter:
         self._tmp: Path | None = None
         self._made: list[Path] = []  #: parent folders created on entry
         #: bytes of the manifest last written (and validated) by write_json
-        self._validated: bytes | None = None
+        #: the manifest's bytes as write_json wrote (and validated) them, and its document
+        self._validated: tuple[bytes, dict] | None = None
 
     # ---- paths ---------------------------------------------------------------------
     @property
@@ -300,14 +315,15 @@ class BundleWriter:
             )
         try:
             raw = manifest_file.read_bytes()
-            doc = json.loads(raw.decode("utf-8"))
+            mine = self._validated is not None and raw == self._validated[0]
+            doc = self._validated[1] if mine else json.loads(raw.decode("utf-8"))
         except (OSError, UnicodeDecodeError, ValueError) as exc:
             raise BundleError(
                 f"refusing to create {self._out}: {MANIFEST_NAME} is not readable JSON "
                 f"({' '.join(str(exc).split())}); write it with writer.write_json"
             ) from exc
         # a manifest written by write_json was validated then; anything else is checked now
-        problem = None if raw == self._validated else manifest_problem(doc)
+        problem = None if mine else manifest_problem(doc)
         if problem is None:
             problem = check_referenced_files(tmp, doc)
         if problem is not None:
@@ -379,7 +395,8 @@ class BundleWriter:
         return imwrite(dest, img, params)
 
     def write_json(self, name: str, obj: object) -> Path:
-        """Write ``obj`` as JSON (indented, UTF-8, trailing newline) into the bundle.
+        """Write ``obj`` as JSON (UTF-8, trailing newline) into the bundle, laid out by
+        :func:`~dmpano.bundle.jsonfile.dumps_lines` (a frame or sprite a line).
 
         numpy scalars and arrays are converted; NaN and infinity are refused. Writing
         ``manifest.json`` also validates it against the schema right away (the images it
@@ -405,10 +422,17 @@ class BundleWriter:
             ``name`` is ``manifest.json`` and ``obj`` is not a valid manifest.
         """
         dest = _inner_path(self.path, name)
-        doc = to_json_ready(obj)
-        text = json.dumps(doc, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+        try:
+            # numpy's types converted as the C encoder meets them: walking the document
+            # first (to_json_ready) cost 0.6 s a write on a manifest of 380 frames and 76
+            # tracks
+            text = dumps_lines(obj, default=_plain) + "\n"
+        except (TypeError, ValueError) as exc:
+            to_json_ready(obj)  # raises, naming the offending value's JSON path
+            raise ParameterError(f"obj: {exc}; JSON cannot hold it") from exc
         is_manifest = dest == self.path / MANIFEST_NAME
         if is_manifest:
+            doc = json.loads(text)  # exactly what the file holds, in plain types
             problem = manifest_problem(doc)
             if problem is not None:
                 raise BundleError(
@@ -418,5 +442,5 @@ class BundleWriter:
         dest.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(dest, text)
         if is_manifest:
-            self._validated = text.encode("utf-8")
+            self._validated = (text.encode("utf-8"), doc)
         return dest
