@@ -42,10 +42,11 @@ class ObjectsConfig:
     region_threshold_frac: float = _f(
         0.7, "within the regions of large residuals, the threshold is this fraction of it"
     )
-    work_width: int = _f(
+    work_side: int = _f(
         480,
-        "wider frames are analysed shrunk by a whole factor to at most this width (masks, "
-        "contours and sprites come back at full size; re-registration stays at full size)",
+        "larger frames are analysed shrunk by a whole factor to at most this longer side "
+        "(masks, contours and sprites come back at full size; re-registration stays at "
+        "full size)",
     )
     close_px: int = _f(9, "diameter of the morphological closing that fills gaps (px)")
     group_px: int = _f(
@@ -111,7 +112,7 @@ class ObjectsConfig:
         )
         check_param(self.seed_px >= 0, "seed_px", "an integer >= 0", self.seed_px)
         check_param(self.hold_frames >= 0, "hold_frames", "an integer >= 0", self.hold_frames)
-        check_param(self.work_width >= 64, "work_width", "an integer >= 64", self.work_width)
+        check_param(self.work_side >= 64, "work_side", "an integer >= 64", self.work_side)
         check_param(self.close_px >= 1, "close_px", "an integer >= 1", self.close_px)
         check_param(self.group_px >= 0, "group_px", "an integer >= 0", self.group_px)
         check_param(

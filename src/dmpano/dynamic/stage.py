@@ -425,6 +425,12 @@ def find_objects(
             prepare(full.get(t, window[t]), motion_config),
             prepare(full.get(t + 1, window[t + 1]), motion_config),
             motion_config,
+            # from the pair's motion: the objects pulled it by a pixel or so, which the
+            # re-match from init_level reaches; the full search from no motion cost 60 %
+            # more and moved more drafts' motions past _SAME_MOTION_PX (two walkers of 15 %
+            # of the frame: the stage 6.4 -> 4.3 s, the panorama's spread 1.11 -> 1.12 px,
+            # 1.48 px without the re-registration)
+            init=motions[t + 1].result.theta,
             exclude=result.mask(t),
         )
         if not again.ok:
@@ -449,8 +455,9 @@ def find_objects(
             hh, ww = image.shape[:2]
             result = ObjectsResult(width=ww, height=hh, margin=config.exclude_margin_px)
             # a large frame is analysed shrunk (the thresholds, spacings and windows are
-            # tuned in pixels of frames up to work_width wide; 9x less work at 1280x720)
-            shrink = max(1, -(-ww // config.work_width))
+            # tuned in pixels of frames whose longer side is up to work_side: 9x less work
+            # at 1280x720; a phone's upright 480x848, once analysed whole, 4x)
+            shrink = max(1, -(-max(ww, hh) // config.work_side))
         if shrink > 1:
             full[j] = image
             image = cv2.resize(image, (ww // shrink, hh // shrink), interpolation=cv2.INTER_AREA)
