@@ -131,3 +131,44 @@ def test_the_manifest_gives_every_frame_a_camera(slow_sweep, tmp_path):
     report = (out / "report.html").read_text()
     assert "pairs failed" not in report
     assert f"{len(frames) - len(inter)} registered" in report
+
+
+@pytest.mark.slow
+def test_walkers_on_a_slow_pan_are_found_as_well_with_the_stride(tmp_path):
+    """Two walkers on a slow pan (0.5° a frame, H.264): on the frames the stride registers
+    (its neighbours 2-3 input frames apart) the objects stage finds them as well as when
+    every frame is registered (pixel F over those same frames, against the true masks),
+    each walker one track, and nothing where no walker is."""
+    from dataclasses import replace
+
+    from dmpano.dynamic.score import sweep_scores
+    from dmpano.pipeline import BuildConfig, run_pipeline
+
+    d = tmp_path / "walkers"
+    cfg = SweepConfig(**{**SLOW, "pan_deg": 60.0, "n_sprites": 2, "seed": 1})
+    write_sweep(bundled_panorama(), d, cfg, video="h264")
+    n = load_truth(d).n_frames
+    built = {}
+    for stride in (0.0, MotionConfig().stride_frac):
+        build_cfg = BuildConfig()
+        build_cfg = replace(build_cfg, motion=replace(build_cfg.motion, stride_frac=stride))
+        res = run_pipeline(open_frames(d / "sweep.mp4"), build_cfg)
+        built[stride] = (res, {m.index: p for p, m in enumerate(res.motions)})
+    strided, pos = built[MotionConfig().stride_frac]
+    assert len(pos) < 0.7 * n  # the stride skipped frames
+    assert len(strided.objects.tracks) == 2
+    frames = sorted(pos)  # score both builds on the frames the strided one registered
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    for k, t in enumerate(frames):
+        if (d / "masks" / f"{t:05d}.png").is_file():
+            (masks / f"{k:05d}.png").symlink_to(d / "masks" / f"{t:05d}.png")
+    scores = {}
+    for stride, (res, where) in built.items():
+        scores[stride] = sweep_scores(
+            masks, lambda k, r=res, w=where: r.objects.mask(w[frames[k]]), len(frames), (288, 384)
+        )
+    (f0, iou0, _), (f1, iou1, flagged) = scores[0.0], scores[MotionConfig().stride_frac]
+    print(f"every frame: F {f0:.3f} IoU {iou0:.3f}; strided: F {f1:.3f} IoU {iou1:.3f}")
+    assert f1 >= f0 - 0.02 and iou1 >= iou0 - 0.02
+    assert f1 > 0.7 and flagged < 1e-3

@@ -226,6 +226,43 @@ def test_level_scales(built, name):
         assert len(spot.levels) == 2 + math.floor(math.log(z.peak_scale / 1.05) / math.log(1.5))
 
 
+def test_a_level_the_images_do_not_show_is_no_zoom(built):
+    """The levels are confirmed by the images: left unmeasured, the synthetic zoom's levels
+    are confirmed by their ORB matches alone; the same spot whose level 1 is a frame that
+    shows another place (what a walk forward or a mover pulling the pairs gives: a scale
+    the frames do not show) is dropped, with one line naming the frames; a deeper level
+    that fails keeps the levels before it."""
+    import copy
+
+    from dmpano.multires.zoom import confirm_levels
+
+    d, _, res = built("zoom2.5")
+    (spot,) = res.zoom_spots
+    assert len(spot.levels) >= 3
+    index = [m.index for m in res.motions]
+    images = {
+        lv.pos: cv2.imread(str(d / "frames" / f"{index[lv.pos]:05d}.png")) for lv in spot.levels
+    }
+    alone = copy.deepcopy([spot])
+    for lv in alone[0].levels:
+        lv.measured = False
+    assert confirm_levels(alone, images, MotionConfig(), index) == []
+    assert [lv.pos for lv in alone[0].levels] == [lv.pos for lv in spot.levels]
+
+    elsewhere = cv2.imread(str(d / "frames" / f"{index[5]:05d}.png"))  # the pan's start
+    for k, want in ((1, 0), (2, 2)):
+        spots = copy.deepcopy([spot])
+        for lv in spots[0].levels:
+            lv.measured = False
+        moved = dict(images)
+        moved[spots[0].levels[k].pos] = elsewhere
+        said = confirm_levels(spots, moved, MotionConfig(), index)
+        assert len(said) == 1 and f"to frame {index[spot.levels[k].pos]}," in said[0], said
+        assert len(spots) == (1 if want else 0)
+        if want:
+            assert [lv.pos for lv in spots[0].levels] == [lv.pos for lv in spot.levels[:want]]
+
+
 def test_zoom_out_levels(built):
     """A zoom out to 0.6x and back: level 0 is the widest frame (0.6x the panorama's
     scale), then 0.9x, then the base frame itself, each within 0.5 % of the truth."""

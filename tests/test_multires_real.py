@@ -76,8 +76,9 @@ def soapbox():
 
 
 def test_soapbox_zoom_out(soapbox):
-    """The zoom-out runs to the end: level 0 is the widest, last frame; the levels climb
-    back towards the zoom's start about 1.5x apart."""
+    """The pairs' scale falls to the end as a zoom-out would: level 0 is the widest, last
+    frame; the levels climb back towards the segment's start about 1.5x apart. (The
+    frames themselves do not show it: see the test after these two.)"""
     spots = _spots(soapbox)
     spot = max(spots, key=lambda s: s.span.zoom)
     print([(lv.pos, round(lv.scale, 3), lv.measured) for lv in spot.levels], spot.span)
@@ -100,3 +101,36 @@ def test_soapbox_reversed_is_a_zoom_in(soapbox):
     assert pos == sorted(pos)  # a zoom-in: the levels follow the video
     r = _ratios(spot)
     assert np.all(np.abs(r[:-1] / 1.5 - 1) < 0.1) and r[-1] > 1.04, r
+
+
+@pytest.mark.parametrize(
+    "where, frames",
+    [
+        (("davis", "JPEGImages", "soapbox"), (53, 98)),
+        (("videos", "handheld-runners.mp4"), (195, 382)),
+    ],
+    ids=["soapbox", "handheld-runners"],
+)
+def test_a_scale_the_frames_do_not_show_is_no_zoom_spot(where, frames, caplog):
+    """The pairs' scale climbs 1.5x and more on soapbox (the camera follows a cart that
+    drives away and fills a third of the frame) and on handheld-runners (the camera walks
+    down a path behind two runners), but matched against each other the level frames show
+    no such zoom (ORB between soapbox's frames 98 and 84: x0.95, where the pairs say
+    x1.49): the build makes no zoom spot there and says so in one line naming the frames;
+    the frames stay out of the panorama. The synthetic zooms (tests/test_multires.py) and
+    dance-twirl's zoom-out (above) keep theirs."""
+    import logging
+    from dataclasses import replace
+
+    from dmpano.pipeline import BuildConfig, run_pipeline
+
+    cfg = BuildConfig()
+    cfg = replace(cfg, objects=replace(cfg.objects, enabled=False))
+    with caplog.at_level(logging.WARNING, logger="dmpano.pipeline"):
+        res = run_pipeline(open_frames(shared_path(*where)), cfg)
+    assert res.zoom_spots == []
+    said = [r.getMessage() for r in caplog.records if "no zoom spot" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith(f"frames {frames[0]}-{frames[1]}:"), said
+    index = np.array([m.index for m in res.motions])
+    out = index[~res.in_panorama]
+    assert out.min() >= frames[0] and out.max() == frames[1]

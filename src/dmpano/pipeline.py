@@ -69,6 +69,7 @@ from dmpano.motion.result import FrameMotion
 from dmpano.multires import MultiresConfig
 from dmpano.multires.zoom import (
     ZoomSpot,
+    confirm_levels,
     find_zoom_spans,
     frame_scales,
     in_panorama,
@@ -261,11 +262,15 @@ def run_pipeline(
     with run.stage("mosaic"):  # 4. strips and the temporal median (§3.2, §3.4)
         mosaic, panorama, zoom_images = _mosaic(run, motion, cameras, spots, objects)
     with run.stage("zoom"):
-        _place_levels(spots, zoom_images, cameras.geometry, config.motion, *run.size)
+        index = [m.index for m in motion.motions]
+        _place_levels(spots, zoom_images, cameras.geometry, config.motion, *run.size, index)
     dynamic = None
     if objects is not None:  # §4 step (4): the objects in the panorama, tracked
         with run.stage("objects", peak=False):
-            dynamic = _track_objects(objects, cameras.geometry, panorama, config.objects)
+            stands_for = np.array([1 + len(m.skipped) for m in motion.motions])
+            dynamic = _track_objects(
+                objects, cameras.geometry, panorama, config.objects, stands_for
+            )
     result = BuildResult(
         source=source.info(),
         motions=motion.motions,
@@ -880,11 +885,16 @@ def _mosaic(run: _Run, motion: MotionStage, cameras: Cameras, spots: list, objec
     return mosaic, panorama, zoom_images
 
 
-def _place_levels(spots: list, images: dict, geo: MosaicGeometry, config: MotionConfig, w, h):
+def _place_levels(
+    spots: list, images: dict, geo: MosaicGeometry, config: MotionConfig, w, h, frame_index
+):
     """Stage 3b's end (§5): each zoom level measured against the previous one from its
-    image, and placed in the panorama."""
+    image, what the images do not confirm left out (said in a warning), and placed in the
+    panorama."""
     if spots:
         measure_levels(spots, images, config)
+        for line in confirm_levels(spots, images, config, frame_index):
+            log.warning("%s", line)
         pano_width = geo.panorama_size[0] if geo.wraps else None
         place_levels(spots, geo.frame_to_panorama, w, h, pano_width)
 
@@ -943,13 +953,16 @@ def _same_frames(frames, indices: list[int], source):
         frames.close()  # stops the reader of the frames past the cache
 
 
-def _track_objects(objects, geo: MosaicGeometry, panorama: np.ndarray, config: ObjectsConfig):
-    """The objects in panorama coordinates, linked into tracks; the dynamic mosaic (Fig. 7c),
-    or None when no track was found."""
+def _track_objects(
+    objects, geo: MosaicGeometry, panorama: np.ndarray, config: ObjectsConfig, stands_for
+):
+    """The objects in panorama coordinates, linked into tracks (``stands_for``: the input
+    frames each position stands for, see :func:`~dmpano.dynamic.link_tracks`); the dynamic
+    mosaic (Fig. 7c), or None when no track was found."""
     from dmpano.dynamic import dynamic_mosaic, link_tracks, locate
 
     locate(objects, geo)
-    link_tracks(objects, geo, config)
+    link_tracks(objects, geo, config, stands_for)
     return dynamic_mosaic(panorama, objects, geo, config) if objects.tracks else None
 
 

@@ -46,13 +46,23 @@ def locate(result: ObjectsResult, geo) -> None:
             o.panorama_bbox = np.concatenate([pts.min(axis=0), pts.max(axis=0)])
 
 
-def link_tracks(result: ObjectsResult, geo, config: ObjectsConfig) -> list[list[FrameObject]]:
+def link_tracks(
+    result: ObjectsResult, geo, config: ObjectsConfig, stands_for: np.ndarray | None = None
+) -> list[list[FrameObject]]:
     """Link the located objects into tracks with stable ids (sets ``track`` of each).
+
+    Parameters
+    ----------
+    stands_for : ndarray, shape (N,), int, optional
+        How many input frames each position stands for: 1 and the frames the frame stride
+        skipped before it (``1 + len(motion.skipped)``); all 1 without it.
 
     Returns
     -------
     list of list of FrameObject
-        Tracks of at least ``min_track_frames`` objects, by id (id = position + 1).
+        Tracks seen over at least ``min_track_frames`` input frames (each object counting
+        the frames its position stands for: a walker on a slow pan registered every third
+        frame is seen as long as with every frame registered), by id (id = position + 1).
     """
     width = geo.panorama_size[0] if geo.wraps else None
     reach = config.track_max_jump_frac * result.width
@@ -80,7 +90,11 @@ def link_tracks(result: ObjectsResult, geo, config: ObjectsConfig) -> list[list[
         for i, o in enumerate(objs):
             if i not in taken_o:
                 tracks.append([o])
-    kept = [tr for tr in tracks if len(tr) >= config.min_track_frames]
+
+    def seen(tr: list[FrameObject]) -> int:
+        return len(tr) if stands_for is None else int(sum(stands_for[o.t] for o in tr))
+
+    kept = [tr for tr in tracks if seen(tr) >= config.min_track_frames]
     kept = join_tracks(kept, width, result.width, config)
     if config.still_frac > 0:
         kept = [

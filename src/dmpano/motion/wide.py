@@ -132,8 +132,11 @@ def _match(ref: Prepared, cur: Prepared, level: int, config: MotionConfig):
     return (src, dst), ""
 
 
-def feature_seed(ref: Prepared, cur: Prepared, config: MotionConfig) -> tuple[WideSeed | None, str]:
-    """The similarity current -> reference from ORB matches, or None and why.
+def feature_seed(
+    ref: Prepared, cur: Prepared, config: MotionConfig, max_scale: float = MAX_SCALE
+) -> tuple[WideSeed | None, str]:
+    """The similarity current -> reference from ORB matches, or None and why (a scale
+    outside ``[1 / max_scale, max_scale]`` is taken for a mismatch).
 
     The matches are fitted by RANSAC with a homography (``cv2.findHomography``): a step of
     20° bends the overlap more than a similarity can follow (a similarity fitted to the
@@ -174,7 +177,7 @@ def feature_seed(ref: Prepared, cur: Prepared, config: MotionConfig) -> tuple[Wi
         m_level = np.vstack([m, [0.0, 0.0, 1.0]])
         how = f"{n} of {len(src)} ORB matches fit one similarity"
     seed = _to_seed(m_level, lv, ref)
-    if not 1.0 / MAX_SCALE <= seed.s <= MAX_SCALE:
+    if not 1.0 / max_scale <= seed.s <= max_scale:
         return None, f"the ORB matches' similarity has an implausible scale {seed.s:.2f}"
     return WideSeed(seed, "features", float(n)), how
 

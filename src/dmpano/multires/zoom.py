@@ -402,6 +402,8 @@ def measure_levels(spots: list[ZoomSpot], images: dict, config) -> None:
     images : dict
         Frame position -> the level's image (H, W, 3) uint8 BGR.
     config : MotionConfig
+    frame_index : list of int, optional
+        Each position's input frame number, for the lines (else positions).
     """
     from dmpano.motion.pair import prepare, register_pair
 
@@ -427,6 +429,82 @@ def measure_levels(spots: list[ZoomSpot], images: dict, config) -> None:
         for parent, lv in zip(spot.levels, spot.levels[1:], strict=False):
             h, w = images[lv.pos].shape[:2]
             lv.scale = parent.scale * Similarity.from_pixel_matrix(lv.to_parent, w, h).s
+
+
+#: a level's scale against its parent, measured on the two images alone, must agree with
+#: the chain's within this factor for the zoom to be one
+CONFIRM_SCALE = 1.1
+
+
+def confirm_levels(
+    spots: list[ZoomSpot], images: dict, config, frame_index: list[int] | None = None
+) -> list[str]:
+    """Keep only what the frames themselves show to be a zoom; returns one line for each
+    spot cut short or dropped.
+
+    The segments come from the pairs' accumulated scale, and a scale can accumulate
+    without a zoom: a camera walking forward magnifies the near scene (a walk down a path
+    read as a 2.5x zoom), a large mover the pairs partly follow shrinks or grows them (a
+    cart driving away: 1.5x over 14 frames of DAVIS soapbox, where the two frames' own
+    ORB matches give 0.95x). A level is confirmed when :func:`measure_levels` registered
+    it to its parent, or else when ORB features matched between the two images alone
+    (RANSAC, :func:`dmpano.motion.wide.feature_seed`) give the chain's scale within
+    :data:`CONFIRM_SCALE`. A spot keeps its levels up to the first unconfirmed one and is
+    dropped when fewer than two remain (its frames stay out of the panorama all the same:
+    their scale is what the motion says, whatever made it). Updates ``spots`` in place.
+
+    Parameters
+    ----------
+    images : dict
+        Frame position -> the level's image (H, W, 3) uint8 BGR.
+    config : MotionConfig
+    frame_index : list of int, optional
+        Each position's input frame number, for the lines (else positions).
+    """
+    from dmpano.motion.pair import prepare
+    from dmpano.motion.wide import feature_seed
+
+    def name(pos: int) -> int:
+        return pos if frame_index is None else int(frame_index[pos])
+
+    said = []
+    kept = []
+    for spot in spots:
+        levels = spot.levels[:1]
+        why = ""
+        for parent, lv in zip(spot.levels, spot.levels[1:], strict=False):
+            ratio = lv.scale / parent.scale
+            if not lv.measured:
+                seed, why = feature_seed(
+                    prepare(images[parent.pos], config),
+                    prepare(images[lv.pos], config),
+                    config,
+                    max_scale=CONFIRM_SCALE * max(ratio, 1.0 / ratio),
+                )
+                if seed is not None:
+                    why = f"{why}, x{seed.theta.s:.2f}"
+                if seed is None or abs(math.log(seed.theta.s / ratio)) > math.log(CONFIRM_SCALE):
+                    why = (
+                        f"frames {name(spot.span.first)}-{name(spot.span.last)}: the pairs' "
+                        f"scale gives x{ratio:.2f} from frame {name(parent.pos)} to frame "
+                        f"{name(lv.pos)}, the frames "
+                        f"themselves do not ({why}): the camera moved forward or back, or a "
+                        "large mover pulled the motion"
+                    )
+                    break
+            levels.append(lv)
+            why = ""
+        if why:
+            said.append(
+                why + ("; no zoom spot" if len(levels) < 2 else "; its deeper levels left out")
+            )
+        if len(levels) >= 2:
+            spot.levels = levels
+            kept.append(spot)
+    for k, spot in enumerate(kept, start=1):
+        spot.id = k
+    spots[:] = kept
+    return said
 
 
 def place_levels(
