@@ -112,13 +112,17 @@ def test_soapbox_reversed_is_a_zoom_in(soapbox):
     ids=["soapbox", "handheld-runners"],
 )
 def test_a_scale_the_frames_do_not_show_is_no_zoom_spot(where, frames, caplog):
-    """The pairs' scale climbs 1.5x and more on soapbox (the camera follows a cart that
-    drives away and fills a third of the frame) and on handheld-runners (the camera walks
-    down a path behind two runners), but matched against each other the level frames show
-    no such zoom (ORB between soapbox's frames 98 and 84: x0.95, where the pairs say
-    x1.49): the build makes no zoom spot there and says so in one line naming the frames;
-    the frames stay out of the panorama. The synthetic zooms (tests/test_multires.py) and
-    dance-twirl's zoom-out (above) keep theirs."""
+    """The pairs' scale climbs 1.5x and more on soapbox and on handheld-runners (the camera
+    walks down a path behind two runners), but the level frames matched against each other
+    do not show it, and the build makes no zoom spot there, saying so in one line naming
+    the frames; the frames stay out of the panorama. soapbox is described as a zoom-out of
+    about 1.5x over frames 30-99 (../shared/data/README.md), and some of it is: ORB on the
+    background alone (the cart left out with its DAVIS mask) gives x1.08 from frame 98 to
+    90 and x1.06 from 60 to 54. But the camera pans fast while the pairs follow the cart
+    (a third of the frame), and from frame 98 to its next level, frame 84, the pairs give
+    x1.49 where the two frames' background gives x0.91: a spot with those levels would lay
+    frame 84 over the wrong place at the wrong scale. The synthetic zooms
+    (tests/test_multires.py) and dance-twirl's zoom-out (above) keep their spots."""
     import logging
     from dataclasses import replace
 
