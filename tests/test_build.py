@@ -134,6 +134,9 @@ def test_an_open_pan_gets_the_focal_its_perspective_measures(tmp_path):
     assert abs(geo.span_deg / span - 1) < 0.05, (geo.span_deg, span)
     assert "lengthened" not in geo.extra["focal_source"]
     assert "camera solve" in geo.extra["focal_source"]
+    # its uncertainty covers the error and says the synthetic pan is well measured
+    sigma = geo.extra["focal_sigma_px"]
+    assert abs(geo.focal - truth.focal[0]) <= 2 * sigma < 0.1 * geo.focal, (geo.focal, sigma)
 
 
 def test_two_turns_close_on_the_first_return(tmp_path):

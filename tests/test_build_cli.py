@@ -139,7 +139,11 @@ def test_partial_pan_is_a_result(tmp_path, sweeps):
     assert closure["residual_before_px"] is None and closure["residual_after_px"] is None
     assert pano["span_deg"] == pytest.approx(150.0 + HFOV_DEG, abs=25.0)
     lines = [ln for ln in proc.stderr.splitlines() if "partial panorama" in ln]
-    assert lines == [partial_line(pano["span_deg"])]
+    # the span with its uncertainty, the focal length's in proportion
+    sigma = pano["span_deg"] * pano["focal_sigma_px"] / pano["focal_px"]
+    assert 0 < sigma < 0.1 * pano["span_deg"]
+    assert lines == [partial_line(pano["span_deg"], sigma)]
+    assert re.search(r"the pan covers about \d+° ± \d+°, it never closes", lines[0])
     assert re.search(r"wraps\s*│\s*no", proc.stderr), proc.stderr
 
 

@@ -273,3 +273,28 @@ def test_a_real_pan_keeps_one_exposure_where_the_light_does_not_change():
     res = run_pipeline(source, BuildConfig(objects=ObjectsConfig(enabled=False)))
     gains = res.geometry.gains
     assert np.abs(np.log(gains)).max() < 0.02, (gains.min(), gains.max())
+
+
+@pytest.mark.shared
+@pytest.mark.slow
+def test_a_real_open_pan_says_how_little_its_focal_length_is_known():
+    """sample-cut (a real open pan, every third frame): each round of measuring the pairs
+    again on the cameras moves its focal length by another 4 % or so (the frames do not fit
+    one rotation about one centre), so its reported uncertainty covers where one more round
+    takes it, where the synthetic pans' (above, tests/test_build.py) stays near 2 %."""
+    from dataclasses import replace
+
+    from dmpano.dynamic.config import ObjectsConfig
+    from dmpano.io import open_frames
+    from dmpano.pipeline import BuildConfig, run_pipeline
+
+    cfg = BuildConfig(objects=ObjectsConfig(enabled=False))
+    got = {}
+    for rounds in (2, 3):
+        c = replace(cfg, mosaic=replace(cfg.mosaic, remeasure_rounds=rounds))
+        res = run_pipeline(open_frames(shared_path("videos", "sample-cut.mp4"), step=3), c)
+        got[rounds] = (res.geometry.focal, res.geometry.extra["focal_sigma_px"])
+    (f2, sigma), (f3, _) = got[2], got[3]
+    print(f"focal {f2:.0f} ± {sigma:.0f} px; one more round: {f3:.0f} px")
+    assert sigma > 0.03 * f2  # not the 2 % of a pan that fits the model
+    assert abs(f3 - f2) <= 1.5 * sigma

@@ -594,11 +594,14 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
         geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
         if config.mosaic.rectify != "rotations":
             break
-        problem, model, ratios = _solve_rotations(run, motion, chain, closure, geo.focal, objects)
+        problem, model, ratios, step = _solve_rotations(
+            run, motion, chain, closure, geo.focal, objects
+        )
         if _refuted(closure, model, problem, chain.focal or geo.focal):
             closure = None
             continue
-        cylinder, model, focal_source = _project(problem, model, closure, focal_source)
+        cylinder, model, focal_source, sigma = _project(problem, model, closure, focal_source, step)
+        geo.extra["focal_sigma_px"] = sigma
         geo.rotations, geo.cylinder, geo.focal = model, cylinder, model.focal
         if config.mosaic.gain_compensation and ratios:
             geo.gains = _exposures(motion, chain, closure, model, ratios)
@@ -740,9 +743,10 @@ def _solve_rotations(
 ):
     """The cameras' one solve, then (``remeasure_rounds`` times) the consecutive pairs and
     the long links measured again as rotations from those cameras and the solve once more.
-    Returns the problem, the :class:`~dmpano.mosaic.rotations.RotationModel` and the last
+    Returns the problem, the :class:`~dmpano.mosaic.rotations.RotationModel`, the last
     round's exposure ratios ``(i, j) -> mean(frame j) / mean(frame i)`` (see
-    :func:`_exposures`; empty without a round)."""
+    :func:`_exposures`; empty without a round) and how far the last round moved the focal
+    length (px; 0 without a round)."""
     w, h = run.size
     # where each band fit had its information: the rotations undo its keystone (a zoomed
     # pair's band lies in the zoomed frames: read it as a plain similarity)
@@ -765,6 +769,7 @@ def _solve_rotations(
     again_ij = [(i, j) for i, j, _ in sim_links if not (zs[i] != 1.0 or zs[j] != 1.0)]
     again_ij += [(t, t - 1) for t in range(1, len(zs)) if not zoomed[t]]
     ratios: dict = {}  # exposure ratios through the last round's cameras (see _exposures)
+    step = 0.0
     for _ in range(run.config.mosaic.remeasure_rounds):
         frames = run.frames_again(motion.motions)
         ratios = {}
@@ -779,8 +784,10 @@ def _solve_rotations(
             )
         finally:
             frames.close()
+        before = model.focal
         model = problem.solve(closure, model.focal, start=model, link_homographies=measured)
-    return problem, model, ratios
+        step = abs(model.focal - before)
+    return problem, model, ratios, step
 
 
 def _refuted(closure: Closure | None, model, problem: _RotationProblem, focal: float) -> bool:
@@ -807,22 +814,31 @@ def _refuted(closure: Closure | None, model, problem: _RotationProblem, focal: f
     return True
 
 
-def _project(problem: _RotationProblem, model, closure: Closure | None, focal_source: str):
+def _project(
+    problem: _RotationProblem, model, closure: Closure | None, focal_source: str, step: float
+):
     """The cylinder of the solved cameras; for an open pan, the focal length's source and
-    uncertainty said, and a pan of more than a turn that never closed capped at 360°.
-    Returns the cylinder, the (perhaps re-solved) model and the focal length's source."""
+    uncertainty said (``step``: how far the last round of measuring again moved it), and
+    a pan of more than a turn that never closed capped at 360°. Returns the cylinder, the
+    (perhaps re-solved) model, the focal length's source and its uncertainty (px; None
+    when a closed turn measured it or a capped span fixed it)."""
     cylinder = plan_cylinder(model, wraps=closure is not None)
     if closure is not None:
-        return cylinder, model, focal_source
+        return cylinder, model, focal_source, None
     span = math.degrees(cylinder.width / model.focal)
     if span <= MAX_OPEN_SPAN_DEG:
         # the solve's formal error is a pixel or so; the pans' perspective reads the focal
-        # length some 2 % long (synthetic partial pans), which dominates
-        sigma = math.hypot(model.focal_sigma, OPEN_FOCAL_BIAS * model.focal)
+        # length some 2 % long (synthetic partial pans), which dominates there. On real
+        # open pans each round of measuring again moves it by another 4-13 % (five rounds
+        # on winter: 1984 -> 1451 px): the frames do not fit a rotation about one centre
+        # (a lens's distortion, a camera that moves), and that last move is then the
+        # uncertainty's floor
+        sigma = math.hypot(model.focal_sigma, OPEN_FOCAL_BIAS * model.focal, step)
         return (
             cylinder,
             model,
             f"camera solve of the open pan (start: {focal_source}), ± {sigma:.0f} px",
+            sigma,
         )
     # more than a turn that never closed: the evidence for the focal length was wrong (no
     # closing frame matched); the span is capped at a full turn
@@ -838,6 +854,7 @@ def _project(problem: _RotationProblem, model, closure: Closure | None, focal_so
         model,
         f"{focal_source}, lengthened {model.focal / focal0:.2f}x: the pan covers more than a "
         "turn but no frame matched frame 0, so the span is capped at 360°",
+        None,
     )
 
 
@@ -1296,6 +1313,7 @@ def _panorama_doc(result: BuildResult, horizon: float, equirect: dict | None, ti
         "focal_px": geo.focal,
         "focal_assumed": not geo.wraps,  # not measured by a closed turn
         "focal_source": geo.extra.get("focal_source", ""),
+        "focal_sigma_px": None if geo.wraps else geo.extra.get("focal_sigma_px"),
         "object_only_px": int(geo.extra.get("object_only_px", 0)),
         "horizon_row": horizon,
         "projection": projection,

@@ -397,6 +397,13 @@ def validate_manifest(doc: object, *, where: str = MANIFEST_NAME) -> None:
         raise BundleError(f"{where}: {problem}; {_ADVICE}")
 
 
+def span_sigma_deg(panorama: Mapping) -> float | None:
+    """The uncertainty (degrees) of a manifest panorama's ``span_deg``: its focal length's
+    (``focal_sigma_px``) in proportion; None when it has none (a closed turn)."""
+    sigma = panorama.get("focal_sigma_px")
+    return None if sigma is None else panorama["span_deg"] * sigma / panorama["focal_px"]
+
+
 def build_section(
     seconds_per_stage: Mapping[str, float] | None = None,
     config: Mapping | None = None,

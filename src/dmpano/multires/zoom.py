@@ -402,8 +402,6 @@ def measure_levels(spots: list[ZoomSpot], images: dict, config) -> None:
     images : dict
         Frame position -> the level's image (H, W, 3) uint8 BGR.
     config : MotionConfig
-    frame_index : list of int, optional
-        Each position's input frame number, for the lines (else positions).
     """
     from dmpano.motion.pair import prepare, register_pair
 
@@ -445,13 +443,14 @@ def confirm_levels(
     The segments come from the pairs' accumulated scale, and a scale can accumulate
     without a zoom: a camera walking forward magnifies the near scene (a walk down a path
     read as a 2.5x zoom), a large mover the pairs partly follow shrinks or grows them (a
-    cart driving away: 1.5x over 14 frames of DAVIS soapbox, where the two frames' own
-    ORB matches give 0.95x). A level is confirmed when :func:`measure_levels` registered
-    it to its parent, or else when ORB features matched between the two images alone
-    (RANSAC, :func:`dmpano.motion.wide.feature_seed`) give the chain's scale within
-    :data:`CONFIRM_SCALE`. A spot keeps its levels up to the first unconfirmed one and is
-    dropped when fewer than two remain (its frames stay out of the panorama all the same:
-    their scale is what the motion says, whatever made it). Updates ``spots`` in place.
+    cart driving away from a fast-panning camera: x1.49 over 14 frames of DAVIS soapbox,
+    where the two frames' background gives x0.91). A level is confirmed when
+    :func:`measure_levels` registered it to its parent, or else when ORB features matched
+    between the two images alone (RANSAC, :func:`dmpano.motion.wide.feature_seed`) give
+    the chain's scale within :data:`CONFIRM_SCALE`. A spot keeps its levels up to the
+    first unconfirmed one and is dropped when fewer than two remain (its frames stay out
+    of the panorama all the same: their scale is what the motion says, whatever made it).
+    Updates ``spots`` in place.
 
     Parameters
     ----------
@@ -470,33 +469,30 @@ def confirm_levels(
     said = []
     kept = []
     for spot in spots:
-        levels = spot.levels[:1]
-        why = ""
+        levels, failed = spot.levels[:1], None
         for parent, lv in zip(spot.levels, spot.levels[1:], strict=False):
             ratio = lv.scale / parent.scale
             if not lv.measured:
-                seed, why = feature_seed(
+                seed, how = feature_seed(
                     prepare(images[parent.pos], config),
                     prepare(images[lv.pos], config),
                     config,
                     max_scale=CONFIRM_SCALE * max(ratio, 1.0 / ratio),
                 )
-                if seed is not None:
-                    why = f"{why}, x{seed.theta.s:.2f}"
-                if seed is None or abs(math.log(seed.theta.s / ratio)) > math.log(CONFIRM_SCALE):
-                    why = (
-                        f"frames {name(spot.span.first)}-{name(spot.span.last)}: the pairs' "
-                        f"scale gives x{ratio:.2f} from frame {name(parent.pos)} to frame "
-                        f"{name(lv.pos)}, the frames "
-                        f"themselves do not ({why}): the camera moved forward or back, or a "
-                        "large mover pulled the motion"
-                    )
+                off = math.inf if seed is None else abs(math.log(seed.theta.s / ratio))
+                if off > math.log(CONFIRM_SCALE):
+                    seen = how if seed is None else f"{how}, x{seed.theta.s:.2f}"
+                    failed = (parent, lv, ratio, seen)
                     break
             levels.append(lv)
-            why = ""
-        if why:
+        if failed is not None:
+            parent, lv, ratio, seen = failed
             said.append(
-                why + ("; no zoom spot" if len(levels) < 2 else "; its deeper levels left out")
+                f"frames {name(spot.span.first)}-{name(spot.span.last)}: the pairs' scale "
+                f"gives x{ratio:.2f} from frame {name(parent.pos)} to frame {name(lv.pos)}, "
+                f"the frames themselves do not ({seen}): the camera moved forward or back, "
+                "or a large mover pulled the motion; "
+                + ("no zoom spot" if len(levels) < 2 else "its deeper levels left out")
             )
         if len(levels) >= 2:
             spot.levels = levels

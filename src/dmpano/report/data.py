@@ -14,7 +14,7 @@ from importlib import metadata
 
 import numpy as np
 
-from dmpano.bundle.manifest import INTERPOLATED
+from dmpano.bundle.manifest import INTERPOLATED, span_sigma_deg
 from dmpano.report.config import ReportConfig
 
 #: the per-frame series plotted, in order: (key, axis label)
@@ -202,10 +202,12 @@ def problems(manifest: dict, config: ReportConfig) -> list[dict]:
             }
         )
     if not pano["wraps"]:
+        sigma = span_sigma_deg(pano)
+        span = f"{pano['span_deg']:.0f}°" + ("" if sigma is None else f" ± {sigma:.0f}°")
         out.append(
             {
                 "level": "warning",
-                "title": f"partial panorama: the pan covers about {pano['span_deg']:.0f}°",
+                "title": f"partial panorama: the pan covers about {span}",
                 "detail": "no frame returns to frame 0's view, so the circle is not closed, "
                 "the panorama does not wrap and its focal length "
                 f"({pano['focal_px']:.1f} px) is not measured: {pano.get('focal_source', '')}",
