@@ -477,6 +477,28 @@ def test_data_block_needs_no_images():
     assert "at frames 2, 4" in d["problems"][1]["detail"]
 
 
+def test_a_scale_change_without_a_zoom_spot_is_reported():
+    """Frames read as zoomed and left out of the panorama that no zoom spot takes in (the
+    images did not confirm the zoom: a walk forward) are named in a warning; frames of a
+    zoom spot are not."""
+    from dmpano.report.data import problems
+
+    frames = [{"index": i, "status": "ok", "residual_sad": 1.0, "corrected": False,
+               "reason": "", "in_panorama": True} for i in range(12)]  # fmt: skip
+    frames[0]["status"] = "first"
+    for f in frames[3:6] + frames[8:11]:
+        f.update(in_panorama=False, zoom_scale=1.3)
+    m = {"frames": frames, "zoom_spots": [{"first": 2, "last": 6}],
+         "panorama": {"wraps": True, "span_deg": 360.0, "focal_px": 100.0,
+                      "closure": {"frame": 3, "residual_before_px": 2.0,
+                                  "residual_after_px": 0.1}}}  # fmt: skip
+    (said,) = [p for p in problems(m, ReportConfig()) if "no zoom spot" in p["title"]]
+    assert said["level"] == "warning" and said["title"].startswith("3 frames")
+    assert "at frames 8-10:" in said["detail"]
+    m["zoom_spots"].append({"first": 7, "last": 11})
+    assert not [p for p in problems(m, ReportConfig()) if "no zoom spot" in p["title"]]
+
+
 def test_peak_memory_per_stage_is_reset_between_stages():
     """A stage that allocates 160 MB and frees it, then a stage that allocates nothing: with
     the reset the second stage's peak excludes the first's allocation; without it (what

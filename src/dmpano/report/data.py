@@ -163,6 +163,20 @@ def object_frames(manifest: dict) -> dict[str, list[int]]:
     return out
 
 
+def scaled_without_spot(manifest: dict) -> list[int]:
+    """Input frame numbers read as zoomed (a ``zoom_scale`` away from 1) and left out of
+    the panorama that no zoom spot's frames take in: the stretches whose scale the images
+    did not confirm (:func:`dmpano.multires.zoom.confirm_levels`)."""
+    spots = [(int(z["first"]), int(z["last"])) for z in manifest.get("zoom_spots") or []]
+    return [
+        int(f["index"])
+        for f in manifest["frames"]
+        if abs(float(f.get("zoom_scale", 1.0)) - 1.0) > 1e-9
+        and not f.get("in_panorama", True)
+        and not any(a <= f["index"] <= b for a, b in spots)
+    ]
+
+
 def _ranges(indices: list[int]) -> str:
     """``[3, 4, 5, 9]`` -> ``"3-5, 9"`` (at most 12 runs, then ``…``)."""
     runs: list[list[int]] = []
@@ -222,6 +236,19 @@ def problems(manifest: dict, config: ReportConfig) -> list[dict]:
                 "detail": "a mover stayed in front of them in every frame that looked there; "
                 "they are filled from the background around them (inpainted), not shown "
                 "as seen",
+            }
+        )
+    unzoomed = scaled_without_spot(manifest)
+    if unzoomed:
+        out.append(
+            {
+                "level": "warning",
+                "title": f"{len(unzoomed)} frames left out of the panorama for a scale change "
+                "that no zoom spot shows",
+                "detail": f"at frames {_ranges(unzoomed)}: the pairs' scale changed as in a "
+                "zoom, but the frames matched against each other did not confirm it (the "
+                "camera moved forward or back, or a large mover pulled the motion), so no "
+                "zoom spot was made of them",
             }
         )
     median, large = large_residuals(manifest, config.large_residual_ratio)
