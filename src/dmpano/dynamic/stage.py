@@ -427,9 +427,9 @@ def find_objects(
             motion_config,
             # from the pair's motion: the objects pulled it by a pixel or so, which the
             # re-match from init_level reaches; the full search from no motion cost 60 %
-            # more and moved more drafts' motions past _SAME_MOTION_PX (two walkers of 15 %
-            # of the frame: the stage 6.4 -> 4.3 s, the panorama's spread 1.11 -> 1.12 px,
-            # 1.48 px without the re-registration)
+            # more and moved more drafts' motions past _SAME_MOTION_PX (three walkers of up
+            # to 15 % of the frame: the stage 6.4 -> 4.3 s, the panorama's spread 1.11 ->
+            # 1.12 px, 1.48 px without the re-registration)
             init=motions[t + 1].result.theta,
             exclude=result.mask(t),
         )
