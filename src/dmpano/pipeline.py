@@ -1313,7 +1313,7 @@ def _panorama_doc(result: BuildResult, horizon: float, equirect: dict | None, ti
         "focal_px": geo.focal,
         "focal_assumed": not geo.wraps,  # not measured by a closed turn
         "focal_source": geo.extra.get("focal_source", ""),
-        "focal_sigma_px": None if geo.wraps else geo.extra.get("focal_sigma_px"),
+        "focal_sigma_px": geo.extra.get("focal_sigma_px"),  # None when a closed turn gave it
         "object_only_px": int(geo.extra.get("object_only_px", 0)),
         "horizon_row": horizon,
         "projection": projection,

@@ -38,18 +38,15 @@ from dmpano.io.image import imwrite
 from .jsonfile import dumps_lines
 from .manifest import FORMAT, MANIFEST_NAME, json_path, manifest_problem
 
+#: numpy's values that stand for JSON ones (see :func:`_plain`)
+_NUMPY = np.ndarray | np.bool_ | np.integer | np.floating
+
 
 def _plain(obj: object) -> object:
     """``json.dumps``'s ``default``: numpy's arrays and scalars as plain JSON values."""
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON")
+    if not isinstance(obj, _NUMPY):
+        raise TypeError(f"{type(obj).__name__} is not JSON")
+    return obj.tolist() if isinstance(obj, np.ndarray) else obj.item()
 
 
 def to_json_ready(obj: object, where: tuple = ()) -> object:
@@ -67,13 +64,13 @@ def to_json_ready(obj: object, where: tuple = ()) -> object:
         A NaN or infinite number, a non-str key or an unsupported type, naming its JSON
         path.
     """
+    if isinstance(obj, _NUMPY):
+        obj = _plain(obj)
     if obj is None or isinstance(obj, bool | str):
         return obj
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, int | np.integer):
+    if isinstance(obj, int):
         return int(obj)
-    if isinstance(obj, float | np.floating):
+    if isinstance(obj, float):
         if not math.isfinite(obj):
             raise ParameterError(
                 f"obj: {json_path(where)} is {float(obj)}; JSON has no NaN or infinity, "
@@ -86,11 +83,7 @@ def to_json_ready(obj: object, where: tuple = ()) -> object:
             check_param(isinstance(k, str), f"obj: {json_path(where)}", "str keys", k)
             out[k] = to_json_ready(v, (*where, k))
         return out
-    if isinstance(obj, np.ndarray):
-        obj = obj.tolist()
     if isinstance(obj, list | tuple):
-        if obj and all(type(v) is float for v in obj) and all(map(math.isfinite, obj)):
-            return list(obj)  # a point or a matrix row: the bulk of a manifest, at C speed
         return [to_json_ready(v, (*where, i)) for i, v in enumerate(obj)]
     raise ParameterError(
         f"obj: {json_path(where)} is a {type(obj).__name__}, which JSON cannot hold; "

@@ -498,12 +498,12 @@ class MosaicBuilder:
         if exclude is not None:
             exclude = exclude.astype(np.uint8)
         outer = self._fallback is not None
-        cx = np.float32((self.geo.width - 1) / 2.0)
         # the whole frame's columns: its central part feeds the median, the rest only the
         # fallback of the places no central part reaches
         # (the cone's view knows no outer part: it maps the central part only)
         wide = {"half": self._full_half} if outer else {}
-        ranges = self.view.ranges(t, **{"half_px": self._full_half} if outer else {})
+        ranges = self.view.ranges(t, half_px=self._full_half) if outer else self.view.ranges(t)
+        cx = np.float32(self._full_half)  # the frame's centre column, as the map's dtype
         for lo, hi, turn in ranges:
             for b, (b0, b1) in enumerate(self._bands):
                 if not (b0 <= hi and b1 - 1 >= lo):

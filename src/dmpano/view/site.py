@@ -255,10 +255,6 @@ def _open_bundle(path: Path):
 MANIFEST = "manifest.json"
 
 
-def _interpolated(frame: dict) -> bool:
-    return frame.get("status") == INTERPOLATED
-
-
 def viewer_manifest(manifest: dict) -> dict:
     """What the viewer reads of a bundle's manifest: the panorama (its tiles included), the
     zoom spots, each frame's input number (and whether the frame stride interpolated it),
@@ -279,7 +275,10 @@ def viewer_manifest(manifest: dict) -> dict:
         # which frames were interpolated by the frame stride: a sprite holds until its
         # track's next registered frame
         "frames": [
-            {"index": f["index"], **({"status": INTERPOLATED} if _interpolated(f) else {})}
+            {
+                "index": f["index"],
+                **({"status": INTERPOLATED} if f.get("status") == INTERPOLATED else {}),
+            }
             for f in manifest["frames"]
         ],
         "panorama": manifest["panorama"],
