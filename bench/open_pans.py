@@ -1,12 +1,16 @@
-"""Open partial pans: the span and focal length a build reports against the truth.
+"""Open partial pans: the focal length, the turn and the span a build reports against the
+truth.
 
 Usage: python bench/open_pans.py [--work DIR]
 
 Five pans of the bundled panorama that never close (90° and 120° and 180° right, 260° and
 300° left), drifting tilt (8°) and roll (5°), pan steps of 0.5-3°, H.264 at 3.5 Mbit/s,
-built with the objects stage off. The true span is the pan plus two thirds of the field of
-view (the panorama holds each frame's central two thirds). The issue's target: both
-within 5 %. A measurement, not a test.
+built with the objects stage off. Printed: the focal length's error; the turn between the
+first and the last camera, solved and true (the sum of the angles between consecutive
+optical axes); and the panorama's span beside a rule of thumb for it, the pan plus two
+thirds of the field of view (the panorama holds each frame's central part, and more of
+the first and the last frame: the rule is no truth, the turn and the focal length are).
+The issue's target: both within 5 %. A measurement, not a test.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ import argparse
 import math
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 CASES = ((90, 1, 0), (120, 1, 1), (180, 1, 2), (260, -1, 3), (300, -1, 4))
 
@@ -53,13 +59,26 @@ def main() -> int:
         geo = res.geometry
         hfov = math.degrees(2 * math.atan(truth.width / (2 * truth.focal[0])))
         span = abs(truth.yaw_deg[-1] - truth.yaw_deg[0]) + 2 / 3 * hfov
+        # the turn between the first and the last camera, solved and true: the sum of the
+        # angles between consecutive optical axes (the span's truth above is a rule of thumb)
+        idx = [m.index for m in res.motions]
+        solved = _turn(geo.rotations.v[:, :, 2])
+        true = _turn(np.array([truth.R[i][2] for i in idx]))
         print(
             f"pan {pan}° {'R' if direction == 1 else 'L'}: wraps {geo.wraps}, focal "
-            f"{100 * (geo.focal / truth.focal[0] - 1):+.2f} %, span {geo.span_deg:.1f}° vs "
-            f"{span:.1f}° ({100 * (geo.span_deg / span - 1):+.1f} %); {geo.extra['focal_source']}",
+            f"{100 * (geo.focal / truth.focal[0] - 1):+.2f} %, turn {solved:.1f}° vs "
+            f"{true:.1f}° ({100 * (solved / true - 1):+.1f} %), span {geo.span_deg:.1f}° (rule of "
+            f"thumb {span:.1f}°); {geo.extra['focal_source']}",
             flush=True,
         )
     return 0
+
+
+def _turn(axes: np.ndarray) -> float:
+    """Degrees turned along a sequence of optical axes (N, 3): the sum of the angles
+    between consecutive ones."""
+    dots = np.clip(np.sum(axes[1:] * axes[:-1], axis=1), -1.0, 1.0)
+    return float(np.degrees(np.arccos(dots)).sum())
 
 
 if __name__ == "__main__":

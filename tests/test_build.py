@@ -99,10 +99,11 @@ def test_frame_to_panorama_matches_the_image(built):
 
 def test_an_open_pan_gets_the_focal_its_perspective_measures(tmp_path):
     """A pan of 300° that never closes, started from a badly wrong focal length (an
-    assumed 120° field of view instead of the true 53°): the camera solve measures the
-    focal length from the pan's own perspective, and the span follows from it, both
-    within 5 % of the truth (the old rule, "lengthen until it fits under 360°", said
-    0.98x the truth here only because the pan happens to be near a turn)."""
+    assumed 120° field of view instead of the true 53°): the frames' perspective (feature
+    matches a third to two thirds of a frame apart) measures the focal length, and the
+    span follows from it, both within 5 % of the truth (the old rule, "lengthen until it
+    fits under 360°", said 0.98x the truth here only because the pan happens to be near a
+    turn)."""
     import math
 
     from dmpano.mosaic.config import MosaicConfig
@@ -133,7 +134,7 @@ def test_an_open_pan_gets_the_focal_its_perspective_measures(tmp_path):
     span = abs(truth.yaw_deg[-1] - truth.yaw_deg[0]) + 2 / 3 * hfov
     assert abs(geo.span_deg / span - 1) < 0.05, (geo.span_deg, span)
     assert "lengthened" not in geo.extra["focal_source"]
-    assert "camera solve" in geo.extra["focal_source"]
+    assert "the frames' perspective" in geo.extra["focal_source"]
     # its uncertainty covers the error and says the synthetic pan is well measured
     sigma = geo.extra["focal_sigma_px"]
     assert abs(geo.focal - truth.focal[0]) <= 2 * sigma < 0.1 * geo.focal, (geo.focal, sigma)

@@ -142,7 +142,7 @@ def test_partial_pan_is_a_result(tmp_path, sweeps):
     # the span with its uncertainty, the focal length's in proportion
     sigma = pano["span_deg"] * pano["focal_sigma_px"] / pano["focal_px"]
     assert 0 < sigma < 0.1 * pano["span_deg"]
-    assert lines == [partial_line(pano["span_deg"], sigma)]
+    assert lines == [partial_line(f"about {pano['span_deg']:.0f}° ± {sigma:.0f}°")]
     assert re.search(r"the pan covers about \d+° ± \d+°, it never closes", lines[0])
     assert re.search(r"wraps\s*│\s*no", proc.stderr), proc.stderr
 

@@ -277,13 +277,16 @@ def test_a_real_pan_keeps_one_exposure_where_the_light_does_not_change():
 
 @pytest.mark.shared
 @pytest.mark.slow
-def test_a_real_open_pan_says_how_little_its_focal_length_is_known():
-    """sample-cut (a real open pan, every third frame): each round of measuring the pairs
-    again on the cameras moves its focal length by another 4 % or so (the frames do not fit
-    one rotation about one centre), so its reported uncertainty covers where one more round
-    takes it, where the synthetic pans' (above, tests/test_build.py) stays near 2 %."""
+def test_a_real_long_lens_pan_is_read_as_one_and_its_focal_length_holds():
+    """sample-cut (a real open pan, every third frame) was filmed with a long lens: rotations
+    of its frames fit as well at any focal length from some 3000 px up (a quarter of a
+    pixel of trimmed reprojection error, against 0.8 px at the 55° field of view). Its
+    similarities' scale read it as 1155 px and a 145° pan, and each round of measuring the
+    pairs again moved it by another 4 %. Now the frames' perspective bounds it from below
+    only, the span is said to be at most what that gives, and more rounds leave it."""
     from dataclasses import replace
 
+    from dmpano.bundle.manifest import span_words
     from dmpano.dynamic.config import ObjectsConfig
     from dmpano.io import open_frames
     from dmpano.pipeline import BuildConfig, run_pipeline
@@ -293,8 +296,13 @@ def test_a_real_open_pan_says_how_little_its_focal_length_is_known():
     for rounds in (2, 3):
         c = replace(cfg, mosaic=replace(cfg.mosaic, remeasure_rounds=rounds))
         res = run_pipeline(open_frames(shared_path("videos", "sample-cut.mp4"), step=3), c)
-        got[rounds] = (res.geometry.focal, res.geometry.extra["focal_sigma_px"])
-    (f2, sigma), (f3, _) = got[2], got[3]
-    print(f"focal {f2:.0f} ± {sigma:.0f} px; one more round: {f3:.0f} px")
-    assert sigma > 0.03 * f2  # not the 2 % of a pan that fits the model
-    assert abs(f3 - f2) <= 1.5 * sigma
+        got[rounds] = res.geometry
+    geo = got[2]
+    low, high = geo.extra["focal_range_px"]
+    print(f"focal {geo.focal:.0f} px ({low:.0f} px or longer), span {geo.span_deg:.0f}°")
+    assert high is None and geo.focal == pytest.approx(low)
+    assert geo.focal > 3 * 640  # a lens of under 19°, not the 55° one
+    assert geo.span_deg < 90
+    pano = {"span_deg": geo.span_deg, "focal_px": geo.focal, "focal_range_px": [low, high]}
+    assert span_words(pano) == f"at most {geo.span_deg:.0f}°"
+    assert got[3].focal == pytest.approx(geo.focal, rel=1e-9)

@@ -269,16 +269,15 @@ def run(args: argparse.Namespace) -> int:
         stats = summary_stats(bundle.manifest, elapsed, bundle.path, args.debug)
         console.print(summary_table(stats))
         if not stats["wraps"]:
-            line = partial_line(stats["span_deg"], stats["span_sigma_deg"])
+            line = partial_line(stats["span_words"])
             console.print(line, soft_wrap=True, highlight=False)
     return 0
 
 
-def partial_line(span_deg: float, sigma_deg: float | None = None) -> str:
-    """The one line printed after the summary of a pan that never closes the circle, with
-    the span's uncertainty when it is known."""
-    about = f"{span_deg:.0f}°" if sigma_deg is None else f"{span_deg:.0f}° ± {sigma_deg:.0f}°"
-    return f"partial panorama: the pan covers about {about}, it never closes the circle"
+def partial_line(span: str) -> str:
+    """The one line printed after the summary of a pan that never closes the circle;
+    ``span`` as :func:`dmpano.bundle.manifest.span_words` says it."""
+    return f"partial panorama: the pan covers {span}, it never closes the circle"
 
 
 def summary_stats(
@@ -332,7 +331,7 @@ def summary_stats(
         outputs.append(bundle_path / "report.html")
     if debug_dir is not None:
         outputs.append(Path(debug_dir))
-    from dmpano.bundle.manifest import span_sigma_deg
+    from dmpano.bundle.manifest import span_sigma_deg, span_words
 
     return {
         "frames": len(frames),
@@ -343,6 +342,7 @@ def summary_stats(
         "wraps": bool(pano["wraps"]),
         "span_deg": float(pano["span_deg"]),
         "span_sigma_deg": span_sigma_deg(pano),
+        "span_words": span_words(pano),
         "closing_frame": closure["frame"],
         "residual_before_px": closure["residual_before_px"],
         "residual_after_px": closure["residual_after_px"],

@@ -34,10 +34,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from dmpano import __version__
 from dmpano.cameras.between import frames_between
+from dmpano.cameras.perspective import (
+    MATCH_SIDE,
+    MIN_PAIRS,
+    FocalReading,
+    match_pair,
+    read_focal,
+)
 from dmpano.dynamic.config import ObjectsConfig
 from dmpano.errors import InputError, check_param
 from dmpano.geometry import apply_homography, image_centre
@@ -62,7 +70,12 @@ from dmpano.mosaic.closure import (
 )
 from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
-from dmpano.mosaic.rotations import build_rotation_model, plan_cylinder, stack_band_info
+from dmpano.mosaic.rotations import (
+    OPEN_FOCAL_PRIOR,
+    build_rotation_model,
+    plan_cylinder,
+    stack_band_info,
+)
 from dmpano.motion import MotionConfig, estimate_motion, motion_to_json
 from dmpano.motion.pair import prepare, refine_motion, residual, to_grey, working_size
 from dmpano.motion.result import FrameMotion
@@ -88,6 +101,9 @@ log = logging.getLogger(__name__)
 #: relative error of an open pan's focal length beyond the solve's formal one (measured on
 #: synthetic drifting partial pans of 120-260°: +2.1-2.2 %)
 OPEN_FOCAL_BIAS = 0.02
+
+#: frame pairs (long links, spread over the pan) an open pan's perspective is read on
+READING_PAIRS = 20
 
 #: largest |log| ratio of a closed turn's focal length to the one the same cameras solved
 #: as an open pan give (hard hand-held sweeps: 1.9-4.5 % for the true closures; 12-15 % for
@@ -590,18 +606,31 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
     if focal is None:
         focal = config.mosaic.assumed_focal(w)
         focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
+    reading: FocalReading | None = None
+    read = False
     for _attempt in range(2):  # a second time when the closing match is refuted
+        if closure is None and config.mosaic.rectify == "rotations" and not read:
+            # an open pan: its focal length from the frames' perspective, where they show it
+            reading, read = _perspective_focal(run, motion, chain), True
+            if reading is not None:
+                focal, focal_source = reading.focal, reading.describe()
         geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
         if config.mosaic.rectify != "rotations":
             break
         problem, model, ratios, step = _solve_rotations(
-            run, motion, chain, closure, geo.focal, objects
+            run, motion, chain, closure, geo.focal, objects, None if closure else reading
         )
         if _refuted(closure, model, problem, chain.focal or geo.focal):
             closure = None
             continue
-        cylinder, model, focal_source, sigma = _project(problem, model, closure, focal_source, step)
+        cylinder, model, focal_source, sigma = _project(
+            problem, model, closure, focal_source, step, None if closure else reading
+        )
         geo.extra["focal_sigma_px"] = sigma
+        if reading is not None and closure is None and sigma is not None:
+            # what the frames' perspective allows (open above: a long lens)
+            high = None if math.isinf(reading.high) else reading.high
+            geo.extra["focal_range_px"] = [reading.low, high]
         geo.rotations, geo.cylinder, geo.focal = model, cylinder, model.focal
         if config.mosaic.gain_compensation and ratios:
             geo.gains = _exposures(motion, chain, closure, model, ratios)
@@ -740,14 +769,25 @@ def _solve_rotations(
     closure: Closure | None,
     focal: float,
     objects=None,
+    reading: FocalReading | None = None,
 ):
     """The cameras' one solve, then (``remeasure_rounds`` times) the consecutive pairs and
     the long links measured again as rotations from those cameras and the solve once more.
     Returns the problem, the :class:`~dmpano.mosaic.rotations.RotationModel`, the last
     round's exposure ratios ``(i, j) -> mean(frame j) / mean(frame i)`` (see
     :func:`_exposures`; empty without a round) and how far the last round moved the focal
-    length (px; 0 without a round)."""
+    length (px; 0 without a round).
+
+    An open pan with a ``reading`` of its frames' perspective keeps the reading's focal
+    length: the similarities' evidence read it 1-3 % long on synthetic partial pans (the
+    reading: within 0.4 %) and several times too short on a real long lens. Without one,
+    the focal length is held by a prior centred where the evidence put it (``focal``, the
+    start) in every round: re-centred on each round's result, it let a real pan's focal
+    length run 4-13 % a round without end (winter.mp4: 1984 -> 1451 px over five rounds)."""
     w, h = run.size
+    hold = (
+        {"focal_fixed": True} if reading is not None else {"focal_prior": (focal, OPEN_FOCAL_PRIOR)}
+    )
     # where each band fit had its information: the rotations undo its keystone (a zoomed
     # pair's band lies in the zoomed frames: read it as a plain similarity)
     zs = chain.zooms
@@ -763,7 +803,7 @@ def _solve_rotations(
     link_info = stack_band_info([info for *_, info in chain.links], w, h) if chain.links else None
     sim_links = [(i, j, m) for i, j, m, _ in chain.links]
     problem = _RotationProblem(chain.to_prev, sim_links, pair_info, link_info, chain.ok, w, h)
-    model = problem.solve(closure, focal)
+    model = problem.solve(closure, focal, **hold)
     # pairs and links measured again as rotations from the cameras, and solved again: each
     # round removes what the similarities' keystone (then the last solve's error) left
     again_ij = [(i, j) for i, j, _ in sim_links if not (zs[i] != 1.0 or zs[j] != 1.0)]
@@ -785,9 +825,58 @@ def _solve_rotations(
         finally:
             frames.close()
         before = model.focal
-        model = problem.solve(closure, model.focal, start=model, link_homographies=measured)
+        model = problem.solve(closure, model.focal, start=model, link_homographies=measured, **hold)
         step = abs(model.focal - before)
     return problem, model, ratios, step
+
+
+def _perspective_focal(run: _Run, motion: MotionStage, chain: Chain) -> FocalReading | None:
+    """An open pan's focal length read from its frames' perspective
+    (:mod:`dmpano.cameras.perspective`) on up to :data:`READING_PAIRS` long links spread
+    over the pan (frames a third to two thirds of a frame apart, neither zoomed nor out of
+    the panorama), the frames matched at most :data:`MATCH_SIDE` pixels long. None when
+    too few links match or the frames show no perspective at all."""
+    zs, keep = chain.zooms, chain.keep
+    links = [
+        (i, j) for i, j, *_ in chain.links if zs[i] == 1.0 and zs[j] == 1.0 and keep[i] and keep[j]
+    ]
+    if len(links) < MIN_PAIRS:
+        return None
+    links = [
+        links[k]
+        for k in np.linspace(0, len(links) - 1, min(READING_PAIRS, len(links))).round().astype(int)
+    ]
+    need = {p for ij in links for p in ij}
+    last = max(need)
+    w, h = run.size
+    k = max(1, math.ceil(max(w, h) / MATCH_SIDE))
+    size = (round(w / k), round(h / k))
+    images: dict[int, np.ndarray] = {}
+    frames = run.frames_again(motion.motions)
+    try:
+        for pos, frame in enumerate(frames):
+            if pos in need:
+                grey = to_grey(getattr(frame, "image", frame))
+                images[pos] = (
+                    grey if k == 1 else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+                )
+            if pos >= last:
+                break
+    finally:
+        frames.close()
+    features: dict = {}
+    matches = [match_pair(images[j], images[i], features, i, j) for i, j in links]
+    reading = read_focal([m for m in matches if m is not None], *size)
+    if reading is None or k == 1:
+        return reading
+    s = w / size[0]
+    return replace(
+        reading,
+        focal=reading.focal * s,
+        low=reading.low * s,
+        high=reading.high * s,
+        sigma=reading.sigma * s,
+    )
 
 
 def _refuted(closure: Closure | None, model, problem: _RotationProblem, focal: float) -> bool:
@@ -815,7 +904,12 @@ def _refuted(closure: Closure | None, model, problem: _RotationProblem, focal: f
 
 
 def _project(
-    problem: _RotationProblem, model, closure: Closure | None, focal_source: str, step: float
+    problem: _RotationProblem,
+    model,
+    closure: Closure | None,
+    focal_source: str,
+    step: float,
+    reading: FocalReading | None = None,
 ):
     """The cylinder of the solved cameras; for an open pan, the focal length's source and
     uncertainty said (``step``: how far the last round of measuring again moved it), and
@@ -827,12 +921,14 @@ def _project(
         return cylinder, model, focal_source, None
     span = math.degrees(cylinder.width / model.focal)
     if span <= MAX_OPEN_SPAN_DEG:
-        # the solve's formal error is a pixel or so; the pans' perspective reads the focal
-        # length some 2 % long (synthetic partial pans), which dominates there. On real
-        # open pans each round of measuring again moves it by another 4-13 % (five rounds
-        # on winter: 1984 -> 1451 px): the frames do not fit a rotation about one centre
-        # (a lens's distortion, a camera that moves), and that last move is then the
-        # uncertainty's floor
+        if reading is not None:
+            # the focal length the frames' perspective gave, held by the solve, with the
+            # reading's uncertainty (none for a long lens's short end: a bound, and the
+            # span then an upper bound, see span_words)
+            return cylinder, model, focal_source, reading.sigma
+        # without it, the solve's: its formal error is a pixel or so, the similarities'
+        # evidence reads the focal length some 2 % long (synthetic partial pans), and the
+        # last round of measuring again moved it by ``step``
         sigma = math.hypot(model.focal_sigma, OPEN_FOCAL_BIAS * model.focal, step)
         return (
             cylinder,
@@ -1314,6 +1410,7 @@ def _panorama_doc(result: BuildResult, horizon: float, equirect: dict | None, ti
         "focal_assumed": not geo.wraps,  # not measured by a closed turn
         "focal_source": geo.extra.get("focal_source", ""),
         "focal_sigma_px": geo.extra.get("focal_sigma_px"),  # None when a closed turn gave it
+        "focal_range_px": geo.extra.get("focal_range_px"),
         "object_only_px": int(geo.extra.get("object_only_px", 0)),
         "horizon_row": horizon,
         "projection": projection,

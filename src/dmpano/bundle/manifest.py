@@ -404,6 +404,18 @@ def span_sigma_deg(panorama: Mapping) -> float | None:
     return None if sigma is None else panorama["span_deg"] * sigma / panorama["focal_px"]
 
 
+def span_words(panorama: Mapping) -> str:
+    """A manifest panorama's span as a user reads it: "about 121° ± 8°", "about 121°", or
+    "at most 38°" when its focal length is only bounded from below (``focal_range_px``
+    open above: a long lens, whose frames show too little perspective to measure it)."""
+    span = panorama["span_deg"]
+    rng = panorama.get("focal_range_px")
+    if rng is not None and rng[1] is None:
+        return f"at most {span:.0f}°"
+    sigma = span_sigma_deg(panorama)
+    return f"about {span:.0f}°" + ("" if sigma is None else f" ± {sigma:.0f}°")
+
+
 def build_section(
     seconds_per_stage: Mapping[str, float] | None = None,
     config: Mapping | None = None,

@@ -325,6 +325,7 @@ def build_rotation_model(
     pair_ok: np.ndarray | None = None,
     start: RotationModel | None = None,
     link_homographies: dict | None = None,
+    focal_prior: tuple[float, float] | None = None,
 ) -> RotationModel:
     """Rotations from the pair motions, long links and the closure, and the focal length:
     a start (the pairs' rotations chained at the focal length that closes the turn, by a
@@ -356,6 +357,9 @@ def build_rotation_model(
     focal_fixed : bool
         Hold ``focal`` (else a closed turn measures it, and an open pan's is held near it
         by a prior of :data:`OPEN_FOCAL_PRIOR`).
+    focal_prior : (float, float), optional
+        An open pan's prior ``(focal, relative sigma)`` instead of ``(focal,
+        OPEN_FOCAL_PRIOR)``: the caller keeps its centre where the evidence put it.
     """
     if closure_frame is not None and start is None:
         e = closure_frame
@@ -435,7 +439,7 @@ def build_rotation_model(
         height,
         focal_free=not focal_fixed,
         # an open pan measures its focal length weakly: held near the pan-induced scale's
-        focal_prior=None if closed or focal_fixed else (focal, OPEN_FOCAL_PRIOR),
+        focal_prior=None if closed or focal_fixed else (focal_prior or (focal, OPEN_FOCAL_PRIOR)),
     )
     lev = level(solve.w)
     return RotationModel(

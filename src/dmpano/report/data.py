@@ -14,7 +14,7 @@ from importlib import metadata
 
 import numpy as np
 
-from dmpano.bundle.manifest import INTERPOLATED, span_sigma_deg
+from dmpano.bundle.manifest import INTERPOLATED, span_words
 from dmpano.report.config import ReportConfig
 
 #: the per-frame series plotted, in order: (key, axis label)
@@ -216,12 +216,10 @@ def problems(manifest: dict, config: ReportConfig) -> list[dict]:
             }
         )
     if not pano["wraps"]:
-        sigma = span_sigma_deg(pano)
-        span = f"{pano['span_deg']:.0f}°" + ("" if sigma is None else f" ± {sigma:.0f}°")
         out.append(
             {
                 "level": "warning",
-                "title": f"partial panorama: the pan covers about {span}",
+                "title": f"partial panorama: the pan covers {span_words(pano)}",
                 "detail": "no frame returns to frame 0's view, so the circle is not closed, "
                 "the panorama does not wrap and its focal length "
                 f"({pano['focal_px']:.1f} px) is not measured: {pano.get('focal_source', '')}",
