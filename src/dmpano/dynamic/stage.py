@@ -414,6 +414,22 @@ def find_objects(
         else:
             result.frames.pop(t, None)
 
+    def excluded(t: int) -> np.ndarray | None:
+        """Frame t's pixels the re-registration ignores: its draft's objects and the
+        previous frame's (final) ones carried into it, grown by twice the margin for
+        their own motion. A mover that fills a fifth of the frame pulls the first motion
+        towards its own, and its draft then holds the background's slide instead of it;
+        the previous frame still had it (DAVIS soapbox, the five clips at half size:
+        main-object F 0.407 -> 0.457, the mean 0.700 -> 0.713)."""
+        out = result.mask(t)
+        if t - 1 in result.frames and chain.usable(t, t - 1):
+            h, _ = chain.to(t, t - 1)
+            prev = result.mask(t - 1, 2 * result.margin).astype(np.uint8)
+            size = (prev.shape[1], prev.shape[0])
+            moved = cv2.warpPerspective(prev, h, size, flags=cv2.INTER_NEAREST) > 0
+            out = moved if out is None else out | moved
+        return out
+
     def reregister(t: int) -> bool:
         """Pair (t, t+1) again, the reference's (frame t's) objects excluded; the chain
         follows. True when the motion was replaced."""
@@ -431,7 +447,7 @@ def find_objects(
             # to 15 % of the frame: the stage 6.4 -> 4.3 s, the panorama's spread 1.11 ->
             # 1.12 px, 1.48 px without the re-registration)
             init=motions[t + 1].result.theta,
-            exclude=result.mask(t),
+            exclude=excluded(t),
         )
         if not again.ok:
             return False
