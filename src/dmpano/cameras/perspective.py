@@ -36,14 +36,19 @@ from scipy.optimize import minimize_scalar
 #: the range within which the focal length is read: its cost within this fraction of the
 #: best (5 %: on synthetic pans one step of the profile, on a long lens a factor of 7)
 TOLERANCE = 0.05
-#: the profile's samples (log-spaced) and its ends, in frame widths
-PROFILE_SAMPLES = 41
+#: the profile's samples (log-spaced: 23 % apart) and its ends, in frame widths
+PROFILE_SAMPLES = 25
 PROFILE_RANGE = (0.25, 40.0)
 #: fewest frame pairs, and fewest RANSAC inliers a pair, for a reading
 MIN_PAIRS = 5
 MIN_INLIERS = 30
-#: ORB features a frame; RANSAC threshold in pixels of the matched frames
-FEATURES = 2000
+#: ORB features a frame; RANSAC threshold in pixels of the matched frames; the inliers a
+#: pair keeps at most, drawn evenly (the profile's time goes with them). On winter.mp4,
+#: sample-cut and five synthetic pans, 1500 features, 400 matches and 25 samples against
+#: 2000, all and 41: matching 1.8 s against 2.2 s, the profiles 1.0 s against 1.6 s for
+#: the seven; the synthetic focal errors -0.64 to -0.12 % against -0.49 to -0.13 %
+FEATURES = 1500
+MAX_MATCHES = 400
 RANSAC_PX = 2.0
 #: frames are matched shrunk to this longer side at most (the keystone is a frame-sized
 #: pattern: a 1600-pixel frame shows it as well at 960)
@@ -168,8 +173,9 @@ def match_pair(
     hom, inl = cv2.findHomography(b, a, cv2.RANSAC, RANSAC_PX)
     if hom is None or inl is None or int(inl.sum()) < MIN_INLIERS:
         return None
-    inl = inl.ravel() > 0
-    return a[inl], b[inl]
+    keep = np.flatnonzero(inl.ravel())
+    keep = keep[np.linspace(0, len(keep) - 1, min(MAX_MATCHES, len(keep))).astype(int)]
+    return a[keep], b[keep]
 
 
 def read_focal(matches: list, width: int, height: int) -> FocalReading | None:
@@ -205,6 +211,9 @@ def read_focal(matches: list, width: int, height: int) -> FocalReading | None:
     f, rms = math.exp(best.x), float(best.fun)
     if cost[k] < rms:
         f, rms = float(fs[k]), float(cost[k])
+    else:  # the refined minimum joins the samples: a sharp one may lie below them all
+        at = int(np.searchsorted(fs, f))
+        fs, cost = np.insert(fs, at, f), np.insert(cost, at, rms)
     bar = (1.0 + TOLERANCE) * rms
     near = np.flatnonzero(cost <= bar)
     if near[0] == 0:
