@@ -723,3 +723,19 @@ def test_equirect_parameters_checked(tmp_path):
     with pytest.raises(ParameterError, match="gpano"):
         write_jpeg_with_xmp(tmp_path / "x.jpg", np.zeros((4, 4, 3), np.uint8), {"a b": 1})
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        ({"focal_sigma_px": 10.0, "focal_range_px": [950.0, 1060.0]}, "about 120° ± 1°"),
+        ({"focal_sigma_px": None}, "about 120°"),
+        ({"focal_sigma_px": 0.0, "focal_range_px": [1000.0, None]}, "at most 120°"),
+    ],
+)
+def test_the_span_is_said_as_the_focal_length_allows(extra, words):
+    """A measured open pan's span with its uncertainty; a long lens's (its focal length
+    bounded from below only) as an upper bound."""
+    from dmpano.bundle.manifest import span_words
+
+    assert span_words({"span_deg": 120.0, "focal_px": 1000.0, **extra}) == words

@@ -14,11 +14,11 @@ features, the matches RANSAC's homography keeps, and for a focal length ``f`` ev
 best rotation is fitted to the matches' rays (Kabsch's SVD, twice trimmed); the cost is
 the matches' trimmed RMS reprojection error in pixels. That cost, profiled over ``f``
 from a quarter of the frame width to 40 widths, has a sharp minimum on a wide lens
-(synthetic pans, f = the width: one grid step wide) and a long flat valley on a long lens
-(``../shared/data/videos/winter.mp4``: anything from 4500 px up fits within 5 %, where the
-similarities' scale said 1500-2000 px). The reading gives the best focal length and the
-range within :data:`TOLERANCE` of its cost, unbounded above when the valley reaches the
-profile's end.
+(synthetic pans, f = the width: within 5 % of it over +-3 %) and a long flat valley on a
+long lens (``../shared/data/videos/winter.mp4``: anything from about 4200 px up fits
+within 5 %, where the similarities' scale said 1500-2000 px). The reading gives the best
+focal length and the range within :data:`TOLERANCE` of its cost, unbounded above when the
+valley reaches the profile's end.
 
 Pixel convention: (x, y) with the origin at the centre of the top-left pixel; camera rays
 ``(x - cx, y - cy, f)`` with ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``.
@@ -51,7 +51,8 @@ FEATURES = 1500
 MAX_MATCHES = 400
 RANSAC_PX = 2.0
 #: frames are matched shrunk to this longer side at most (the keystone is a frame-sized
-#: pattern: a 1600-pixel frame shows it as well at 960)
+#: pattern: a 100° pan at 1920x1080, read at 1600x900 and matched at 800x450, gave 1600.7
+#: px for a true 1600)
 MATCH_SIDE = 960
 #: the matches' residuals kept by the cost (the worst tenth are left out)
 KEEP_FRACTION = 0.9
