@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 #: the range within which the focal length is read: its cost within this fraction of the
 #: best (5 %: on synthetic pans one step of the profile, on a long lens a factor of 7)
@@ -198,6 +197,10 @@ def read_focal(matches: list, width: int, height: int) -> FocalReading | None:
     """
     if len(matches) < MIN_PAIRS:
         return None
+    # imported on first use: a closed turn never reads its perspective, and the CLI's
+    # start-up should not pay for SciPy's optimisers
+    from scipy.optimize import minimize_scalar
+
     c = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     fs = np.geomspace(PROFILE_RANGE[0] * width, PROFILE_RANGE[1] * width, PROFILE_SAMPLES)
     cost = np.array([_cost(matches, f, c) for f in fs])
