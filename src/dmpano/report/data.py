@@ -222,7 +222,8 @@ def problems(manifest: dict, config: ReportConfig) -> list[dict]:
                 "title": f"partial panorama: the pan covers {span_words(pano)}",
                 "detail": "no frame returns to frame 0's view, so the circle is not closed, "
                 "the panorama does not wrap and its focal length "
-                f"({pano['focal_px']:.1f} px) is not measured: {pano.get('focal_source', '')}",
+                f"({pano['focal_px']:.1f} px) is not measured by a closed turn; it comes "
+                f"from {pano.get('focal_source', '')}",
             }
         )
     hidden = int(pano.get("object_only_px") or 0)
