@@ -264,6 +264,38 @@ def test_a_crashed_build_is_retried_and_one_that_keeps_crashing_is_recorded(
     assert not (tmp_path / "out" / "c").exists()
 
 
+def _run_twice(input_path, output, name, config, force, attempt=1, run=""):
+    """A job Dask runs twice with the same arguments, as it does when the worker holding a
+    finished job's result dies before the batch gathers it."""
+    from dmpano.many.job import build_job
+
+    build_job(input_path, output, name, config, force, attempt, run)
+    return build_job(input_path, output, name, config, force, attempt, run)
+
+
+def test_a_job_run_again_by_dask_replaces_its_own_bundle(videos, tmp_path, monkeypatch):
+    """The second run finds the first's bundle: it is replaced, not refused ("b exists;
+    pass --force", once, when a killed worker had held b's result)."""
+    from distributed import Client, LocalCluster
+
+    monkeypatch.setattr("dmpano.many.run.build_job", _run_twice)
+    with (
+        LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0"
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        (a,) = batch(
+            [videos / "a.mp4"],
+            tmp_path / "out",
+            client,
+            config=BatchConfig(retries=0, site=False),
+            build_config=FAST,
+        )
+    assert (a["status"], a["error"]) == ("built", None)
+    Bundle.open(tmp_path / "out" / "a")
+
+
 def test_an_unreachable_scheduler_is_one_clear_error(tmp_path, videos, monkeypatch):
     monkeypatch.setattr("dmpano.many.run.CONNECT_TIMEOUT_S", 1.0)
     with pytest.raises(ParameterError, match=r"--scheduler: cannot reach the Dask scheduler"):

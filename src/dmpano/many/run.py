@@ -275,9 +275,11 @@ def _run(client, todo, out, build_config, config, state, say, records, everythin
 
     def submit(item: BatchInput, attempt: int, avoid: str | None = None):
         bundle = out / item.name
-        # an old bundle (stale or damaged) is replaced; anything else at that path is
-        # the user's and the build refuses it
-        force = config.force or bundle.exists()
+        # an old bundle (stale or damaged: complete ones were skipped) is replaced, and so
+        # is one this job wrote itself: Dask runs a finished job again when the worker that
+        # holds its result dies before the batch gathers it, and that run finds the
+        # bundle. Anything else at that path is the user's, and the build refuses it
+        # even so (it replaces only empty folders and bundles)
         others = None
         if avoid is not None:
             workers = [w for w in client.scheduler_info()["workers"] if w != avoid]
@@ -288,7 +290,7 @@ def _run(client, todo, out, build_config, config, state, say, records, everythin
             str(bundle),
             item.name,
             build_config,
-            force,
+            True,
             attempt,
             run_id,
             key=f"dmpano-build-{item.name}-{attempt}-{run_id}",
