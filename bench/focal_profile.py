@@ -22,7 +22,7 @@ import numpy as np
 
 
 def main() -> int:
-    from dmpano.cameras.perspective import _cost, match_pair, read_focal
+    from dmpano.cameras.perspective import match_pair, read_focal, reprojection_cost
 
     ap = argparse.ArgumentParser(prog="bench/focal_profile.py")
     ap.add_argument("video")
@@ -45,7 +45,9 @@ def main() -> int:
     c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
     for f in np.geomspace(0.5 * w, 30 * w, 13):
         hfov = math.degrees(2 * math.atan(w / (2 * f)))
-        print(f"  f {f:7.0f} px ({hfov:5.1f}°): trimmed RMS {_cost(matches, f, c):.3f} px")
+        print(
+            f"  f {f:7.0f} px ({hfov:5.1f}°): trimmed RMS {reprojection_cost(matches, f, c):.3f} px"
+        )
     r = read_focal(matches, w, h)
     print(f"  reading: {r}")
     return 0

@@ -4,6 +4,7 @@ index page."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -227,6 +228,20 @@ def test_the_batch_runs_on_a_scheduler_and_a_worker_started_apart(videos, tmp_pa
                     proc.wait()
 
 
+@contextlib.contextmanager
+def _threads_client(n_workers: int):
+    """A Client of an in-process LocalCluster (threads: a monkeypatched job reaches it)."""
+    from distributed import Client, LocalCluster
+
+    with (
+        LocalCluster(
+            n_workers=n_workers, threads_per_worker=1, processes=False, dashboard_address=":0"
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        yield client
+
+
 def _crash_first(input_path, output, name, config, force, attempt=1, run=""):
     """A build that crashes (not a DmpanoError) on its first try, then runs; c always
     crashes."""
@@ -240,15 +255,8 @@ def _crash_first(input_path, output, name, config, force, attempt=1, run=""):
 def test_a_crashed_build_is_retried_and_one_that_keeps_crashing_is_recorded(
     videos, tmp_path, monkeypatch
 ):
-    from distributed import Client, LocalCluster
-
     monkeypatch.setattr("dmpano.many.run.build_job", _crash_first)
-    with (
-        LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0"
-        ) as cluster,
-        Client(cluster) as client,
-    ):
+    with _threads_client(2) as client:
         records = batch(
             [videos / "a.mp4", videos / "c.mp4"],
             tmp_path / "out",
@@ -276,15 +284,8 @@ def _run_twice(input_path, output, name, config, force, attempt=1, run=""):
 def test_a_job_run_again_by_dask_replaces_its_own_bundle(videos, tmp_path, monkeypatch):
     """The second run finds the first's bundle: it is replaced, not refused ("b exists;
     pass --force", once, when a killed worker had held b's result)."""
-    from distributed import Client, LocalCluster
-
     monkeypatch.setattr("dmpano.many.run.build_job", _run_twice)
-    with (
-        LocalCluster(
-            n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0"
-        ) as cluster,
-        Client(cluster) as client,
-    ):
+    with _threads_client(1) as client:
         (a,) = batch(
             [videos / "a.mp4"],
             tmp_path / "out",

@@ -606,28 +606,28 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
     if focal is None:
         focal = config.mosaic.assumed_focal(w)
         focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
-    reading: FocalReading | None = None
-    read = False
+    reading: FocalReading | None = None  # read only for an open pan (once: a second
+    # attempt follows a refuted closure, whose first attempt read nothing)
     for _attempt in range(2):  # a second time when the closing match is refuted
-        if closure is None and config.mosaic.rectify == "rotations" and not read:
+        if closure is None and config.mosaic.rectify == "rotations":
             # an open pan: its focal length from the frames' perspective, where they show it
-            reading, read = _perspective_focal(run, motion, chain), True
+            reading = _perspective_focal(run, motion, chain)
             if reading is not None:
                 focal, focal_source = reading.focal, reading.describe()
         geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
         if config.mosaic.rectify != "rotations":
             break
         problem, model, ratios, step = _solve_rotations(
-            run, motion, chain, closure, geo.focal, objects, None if closure else reading
+            run, motion, chain, closure, geo.focal, objects, reading
         )
         if _refuted(closure, model, problem, chain.focal or geo.focal):
             closure = None
             continue
         cylinder, model, focal_source, sigma = _project(
-            problem, model, closure, focal_source, step, None if closure else reading
+            problem, model, closure, focal_source, step, reading
         )
         geo.extra["focal_sigma_px"] = sigma
-        if reading is not None and closure is None and sigma is not None:
+        if reading is not None and sigma is not None:
             # what the frames' perspective allows (open above: a long lens)
             high = None if math.isinf(reading.high) else reading.high
             geo.extra["focal_range_px"] = [reading.low, high]

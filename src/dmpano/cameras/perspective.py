@@ -126,8 +126,19 @@ def _pair_residuals(a: np.ndarray, b: np.ndarray, f: float, c: np.ndarray) -> np
     return r
 
 
-def _cost(pairs: list, f: float, c: np.ndarray) -> float:
-    """The matches' trimmed RMS reprojection error (px) at focal length ``f``."""
+def reprojection_cost(pairs: list, f: float, c: np.ndarray) -> float:
+    """The matches' trimmed RMS reprojection error (px) at focal length ``f``: each pair's
+    best rotation (:func:`_pair_residuals`), the worst tenth of the residuals left out.
+
+    Parameters
+    ----------
+    pairs : list of (ndarray (M, 2), ndarray (M, 2))
+        Matched points (reference, current) as :func:`match_pair` gives them.
+    f : float
+        Focal length (px).
+    c : ndarray, shape (2,)
+        Principal point (px), the frame's centre.
+    """
     return math.sqrt(_trimmed(pairs, f, c).mean())
 
 
@@ -203,11 +214,11 @@ def read_focal(matches: list, width: int, height: int) -> FocalReading | None:
 
     c = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
     fs = np.geomspace(PROFILE_RANGE[0] * width, PROFILE_RANGE[1] * width, PROFILE_SAMPLES)
-    cost = np.array([_cost(matches, f, c) for f in fs])
+    cost = np.array([reprojection_cost(matches, f, c) for f in fs])
     k = int(np.argmin(cost))
     lo_k, hi_k = max(k - 1, 0), min(k + 1, len(fs) - 1)
     best = minimize_scalar(
-        lambda lf: _cost(matches, math.exp(lf), c),
+        lambda lf: reprojection_cost(matches, math.exp(lf), c),
         bounds=(math.log(fs[lo_k]), math.log(fs[hi_k])),
         method="bounded",
         options={"xatol": 1e-4},
@@ -238,5 +249,9 @@ def read_focal(matches: list, width: int, height: int) -> FocalReading | None:
     # winter.mp4 anywhere from 6500 px to the profile's end); its short end is what the
     # frames do say, the widest field of view they allow, and an upper bound on the span
     return FocalReading(
-        focal=low, low=low, high=math.inf, pairs=len(matches), rms_px=_cost(matches, low, c)
+        focal=low,
+        low=low,
+        high=math.inf,
+        pairs=len(matches),
+        rms_px=reprojection_cost(matches, low, c),
     )
