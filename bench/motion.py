@@ -102,6 +102,8 @@ SWITCHES = (
     ("subpixel", False),
     ("hard_reject", False),
     ("direct_refine", False),
+    ("aperture", False),
+    ("inherit_textured", False),
     ("refine_cycles", 2),
     ("match_finest_level", 0),
 )

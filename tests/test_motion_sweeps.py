@@ -117,11 +117,23 @@ def test_paper_baseline_is_worse_but_sound(sweep_dir):
 def test_inverse_and_composition_consistency(sweep_dir):
     d = sweep_dir("examplepano-sprite")
     truth = load_truth(d)
-    frames = [prepare(f.image) for f in open_frames(d / "frames", start=40, stop=43)]
+    frames = [prepare(f.image) for f in open_frames(d / "frames", start=40, stop=51)]
     w, h = truth.width, truth.height
+    # each pair both ways (41 -> 40 and 40 -> 41, ...): the two directions weigh each block
+    # by its own reference frame's texture, so they agree on average, not to the last
+    # hundredth on every pair (ten pairs: mean 0.07 px, the worst 0.11)
+    loops = [
+        band_error(
+            register_pair(frames[k], frames[k + 1]).to_prev
+            @ register_pair(frames[k + 1], frames[k]).to_prev,
+            np.eye(3),
+            w,
+            h,
+        )
+        for k in range(10)
+    ]
+    assert np.mean(loops) < 0.1 and max(loops) < 0.2, loops
     fwd = register_pair(frames[0], frames[1]).to_prev  # 41 -> 40
-    back = register_pair(frames[1], frames[0]).to_prev  # 40 -> 41
-    assert band_error(fwd @ back, np.eye(3), w, h) < 0.1
     step2 = register_pair(frames[1], frames[2]).to_prev  # 42 -> 41
     direct = register_pair(frames[0], frames[2]).to_prev  # 42 -> 40
     true2 = truth.to_prev[41] @ truth.to_prev[42]

@@ -11,7 +11,7 @@ import pytest
 from dmpano.geometry import Similarity, band_error
 from dmpano.motion import MotionConfig, PairStatus, register_pair
 from dmpano.motion import blockmatch as bm
-from dmpano.motion.robust import confidence, robust_similarity
+from dmpano.motion.robust import block_aperture, confidence, robust_similarity
 
 W, H = 384, 288
 
@@ -87,6 +87,81 @@ def test_robust_fit_ignores_outliers():
     fit = robust_similarity(ref, cur, np.ones(300), 1e-3, 20)
     assert np.allclose(fit.theta.as_tuple(), th.as_tuple(), atol=[0.05, 0.05, 1e-4, 1e-4])
     assert fit.weights[:90].mean() < 0.1 * fit.weights[90:].mean()
+
+
+def test_block_aperture_of_an_edge_a_corner_and_a_flat_block():
+    blocks = np.full((4, 16, 16), 120, np.uint8)
+    blocks[0][:, 8:] = 220  # a vertical edge: x is measured, y is not
+    blocks[1][8:] = 30  # a horizontal edge
+    blocks[2][:8, :8] = 250  # a corner: both
+    a = np.concatenate([block_aperture(b, 16, 1, 1) for b in blocks])  # the last flat
+    assert np.allclose(a[0], [[1, 0], [0, 0]], atol=1e-6)
+    assert np.allclose(a[1], [[0, 0], [0, 1]], atol=1e-6)
+    assert np.allclose(a[2], np.eye(2), atol=1e-6)
+    assert np.array_equal(a[3], np.eye(2))
+
+
+def test_edge_blocks_count_across_the_edge_only():
+    """Blocks on straight edges slide along them (a grid line on a smooth field): with
+    their apertures the fit takes only what they measure and recovers the motion; weighed
+    alike both ways, the slides pull it off or get the blocks rejected."""
+    rng = np.random.default_rng(5)
+    th = Similarity(tu=12.0, tv=-3.0, alpha=0.01, s=1.004)
+    ys = np.linspace(-120, 120, 9)
+    xs = np.linspace(-160, 160, 11)
+    cur = np.concatenate(
+        [np.column_stack([np.full(9, x), ys]) for x in (-150.0, 140.0)]  # vertical edges
+        + [np.column_stack([xs, np.full(11, y)]) for y in (-90.0,)]  # a horizontal one
+        + [np.array([[30.0, 40.0], [-60.0, 20.0]])]  # two corners
+    )
+    inv = np.linalg.inv(th.matrix())
+    cur = cur @ inv[:2, :2].T + inv[:2, 2]
+    ref = cur @ th.matrix()[:2, :2].T + th.matrix()[:2, 2] + rng.normal(0, 0.05, cur.shape)
+    ap = np.empty((len(cur), 2, 2))
+    ap[:18], ap[18:29], ap[29:] = np.diag([1.0, 0.0]), np.diag([0.0, 1.0]), np.eye(2)
+    ref[:18, 1] += rng.uniform(-4, 4, 18)  # each slides along its edge
+    ref[18:29, 0] += rng.uniform(-4, 4, 11)
+    w0 = np.ones(len(cur))
+    fit = robust_similarity(ref, cur, w0, 1e-3, 20, True, ap)
+    plain = robust_similarity(ref, cur, w0, 1e-3, 20, True)
+    truth = th.pixel_matrix(W, H)
+    assert band_error(fit.theta.pixel_matrix(W, H), truth, W, H) < 0.1
+    assert band_error(plain.theta.pixel_matrix(W, H), truth, W, H) > 0.3
+
+
+def test_parallel_edges_alone_do_not_determine_a_motion():
+    cur = np.column_stack([np.full(9, 40.0), np.linspace(-100, 100, 9)])
+    ap = np.broadcast_to(np.diag([1.0, 0.0]), (9, 2, 2)).copy()
+    ref = cur + np.array([3.0, 0.0])
+    assert robust_similarity(ref, cur, np.ones(9), 1e-3, 20, True, ap) is None
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("yaw", [-80.0, -95.0])
+def test_thin_grid_lines_on_a_smooth_field_register(yaw):
+    """test-sphere.jpg is a one-pixel grid every 45° over smooth colour gradients: a frame
+    sees a line or two. Matched a level finer (the lines lose half their gradient an
+    octave) with each block's aperture, the pair registers; without, no block motion
+    gathers enough blocks and the pair is reported as not overlapping."""
+    from dmpano.synth.camera import Equirect, intrinsics, relative_homography, rotation_matrix
+
+    from conftest import shared_path
+
+    pano = Equirect.load(shared_path("panoramas", "test-sphere.jpg"))
+    d = np.radians
+    r0 = rotation_matrix(d(yaw), d(6.0), d(2.0))
+    r1 = rotation_matrix(d(yaw + 3.0), d(6.3), d(2.2))
+    rng = np.random.default_rng(0)
+    f0, f1 = (
+        np.clip(pano.render(r, 384.0, W, H) + rng.normal(0, 2, (H, W, 3)), 0, 255).astype(np.uint8)
+        for r in (r0, r1)
+    )
+    k = intrinsics(384.0, W, H)
+    res = register_pair(f0, f1)
+    assert res.ok, res.reason
+    assert band_error(res.to_prev, relative_homography(k, r1, k, r0), W, H) < 1.0
+    paper_like = register_pair(f0, f1, MotionConfig(aperture=False, inherit_textured=False))
+    assert paper_like.status is PairStatus.NO_OVERLAP
 
 
 @pytest.mark.parametrize("paper", [False, True])

@@ -10,7 +10,8 @@ is at ``(x0, y0)`` in the reference matches the current frame at ``(x0 + dx, y0 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from functools import cache
 
 import cv2
@@ -22,6 +23,8 @@ from numpy.lib.stride_tricks import sliding_window_view
 #: pass per candidate displacement (measured crossover on 384x288 frames)
 _BROADCAST_SIZE = 400_000
 _LOOP_LIMIT = 49
+#: fewest textured, valid parent blocks for textured-only inheritance (else the paper's)
+MIN_TEXTURED_PARENTS = 3
 #: a broadcast SAD cube of more bytes than this is computed a block at a time
 _CUBE_CHUNK = 2 * 2**20
 
@@ -118,11 +121,20 @@ class LevelMatch:
         SAD of the best integer match.
     valid : ndarray, shape (B,), bool
         The match lies inside the current image and is not on the window's edge.
+    inside : ndarray, shape (B,), bool, optional
+        The match lies inside the current image (whatever the window's edge).
+    edge_x, edge_y : ndarray, shape (B,), bool, optional
+        The best SAD lies on the window's left or right (top or bottom) edge: that
+        component of the displacement is not measured (along a straight edge it seldom
+        is, see :func:`dmpano.motion.robust.block_aperture`).
     """
 
     disp: np.ndarray
     sad: np.ndarray
     valid: np.ndarray
+    inside: np.ndarray | None = None
+    edge_x: np.ndarray | None = None
+    edge_y: np.ndarray | None = None
 
 
 def solve_level(
@@ -179,7 +191,8 @@ def solve_level(
     k = tie.argmin(axis=1)
     iy, ix = np.divmod(k, nd_x)
     disp = np.column_stack([pred[:, 0] + ix - rx, pred[:, 1] + iy - ry]).astype(np.float64)
-    interior = (ix > 0) & (ix < nd_x - 1) & (iy > 0) & (iy < nd_y - 1)
+    in_x, in_y = (ix > 0) & (ix < nd_x - 1), (iy > 0) & (iy < nd_y - 1)
+    interior = in_x & in_y
     if subpixel:
         rows = np.arange(grid.count)
         s0 = flat[rows, k].astype(np.float64)
@@ -188,15 +201,24 @@ def solve_level(
         sr = sad[rows, iy, ixc + 1].astype(np.float64)
         su = sad[rows, iyc - 1, ix].astype(np.float64)
         sd = sad[rows, iyc + 1, ix].astype(np.float64)
-        disp[:, 0] += np.where(interior, _parabola(sl, s0, sr), 0.0)
-        disp[:, 1] += np.where(interior, _parabola(su, s0, sd), 0.0)
+        # each axis refined where its own minimum is interior (a block on a vertical
+        # edge has its x measured even when its y ran to the window's edge)
+        disp[:, 0] += np.where(in_x, _parabola(sl, s0, sr), 0.0)
+        disp[:, 1] += np.where(in_y, _parabola(su, s0, sd), 0.0)
     inside = (
         (org[:, 0] + disp[:, 0] >= 0)
         & (org[:, 0] + disp[:, 0] + b <= w)
         & (org[:, 1] + disp[:, 1] >= 0)
         & (org[:, 1] + disp[:, 1] + b <= h)
     )
-    return LevelMatch(disp=disp, sad=best.astype(np.float64), valid=inside & interior)
+    return LevelMatch(
+        disp=disp,
+        sad=best.astype(np.float64),
+        valid=inside & interior,
+        inside=inside,
+        edge_x=~in_x,
+        edge_y=~in_y,
+    )
 
 
 def _parabola(sm: np.ndarray, s0: np.ndarray, sp: np.ndarray) -> np.ndarray:
@@ -296,6 +318,7 @@ def match_hierarchy(
     subpixel: bool,
     start_pred: np.ndarray | None = None,
     finest_level: int = 0,
+    textured: Callable[[int, Grid], np.ndarray] | None = None,
 ) -> tuple[Grid, LevelMatch]:
     """Coarse-to-fine driver: match ``start_level`` with ``start_radius`` and every finer level
     with ``fine_radius`` around the inherited prediction.
@@ -310,6 +333,12 @@ def match_hierarchy(
     finest_level : int
         The last level matched (0, the paper's finest layer, unless the caller hands the
         last octaves to another method).
+    textured : callable (level, grid) -> ndarray (B,) bool, optional
+        Which reference blocks of a level have texture: a parent block without predicts
+        nothing for its children (they get the median of the textured parents, as
+        children of invalid ones do), since on a smooth field its best SAD is noise and a
+        child inheriting it starts outside its own search (dmpano's addition; None: the
+        paper's inheritance).
 
     Returns
     -------
@@ -322,7 +351,12 @@ def match_hierarchy(
     )
     for level in range(start_level - 1, finest_level - 1, -1):
         child = Grid.for_image(ref_pyr[level].shape, block)
-        pred = inherit(grid, match, child)
+        parent = match
+        if textured is not None:
+            tex = textured(level + 1, grid)
+            if (tex & match.valid).sum() >= MIN_TEXTURED_PARENTS:
+                parent = replace(match, valid=match.valid & tex)
+        pred = inherit(grid, parent, child)
         # sub-pixel parents still leave +-1 px of doubt: radius 1 is not enough (bench)
         match = solve_level(
             ref_pyr[level], cur_pyr[level], child, pred, (fine_radius, fine_radius), subpixel

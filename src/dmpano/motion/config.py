@@ -61,6 +61,16 @@ class MotionConfig:
     )
     subpixel: bool = _f(True, "sub-pixel parabola fit of the SAD minimum of every block")
     hard_reject: bool = _f(True, "drop blocks whose residual exceeds 3 rho (non-dominant motion)")
+    inherit_textured: bool = _f(
+        True,
+        "a block without texture at a coarser level predicts nothing for the finer one "
+        "(its children start from the textured blocks' median); the paper inherits all",
+    )
+    aperture: bool = _f(
+        True,
+        "a block on a straight edge constrains the motion only across the edge (its "
+        "structure tensor weighs its residual); the paper weighs both directions alike",
+    )
     match_finest_level: int = _f(
         1, "finest pyramid level block matching runs on (the paper: 0, the full image)"
     )
@@ -241,6 +251,8 @@ class MotionConfig:
             stride_frac=0.0,
             subpixel=False,
             hard_reject=False,
+            aperture=False,
+            inherit_textured=False,
             direct_refine=False,
             refine_cycles=2,
             match_finest_level=0,

@@ -14,7 +14,7 @@ from dmpano.motion.blockmatch import Grid, build_pyramid, coarsest_level, match_
 from dmpano.motion.config import MotionConfig
 from dmpano.motion.refine import BandModel, band_model, refine_direct
 from dmpano.motion.result import PairResult, PairStatus
-from dmpano.motion.robust import block_gradient, confidence, robust_similarity
+from dmpano.motion.robust import block_aperture, block_gradient, confidence, robust_similarity
 
 
 @dataclass
@@ -39,7 +39,8 @@ class Prepared:
     grey: np.ndarray
     pyr: list[np.ndarray]
     full_size: tuple[int, int] | None = None
-    _grad: tuple | None = None
+    _grad: dict = field(default_factory=dict)
+    _aperture: tuple | None = None
     _bands: dict = field(default_factory=dict)
     _floats: dict = field(default_factory=dict)
     _wide: dict = field(default_factory=dict)  #: dmpano.motion.wide's features
@@ -103,9 +104,17 @@ class Prepared:
     def block_grad(self, grid: Grid, level: int) -> np.ndarray:
         """Mean gradient of every block of ``grid`` on pyramid ``level`` (cached)."""
         key = (level, grid)
-        if self._grad is None or self._grad[0] != key:
-            self._grad = (key, block_gradient(self.pyr[level], grid.block, grid.ny, grid.nx))
-        return self._grad[1]
+        if key not in self._grad:
+            self._grad[key] = block_gradient(self.pyr[level], grid.block, grid.ny, grid.nx)
+        return self._grad[key]
+
+    def block_aperture(self, grid: Grid, level: int) -> np.ndarray:
+        """Every block's :func:`~dmpano.motion.robust.block_aperture` (B, 2, 2), cached."""
+        key = (level, grid)
+        if self._aperture is None or self._aperture[0] != key:
+            ap = block_aperture(self.pyr[level], grid.block, grid.ny, grid.nx)
+            self._aperture = (key, ap)
+        return self._aperture[1]
 
     def band(self, level: int, config: MotionConfig) -> BandModel:
         if level not in self._bands:
@@ -252,6 +261,12 @@ def _residual(
 #: with an exclusion mask, a block is dropped when more than this fraction of it is
 #: excluded (the direct refinement ignores the excluded pixels themselves)
 EXCLUDE_BLOCK_FRAC = 0.5
+#: a block whose aperture weighs an image axis at most this much lies on an edge along
+#: that axis (within about 18°): its match may run to the search window's edge there
+EDGE_AXIS_WEIGHT = 0.1
+#: a pair with fewer textured blocks than this fraction of the grid at the finest
+#: matched level is matched one level finer (with the aperture on)
+FINER_TEXTURED_FRAC = 0.25
 
 
 def _identity_result(status: PairStatus, reason: str, **kw) -> PairResult:
@@ -380,6 +395,15 @@ def _register_work(
     grid = Grid.for_image(ref.pyr[lm].shape, b)
     grad = ref.block_grad(grid, lm)
     textured = grad >= config.min_gradient
+    if lm > 0 and config.aperture and textured.sum() < FINER_TEXTURED_FRAC * grid.count:
+        # texture too thin for the coarser level's blocks (grid lines, wires, a horizon
+        # on a smooth field: a line a pixel wide loses half its gradient per octave); the
+        # pair is matched one level finer, where it still shows
+        lm -= 1
+        unit = 2.0**lm
+        grid = Grid.for_image(ref.pyr[lm].shape, b)
+        grad = ref.block_grad(grid, lm)
+        textured = grad >= config.min_gradient
     if grad.max() < config.min_gradient or textured.sum() < min(config.min_blocks, grid.count):
         return _identity_result(
             PairStatus.LOW_TEXTURE,
@@ -405,6 +429,11 @@ def _register_work(
     cref = grid.centres() * unit + cent[:2, 2]  # block centres, level-0 centred coordinates
     sigma = config.centre_sigma_frac * w
     texture_w = keep & textured
+    aperture = ref.block_aperture(grid, lm) if config.aperture else None
+
+    def textured_at(level: int, level_grid: Grid) -> np.ndarray:
+        return ref.block_grad(level_grid, level) >= config.min_gradient
+
     diag: dict = {"block": b * unit, "centres": cref, "cycles": []}
 
     def fit_blocks(match, m_prev, centre: bool):
@@ -416,11 +445,23 @@ def _register_work(
         inside = (np.abs(src[:, 0]) <= (w - 1) / 2.0 - half) & (
             np.abs(src[:, 1]) <= (h - 1) / 2.0 - half
         )
-        w0 = confidence(match.sad, grad, b, config.kappa) * (match.valid & inside & texture_w)
+        valid, ap = match.valid, aperture
+        if aperture is not None:
+            # a minimum on the window's edge along a straight edge's own direction (a
+            # vertical edge's y) leaves that component unmeasured: it is dropped from
+            # the block's aperture, the rest of the match kept
+            open_x = match.edge_x & (aperture[:, 0, 0] <= EDGE_AXIS_WEIGHT)
+            open_y = match.edge_y & (aperture[:, 1, 1] <= EDGE_AXIS_WEIGHT)
+            valid = match.inside & (~match.edge_x | open_x) & (~match.edge_y | open_y)
+            valid &= ~(open_x & open_y)
+            ap = aperture.copy()
+            ap[open_x, 0, :] = ap[open_x, :, 0] = 0.0
+            ap[open_y, 1, :] = ap[open_y, :, 1] = 0.0
+        w0 = confidence(match.sad, grad, b, config.kappa) * (valid & inside & texture_w)
         if centre:
             w0 = w0 * np.exp(-0.5 * (src[:, 0] / sigma) ** 2)  # eq. 15, h at u_i
         f = robust_similarity(
-            cref, cref + disp, w0, config.epsilon, config.max_iter, config.hard_reject
+            cref, cref + disp, w0, config.epsilon, config.max_iter, config.hard_reject, ap
         )
         return f, disp
 
@@ -442,6 +483,7 @@ def _register_work(
             config.fine_radius,
             config.subpixel,
             finest_level=lm,
+            textured=textured_at if config.inherit_textured else None,
         )
         fit, disp = fit_blocks(match, eye, centre=False)
         if fit is None:
@@ -468,6 +510,7 @@ def _register_work(
             config.fine_radius,
             config.subpixel,
             finest_level=lm,
+            textured=textured_at if config.inherit_textured else None,
         )
         # a start from a known motion is still the pair's initial match (eq. 8 weights);
         # only the re-match cycles after it favour the centre column (eq. 15)

@@ -31,6 +31,62 @@ def block_gradient(grey: np.ndarray, block: int, ny: int, nx: int) -> np.ndarray
     return means.astype(np.float64).ravel()
 
 
+#: a block whose structure tensor's eigenvalue ratio is at least this counts as textured
+#: both ways (a corner, a texture); below it, the weak direction's weight falls in
+#: proportion (a straight edge: only the displacement across it is measured)
+ISOTROPIC_RATIO = 0.25
+
+
+def block_aperture(grey: np.ndarray, block: int, ny: int, nx: int) -> np.ndarray:
+    """How each block's match constrains the motion, from its structure tensor (dmpano's
+    addition to eq. 8-10: the aperture problem).
+
+    A block on one straight edge (a horizon, a pole, a grid line on a smooth field)
+    matches anywhere along the edge, so its displacement is measured across the edge
+    only; an isotropic residual would call such a block an outlier and the fit would
+    reject it. The matrix ``A = Q diag(1, q) Q^T`` has the tensor's eigenvectors ``Q``
+    (strong direction first) and ``q = min(1, ratio / ISOTROPIC_RATIO)`` with ``ratio``
+    the eigenvalue ratio: the identity for a textured block, the projection on the
+    edge's normal for a straight edge.
+
+    Parameters
+    ----------
+    grey : ndarray, shape (H, W), uint8
+    block, ny, nx : int
+        Grid of non-overlapping blocks starting at the top-left pixel.
+
+    Returns
+    -------
+    ndarray, shape (ny * nx, 2, 2), float64, symmetric, eigenvalues in [0, 1]; the
+    identity for a flat block (its weight is eq. 8's, near zero anyway).
+    """
+    g = grey.astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    h, w = ny * block, nx * block
+    sums = [
+        cv2.resize((a * b)[:h, :w], (nx, ny), interpolation=cv2.INTER_AREA)
+        .astype(np.float64)
+        .ravel()
+        for a, b in ((gx, gx), (gx, gy), (gy, gy))
+    ]
+    jxx, jxy, jyy = sums
+    half_tr = 0.5 * (jxx + jyy)
+    disc = np.sqrt(np.maximum(0.25 * (jxx - jyy) ** 2 + jxy**2, 0.0))
+    lmax, lmin = half_tr + disc, np.maximum(half_tr - disc, 0.0)
+    flat = lmax <= 1e-9
+    q = np.minimum(1.0, lmin / np.where(flat, 1.0, lmax) / ISOTROPIC_RATIO)
+    # strong eigenvector (cos t, sin t) with tan(2t) = 2 jxy / (jxx - jyy)
+    t = 0.5 * np.arctan2(2.0 * jxy, jxx - jyy)
+    c, s = np.cos(t), np.sin(t)
+    a = np.empty((len(jxx), 2, 2))
+    a[:, 0, 0] = c * c + q * s * s
+    a[:, 1, 1] = s * s + q * c * c
+    a[:, 0, 1] = a[:, 1, 0] = (1.0 - q) * c * s
+    a[flat] = np.eye(2)
+    return a
+
+
 def confidence(sad: np.ndarray, grad: np.ndarray, block: int, kappa: float) -> np.ndarray:
     """Initial weight of every match, eq. 8.
 
@@ -102,11 +158,54 @@ def normal_equations(
     return n, np.array([r0, r1, r2, r3])
 
 
-def _wls(ref: np.ndarray, cur: np.ndarray, w: np.ndarray) -> np.ndarray | None:
-    """Weighted linear least squares of eq. 7 (see :func:`normal_equations`)."""
+def aperture_rows(cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows ``G_x``, ``G_y`` (B, 4) of ``d theta(u_i) / d(a, b, c, d)``: ``x' = a u + b v
+    + c``, ``y' = -b u + a v + d`` (fixed over the iterations: the points do not move)."""
+    u, v = cur[:, 0], cur[:, 1]
+    one, zero = np.ones_like(u), np.zeros_like(u)
+    return np.column_stack([u, v, one, zero]), np.column_stack([v, -u, zero, one])
+
+
+def normal_equations_aperture(
+    ref: np.ndarray,
+    rows: tuple[np.ndarray, np.ndarray],
+    w: np.ndarray,
+    aperture: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`normal_equations` with each residual ``r_i`` weighed by ``r_i^T A_i r_i``
+    (``aperture`` (B, 2, 2), :func:`block_aperture`) instead of ``|r_i|^2``; ``rows`` from
+    :func:`aperture_rows`."""
+    gx, gy = rows
+    wxx, wxy, wyy = (w * aperture[:, 0, 0], w * aperture[:, 0, 1], w * aperture[:, 1, 1])
+    cross = gx.T @ (gy * wxy[:, None])
+    n = gx.T @ (gx * wxx[:, None]) + cross + cross.T + gy.T @ (gy * wyy[:, None])
+    bx, by = ref[:, 0], ref[:, 1]
+    rhs = gx.T @ (wxx * bx + wxy * by) + gy.T @ (wxy * bx + wyy * by)
+    return n, rhs
+
+
+def _wls(
+    ref: np.ndarray,
+    cur: np.ndarray,
+    w: np.ndarray,
+    aperture: np.ndarray | None = None,
+    rows: tuple[np.ndarray, np.ndarray] | None = None,
+    check: bool = False,
+) -> np.ndarray | None:
+    """Weighted linear least squares of eq. 7 (see :func:`normal_equations`); with
+    ``check``, None when the normal matrix is (nearly) singular."""
     if w.sum() <= 0:
         return None
-    n, rhs = normal_equations(ref, cur, w)
+    if aperture is None:
+        n, rhs = normal_equations(ref, cur, w)
+    else:
+        n, rhs = normal_equations_aperture(ref, rows or aperture_rows(cur), w, aperture)
+    if check:
+        # edges of one direction only: the similarity is not determined, whatever the
+        # solver would return
+        ev = np.linalg.eigvalsh(n)
+        if not ev[0] > 1e-9 * max(ev[-1], 1e-300):
+            return None
     try:
         return np.linalg.solve(n, rhs)
     except np.linalg.LinAlgError:
@@ -135,6 +234,7 @@ def robust_similarity(
     epsilon: float,
     max_iter: int,
     hard_reject: bool = False,
+    aperture: np.ndarray | None = None,
 ) -> RobustFit | None:
     """Iteratively re-weighted least squares of §2.2 step 4 (eq. 9-11).
 
@@ -152,6 +252,10 @@ def robust_similarity(
     hard_reject :
         Also zero the weight of matches with ``|r| > 3 rho`` (dmpano's improvement: blocks
         that do not follow the dominant motion stop pulling on it at all).
+    aperture : ndarray, shape (B, 2, 2), optional
+        Each match's :func:`block_aperture`: its residual distance is then
+        ``sqrt(r_i^T A_i r_i)`` (only the part across an edge counts), in the weights,
+        ``rho`` and the fit alike. None: the paper's ``|r_i|``.
 
     Returns
     -------
@@ -166,14 +270,19 @@ def robust_similarity(
     rho = np.inf
     r = np.zeros(len(w0))
     k = 0
+    rows = None if aperture is None else aperture_rows(cur)
     for k in range(max_iter + 1):
-        p = _wls(ref, cur, w)
+        p = _wls(ref, cur, w, aperture, rows, check=aperture is not None and k == 0)
         if p is None:
             return None
         a, b, c, d = p
         px = a * cur[:, 0] + b * cur[:, 1] + c - ref[:, 0]
         py = -b * cur[:, 0] + a * cur[:, 1] + d - ref[:, 1]
-        r = np.sqrt(px * px + py * py)  # |r_i| of eq. 9
+        if aperture is None:
+            r = np.sqrt(px * px + py * py)  # |r_i| of eq. 9
+        else:
+            r2 = aperture[:, 0, 0] * px * px + 2 * aperture[:, 0, 1] * px * py
+            r = np.sqrt(np.maximum(r2 + aperture[:, 1, 1] * py * py, 0.0))
         rho = 1.4826 * fast_median(r[live])  # eq. 11
         # theta = (Tu, Tv, alpha, s) for the relative-change test of step (4)
         s = 1.0 / np.hypot(a, b)
@@ -187,6 +296,9 @@ def robust_similarity(
             w[r > 3.0 * rho] = 0.0
     if hard_reject and rho > 0:
         w = np.where(r > 3.0 * rho, 0.0, w)
-    n, _ = normal_equations(ref, cur, w)
+    if aperture is None:
+        n, _ = normal_equations(ref, cur, w)
+    else:
+        n, _ = normal_equations_aperture(ref, rows, w, aperture)
     info = n / max(rho, 0.05) ** 2
     return RobustFit(theta=_theta(p), weights=w, residuals=r, rho=rho, iterations=k + 1, info=info)
