@@ -13,6 +13,7 @@ from dmpano.cameras import Correspondences, from_homography, from_similarities, 
 from dmpano.geometry import band_error
 from dmpano.mosaic.rotations import exp_so3, log_so3
 from dmpano.synth.camera import intrinsics, relative_homography, rotation_matrix
+from dmpano.synth.truth import load_truth
 
 from conftest import shared_path
 
@@ -226,14 +227,9 @@ def test_drifting_hand_held_turn_closes(tmp_path, i):
     assert ((closed > 0) & (cover == 0)).mean() < 0.002
 
 
-@pytest.mark.slow
-@pytest.mark.shared
-def test_a_closing_match_a_grid_cell_off_is_refused(tmp_path, caplog):
-    """test-sphere is a grid every 45° over smooth gradients: on hard sweep 8 the return
-    is matched to frame 0 a cell off, and the loop it closes is a turn of the wrong length
-    (the closed turn's focal length 6 % short of the truth, 14 % from the one the same
-    cameras solved as an open pan give). The match is refused and the pan left open,
-    rather than a panorama torn apart (a spread of 2300 px when the match stood)."""
+def _test_sphere_build(tmp_path, i: int, caplog):
+    """Hard sweep ``i`` (one of ``test-sphere.jpg``'s) as H.264, built without objects, the
+    pipeline's log at INFO in ``caplog``."""
     import logging
     import shutil
 
@@ -244,18 +240,43 @@ def test_a_closing_match_a_grid_cell_off_is_refused(tmp_path, caplog):
 
     if shutil.which("ffmpeg") is None:
         pytest.skip("Debian's ffmpeg writes the H.264 sweep (apt-get install ffmpeg)")
-    i = 8
     assert HARD_PANORAMAS[i % 3] == "test-sphere.jpg"
     cfg = hard_family(i + 1)[i]
     pano = shared_path("panoramas", "test-sphere.jpg")
     write_sweep(pano, tmp_path / "s", cfg, video="h264", bitrate="3.5M")
-    with caplog.at_level(logging.WARNING, logger="dmpano.pipeline"):
+    with caplog.at_level(logging.INFO, logger="dmpano.pipeline"):
         res = run_pipeline(
             open_frames(tmp_path / "s" / "sweep.mp4"),
             BuildConfig(objects=ObjectsConfig(enabled=False)),
         )
+    return res, load_truth(tmp_path / "s")
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_false_closing_match_is_refused(tmp_path, caplog):
+    """test-sphere is a grid every 45° over smooth gradients: on hard sweep 17 frame 150,
+    some 90° before the return, matches frame 0, and the loop it closes is a turn of the
+    wrong length (a focal length of about 234 px for the true 384). Neither the open
+    solve nor the frames' perspective allow it: the match is refused and the pan left
+    open, rather than a panorama torn apart."""
+    res, _ = _test_sphere_build(tmp_path, 17, caplog)
     assert "taken as a false match" in caplog.text
     assert not res.geometry.wraps and res.geometry.closure is None
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_true_closing_match_is_kept_where_the_open_solve_is_long(tmp_path, caplog):
+    """On hard sweep 2 (test-sphere) the texture lies at the frames' sides (the grid
+    lines), where the pan's keystone is largest, so the similarities lengthen the open
+    solve's focal length by about 9 %, past the 8 % that refutes a closing match; the
+    frames' perspective (feature matches fitted with rotations) puts it within 2 % of the
+    closed turn's, and the true closing match stands."""
+    res, truth = _test_sphere_build(tmp_path, 2, caplog)
+    geo = res.geometry
+    assert geo.wraps and geo.closure is not None, caplog.text
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.02, geo.focal
 
 
 @pytest.mark.slow
@@ -306,3 +327,25 @@ def test_a_real_long_lens_pan_is_read_as_one_and_its_focal_length_holds():
     pano = {"span_deg": geo.span_deg, "focal_px": geo.focal, "focal_range_px": [low, high]}
     assert span_words(pano) == f"at most {geo.span_deg:.0f}°"
     assert got[3].focal == pytest.approx(geo.focal, rel=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_cameras_over_a_grid_on_smooth_gradients(tmp_path, caplog):
+    """Hard sweep 8 (test-sphere): the frames' centre band holds smooth gradients and at
+    most a horizontal grid line, so a pair measured again there says nothing of the pan;
+    measured again over the whole overlap, where the vertical lines are, every camera
+    lands within a fifth of a degree of the truth (a median 0.59°, the worst 1.9°, when
+    the band was the pairs' own)."""
+    res, truth = _test_sphere_build(tmp_path, 8, caplog)
+    geo = res.geometry
+    assert geo.wraps, caplog.text
+    index = np.array([m.index for m in res.motions])
+    est = np.asarray(geo.rotations.v)  # camera-t rays -> world (frame 0's camera)
+    true = np.asarray(truth.R)[index]  # world -> camera t
+    off = []
+    for k in range(len(index)):
+        rel_true = true[k] @ true[0].T  # camera 0 -> camera t
+        rel_est = est[k].T @ est[0]
+        off.append(np.degrees(np.linalg.norm(log_so3(rel_true @ rel_est.T))))
+    assert np.median(off) < 0.2 and max(off) < 0.5, (np.median(off), max(off))

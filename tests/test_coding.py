@@ -290,7 +290,10 @@ def test_the_residual_layer_brings_the_frames_closer_to_the_source(coded, tmp_pa
         whole = list(frames(stream, 0, 9))
         assert len(part) == 4 and all((a == b).all() for a, b in zip(part, whole[5:], strict=True))
     print(f"without {plain:.2f} dB; residual CRF 34: {scores[0]:.2f}, CRF 22: {scores[1]:.2f}")
-    assert plain < scores[0] < scores[1] and scores[1] > plain + 3
+    # the gain follows what the prediction leaves: 31.2 -> 34.3 dB at CRF 22 when the
+    # cameras were measured again on the frames' centre band, 33.7 -> 35.2 dB since they
+    # are measured again over the whole overlap
+    assert plain < scores[0] < scores[1] and scores[1] > plain + 1
 
 
 # --- the coded panorama fitted to the frames ------------------------------------------------

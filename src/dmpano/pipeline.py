@@ -620,7 +620,13 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
         problem, model, ratios, step = _solve_rotations(
             run, motion, chain, closure, geo.focal, objects, reading
         )
-        if _refuted(closure, model, problem, chain.focal or geo.focal):
+        if _refuted(
+            closure,
+            model,
+            problem,
+            chain.focal or geo.focal,
+            lambda: _perspective_focal(run, motion, chain),
+        ):
             closure = None
             continue
         cylinder, model, focal_source, sigma = _project(
@@ -810,7 +816,18 @@ def _solve_rotations(
     again_ij += [(t, t - 1) for t in range(1, len(zs)) if not zoomed[t]]
     ratios: dict = {}  # exposure ratios through the last round's cameras (see _exposures)
     step = 0.0
-    for _ in range(run.config.mosaic.remeasure_rounds):
+    mc = run.config.mosaic
+    side = max(working_size(w, h, run.config.motion.work_max_side, whole=True))
+    level = 0
+    while side / 2**level > mc.remeasure_side:
+        level += 1
+    again_config = replace(
+        run.config.motion,
+        direct_band_frac=mc.remeasure_band_frac,
+        direct_sigma_frac=mc.remeasure_band_frac / 2.0,
+        direct_level=level,
+    )
+    for _ in range(mc.remeasure_rounds):
         frames = run.frames_again(motion.motions)
         ratios = {}
         try:
@@ -818,7 +835,7 @@ def _solve_rotations(
                 frames,
                 again_ij,
                 model.homography,
-                run.config.motion,
+                again_config,
                 exclude=None if objects is None else objects.mask,
                 gains=ratios,
             )
@@ -879,17 +896,42 @@ def _perspective_focal(run: _Run, motion: MotionStage, chain: Chain) -> FocalRea
     )
 
 
-def _refuted(closure: Closure | None, model, problem: _RotationProblem, focal: float) -> bool:
+def _refuted(
+    closure: Closure | None,
+    model,
+    problem: _RotationProblem,
+    focal: float,
+    second_opinion: Callable[[], FocalReading | None] | None = None,
+) -> bool:
     """Whether the closing match is refuted by the pans' own perspective: the cameras
     solved without it, as an open pan from ``focal`` (the pans' reading, or the cone's),
     give a focal length more than :data:`MAX_CLOSURE_FOCAL_OFF` from the closed turn's
     (a repetitive scene can match frame 0 a grid cell off: the loop it closes is a turn
-    of the wrong length)."""
+    of the wrong length), and the focal length the frames' own perspective gives
+    (``second_opinion``, read only then: :func:`_perspective_focal`) is that far from it
+    too. The open solve reads the similarities, whose keystone lengthens it where
+    the texture lies at the frames' sides (a grid on a smooth field: +9 %, synthetic
+    sweeps of ``test-sphere.jpg``); the reading fits rotations to feature matches."""
     if closure is None:
         return False
     f_open = problem.solve(None, focal).focal
     off = abs(math.log(model.focal / f_open))
     if off <= MAX_CLOSURE_FOCAL_OFF:
+        return False
+    reading = second_opinion() if second_opinion is not None else None
+    if (
+        reading is not None
+        and not math.isinf(reading.high)
+        and abs(math.log(model.focal / reading.focal)) <= MAX_CLOSURE_FOCAL_OFF
+    ):
+        log.info(
+            "the closing match implies a focal length of %.0f px, %.0f %% from the open "
+            "solve's %.0f px, but near the %.0f px of the frames' perspective: kept",
+            model.focal,
+            100 * off,
+            f_open,
+            reading.focal,
+        )
         return False
     log.warning(
         "the closing match at frame %d implies a focal length of %.0f px, %.0f %% from the "

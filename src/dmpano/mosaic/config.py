@@ -64,6 +64,21 @@ class MosaicConfig:
         "times the pairs and long links are measured again as rotations from the solved "
         "cameras, each time followed by the solve (rectify 'rotations'; 0: never)",
     )
+    # after the cameras' homography the remainder is their error, a small rotation: a
+    # similarity over the whole overlap, where the centre band sees no vertical structure
+    # on a grid over smooth gradients (hard sweep 8 of test-sphere: cameras off by a
+    # median 0.59° with the pairs' 6 % band, 0.06° over the whole overlap; the natural
+    # sweeps 0.05° both ways), on a level small enough to cost what the band did
+    remeasure_band_frac: float = _f(
+        1.0,
+        "width of the band the pairs and links are measured again on, as a fraction of "
+        "the frame's (its centre-column weight half as wide)",
+    )
+    remeasure_side: int = _f(
+        256,
+        "the pairs and links are measured again on the finest pyramid level of the "
+        "working frames whose longer side is at most this (px)",
+    )
     assumed_hfov_deg: float = _f(
         55.0, "horizontal field of view assumed for a pan that never closes the circle"
     )
@@ -103,6 +118,18 @@ class MosaicConfig:
             "remeasure_rounds",
             "an integer >= 0",
             self.remeasure_rounds,
+        )
+        check_param(
+            0.0 < self.remeasure_band_frac <= 1.0,
+            "remeasure_band_frac",
+            "a fraction in (0, 1]",
+            self.remeasure_band_frac,
+        )
+        check_param(
+            isinstance(self.remeasure_side, int) and self.remeasure_side >= 64,
+            "remeasure_side",
+            "an integer >= 64",
+            self.remeasure_side,
         )
         check_param(self.band >= 8, "band", "an integer >= 8", self.band)
         check_param(
