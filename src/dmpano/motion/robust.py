@@ -10,6 +10,14 @@ import numpy as np
 from dmpano.geometry import Similarity
 
 
+def _gradients(grey: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Central-difference gradients ``(gx, gy)`` (H, W) float32 of a grey (H, W) image."""
+    g = grey.astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    return gx, gy
+
+
 def block_gradient(grey: np.ndarray, block: int, ny: int, nx: int) -> np.ndarray:
     """Mean gradient magnitude of every block of a grey image (the texture of eq. 8).
 
@@ -23,9 +31,7 @@ def block_gradient(grey: np.ndarray, block: int, ny: int, nx: int) -> np.ndarray
     -------
     ndarray, shape (ny * nx,), float64, grey levels per pixel (central differences).
     """
-    g = grey.astype(np.float32)
-    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
-    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    gx, gy = _gradients(grey)
     mag = cv2.magnitude(gx, gy)[: ny * block, : nx * block]
     means = cv2.resize(mag, (nx, ny), interpolation=cv2.INTER_AREA)
     return means.astype(np.float64).ravel()
@@ -49,20 +55,14 @@ def block_aperture(grey: np.ndarray, block: int, ny: int, nx: int) -> np.ndarray
     the eigenvalue ratio: the identity for a textured block, the projection on the
     edge's normal for a straight edge.
 
-    Parameters
-    ----------
-    grey : ndarray, shape (H, W), uint8
-    block, ny, nx : int
-        Grid of non-overlapping blocks starting at the top-left pixel.
+    Parameters are :func:`block_gradient`'s.
 
     Returns
     -------
     ndarray, shape (ny * nx, 2, 2), float64, symmetric, eigenvalues in [0, 1]; the
     identity for a flat block (its weight is eq. 8's, near zero anyway).
     """
-    g = grey.astype(np.float32)
-    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
-    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    gx, gy = _gradients(grey)
     h, w = ny * block, nx * block
     sums = [
         cv2.resize((a * b)[:h, :w], (nx, ny), interpolation=cv2.INTER_AREA)
