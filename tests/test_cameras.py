@@ -334,9 +334,9 @@ def test_a_real_long_lens_pan_is_read_as_one_and_its_focal_length_holds():
 def test_cameras_over_a_grid_on_smooth_gradients(tmp_path, caplog):
     """Hard sweep 8 (test-sphere): the frames' centre band holds smooth gradients and at
     most a horizontal grid line, so a pair measured again there says nothing of the pan;
-    measured again over the whole overlap, where the vertical lines are, every camera
-    lands within a fifth of a degree of the truth (a median 0.59°, the worst 1.9°, when
-    the band was the pairs' own)."""
+    measured again over the whole overlap, where the vertical lines are, the cameras are
+    within a fifth of a degree of the truth at the median and half a degree at worst
+    (measured: 0.06° and 0.09°; 0.63° and 1.9° with the pairs' own band)."""
     res, truth = _test_sphere_build(tmp_path, 8, caplog)
     geo = res.geometry
     assert geo.wraps, caplog.text
