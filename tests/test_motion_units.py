@@ -348,3 +348,23 @@ def test_working_size():
     assert working_size(3840, 2160, 1280, whole=True) == (1280, 720)
     assert working_size(6000, 4000, 1280, whole=True) == (1200, 800)
     assert working_size(1280, 720, 1280, whole=True) == (1280, 720)
+
+
+def test_a_motion_json_with_skipped_frames_is_scored_over_its_spans():
+    """The frame stride leaves frames out of motion.json; a registered frame's ``to_prev``
+    then spans them, and the truth it is scored against must too."""
+    from dmpano.motion.score import score_motion_json
+
+    rng = np.random.default_rng(2)
+    true = np.array([np.eye(3)] + [Similarity(*rng.uniform(2, 4, 2)).matrix() for _ in range(5)])
+    kept = [0, 1, 3, 4]  # frame 2 skipped: frame 3's motion is true[2] @ true[3]
+    spans = [np.eye(3), true[1], true[2] @ true[3], true[4]]
+    doc = {
+        "frames": [
+            {"index": i, "to_prev": m.tolist(), "status": "first" if i == 0 else "ok"}
+            for i, m in zip(kept, spans, strict=True)
+        ]
+    }
+    assert score_motion_json(doc, true, W, H).max < 1e-9
+    doc["frames"][2]["to_prev"] = true[3].tolist()  # the last step only: off by true[2]
+    assert score_motion_json(doc, true, W, H).errors[1] > 1.0

@@ -82,7 +82,22 @@ def score_motion(
 
 
 def score_motion_json(doc: dict, true: np.ndarray, width: int, height: int) -> MotionScore:
-    """Score a ``motion.json`` document (its frames in input order) against the truth."""
-    est = np.array([f["to_prev"] for f in doc["frames"]], dtype=np.float64)
-    failed = sum(f["status"] not in ("ok", "first") for f in doc["frames"])
-    return score_motion(est, true[: len(est)], width, height, failed)
+    """Score a ``motion.json`` document against the truth (N, 3, 3), every input frame's
+    ``to_prev``.
+
+    The document's frames are the registered ones, each with its input ``index``: when the
+    frame stride skipped some, a frame's ``to_prev`` spans the skipped ones, and so does
+    the truth it is scored against (the true steps in between, composed). A document
+    without indices is taken as every frame in order."""
+    frames = doc["frames"]
+    est = np.array([f["to_prev"] for f in frames], dtype=np.float64)
+    failed = sum(f["status"] not in ("ok", "first") for f in frames)
+    index = [int(f.get("index", k)) for k, f in enumerate(frames)]
+    spans = np.empty_like(est)
+    spans[0] = np.eye(3)
+    for k in range(1, len(index)):
+        m = np.eye(3)
+        for t in range(index[k - 1] + 1, index[k] + 1):
+            m = m @ true[t]  # frame t -> t - 1, composed back to the previous registered
+        spans[k] = m
+    return score_motion(est, spans, width, height, failed)
