@@ -331,7 +331,7 @@ def summary_stats(
         outputs.append(bundle_path / "report.html")
     if debug_dir is not None:
         outputs.append(Path(debug_dir))
-    from dmpano.bundle.manifest import span_sigma_deg, span_words
+    from dmpano.bundle.manifest import span_words
 
     return {
         "frames": len(frames),
@@ -341,7 +341,6 @@ def summary_stats(
         "not_ok": dict(sorted(Counter(s for s in statuses if s != "ok").items())),
         "wraps": bool(pano["wraps"]),
         "span_deg": float(pano["span_deg"]),
-        "span_sigma_deg": span_sigma_deg(pano),
         "span_words": span_words(pano),
         "closing_frame": closure["frame"],
         "residual_before_px": closure["residual_before_px"],

@@ -23,6 +23,7 @@ is its start).
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import logging
 import math
@@ -606,12 +607,14 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
     if focal is None:
         focal = config.mosaic.assumed_focal(w)
         focal_source = f"assumed {config.mosaic.assumed_hfov_deg:g}° field of view"
-    reading: FocalReading | None = None  # read only for an open pan (once: a second
-    # attempt follows a refuted closure, whose first attempt read nothing)
+    # the frames' perspective, read at most once (it decodes and matches frames again):
+    # for an open pan, or to judge a closing match, whose refusal then uses it again
+    read = functools.cache(lambda: _perspective_focal(run, motion, chain))
+    reading: FocalReading | None = None
     for _attempt in range(2):  # a second time when the closing match is refuted
         if closure is None and config.mosaic.rectify == "rotations":
             # an open pan: its focal length from the frames' perspective, where they show it
-            reading = _perspective_focal(run, motion, chain)
+            reading = read()
             if reading is not None:
                 focal, focal_source = reading.focal, reading.describe()
         geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
@@ -625,7 +628,7 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
             model,
             problem,
             chain.focal or geo.focal,
-            lambda: _perspective_focal(run, motion, chain),
+            read,
         ):
             closure = None
             continue

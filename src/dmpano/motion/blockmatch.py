@@ -121,9 +121,9 @@ class LevelMatch:
         SAD of the best integer match.
     valid : ndarray, shape (B,), bool
         The match lies inside the current image and is not on the window's edge.
-    inside : ndarray, shape (B,), bool, optional
+    inside : ndarray, shape (B,), bool
         The match lies inside the current image (whatever the window's edge).
-    edge_x, edge_y : ndarray, shape (B,), bool, optional
+    edge_x, edge_y : ndarray, shape (B,), bool
         The best SAD lies on the window's left or right (top or bottom) edge: that
         component of the displacement is not measured (along a straight edge it seldom
         is, see :func:`dmpano.motion.robust.block_aperture`).
@@ -132,9 +132,9 @@ class LevelMatch:
     disp: np.ndarray
     sad: np.ndarray
     valid: np.ndarray
-    inside: np.ndarray | None = None
-    edge_x: np.ndarray | None = None
-    edge_y: np.ndarray | None = None
+    inside: np.ndarray
+    edge_x: np.ndarray
+    edge_y: np.ndarray
 
 
 def solve_level(

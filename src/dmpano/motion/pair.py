@@ -40,7 +40,7 @@ class Prepared:
     pyr: list[np.ndarray]
     full_size: tuple[int, int] | None = None
     _grad: dict = field(default_factory=dict)
-    _aperture: tuple | None = None
+    _aperture: dict = field(default_factory=dict)
     _bands: dict = field(default_factory=dict)
     _floats: dict = field(default_factory=dict)
     _wide: dict = field(default_factory=dict)  #: dmpano.motion.wide's features
@@ -111,10 +111,9 @@ class Prepared:
     def block_aperture(self, grid: Grid, level: int) -> np.ndarray:
         """Every block's :func:`~dmpano.motion.robust.block_aperture` (B, 2, 2), cached."""
         key = (level, grid)
-        if self._aperture is None or self._aperture[0] != key:
-            ap = block_aperture(self.pyr[level], grid.block, grid.ny, grid.nx)
-            self._aperture = (key, ap)
-        return self._aperture[1]
+        if key not in self._aperture:
+            self._aperture[key] = block_aperture(self.pyr[level], grid.block, grid.ny, grid.nx)
+        return self._aperture[key]
 
     def band(self, level: int, config: MotionConfig) -> BandModel:
         if level not in self._bands:
