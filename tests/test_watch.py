@@ -407,9 +407,18 @@ def test_watch_config_and_scene_change_are_checked():
 # --- a real clip ----------------------------------------------------------------------------
 
 
+@pytest.fixture(scope="module")
+def winter(tmp_path_factory) -> Bundle:
+    """The real winter clip built (every third frame): another day's reference."""
+    from conftest import shared_path
+
+    root = tmp_path_factory.mktemp("real-watch")
+    return build(shared_path("videos", "winter.mp4"), root / "winter", step=3)
+
+
 @pytest.mark.slow
 @pytest.mark.shared
-def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
+def test_another_day_from_the_same_spot_is_placed(winter):
     """The real clips of one viewpoint on two days: winter (built, every third frame) and
     sample-cut (watched, every frame; sunrise light, frost, fog on the lake, a caption).
     No ground truth: the placed frames must follow the motorised pan smoothly, see it
@@ -423,13 +432,15 @@ def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
     on the worst frame."""
     from conftest import shared_path
 
-    root = tmp_path_factory.mktemp("real-watch")
-    bundle = build(shared_path("videos", "winter.mp4"), root / "winter", step=3)
+    bundle = winter
     result = watch(bundle, file_frames(shared_path("videos", "sample-cut.mp4")))
     placed = [(t, p.camera) for t, p in enumerate(result.placed) if p.camera is not None]
     n = len(result.placed)
     print(f"{len(placed)} of {n} frames placed, {len(result.events)} events")
-    assert len(placed) >= 0.8 * n  # 538-562 of 639 in four runs (the end looks at fog)
+    # 584-587 of 639 in six runs, two of them beside another (frames 0-51, before the
+    # sun, are not found; a track lost in the fog at the end once lost the last 79 of
+    # them, 505-510, before it resumed from its last camera)
+    assert len(placed) >= 0.8 * n
     t = np.array([k for k, _ in placed])
     yaw = np.unwrap(np.radians([c.angles_deg()[0] for _, c in placed]))
     # a smooth pan: yaw is a parabola in time to within a pixel or two
@@ -449,6 +460,38 @@ def test_another_day_from_the_same_spot_is_placed(tmp_path_factory):
     # loose)
     assert np.abs(np.median(focal) / want - 1) < 0.02
     assert np.abs(focal / want - 1).max() < 0.08
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_track_lost_for_a_moment_resumes_where_the_global_search_cannot(winter):
+    """Three blank frames (a flash, a hand over the lens) while the camera looks at fog
+    over the lake (sample-cut's last 80 frames, where ORB finds nothing to match): the
+    track resumes from the last placed camera, predicted over the gap, and the frames
+    after the blank ones are placed on the same smooth pan. Without resuming, every
+    frame after the blank ones was lost (76 of 76)."""
+    from conftest import shared_path
+
+    first, blank = 400, range(560, 563)
+
+    def frames():
+        for t, (image, fps) in enumerate(file_frames(shared_path("videos", "sample-cut.mp4"))):
+            if t >= first:
+                yield (np.full_like(image, 128) if t in blank else image), fps
+
+    result = watch(winter, frames())
+    placed = [p.camera is not None for p in result.placed]
+    after = placed[blank.stop - first :]
+    assert not any(placed[blank.start - first : blank.stop - first])
+    print(f"{sum(after)} of {len(after)} frames after the blank ones placed")
+    assert sum(after) >= 0.95 * len(after)  # 76 of 76
+    # on the pan the frames before the gap follow: yaw quadratic in time to a few px
+    t = np.array([k for k, ok in enumerate(placed) if ok])
+    cams = [p.camera for p in result.placed if p.camera is not None]
+    yaw = np.unwrap(np.radians([c.angles_deg()[0] for c in cams]))
+    off = np.abs(yaw - np.polyval(np.polyfit(t, yaw, 2), t)) * np.median([c.focal for c in cams])
+    print(f"yaw off a smooth pan by {off.max():.1f} px at most")
+    assert off.max() < 10.0
 
 
 def test_a_zoomed_frame_names_the_zoom_level_it_falls_in():

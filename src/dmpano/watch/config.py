@@ -37,6 +37,12 @@ class WatchConfig:
         "register local contrast (each pixel against its neighbourhood) rather than grey "
         "levels: another day's light changes a place's brightness region by region",
     )
+    coast_s: float = _f(
+        1.0,
+        "after a lost frame (a flash, a passer-by in front of the lens, fog) the track "
+        "resumes from the last placed camera for this long (s of video) before only the "
+        "global search is left, which fog or a featureless view defeats",
+    )
     features: int = _f(6000, "ORB features of the panorama for the global search")
     min_inliers: int = _f(20, "fewest RANSAC inliers for the global search to place a frame")
     max_residual: float = _f(
@@ -79,6 +85,7 @@ class WatchConfig:
         check_param(
             self.compare_width >= 64, "compare_width", "an integer >= 64", self.compare_width
         )
+        check_param(self.coast_s >= 0, "coast_s", "a number of seconds >= 0", self.coast_s)
         check_param(self.features >= 100, "features", "an integer >= 100", self.features)
         check_param(self.min_inliers >= 6, "min_inliers", "an integer >= 6", self.min_inliers)
         check_param(self.max_residual > 0, "max_residual", "a positive number", self.max_residual)

@@ -544,13 +544,16 @@ def structure_fit(
     return res(view) / max(min(near), 1e-6)
 
 
-def predict(prev: Camera, before: Camera | None) -> Camera:
-    """The next camera at constant angular velocity and zoom rate (``before`` the camera
-    one frame before ``prev``; None: no motion)."""
+def predict(prev: Camera, before: Camera | None, steps: int = 1, apart: int = 1) -> Camera:
+    """The camera ``steps`` frames after ``prev`` at constant angular velocity and zoom
+    rate, ``before`` being the camera ``apart`` frames before ``prev`` (None: no motion).
+    A track resumed after lost frames predicts over the gap (``steps`` > 1)."""
     if before is None:
         return prev
-    step = before.rotation.T @ prev.rotation  # in camera coordinates
+    step = before.rotation.T @ prev.rotation  # in camera coordinates, over ``apart``
     rv = Rotation.from_matrix(step).as_rotvec()
     if np.linalg.norm(rv) > math.radians(15):  # a jump, not a motion
         return prev
-    return Camera(prev.rotation @ step, prev.focal * prev.focal / before.focal)
+    k = steps / apart
+    ahead = Rotation.from_rotvec(rv * k).as_matrix()
+    return Camera(prev.rotation @ ahead, prev.focal * (prev.focal / before.focal) ** k)

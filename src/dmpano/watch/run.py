@@ -294,6 +294,7 @@ def watch(
     detector: ChangeDetector | None = None
     start = time.perf_counter()
     last: list[Camera] = []  # the last two placed cameras (track pixels), newest last
+    last_t: list[int] = []  # ... and their frames
     for t, (image, fps) in enumerate(frames):
         h, w = image.shape[:2]
         if result is None:
@@ -311,8 +312,16 @@ def watch(
         st, sc = small_t.shape[1] / w, small_c.shape[1] / w  # working pixels per pixel
         grey_c = to_grey(small_c)
         found, view, light = None, None, None
+        if last and t - last_t[-1] > max(1, round(config.coast_s * fps)):
+            last, last_t = [], []  # lost too long: the camera may be anywhere by now
         if last:
-            pred = predict(last[-1], last[-2] if len(last) > 1 else None)
+            two = len(last) > 1
+            pred = predict(
+                last[-1],
+                last[-2] if two else None,
+                steps=t - last_t[-1],
+                apart=last_t[-1] - last_t[-2] if two else 1,
+            )
             # from the motion continued when there is one, else (or when that fails)
             # searching the §2.2 hierarchy from its coarsest level; grey levels first,
             # then local contrast (another day's light), on a larger frame: its finer
@@ -346,6 +355,7 @@ def watch(
             found, view = _checked(ref, got, grey_c, sc / st, config)
         if found.ok:
             last = [*last, found.camera][-2:]
+            last_t = [*last_t, t][-2:]
             cam = _scaled(found.camera, 1 / st)
             placed = Placed(
                 cam,
@@ -355,8 +365,7 @@ def watch(
                 zoom=ref.zoom_of(cam, w),
                 zoom_level=ref.zoom_level(cam, w, h),
             )
-        else:
-            last = []
+        else:  # ``last`` stays: the next frames try to resume from it (``coast_s``)
             placed = Placed(None, found.gain, found.residual, found.method, found.reason)
         result.placed.append(placed)
         cam_c = None if placed.camera is None else _scaled(placed.camera, sc)
