@@ -90,8 +90,12 @@ def _fill(points: np.ndarray, shape) -> np.ndarray:
 
 def bench_snake(tmp: Path) -> None:
     """Contours of the detected regions of a sweep, refined three ways, scored against the
-    true masks (boundary F within 2 px), only for regions overlapping one true sprite."""
-    from skimage.segmentation import active_contour
+    true masks (boundary F within 2 px), only for regions overlapping one true sprite.
+    scikit-image's row is left out when it is not installed (the ``bench`` extra)."""
+    try:
+        from skimage.segmentation import active_contour
+    except ImportError:
+        active_contour = None
 
     d = _sweep(tmp, "snake", pan_deg=90, overlap_deg=0, n_sprites=2, seed=1)
     frames = [f.image for f in open_frames(d / "frames")]
@@ -102,7 +106,13 @@ def bench_snake(tmp: Path) -> None:
     from dmpano.dynamic.stage import _Chain, _neighbours
 
     chain = _Chain(motions, res.focal, w, h)
-    scores = {"raw outline": [], "dp snake (ours)": [], "skimage active_contour": []}
+    # the compiled passes loaded (or built) before any is timed
+    ring = 20 + 8 * np.column_stack([np.cos(np.arange(12) / 2), np.sin(np.arange(12) / 2)])
+    for exact in (False, True):
+        minimise(ring, np.zeros((40, 40), np.float32), SnakeParams.automatic(ring, 4.0), 2, exact)
+    scores = {"raw outline": [], "dp snake (ours)": [], "dp snake, exact passes": []}
+    if active_contour is not None:
+        scores["skimage active_contour"] = []
     times = {k: [] for k in scores}
     for t in sorted(res.frames)[::2]:
         truth = cv2.imread(str(d / "masks" / f"{t:05d}.png"), cv2.IMREAD_GRAYSCALE) > 127
@@ -126,6 +136,14 @@ def bench_snake(tmp: Path) -> None:
             ours = minimise(pts, emap_full, params, cfg.max_iter).points
             times["dp snake (ours)"].append(time.perf_counter() - t0)
             t0 = time.perf_counter()
+            exact = minimise(pts, emap_full, params, cfg.max_iter, exact=True).points
+            times["dp snake, exact passes"].append(time.perf_counter() - t0)
+            scores["raw outline"].append(boundary_f(raw, truth))
+            scores["dp snake (ours)"].append(boundary_f(_fill(ours, (h, w)), truth))
+            scores["dp snake, exact passes"].append(boundary_f(_fill(exact, (h, w)), truth))
+            if active_contour is None:
+                continue
+            t0 = time.perf_counter()
             sk = active_contour(
                 cv2.GaussianBlur(grey, (0, 0), 1.0).astype(float) / 255.0,
                 pts[:, ::-1],
@@ -137,8 +155,6 @@ def bench_snake(tmp: Path) -> None:
                 boundary_condition="periodic",
             )[:, ::-1]
             times["skimage active_contour"].append(time.perf_counter() - t0)
-            scores["raw outline"].append(boundary_f(raw, truth))
-            scores["dp snake (ours)"].append(boundary_f(_fill(ours, (h, w)), truth))
             scores["skimage active_contour"].append(boundary_f(_fill(sk, (h, w)), truth))
     print(f"snake: {len(scores['raw outline'])} contours of a 384x288 sweep with 2 sprites")
     for k in scores:

@@ -578,6 +578,52 @@ def test_dp_step_is_the_exact_minimum_over_every_combination(seed):
     assert contour_energy(cand[np.arange(n), x], emap, params) == pytest.approx(e, abs=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_a_held_dp_pass_is_the_exact_minimum_with_its_pair_held(seed):
+    """The default pass holds two consecutive points: against brute force over every
+    choice that keeps them, for each place of the held pair."""
+    import itertools
+
+    from dmpano.dynamic.snake import dp_step_held
+
+    rng = np.random.default_rng(seed)
+    emap = rng.normal(0.0, 1.0, (40, 40)).astype(np.float32)
+    n, m = 5 + seed % 2, 3
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    base = 20.0 + 8.0 * np.column_stack([np.cos(ang), np.sin(ang)])
+    cand = base[:, None, :] + rng.uniform(-3, 3, (n, m, 2))
+    params = SnakeParams.automatic(base, 8.0 * 2 * np.pi / n, radius=1)
+    for start in range(n):
+        x, e = dp_step_held(cand, emap, params, start, 1)
+        assert x[start] == 1 and x[(start + 1) % n] == 1
+        best = min(
+            contour_energy(cand[np.arange(n), list(c)], emap, params)
+            for c in itertools.product(range(m), repeat=n)
+            if c[start] == 1 and c[(start + 1) % n] == 1
+        )
+        assert e == pytest.approx(best, rel=1e-9, abs=1e-9)
+        assert contour_energy(cand[np.arange(n), x], emap, params) == pytest.approx(e, abs=1e-9)
+
+
+def test_held_passes_find_the_outline_the_exact_ones_find():
+    """The star from a noisy start: the held passes (the default) and the exact ones end
+    on the same outline, to within the candidates' step."""
+    _, img = _star()
+    grown = cv2.dilate(img, np.ones((9, 9), np.uint8)) > 127
+    cs, _ = cv2.findContours(grown.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    start = resample_closed(cs[0][:, 0].astype(float), 3.0)
+    start += np.random.default_rng(0).normal(0, 1.0, start.shape)
+    params = SnakeParams.automatic(start, 3.0)
+    emap = _edge_energy(img)
+    held = minimise(start, emap, params, max_iter=60)
+    exact = minimise(start, emap, params, max_iter=60, exact=True)
+    assert held.converged and exact.converged
+    assert abs(_iou(held.points, img) - _iou(exact.points, img)) < 0.01
+    print(f"energy {held.energies[-1]:.2f} held, {exact.energies[-1]:.2f} exact")
+    print(f"IoU {_iou(held.points, img):.4f} held, {_iou(exact.points, img):.4f} exact")
+    assert abs(held.energies[-1] - exact.energies[-1]) <= 0.02 * abs(exact.energies[-1])
+
+
 def test_tracks_that_do_not_move_through_the_scene_are_dropped():
     """Static scenes reported tracks: a high-contrast part of the background (still in the
     panorama) and the frame's border moving with the camera (its box at the frame's edge

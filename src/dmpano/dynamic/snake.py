@@ -10,7 +10,9 @@ held fixed for each of its ``m**2`` values at once (the closing constraint). The
 recursion loops over points, each step a minimum over all ``m**5`` (start, previous,
 current, next) combinations, compiled with Numba (the energy terms are NumPy). The
 current contour is always a candidate, so the energy never increases; passes stop when
-no point moves.
+no point moves. By default a pass holds two consecutive points where they are instead of
+enumerating their pair (a 25th of the work; the pair held moves to the contour's other
+side in the next pass), which on the DAVIS clips gave the same masks as the exact pass.
 
 Energy of the closed contour ``v_0 .. v_{n-1}`` (``d`` the mean spacing when placed)::
 
@@ -27,7 +29,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 
@@ -122,13 +123,21 @@ class SnakeParams:
 
 
 def sample(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Bilinear samples of a float32 (H, W) image at points ``xy`` (..., 2); edges replicate."""
-    shape = xy.shape[:-1]
-    flat = xy.reshape(-1, 1, 2).astype(np.float32)
-    out = cv2.remap(
-        image, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-    )
-    return out.reshape(shape).astype(np.float64)
+    """Bilinear samples (float64) of a float32 (H, W) image at points ``xy`` (..., 2),
+    the points clamped to the image (its edges replicate). Exact arithmetic, as the
+    compiled passes of :mod:`dmpano.dynamic.snake_kernels` compute it (OpenCV's remap
+    rounds the weights to 1/32 px), so their energies and :func:`contour_energy` agree."""
+    h, w = image.shape
+    x = np.clip(xy[..., 0], 0.0, w - 1.0)
+    y = np.clip(xy[..., 1], 0.0, h - 1.0)
+    x0 = np.floor(x).astype(np.intp)
+    y0 = np.floor(y).astype(np.intp)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    fx, fy = x - x0, y - y0
+    img = image.astype(np.float64, copy=False)
+    top = img[y0, x0] * (1.0 - fx) + img[y0, x1] * fx
+    bottom = img[y1, x0] * (1.0 - fx) + img[y1, x1] * fx
+    return top * (1.0 - fy) + bottom * fy
 
 
 def _terms(cand: np.ndarray, emap: np.ndarray, params: SnakeParams):
@@ -176,6 +185,42 @@ def dp_step(cand: np.ndarray, emap: np.ndarray, params: SnakeParams) -> tuple[np
     step = pair + unary[:, None, :]  # (n, q, r): entering point i at r from q
     x, energy = _compiled()(np.ascontiguousarray(unary), pair, trip, step)
     return x, float(energy)
+
+
+def dp_step_held(
+    cand: np.ndarray, emap: np.ndarray, params: SnakeParams, start: int, held: int
+) -> tuple[np.ndarray, float]:
+    """The exact minimum of the energy over a closed contour's candidate sets with two
+    consecutive points held at one candidate: points ``start`` and ``start + 1`` (mod n)
+    stay at candidate ``held``. A closed contour's recursion then runs over ``m**2``
+    states instead of ``m**4`` (the start pair need not be enumerated), and the energy
+    terms are computed inside the compiled loop rather than as (n, m, m, m) arrays.
+
+    Parameters
+    ----------
+    cand : ndarray, shape (n, m, 2)
+        Candidate positions of each of the n >= 3 control points (x, y).
+    start, held : int
+        The first held point and the candidate both held points keep.
+
+    Returns
+    -------
+    (ndarray (n,) int, float)
+        The chosen candidate of every point (in the contour's own order) and the energy.
+    """
+    n = len(cand)
+    order = (np.arange(n) + start) % n
+    c = np.ascontiguousarray(cand[order])
+    unary = np.ascontiguousarray(sample(emap, c))
+    beta = np.ascontiguousarray(params.beta[order], dtype=np.float64)
+    from dmpano.dynamic import snake_kernels  # Numba, compiled on first use
+
+    x, energy = snake_kernels.dp_held(
+        unary, c[..., 0].copy(), c[..., 1].copy(), beta, params.alpha, params.spacing, held
+    )
+    out = np.empty(n, np.int64)
+    out[order] = x
+    return out, float(energy)
 
 
 _KERNEL = None
@@ -260,7 +305,11 @@ class SnakeResult:
 
 
 def minimise(
-    points: np.ndarray, emap: np.ndarray, params: SnakeParams, max_iter: int = 40
+    points: np.ndarray,
+    emap: np.ndarray,
+    params: SnakeParams,
+    max_iter: int = 40,
+    exact: bool = False,
 ) -> SnakeResult:
     """Move a closed contour to a minimum of the energy by repeated DP passes (step 3).
 
@@ -273,9 +322,35 @@ def minimise(
     params : SnakeParams
     max_iter : int
         Most passes.
+    exact : bool
+        Each pass the exact minimum over every point's candidates (:func:`dp_step`);
+        else two consecutive points are held where they are, the pair held alternating
+        between opposite sides of the contour from pass to pass (:func:`dp_step_held`,
+        a 25th of the recursion), and the contour has converged when two passes in a
+        row move no point.
     """
     p = np.asarray(points, dtype=np.float64).copy()
     r = params.radius
+    if not exact:
+        from dmpano.dynamic import snake_kernels  # Numba, compiled on first use
+
+        # every pass in one compiled call: the passes are small, so NumPy's per-call
+        # overhead (candidates, samples, reordering) cost more than the recursion
+        p, energies, it, converged = snake_kernels.minimise_held(
+            p,
+            np.ascontiguousarray(emap, np.float32),
+            np.ascontiguousarray(params.beta, np.float64),
+            float(params.alpha),
+            float(params.spacing),
+            int(r),
+            int(max_iter),
+        )
+        return SnakeResult(
+            points=p,
+            energies=[float(e) for e in energies],
+            iterations=int(it),
+            converged=bool(converged),
+        )
     offs = np.arange(-r, r + 1, dtype=np.float64)
     energies = [contour_energy(p, emap, params)]
     converged = False
@@ -283,11 +358,11 @@ def minimise(
     h, w = emap.shape
     lo, hi = np.array([0.0, 0.0]), np.array([w - 1.0, h - 1.0])
     while it < max_iter:
-        it += 1
         cand = p[:, None, :] + offs[None, :, None] * normals(p)[:, None, :]
         cand = np.clip(cand, lo, hi)
         cand[:, r] = p  # the current position exactly: the energy cannot rise
         x, e = dp_step(cand, emap, params)
+        it += 1
         if np.all(x == r) or e >= energies[-1]:
             converged = True
             break

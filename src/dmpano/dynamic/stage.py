@@ -288,7 +288,7 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
 #: a re-registration that moves the pair by less than this (px of the analysed frames, on
 #: the central band) leaves the draft's difference image and regions standing: a tenth of
 #: the misregistration the threshold already allows for
-_SAME_MOTION_PX = 0.1
+_SAME_MOTION_PX = 0.25
 
 
 def _shrink_matrix(k: int) -> np.ndarray:
@@ -437,10 +437,14 @@ def find_objects(
             return False
         if t + 1 not in window:
             return False
+        # at the size the objects are analysed at (the difference images it serves; the
+        # cameras measure the pairs again later, objects left out, on a coarser level):
+        # a 848x480 clip's pairs registered at 424x240 cost a quarter
+        small = replace(motion_config, work_max_side=max(window[t].shape[:2]))
         again = register_pair(
-            prepare(full.get(t, window[t]), motion_config),
-            prepare(full.get(t + 1, window[t + 1]), motion_config),
-            motion_config,
+            prepare(full.get(t, window[t]), small),
+            prepare(full.get(t + 1, window[t + 1]), small),
+            small,
             # from the pair's motion: the objects pulled it by a pixel or so, which the
             # re-match from init_level reaches; the full search from no motion cost 60 %
             # more and moved more drafts' motions past _SAME_MOTION_PX (three walkers of up
