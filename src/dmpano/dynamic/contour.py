@@ -41,10 +41,18 @@ def _gradient(img: np.ndarray) -> np.ndarray:
     return mag.max(axis=2) if mag.ndim == 3 else mag
 
 
-def image_energy(frame: np.ndarray, motion: np.ndarray, motion_weight: float) -> np.ndarray:
+def image_energy(
+    frame: np.ndarray,
+    motion: np.ndarray,
+    motion_weight: float,
+    frame_gradient: np.ndarray | None = None,
+) -> np.ndarray:
     """The snake's image term (H, W) float32: minus the normalised edges of the intensity
-    and of the motion difference, mixed ``1 - motion_weight : motion_weight``."""
-    g = _norm_edges(_gradient(frame))
+    and of the motion difference, mixed ``1 - motion_weight : motion_weight``.
+    ``frame_gradient`` (H, W) float32, optional: the frame's gradient magnitude, when the
+    caller has it (:func:`dmpano.dynamic.detect.texture`: any scale, the edges are
+    normalised)."""
+    g = _norm_edges(_gradient(frame) if frame_gradient is None else frame_gradient)
     m = _norm_edges(_gradient(motion))
     return (-((1.0 - motion_weight) * g + motion_weight * m)).astype(np.float32)
 
@@ -57,7 +65,11 @@ def spacing_for(area: float, config: ObjectsConfig) -> float:
 
 
 def refine(
-    frame: np.ndarray, motion: np.ndarray, region: Region, config: ObjectsConfig
+    frame: np.ndarray,
+    motion: np.ndarray,
+    region: Region,
+    config: ObjectsConfig,
+    frame_gradient: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Region] | None:
     """The contour of one object and the mask it encloses.
 
@@ -68,6 +80,9 @@ def refine(
         The smoothed motion difference of the frame.
     region : Region
         The detected mask (the initial contour).
+    frame_gradient : ndarray, shape (H, W), float32, optional
+        The frame's gradient magnitude (:func:`dmpano.dynamic.detect.texture`), when the
+        caller has it: the contour's image term is cut from it, not computed again.
 
     Returns
     -------
@@ -87,8 +102,12 @@ def refine(
     spacing = spacing_for(region.area, config)
     pts = resample_closed(line, spacing)
     if config.snake and len(pts) >= 6:
+        fg = None if frame_gradient is None else frame_gradient[y0 : y1 + 1, x0 : x1 + 1]
         emap = image_energy(
-            frame[y0 : y1 + 1, x0 : x1 + 1], motion[y0 : y1 + 1, x0 : x1 + 1], config.motion_weight
+            frame[y0 : y1 + 1, x0 : x1 + 1],
+            motion[y0 : y1 + 1, x0 : x1 + 1],
+            config.motion_weight,
+            fg,
         )
         params = SnakeParams.automatic(
             pts, spacing, config.alpha, config.beta, config.corner_angle_deg, config.search_px

@@ -115,8 +115,16 @@ class ObjectsResult:
             o.region.paint(out)
         m = self.margin if margin is None else margin
         if m > 0:
+            # grown within the objects' box only (a fifth of a whole frame's dilation)
+            x0 = max(min(o.region.bbox[0] for o in objs) - m, 0)
+            y0 = max(min(o.region.bbox[1] for o in objs) - m, 0)
+            x1 = min(max(o.region.bbox[2] for o in objs) + m + 1, self.width)
+            y1 = min(max(o.region.bbox[3] for o in objs) + m + 1, self.height)
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * m + 1, 2 * m + 1))
-            out = cv2.dilate(out.astype(np.uint8), disc) > 0
+            box = out[y0:y1, x0:x1].view(np.uint8)
+            out[y0:y1, x0:x1] = (
+                cv2.dilate(box, disc, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+            )
         return out
 
     def held_mask(
@@ -393,7 +401,7 @@ def find_objects(
             if draft:
                 contour, final = np.zeros((0, 2)), reg
             else:
-                got = refine(cur, smooth, reg, config)
+                got = refine(cur, smooth, reg, config, grad(t))
                 if got is None:
                     continue
                 contour, final = got
