@@ -4,7 +4,8 @@ Usage: python bench/hd.py [PANORAMA|bundled] [--seed S] [--rounds N] [--work DIR
 
 Renders the sweep of ``bench/build.py``'s 1280x720 case (f = 1280, 3° a frame, at most 4°,
 131 frames, bounded wobble ±1.5°, FFV1) from PANORAMA (default: the bundled
-examplepano.jpg), builds it with the objects stage off and ``remeasure_rounds`` N
+examplepano.jpg), builds it with the objects stage off (on: ``--objects``) and
+``remeasure_rounds`` N
 (default: the build's), and prints the focal length and
 :func:`dmpano.mosaic.score.score_panorama`'s summary. A measurement, not a test.
 """
@@ -32,6 +33,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rounds", type=int, default=None, help="remeasure_rounds")
     ap.add_argument("--work", type=Path, help="keep (and reuse) the sweep here")
+    ap.add_argument(
+        "--objects", action="store_true", help="with the objects stage (the default build)"
+    )
     a = ap.parse_args()
     work = a.work or Path(tempfile.mkdtemp(prefix="dmpano-hd-"))
     name = "bundled" if a.panorama == "bundled" else Path(a.panorama).stem
@@ -47,7 +51,7 @@ def main() -> int:
             seed=a.seed,
         )
         write_sweep(src, d, sweep, force=True)
-    cfg = BuildConfig(objects=ObjectsConfig(enabled=False))
+    cfg = BuildConfig(objects=ObjectsConfig(enabled=a.objects))
     if a.rounds is not None:
         cfg = replace(cfg, mosaic=replace(cfg.mosaic, remeasure_rounds=a.rounds))
     t = time.perf_counter()

@@ -349,3 +349,34 @@ def test_cameras_over_a_grid_on_smooth_gradients(tmp_path, caplog):
         rel_est = est[k].T @ est[0]
         off.append(np.degrees(np.linalg.norm(log_so3(rel_true @ rel_est.T))))
     assert np.median(off) < 0.2 and max(off) < 0.5, (np.median(off), max(off))
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_1280_px_turn_is_measured_again_finely_enough(tmp_path):
+    """bench/build.py's 1280x720 turn of puydesancy (seed 2: 3° a frame, 131 frames,
+    bounded wobble): its pairs and links measured again two octaves below the frames
+    (320 px wide, not 160), the panorama's local offsets against the true cylinder
+    spread by at most half a pixel (0.42 px when written; 0.57 px at 160 px, where a
+    smooth 0.45 px bend gathered at the turn's end)."""
+    import cv2
+
+    from dmpano.dynamic.config import ObjectsConfig
+    from dmpano.io import open_frames
+    from dmpano.mosaic.score import score_panorama
+    from dmpano.pipeline import BuildConfig, run_pipeline
+    from dmpano.synth import SweepConfig, write_sweep
+
+    cfg = SweepConfig(
+        width=1280, height=720, focal_px=1280.0, pan_speed_deg=3.0, max_pan_deg_per_frame=4.0,
+        seed=2,
+    )  # fmt: skip
+    write_sweep(shared_path("panoramas", "puydesancy.jpg"), tmp_path / "s", cfg)
+    res = run_pipeline(
+        open_frames(tmp_path / "s" / "sweep.mp4"), BuildConfig(objects=ObjectsConfig(enabled=False))
+    )
+    assert res.wraps
+    assert abs(res.geometry.focal / 1280.0 - 1.0) < 0.001, res.geometry.focal
+    score = score_panorama(res.panorama, cv2.imread(str(tmp_path / "s" / "cylinder.png")))
+    print(score.summary())
+    assert score.spread <= 0.5, score.summary()

@@ -822,7 +822,7 @@ def _solve_rotations(
     mc = run.config.mosaic
     side = max(working_size(w, h, run.config.motion.work_max_side, whole=True))
     level = 0
-    while side / 2**level > mc.remeasure_side:
+    while side / 2**level > mc.remeasure_side and level < mc.remeasure_max_level:
         level += 1
     again_config = replace(
         run.config.motion,

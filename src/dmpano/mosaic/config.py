@@ -77,7 +77,12 @@ class MosaicConfig:
     remeasure_side: int = _f(
         256,
         "the pairs and links are measured again on the finest pyramid level of the "
-        "working frames whose longer side is at most this (px)",
+        "working frames whose longer side is at most this (px) ...",
+    )
+    remeasure_max_level: int = _f(
+        2,
+        "... and at most this many octaves below the working frames (a 1280-px frame's "
+        "pairs measured at 160 px bent the panorama by up to 0.66 px, at 320 px 0.47)",
     )
     assumed_hfov_deg: float = _f(
         55.0, "horizontal field of view assumed for a pan that never closes the circle"
@@ -130,6 +135,12 @@ class MosaicConfig:
             "remeasure_side",
             "an integer >= 64",
             self.remeasure_side,
+        )
+        check_param(
+            isinstance(self.remeasure_max_level, int) and self.remeasure_max_level >= 0,
+            "remeasure_max_level",
+            "an integer >= 0",
+            self.remeasure_max_level,
         )
         check_param(self.band >= 8, "band", "an integer >= 8", self.band)
         check_param(
