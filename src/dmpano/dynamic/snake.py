@@ -11,8 +11,10 @@ recursion loops over points, each step a minimum over all ``m**5`` (start, previ
 current, next) combinations, compiled with Numba (the energy terms are NumPy). The
 current contour is always a candidate, so the energy never increases; passes stop when
 no point moves. By default a pass holds two consecutive points where they are instead of
-enumerating their pair (a 25th of the work; the pair held moves to the contour's other
-side in the next pass), which on the DAVIS clips gave the same masks as the exact pass.
+enumerating their pair (a 25th of the recursion; the pair held moves to the contour's
+other side in the next pass) and the passes run whole in one compiled call
+(:mod:`dmpano.dynamic.snake_kernels`): the same DAVIS F-measure on the five clips and the
+same boundary F on the sprite sweep as the exact passes, at a fifth of their time.
 
 Energy of the closed contour ``v_0 .. v_{n-1}`` (``d`` the mean spacing when placed)::
 

@@ -294,8 +294,10 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
 
 
 #: a re-registration that moves the pair by less than this (px of the analysed frames, on
-#: the central band) leaves the draft's difference image and regions standing: a tenth of
-#: the misregistration the threshold already allows for
+#: the central band) leaves the draft's difference image and regions standing: a quarter
+#: of the misregistration the threshold already allows for (a 848x480 clip re-registered
+#: at half its size: 0.1 px sent 247 of its 377 drafts to be analysed again, 0.25 px 98;
+#: the same DAVIS F either way)
 _SAME_MOTION_PX = 0.25
 
 
