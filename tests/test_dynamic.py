@@ -48,14 +48,19 @@ def _edge_energy(img: np.ndarray) -> np.ndarray:
     return -np.clip(mag / np.percentile(mag, 99.5), 0, 1).astype(np.float32)
 
 
-def test_snake_finds_a_non_convex_outline_from_a_noisy_start():
+def _noisy_star_start():
+    """The star, a start outside it (its mask grown by 4 px, 1 px of noise), the snake's
+    parameters and the image energy."""
     _, img = _star()
     grown = cv2.dilate(img, np.ones((9, 9), np.uint8)) > 127
     cs, _ = cv2.findContours(grown.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     start = resample_closed(cs[0][:, 0].astype(float), 3.0)
     start += np.random.default_rng(0).normal(0, 1.0, start.shape)
-    params = SnakeParams.automatic(start, 3.0)
-    emap = _edge_energy(img)
+    return img, start, SnakeParams.automatic(start, 3.0), _edge_energy(img)
+
+
+def test_snake_finds_a_non_convex_outline_from_a_noisy_start():
+    img, start, params, emap = _noisy_star_start()
     res = minimise(start, emap, params, max_iter=60)
     assert res.converged and res.iterations < 60
     assert np.all(np.diff(res.energies) <= 1e-9), res.energies  # never increases
@@ -608,13 +613,7 @@ def test_a_held_dp_pass_is_the_exact_minimum_with_its_pair_held(seed):
 def test_held_passes_find_the_outline_the_exact_ones_find():
     """The star from a noisy start: the held passes (the default) and the exact ones end
     on the same outline, to within the candidates' step."""
-    _, img = _star()
-    grown = cv2.dilate(img, np.ones((9, 9), np.uint8)) > 127
-    cs, _ = cv2.findContours(grown.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    start = resample_closed(cs[0][:, 0].astype(float), 3.0)
-    start += np.random.default_rng(0).normal(0, 1.0, start.shape)
-    params = SnakeParams.automatic(start, 3.0)
-    emap = _edge_energy(img)
+    img, start, params, emap = _noisy_star_start()
     held = minimise(start, emap, params, max_iter=60)
     exact = minimise(start, emap, params, max_iter=60, exact=True)
     assert held.converged and exact.converged
