@@ -428,12 +428,15 @@ def test_autolink_refuses_a_synthetic_texture(tour_bundles):
 
 @pytest.mark.shared
 def test_autolink_refuses_different_places(tour_bundles):
-    """examplepano against puydesancy: matches scatter, no link."""
+    """examplepano against puydesancy: matches scatter, no link, and far from one: under
+    half the inliers a link needs. (Not the score's half: of ORB's 20-31 matches, 2-4
+    agree by chance, 0.06-0.2 of them, as builds that differ in the sixth digit of the
+    focal length give.)"""
     for detector in ("sift", "orb"):
         cfg = AutolinkConfig(detector=detector)
         p = match_bundles(tour_bundles("hall"), tour_bundles("ridge"), cfg)
         print(f"{detector}: {p.reason}")
-        assert not p.accepted and p.score < cfg.min_score / 2 and p.inliers < cfg.min_inliers
+        assert not p.accepted and p.score < cfg.min_score and p.inliers < cfg.min_inliers / 2
 
 
 def test_autolink_uses_the_zoom_levels(tour_bundles, tmp_path):

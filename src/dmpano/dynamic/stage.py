@@ -295,9 +295,8 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
 
 #: a re-registration that moves the pair by less than this (px of the analysed frames, on
 #: the central band) leaves the draft's difference image and regions standing: a quarter
-#: of the misregistration the threshold already allows for (a 848x480 clip re-registered
-#: at half its size: 0.1 px sent 247 of its 377 drafts to be analysed again, 0.25 px 98;
-#: the same DAVIS F either way)
+#: of the misregistration the threshold already allows for (0.1 px sent 118 of the 377
+#: drafts of a 848x480 clip to be analysed again, 0.25 px 32; the same DAVIS F either way)
 _SAME_MOTION_PX = 0.25
 
 
@@ -447,14 +446,14 @@ def find_objects(
             return False
         if t + 1 not in window:
             return False
-        # at the size the objects are analysed at (the difference images it serves; the
-        # cameras measure the pairs again later, objects left out, on a coarser level):
-        # a 848x480 clip's pairs registered at 424x240 cost a quarter
-        small = replace(motion_config, work_max_side=max(window[t].shape[:2]))
+        # at the motion stage's own size: the result replaces the pair's motion, which the
+        # chain, the closure and the cameras read (registered at the analysed size
+        # instead, a quarter of the work on a 848x480 clip, a full turn of 480x640 stills
+        # 20° apart came out with a focal length 6 % short)
         again = register_pair(
-            prepare(full.get(t, window[t]), small),
-            prepare(full.get(t + 1, window[t + 1]), small),
-            small,
+            prepare(full.get(t, window[t]), motion_config),
+            prepare(full.get(t + 1, window[t + 1]), motion_config),
+            motion_config,
             # from the pair's motion: the objects pulled it by a pixel or so, which the
             # re-match from init_level reaches; the full search from no motion cost 60 %
             # more and moved more drafts' motions past _SAME_MOTION_PX (three walkers of up
