@@ -623,13 +623,7 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
         problem, model, ratios, step = _solve_rotations(
             run, motion, chain, closure, geo.focal, objects, reading
         )
-        if _refuted(
-            closure,
-            model,
-            problem,
-            chain.focal or geo.focal,
-            read,
-        ):
+        if _refuted(closure, model, problem, chain.focal or geo.focal, read):
             closure = None
             continue
         cylinder, model, focal_source, sigma = _project(
@@ -821,14 +815,11 @@ def _solve_rotations(
     step = 0.0
     mc = run.config.mosaic
     side = max(working_size(w, h, run.config.motion.work_max_side, whole=True))
-    level = 0
-    while side / 2**level > mc.remeasure_side and level < mc.remeasure_max_level:
-        level += 1
     again_config = replace(
         run.config.motion,
         direct_band_frac=mc.remeasure_band_frac,
         direct_sigma_frac=mc.remeasure_band_frac / 2.0,
-        direct_level=level,
+        direct_level=mc.remeasure_level(side),
     )
     for _ in range(mc.remeasure_rounds):
         frames = run.frames_again(motion.motions)

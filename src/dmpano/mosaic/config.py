@@ -93,6 +93,15 @@ class MosaicConfig:
         pan whose own focal length could not be measured."""
         return width / (2.0 * math.tan(math.radians(self.assumed_hfov_deg) / 2.0))
 
+    def remeasure_level(self, side: int) -> int:
+        """The pyramid level the pairs and links are measured again on, for working frames
+        whose longer side is ``side`` px: the finest at most ``remeasure_side`` long, and
+        at most ``remeasure_max_level`` octaves down."""
+        level = 0
+        while side / 2**level > self.remeasure_side and level < self.remeasure_max_level:
+            level += 1
+        return level
+
     def __post_init__(self) -> None:
         check_param(self.strip_blend >= 0, "strip_blend", "an integer >= 0", self.strip_blend)
         check_param(

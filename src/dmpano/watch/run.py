@@ -293,8 +293,8 @@ def watch(
     result: WatchResult | None = None
     detector: ChangeDetector | None = None
     start = time.perf_counter()
-    last: list[Camera] = []  # the last two placed cameras (track pixels), newest last
-    last_t: list[int] = []  # ... and their frames
+    last: list[tuple[int, Camera]] = []  # the last two placed frames and cameras (track
+    # pixels), newest last
     for t, (image, fps) in enumerate(frames):
         h, w = image.shape[:2]
         if result is None:
@@ -312,16 +312,11 @@ def watch(
         st, sc = small_t.shape[1] / w, small_c.shape[1] / w  # working pixels per pixel
         grey_c = to_grey(small_c)
         found, view, light = None, None, None
-        if last and t - last_t[-1] > max(1, round(config.coast_s * fps)):
-            last, last_t = [], []  # lost too long: the camera may be anywhere by now
+        if last and t - last[-1][0] > max(1, round(config.coast_s * fps)):
+            last = []  # lost too long: the camera may be anywhere by now
         if last:
-            two = len(last) > 1
-            pred = predict(
-                last[-1],
-                last[-2] if two else None,
-                steps=t - last_t[-1],
-                apart=last_t[-1] - last_t[-2] if two else 1,
-            )
+            (t1, cam1), (t0, cam0) = last[-1], last[0]
+            pred = predict(cam1, cam0 if t0 < t1 else None, steps=t - t1, apart=max(t1 - t0, 1))
             # from the motion continued when there is one, else (or when that fails)
             # searching the §2.2 hierarchy from its coarsest level; grey levels first,
             # then local contrast (another day's light), on a larger frame: its finer
@@ -354,8 +349,7 @@ def watch(
                 got = replace(got, camera=_scaled(got.camera, st / sf))
             found, view = _checked(ref, got, grey_c, sc / st, config)
         if found.ok:
-            last = [*last, found.camera][-2:]
-            last_t = [*last_t, t][-2:]
+            last = [*last, (t, found.camera)][-2:]
             cam = _scaled(found.camera, 1 / st)
             placed = Placed(
                 cam,
