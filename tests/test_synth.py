@@ -709,6 +709,33 @@ def test_h264_video_round_trips_as_a_phone_writes_it(tmp_path, pano, bitrate):
     assert ok and psnr(first, cv2.imread(str(truth.frame_path(0)))) > 30.0
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="no ffmpeg on PATH (apt install ffmpeg)")
+def test_one_sweep_is_one_h264_video(tmp_path, pano):
+    """A seed gives one video: with x264's threads, its rate control depends on their
+    timing, and two encodes of this 201-frame turn differed in 118 frames (hard sweep 17's
+    in 235 of 246), so a test on a lossy sweep saw another input on every run. (Shorter
+    sweeps, 85 frames, came out the same either way.)"""
+    cfg = SweepConfig(pan_deg=360, overlap_deg=0, wobble="drift", tilt_deg=6.0)  # 384 x 288
+    decoded = []
+    for k in range(2):
+        write_sweep(pano, tmp_path / str(k), cfg, video="h264", bitrate="3.5M", cylinder=False)
+        cap = cv2.VideoCapture(str(tmp_path / str(k) / "sweep.mp4"))
+        frames = []
+        try:
+            ok, frame = cap.read()
+            while ok:
+                frames.append(frame)
+                ok, frame = cap.read()
+        finally:
+            cap.release()
+        decoded.append(np.stack(frames))
+    assert len(decoded[0]) >= 180
+    assert decoded[0].shape == decoded[1].shape
+    differ = [i for i, (a, b) in enumerate(zip(*decoded, strict=True)) if not np.array_equal(a, b)]
+    assert not differ, f"{len(differ)} of {len(decoded[0])} frames differ"
+
+
 def test_h264_needs_ffmpeg_and_a_valid_bitrate(tmp_path, pano, monkeypatch):
     cfg = SweepConfig(pan_deg=4, overlap_deg=0, **SMALL)
     with pytest.raises(ParameterError, match="bitrate: expected None unless"):

@@ -941,6 +941,10 @@ class _FfmpegH264:
             "-r", f"{fps:g}", "-i", "pipe:0",
             "-c:v", "libx264", "-preset", "medium", "-profile:v", "high",
             "-pix_fmt", "yuv420p", "-g", str(max(1, round(fps))), *rate,
+            # one thread: x264's threaded rate control depends on the threads' timing, and
+            # two encodes of one sweep differed in 54 of 246 frames (a seed must give one
+            # video); it costs some 3 s a 246-frame sweep at 384 x 288
+            "-threads", "1",
             "-movflags", "+faststart", "-f", "mp4", str(path),
         ]  # fmt: skip
         # ffmpeg's stderr, read on failure; closed by release() / abort()
