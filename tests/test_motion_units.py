@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -368,3 +369,26 @@ def test_a_motion_json_with_skipped_frames_is_scored_over_its_spans():
     assert score_motion_json(doc, true, W, H).max < 1e-9
     doc["frames"][2]["to_prev"] = true[3].tolist()  # the last step only: off by true[2]
     assert score_motion_json(doc, true, W, H).errors[1] > 1.0
+
+
+def test_a_centre_band_without_x_gradient_is_widened():
+    """The direct refinement's band on a frame whose centre holds only a horizontal line
+    on a smooth gradient (test-sphere's: it says nothing of the pan) is widened
+    ``direct_wide_factor`` times; on a textured frame it keeps its width."""
+    from dmpano.motion.pair import prepare
+    from dmpano.motion.refine import x_energy
+
+    rng = np.random.default_rng(5)
+    h, w = 288, 384
+    ramp = np.tile(np.linspace(60.0, 140.0, w), (h, 1)) + rng.normal(0.0, 2.0, (h, w))
+    ramp[140:142] = 250.0  # the grid line
+    smooth = np.clip(ramp, 0, 255).astype(np.uint8)
+    textured = cv2.GaussianBlur(rng.integers(0, 256, (h, w)).astype(np.uint8), (0, 0), 1.5)
+    cfg = MotionConfig()
+    narrow = cfg.direct_band_frac * w
+    for image, factor in ((smooth, cfg.direct_wide_factor), (textured, 1.0)):
+        band = prepare(image, cfg).band(cfg.direct_level, cfg)
+        assert abs((band.x1 - band.x0) - factor * narrow) <= 2, (band.x1 - band.x0, factor)
+    plain = replace(cfg, direct_min_x_energy=0.0)
+    off = prepare(smooth, plain).band(cfg.direct_level, plain)
+    assert x_energy(off) < cfg.direct_min_x_energy and off.x1 - off.x0 <= narrow + 2

@@ -88,6 +88,17 @@ class MotionConfig:
     direct_sigma_frac: float = _f(
         0.04, "sigma of the direct refinement's centre-column weight, as a fraction of the width"
     )
+    # test-sphere.jpg's bands (grid lines across, smooth gradients) held 0.35-0.55 against
+    # 2.5-55 on the natural hard sweeps and 10-110 on the real clips; widened 4x, hard sweep
+    # 5's turn came out 0.05 % long instead of 4.3 % short
+    direct_min_x_energy: float = _f(
+        1.0,
+        "a band whose weighted mean squared x gradient (grey levels per px, squared) is "
+        "below this says nothing of the pan: it is widened direct_wide_factor times",
+    )
+    direct_wide_factor: float = _f(
+        4.0, "how many times a band without x gradient is widened (band and sigma)"
+    )
     direct_level: int = _f(0, "finest pyramid level the direct refinement runs on")
     direct_levels: int = _f(1, "how many levels the direct refinement runs on, coarse to fine")
     direct_prior: float = _f(
@@ -127,7 +138,8 @@ class MotionConfig:
         True,
         "wide-baseline start: a pair the block matching finds no overlap for (stills 15-40 "
         "deg apart) is refined again from ORB feature matches (a RANSAC homography read as "
-        "a similarity near the centre column) or, failing them, a coarse phase correlation",
+        "a similarity near the centre column) or, failing them, a coarse phase correlation, "
+        "and from the previous pair's motion; the smallest residual wins",
     )
     wide_features: int = _f(1500, "ORB features detected per frame by the wide-baseline start")
     wide_side: int = _f(
@@ -186,6 +198,18 @@ class MotionConfig:
             "direct_band_frac",
             "a fraction in (0, 1]",
             self.direct_band_frac,
+        )
+        check_param(
+            self.direct_min_x_energy >= 0,
+            "direct_min_x_energy",
+            "a number >= 0",
+            self.direct_min_x_energy,
+        )
+        check_param(
+            self.direct_wide_factor >= 1.0,
+            "direct_wide_factor",
+            "a number >= 1",
+            self.direct_wide_factor,
         )
         check_param(
             self.match_finest_level >= 0,

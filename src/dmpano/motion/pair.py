@@ -12,7 +12,7 @@ from dmpano.errors import check_param
 from dmpano.geometry import Similarity, affine_inverse, centring
 from dmpano.motion.blockmatch import Grid, build_pyramid, coarsest_level, match_hierarchy
 from dmpano.motion.config import MotionConfig
-from dmpano.motion.refine import BandModel, band_model, refine_direct
+from dmpano.motion.refine import BandModel, band_model, refine_direct, x_energy
 from dmpano.motion.result import PairResult, PairStatus
 from dmpano.motion.robust import block_aperture, block_gradient, confidence, robust_similarity
 
@@ -116,10 +116,16 @@ class Prepared:
         return self._aperture[key]
 
     def band(self, level: int, config: MotionConfig) -> BandModel:
+        """The direct refinement's centre band on ``level`` (cached): widened
+        ``direct_wide_factor`` times when the narrow one has next to no x gradient (a
+        smooth gradient crossed by a horizontal line measures the pan by noise alone)."""
         if level not in self._bands:
-            self._bands[level] = band_model(
-                self.pyr[level], level, config.direct_band_frac, config.direct_sigma_frac
-            )
+            frac, sigma = config.direct_band_frac, config.direct_sigma_frac
+            model = band_model(self.pyr[level], level, frac, sigma)
+            k = config.direct_wide_factor
+            if k > 1.0 and x_energy(model) < config.direct_min_x_energy:
+                model = band_model(self.pyr[level], level, min(1.0, k * frac), k * sigma)
+            self._bands[level] = model
         return self._bands[level]
 
     def as_float(self, level: int) -> np.ndarray:

@@ -101,6 +101,14 @@ def band_model(grey: np.ndarray, level: int, band_frac: float, sigma_frac: float
     )
 
 
+def x_energy(model: BandModel) -> float:
+    """The band's mean squared x gradient under its weight (grey levels per level pixel,
+    squared): how much the band can say about a pan."""
+    w = model.weight.reshape(-1)
+    gx = model.jac[2]
+    return float(np.dot(w, gx * gx) / max(float(w.sum()), 1e-12))
+
+
 #: rows and columns of the cells that summarise where a band's information lies
 INFO_CELLS = (8, 2)
 

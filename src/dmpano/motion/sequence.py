@@ -90,10 +90,10 @@ def _register(
     does not zoom takes none of these paths.
 
     With ``wide_init``: a pair the full search finds no overlap for, or registers with a
-    doubtful residual, also gets the wide-baseline start
-    (:func:`dmpano.motion.wide.register_wide`); of it and the re-zoomed match, the
-    registered one with the smaller residual wins, and when neither registers, the reason
-    says what each found."""
+    doubtful residual (after re-zooming, when it zoomed), also gets the wide-baseline start
+    (:func:`dmpano.motion.wide.register_wide`), and one without overlap a start from the
+    previous pair's motion; of these and the re-zoomed match, the registered one with the
+    smallest residual wins, and when none registers, the reason says what each found."""
     typical = float(np.median(residuals)) if residuals else float("inf")
     if config.rezoom and history and _zooming(history[-1], config):
         guess = _rezoom(prev, cur, history[-1], config, "predicted")
@@ -108,10 +108,12 @@ def _register(
         if config.rezoom and result.ok and _zooming(result.theta, config):
             alt = _rezoom(prev, cur, result.theta, config, "from the full search")
             if alt.ok and alt.residual_sad < result.residual_sad:
-                return alt
+                result = alt
         if config.wide_init and result.residual_sad > config.correction_sad_ratio * typical:
             # still doubtful (low texture, where the blocks can lock on a wrong motion: a
-            # lake under sky, 7 px off with 3x the typical residual): the features decide
+            # lake under sky, 7 px off with 3x the typical residual; a fast step over
+            # test-sphere's gradients read as a zoom of 1.06 and re-zoomed, 20 px off with
+            # twice the typical residual): the features decide
             alt = register_wide(prev, cur, config)
             if alt.ok and alt.residual_sad < result.residual_sad:
                 return alt
@@ -120,6 +122,12 @@ def _register(
     # large for the blocks), and the wide-baseline start (a step beyond the coarsest
     # level's search window, stills taken while turning); the smaller residual wins
     tried = []
+    if config.wide_init and history:
+        # and from the previous pair's motion: a frame of a few lines on smooth gradients
+        # (test-sphere) had too few textured blocks for the full search at a 6 px step,
+        # and the features' similarity, of scale 0.82, was 22 px off; from the previous
+        # motion, 0.8 px
+        tried.append(register_pair(prev, cur, config, init=history[-1]))
     if config.rezoom:
         tried.append(_rezoom(prev, cur, result.theta, config, "from the full search"))
     if config.wide_init:

@@ -23,6 +23,7 @@ returned as :class:`~dmpano.geometry.Similarity` in full-resolution centred coor
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -42,6 +43,9 @@ RANSAC_PX = 3.0
 MAX_SCALE = 1.5
 #: phase correlation runs on the pyramid level whose longer side fits in this
 PHASE_SIDE = 256
+#: RANSAC samples of a rotation fit (two matches each: with a third of the matches
+#: inliers, the chance that none is all inliers is 1e-16)
+ROTATION_SAMPLES = 300
 
 
 @dataclass(frozen=True)
@@ -132,8 +136,48 @@ def _match(ref: Prepared, cur: Prepared, level: int, config: MotionConfig):
     return (src, dst), ""
 
 
+def _rotation_homography(
+    src: np.ndarray, dst: np.ndarray, focal: float, width: int, height: int
+) -> tuple[np.ndarray | None, int]:
+    """The homography ``K R K^-1`` (src -> dst pixels, a ``width x height`` level, focal
+    length ``focal`` in its pixels) of the camera rotation R that the most matches fit
+    (2-match RANSAC samples, :data:`ROTATION_SAMPLES` of them, each fitted by Kabsch's SVD
+    on the matches' rays; then refitted twice on the inliers), and its inlier count."""
+    c = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
+
+    def rays(p: np.ndarray) -> np.ndarray:
+        v = np.column_stack([(p - c) / focal, np.ones(len(p))])
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    def kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # (..., M, 3) -> (..., 3, 3)
+        u, _, vt = np.linalg.svd(np.swapaxes(a, -1, -2) @ b)
+        d = np.ones(u.shape[:-1])
+        d[..., 2] = np.sign(np.linalg.det(u @ vt))
+        return np.swapaxes((u * d[..., None, :]) @ vt, -1, -2)  # R @ a_k ~ b_k
+
+    ra, rb = rays(src), rays(dst)
+    # seeded: the same matches give the same start in every run
+    pick = np.random.default_rng(0).integers(0, len(ra), (ROTATION_SAMPLES, 2))
+    pick = pick[pick[:, 0] != pick[:, 1]]
+    rots = kabsch(ra[pick], rb[pick])  # (S, 3, 3)
+    err = np.linalg.norm(ra @ np.swapaxes(rots, 1, 2) - rb[None], axis=2) * focal  # (S, M)
+    inl = err[int(np.argmax((err < RANSAC_PX).sum(axis=1)))] < RANSAC_PX
+    for _ in range(2):
+        if inl.sum() < 2:
+            return None, int(inl.sum())
+        rot = kabsch(ra[inl], rb[inl])
+        inl = np.linalg.norm(ra @ rot.T - rb, axis=1) * focal < RANSAC_PX
+    k = np.array([[focal, 0.0, c[0]], [0.0, focal, c[1]], [0.0, 0.0, 1.0]])
+    hom = k @ rot @ np.linalg.inv(k)
+    return hom / hom[2, 2], int(inl.sum())
+
+
 def feature_seed(
-    ref: Prepared, cur: Prepared, config: MotionConfig, max_scale: float = MAX_SCALE
+    ref: Prepared,
+    cur: Prepared,
+    config: MotionConfig,
+    max_scale: float = MAX_SCALE,
+    focal: float | None = None,
 ) -> tuple[WideSeed | None, str]:
     """The similarity current -> reference from ORB matches, or None and why (a scale
     outside ``[1 / max_scale, max_scale]`` is taken for a mismatch).
@@ -143,6 +187,12 @@ def feature_seed(
     matches there is off by degrees of roll), so the start is the similarity nearest to
     that homography where the frame's centre column lands. When the homography fails, a
     similarity is fitted to the matches directly (``cv2.estimateAffinePartial2D``).
+
+    With the ``focal`` length known (full-resolution px), the matches are fitted with a
+    camera rotation instead: three parameters where a homography has eight, which the
+    matches of a sparse scene (a few lines and labels, all on two or three lines of the
+    frame) fit in a degenerate way (a return of test-sphere.jpg: its homography's
+    similarity had a scale of 1.24 for the true 1.00, the rotation's 1.00).
 
     Returns
     -------
@@ -155,12 +205,19 @@ def feature_seed(
         return None, why
     src, dst = got
     m_level = None
-    hom, inl = cv2.findHomography(src, dst, cv2.RANSAC, RANSAC_PX, maxIters=2000, confidence=0.995)
-    n = 0 if inl is None else int(inl.sum())
-    if hom is not None and n >= config.wide_min_inliers and np.linalg.det(hom[:2, :2]) > 0:
-        h, w = ref.pyr[lv].shape
-        m_level = _similarity_near_centre(hom / hom[2, 2], w, h)
+    h, w = ref.pyr[lv].shape
+    if focal is not None:
+        f_level = focal * (ref.pyr[0].shape[1] / ref.width) / 2.0**lv
+        hom, n = _rotation_homography(src, dst, f_level, w, h)
+        how = f"{n} of {len(src)} ORB matches fit one rotation"
+    else:
+        hom, inl = cv2.findHomography(
+            src, dst, cv2.RANSAC, RANSAC_PX, maxIters=2000, confidence=0.995
+        )
+        n = 0 if inl is None else int(inl.sum())
         how = f"{n} of {len(src)} ORB matches fit one homography"
+    if hom is not None and n >= config.wide_min_inliers and np.linalg.det(hom[:2, :2]) > 0:
+        m_level = _similarity_near_centre(hom / hom[2, 2], w, h)
     if m_level is None:
         m, inl = cv2.estimateAffinePartial2D(
             src,
@@ -176,6 +233,9 @@ def feature_seed(
             return None, f"{n} of {len(src)} ORB matches agree (< {config.wide_min_inliers})"
         m_level = np.vstack([m, [0.0, 0.0, 1.0]])
         how = f"{n} of {len(src)} ORB matches fit one similarity"
+    if not np.all(np.isfinite(m_level)) or math.hypot(m_level[0, 0], m_level[0, 1]) < 1e-6:
+        # the fit collapsed (every inlier on one point of a sparse scene): no start
+        return None, f"{how}, whose similarity is degenerate"
     seed = _to_seed(m_level, lv, ref)
     if not 1.0 / max_scale <= seed.s <= max_scale:
         return None, f"the ORB matches' similarity has an implausible scale {seed.s:.2f}"
