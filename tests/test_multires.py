@@ -136,6 +136,23 @@ def test_small_zooms_are_not_segments():
     assert len(find_zoom_spans(to_prev, ok, 192, 144, MultiresConfig(min_zoom=1.05))) == 1
 
 
+def test_a_scale_that_drifts_over_a_long_pan_is_no_zoom():
+    """Pairs of frames of few textured blocks (test-sphere: grid lines on smooth gradients)
+    drift in scale: x1.22 over 53 pairs in which the camera turned 2.2 frame widths, which
+    the frames themselves did not show. A zoom's frames follow it (the synthetic zooms'
+    ramps: under 0.1 frame widths): the same scale over a pan of 0.3 widths is a zoom."""
+    w, h = 192, 144
+    for pan, zooms in ((8.0, False), (1.0, True)):  # px a pair: 2.2 and 0.28 widths
+        to_prev = [np.eye(3)]
+        for t in range(1, 160):
+            s = 1.0038 if 40 <= t < 93 else 1.0
+            to_prev.append(Similarity(tu=pan, s=s).pixel_matrix(w, h))
+        spans = find_zoom_spans(np.array(to_prev), np.ones(160, bool), w, h)
+        assert bool(spans) == zooms, (pan, spans)
+        if zooms:
+            assert spans[0].zoom == pytest.approx(1.0038**53, rel=0.02)
+
+
 def test_config_is_validated():
     with pytest.raises(ParameterError, match="level_ratio"):
         MultiresConfig(level_ratio=1.0)

@@ -27,6 +27,11 @@ class MultiresConfig:
     max_hold: int = _f(
         30, "most frames a zoom may hold still between two ramps and stay one segment"
     )
+    max_ramp_pan: float = _f(
+        1.0,
+        "most frame widths the camera may pan over a segment's zooming pairs (a scale "
+        "accumulated over a longer pan is the pairs' drift, not a zoom)",
+    )
     base_tolerance: float = _f(
         1.02, "frames of a segment within this scale of its base frame stay in the panorama"
     )
@@ -40,6 +45,7 @@ class MultiresConfig:
         check_param(self.smooth >= 1, "smooth", "an integer >= 1", self.smooth)
         check_param(self.min_zoom > 1.0, "min_zoom", "a number > 1", self.min_zoom)
         check_param(self.max_hold >= 0, "max_hold", "an integer >= 0", self.max_hold)
+        check_param(self.max_ramp_pan > 0, "max_ramp_pan", "a positive number", self.max_ramp_pan)
         check_param(
             self.base_tolerance >= 1.0, "base_tolerance", "a number >= 1", self.base_tolerance
         )

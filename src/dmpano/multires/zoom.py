@@ -166,6 +166,11 @@ def find_zoom_spans(
         if len(strong):
             runs.append((a + int(strong[0]), a + int(strong[-1])))
     cum = np.cumsum(z)  # log accumulated scale, frame t relative to frame 0
+    # how far (px) each pair moves the frame's content
+    shift = np.zeros(n)
+    for t in np.flatnonzero(ok[1:]) + 1:
+        th = Similarity.from_pixel_matrix(to_prev[t], width, height)
+        shift[t] = math.hypot(th.tu, th.tv)
     away = 0.5 * math.log(config.min_zoom)
     spans: list[ZoomSpan] = []
     prev_end = 0  # end of the previous zoom (the pan frames since are at one scale)
@@ -198,6 +203,13 @@ def find_zoom_spans(
             # back at base scale: what is left is the pairs' drift, spread along the segment
             log_scale = log_scale - np.linspace(0.0, log_scale[-1], len(log_scale))
         if np.ptp(log_scale) < math.log(config.min_zoom):
+            continue
+        ramp = [t for t in range(first + 1, last + 1) if abs(z[t]) > thr]
+        turned = float(sum(shift[t] for t in ramp)) / width
+        if turned > config.max_ramp_pan:
+            # the camera turned a long way while "zooming": the pairs' scale drifted over
+            # frames of few textured blocks (test-sphere: x1.22 over 2.2 frame widths,
+            # where the frames themselves show none), not a zoom, which its frames follow
             continue
         spans.append(ZoomSpan(first=first, last=last, log_scale=log_scale, base=base))
     return spans
