@@ -252,16 +252,98 @@ def _test_sphere_build(tmp_path, i: int, caplog):
     return res, load_truth(tmp_path / "s")
 
 
+@pytest.mark.shared
+def test_a_sparse_return_is_seeded_by_a_rotation_where_a_homography_degenerates():
+    """Hard sweep 17 (test-sphere: grid lines and labels on smooth gradients) returns 12.5°
+    higher than frame 0 and rolled 6.5°. Its ORB matches lie on two or three lines of the
+    frame: a homography's eight parameters fit them in a degenerate way (its similarity's
+    scale 1.24 for the true 1.00, and the match fails), a rotation's three do not."""
+    from dmpano.mosaic.closure import match_histogram, match_return
+    from dmpano.motion import MotionConfig
+    from dmpano.motion.pair import prepare
+    from dmpano.motion.wide import feature_seed
+    from dmpano.synth import HARD_PANORAMAS, hard_family, render_sweep
+    from dmpano.synth.truth import frame_of_closure
+
+    assert HARD_PANORAMAS[17 % 3] == "test-sphere.jpg"
+    sweep = render_sweep(shared_path("panoramas", "test-sphere.jpg"), hard_family(18)[17])
+    truth = sweep.truth
+    e = frame_of_closure(truth)
+    first, ret = sweep[0].image, sweep[e].image
+    true = relative_homography(truth.K[0], truth.R[0], truth.K[e], truth.R[e])
+    ref, cur = prepare(match_histogram(ret, first)), prepare(first)
+    plain, _ = feature_seed(ref, cur, MotionConfig())
+    assert plain is None or band_error(plain.theta.pixel_matrix(W, H), true, W, H) > 12.0
+    seed, how = feature_seed(ref, cur, MotionConfig(), focal=F)
+    assert seed is not None, how
+    assert band_error(seed.theta.pixel_matrix(W, H), true, W, H) < 8.0
+    found = match_return(first, ret, e, [1.03 * F])  # the pan's guess, a little long
+    assert found is not None and found.homography is not None
+    assert band_error(found.homography, true, W, H) < 1.0
+
+
+def _sweep_17(tmp_path, caplog, monkeypatch=None):
+    """Hard sweep 17 built (see :func:`_test_sphere_build`), with, when ``monkeypatch`` is
+    given, the closure search's returns cut to the earliest that passed. Returns the
+    result, the truth and the true yaw (degrees from frame 0) of every return that passed."""
+    from dmpano.mosaic.closure import ClosureSearch
+
+    passed = []
+    resolve = ClosureSearch.resolve
+
+    def spy(self):
+        best = resolve(self)
+        returns = [c for c in (best, *self.alternatives) if c is not None]
+        passed.extend(returns)
+        if monkeypatch is not None and returns:
+            self.closure = min(returns, key=lambda c: c.frame)
+            self.alternatives = ()
+        return self.closure
+
+    mp = monkeypatch or pytest.MonkeyPatch()
+    mp.setattr(ClosureSearch, "resolve", spy)
+    try:
+        res, truth = _test_sphere_build(tmp_path, 17, caplog)
+    finally:
+        if monkeypatch is None:
+            mp.undo()
+    yaw = np.abs(np.asarray(truth.yaw_deg) - truth.yaw_deg[0])
+    return res, truth, [float(yaw[res.motions[c.frame].index]) for c in passed]
+
+
 @pytest.mark.slow
 @pytest.mark.shared
-def test_a_false_closing_match_is_refused(tmp_path, caplog):
-    """test-sphere is a grid every 45° over smooth gradients: on hard sweep 17 frame 150,
-    some 90° before the return, matches frame 0, and the loop it closes is a turn of the
-    wrong length (a focal length of about 234 px for the true 384). Neither the open
-    solve nor the frames' perspective allow it: the match is refused and the pan left
-    open, rather than a panorama torn apart."""
-    res, _ = _test_sphere_build(tmp_path, 17, caplog)
-    assert "taken as a false match" in caplog.text
+def test_a_turn_closes_on_its_true_return_where_the_scene_repeats(tmp_path, caplog):
+    """test-sphere is a grid every 45° over smooth gradients; hard sweep 17 returns 12.5°
+    higher than frame 0 and rolled 6.5°, its last frame. Frames a grid cell early match
+    frame 0 as well as the thumbnails can tell, and one once closed the turn 35° short (a
+    focal length of 333 px for the true 384; then refused, the pan left open). Every
+    return that passes near a turn is kept now and tried best first, a refuted one
+    dropped; and when none stands, the frames the open pan's cameras place a turn on are
+    matched in full: the true return closes it. Its length then holds as well as the pairs
+    do: one fast step read as a zoom of 1.06 and re-zoomed, 20 px off, made it 0.9 % long
+    until a re-zoomed pair with a doubtful residual went to the features too."""
+    res, truth, yaws = _sweep_17(tmp_path, caplog)
+    geo = res.geometry
+    assert geo.wraps and geo.closure is not None, (yaws, caplog.text)
+    yaw = abs(truth.yaw_deg[res.motions[geo.closure.frame].index] - truth.yaw_deg[0])
+    print(f"closed at {yaw:.1f}° (passed: {yaws}), f {geo.focal:.2f} px")
+    assert abs(yaw - 360.0) < 12.0, (yaw, yaws)
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.005, (geo.focal, yaw, yaws)
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_false_closing_match_is_refused(tmp_path, caplog, monkeypatch):
+    """Hard sweep 17's earliest return that passes lies a grid cell (about 35°) before the
+    true one: taken alone as the closing match, its loop is a turn of the wrong length,
+    which neither the open solve nor the frames' perspective allow. It is refused and,
+    with no return looked for where the open cameras place it, the pan left open, rather
+    than a panorama torn apart."""
+    monkeypatch.setattr("dmpano.pipeline._return_by_geometry", lambda *a: None)
+    res, _, yaws = _sweep_17(tmp_path, caplog, monkeypatch)
+    assert yaws and min(yaws) < 340.0, yaws  # a false return passed (the case tested)
+    assert "taken as a false match" in caplog.text and "the pan is left open" in caplog.text
     assert not res.geometry.wraps and res.geometry.closure is None
 
 
@@ -277,6 +359,20 @@ def test_a_true_closing_match_is_kept_where_the_open_solve_is_long(tmp_path, cap
     geo = res.geometry
     assert geo.wraps and geo.closure is not None, caplog.text
     assert abs(geo.focal / truth.focal[0] - 1) < 0.02, geo.focal
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_scale_drifting_over_a_fast_pan_is_not_taken_for_a_zoom(tmp_path, caplog):
+    """Hard sweep 14 (test-sphere): over its first 68 frames, 4° a frame, the pairs' scale
+    drifts to x1.22 while the camera turns 2.2 frame widths. Read as a zoom, those frames
+    were rescaled (frame 0 by 1.16, the closing match with it) and the turn closed 3.2 %
+    short; no zoom's frames turn that far, and the turn now closes within 0.5 %."""
+    res, truth = _test_sphere_build(tmp_path, 14, caplog)
+    geo = res.geometry
+    assert geo.wraps and geo.closure is not None, caplog.text
+    assert geo.zoom is None or np.allclose(geo.zoom, 1.0), geo.zoom
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.005, geo.focal
 
 
 @pytest.mark.slow
@@ -336,7 +432,9 @@ def test_cameras_over_a_grid_on_smooth_gradients(tmp_path, caplog):
     most a horizontal grid line, so a pair measured again there says nothing of the pan;
     measured again over the whole overlap, where the vertical lines are, the cameras are
     within a fifth of a degree of the truth at the median and half a degree at worst
-    (measured: 0.06° and 0.09°; 0.63° and 1.9° with the pairs' own band)."""
+    (measured: 0.06° and 0.09°; 0.63° and 1.9° with the pairs' own band). Near its end a
+    6 px step found no overlap in the full search and the features read it with a scale
+    of 0.82, 22 px off (the last cameras 2.7° off): from the previous pair's motion, 0.8 px."""
     res, truth = _test_sphere_build(tmp_path, 8, caplog)
     geo = res.geometry
     assert geo.wraps, caplog.text

@@ -111,6 +111,19 @@ READING_PAIRS = 20
 #: false ones, a repetitive scene matched a grid cell off): beyond it the match is false
 MAX_CLOSURE_FOCAL_OFF = 0.08
 
+#: closing matches tried at most, best first, before the pan is left open (each costs a
+#: solve of the cameras; a grid every 45° passes at most two returns near a turn)
+MAX_RETURNS = 3
+
+#: a return looked for where the open pan's cameras place it (:func:`_return_by_geometry`):
+#: the frames nearest every RETURN_STEP_DEG of the turn's uncertainty (twice the focal
+#: length's relative error times 360°, at most RETURN_MAX_HALF_DEG either way; a frame
+#: overlaps frame 0 enough for the match some 10° either side), RETURN_UNKNOWN_FOCAL the
+#: relative error without a reading of the frames' perspective
+RETURN_STEP_DEG = 5.0
+RETURN_MAX_HALF_DEG = 15.0
+RETURN_UNKNOWN_FOCAL = 0.05
+
 #: widest span (degrees) a pan that never closed the circle may be given (a wider one has
 #: more than a turn of frames whose return was not matched: its focal length is capped)
 MAX_OPEN_SPAN_DEG = 359.0
@@ -467,11 +480,14 @@ def _motion(run: _Run, debug_dir: Path | None) -> MotionStage:
                 focal_hint=lambda: estimate_focal_links(links, w, h),
             )
             first = fm.frame  # frame 0 as prepared for matching, kept for the closure
-            pan = 0.0
+            pan = turned = 0.0
         else:
             p_t = p_t @ fm.result.to_prev
             pan = apply_homography(p_t, np.array([[cx, cy]]))[0, 0] - cx
-            search.offer(pos, image, pan)
+            # the search's pan: the pairs' shifts, each in its own frame's pixels (the
+            # chain's scale drifts, 25 % long over a drifting turn)
+            turned += cx - apply_homography(fm.result.to_prev, np.array([[cx, cy]]))[0, 0]
+            search.offer(pos, image, turned)
             if config.mosaic.links and pos % config.mosaic.link_every == 0:
                 for frac in config.mosaic.link_fracs:
                     link = _long_link(pos, fm.frame, p_t, pan, recent, frac * w, config)
@@ -598,11 +614,14 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
     """Stage 3: the head-tail closure (§3.3), the chain on the cylinder and its cone (eq.
     21-29), then (``rectify`` 'rotations') the cameras' one solve over the pairs, the links
     and the closure. A closing match that the solve's focal length refutes is dropped and
-    the turn solved again as an open pan. ``objects`` (stage 1b's, or None): their pixels
+    the next tried, then the turn solved as an open pan; when its cameras turn a full
+    circle, the frames they place a turn on are matched (:func:`_return_by_geometry`) and
+    one that passes tried as the closing match. ``objects`` (stage 1b's, or None): their pixels
     are left out when the pairs and links are measured again."""
     config = run.config
     w, h = run.size
-    closure, closure_gain = _closing_match(motion, chain, config, w, h)
+    search = motion.search
+    returns = [c for c in (search.resolve(), *search.alternatives) if c is not None]
     focal, focal_source = chain.focal, chain.focal_source
     if focal is None:
         focal = config.mosaic.assumed_focal(w)
@@ -610,22 +629,40 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
     # the frames' perspective, read at most once (it decodes and matches frames again):
     # for an open pan, or to judge a closing match, whose refusal then uses it again
     read = functools.cache(lambda: _perspective_focal(run, motion, chain))
-    reading: FocalReading | None = None
-    for _attempt in range(2):  # a second time when the closing match is refuted
-        if closure is None and config.mosaic.rectify == "rotations":
-            # an open pan: its focal length from the frames' perspective, where they show it
-            reading = read()
-            if reading is not None:
-                focal, focal_source = reading.focal, reading.describe()
-        geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
-        if config.mosaic.rectify != "rotations":
-            break
-        problem, model, ratios, step = _solve_rotations(
-            run, motion, chain, closure, geo.focal, objects, reading
-        )
-        if _refuted(closure, model, problem, chain.focal or geo.focal, read):
-            closure = None
-            continue
+    # the returns that passed, best first, then none: a closing match that the cameras
+    # refute is dropped and the next tried (a scene that repeats along the pan); a pan
+    # whose open cameras turn a full circle is looked at where they place its return
+    pending, opened, tried = returns[:MAX_RETURNS], None, set()
+    while True:
+        found = pending.pop(0) if pending else None
+        if found is not None:
+            tried.add(found.frame)
+        if found is None and opened is not None:
+            # the return where the cameras place it was refuted too: the open pan stands
+            closure, (geo, problem, model, ratios, step, reading) = None, opened
+        else:
+            closure, closure_gain = _closing_match(found, motion, chain, config, w, h)
+            reading = None  # a closed turn measures the focal length itself
+            if closure is None and config.mosaic.rectify == "rotations":
+                # an open pan: its focal length from the frames' perspective, where they
+                # show it
+                reading = read()
+                if reading is not None:
+                    focal, focal_source = reading.focal, reading.describe()
+            geo = _cone(chain, closure, closure_gain, focal, config.mosaic, w, h)
+            if config.mosaic.rectify != "rotations":
+                break
+            problem, model, ratios, step = _solve_rotations(
+                run, motion, chain, closure, geo.focal, objects, reading
+            )
+            if _refuted(closure, model, problem, chain.focal or geo.focal, read):
+                continue
+            if closure is None:
+                opened = (geo, problem, model, ratios, step, reading)
+                found = _return_by_geometry(run, motion, chain, model, reading)
+                if found is not None and found.frame not in tried:
+                    pending.append(found)
+                    continue
         cylinder, model, focal_source, sigma = _project(
             problem, model, closure, focal_source, step, reading
         )
@@ -639,6 +676,14 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
             geo.gains = _exposures(motion, chain, closure, model, ratios)
         break
     geo.extra["focal_source"] = "length of the closed turn" if geo.wraps else focal_source
+    refuted = len(tried) if closure is None else len(tried) - 1
+    if closure is None and refuted:
+        log.warning(
+            "%d closing %s passed frame 0 but not the cameras (false returns): the pan is "
+            "left open",
+            refuted,
+            "match" if refuted == 1 else "matches",
+        )
     keep = chain.keep
     if closure is not None:
         # frames after the closing one go round again: the turn is 0..E (§3.3), and a
@@ -668,12 +713,11 @@ def _exposures(motion: MotionStage, chain: Chain, closure, model, ratios: dict) 
 
 
 def _closing_match(
-    motion: MotionStage, chain: Chain, config: BuildConfig, w: int, h: int
+    closure: Closure | None, motion: MotionStage, chain: Chain, config: BuildConfig, w: int, h: int
 ) -> tuple[Closure | None, float]:
-    """The closing match (§3.3), read as a camera rotation when the panorama is rectified
-    by rotations, with frames 0 and E at base scale (§5); and the exposure factor of frame
-    0 seen through frame E (1 without gain compensation)."""
-    closure = motion.search.resolve()
+    """A closing match as the search found it (§3.3), read as a camera rotation when the
+    panorama is rectified by rotations, with frames 0 and E at base scale (§5); and the
+    exposure factor of frame 0 seen through frame E (1 without gain compensation)."""
     if closure is None:
         return None, 1.0
     if config.mosaic.rectify == "rotations":
@@ -890,6 +934,57 @@ def _perspective_focal(run: _Run, motion: MotionStage, chain: Chain) -> FocalRea
     )
 
 
+def _return_by_geometry(
+    run: _Run, motion: MotionStage, chain: Chain, model, reading: FocalReading | None
+) -> Closure | None:
+    """The closing frame looked for where an open pan's cameras (``model``) place it: the
+    frames nearest a full turn from frame 0, every :data:`RETURN_STEP_DEG` over the turn's
+    uncertainty (that of the focal length the cameras hold: the frames' perspective's
+    ``reading``, else :data:`RETURN_UNKNOWN_FOCAL`), matched in full against frame 0; the
+    best that passes, or None (the cameras turn less than a full circle, or no frame
+    passes). For a return that appearance missed: on a drifting turn of test-sphere.jpg
+    (a grid every 45°), frames a grid cell early looked more like frame 0 in thumbnails
+    than the true return did, a third of a frame higher and rolled 6.5°."""
+    axes = model.v[:, :, 2]  # the optical axes in the levelled world
+    yaw = np.degrees(np.unwrap(np.arctan2(axes[:, 0], axes[:, 2])))
+    yaw = np.abs(yaw - yaw[0])
+    rel = RETURN_UNKNOWN_FOCAL if reading is None else reading.sigma / reading.focal
+    half = float(np.clip(2.0 * rel * 360.0, RETURN_STEP_DEG, RETURN_MAX_HALF_DEG))
+    if yaw.max() < 360.0 - half:
+        return None
+    usable = (chain.zooms == 1.0) & chain.keep
+    usable[0] = False
+    wanted: list[int] = []
+    for target in np.arange(360.0 - half, 360.0 + half + 1e-9, RETURN_STEP_DEG):
+        off = np.where(usable, np.abs(yaw - target), np.inf)
+        t = int(np.argmin(off))
+        if np.isfinite(off[t]) and off[t] <= RETURN_STEP_DEG and t not in wanted:
+            wanted.append(t)
+    if not wanted:
+        return None
+    search, last, best = motion.search, max(wanted), None
+    frames = run.frames_again(motion.motions)
+    try:
+        for pos, frame in enumerate(frames):
+            if pos in wanted:
+                found = search.verify(pos, getattr(frame, "image", frame), [model.focal])
+                if found is not None and (best is None or found.residual_sad < best.residual_sad):
+                    best = found
+            if pos >= last:
+                break
+    finally:
+        frames.close()
+    if best is not None:
+        log.info(
+            "frame %d, a turn on by the open pan's cameras (%.0f°), matches frame 0 (of %d "
+            "frames looked at there): a closing match the appearance search missed",
+            best.frame,
+            yaw[best.frame],
+            len(wanted),
+        )
+    return best
+
+
 def _refuted(
     closure: Closure | None,
     model,
@@ -927,10 +1022,9 @@ def _refuted(
             reading.focal,
         )
         return False
-    log.warning(
+    log.info(
         "the closing match at frame %d implies a focal length of %.0f px, %.0f %% from the "
-        "%.0f px the pans' perspective gives: taken as a false match, the panorama is left "
-        "open",
+        "%.0f px the pans' perspective gives: taken as a false match",
         closure.frame,
         model.focal,
         100 * off,

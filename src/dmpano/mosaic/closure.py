@@ -92,12 +92,16 @@ class Closure:
 class ClosureSearch:
     """Streaming search for the closing frame (bounded memory: a few candidate frames).
 
-    The first return wins: a video of several turns closes on the frame that returns to
-    frame 0 the first time. Once the pan has moved one frame width past the best thumbnail
-    match so far, that return is over; its candidates are matched in full and, when one
-    passes, the search stops (later turns match frame 0 just as well and would multiply
-    the focal length the closure measures). A return that fails raises the bar: only a
-    better thumbnail match is tried again.
+    The first turn's return wins: a video of several turns closes on the frame that
+    returns to frame 0 the first time (later turns match frame 0 just as well and would
+    multiply the focal length the closure measures). Once the pan has moved one frame
+    width past the best thumbnail match so far, that return is over; its candidates are
+    matched in full. A return that fails raises the bar: only a better thumbnail match is
+    tried again. One that passes ends the search, unless a focal length is known
+    (``focal_hint``): then the search goes on to ``max_turn_off`` past a turn, and every
+    return that passed is kept, best first (:attr:`alternatives`: a scene that repeats
+    along the pan, a grid every 45°, passes an eighth of a turn early too; the cameras'
+    solve refutes such a loop by its length, and the next is tried).
 
     Parameters
     ----------
@@ -122,6 +126,19 @@ class ClosureSearch:
         A focal length (px) measured so far; a match that the pan so far over 2 pi does
         not read as a rotation (pairs that failed to register falsify that pan) is read
         with it, then with 0.8 and 1.25 times the pan's.
+    max_turn_off : float
+        With a focal length known (``focal_hint``), a frame whose pan so far is more than
+        this fraction from a turn, ``2 pi f``, is a return only if none nearer a turn
+        matches: it waits, and is matched once all frames are offered (a grid every 45°
+        matches frame 0 a quarter of a turn early). The pan, the pairs' shifts summed,
+        reads a turn 0-8 % long on drifting sweeps, the links' focal length 1-7 % short.
+
+    Attributes
+    ----------
+    closure : Closure or None
+        The closing match, once :meth:`resolve` has been called.
+    alternatives : tuple of Closure
+        The other returns that passed, best (smallest residual) first.
     """
 
     def __init__(
@@ -134,6 +151,7 @@ class ClosureSearch:
         max_residual: Callable[[], float],
         max_log_scale: float = 0.08,
         focal_hint: Callable[[], float | None] | None = None,
+        max_turn_off: float = 0.15,
     ) -> None:
         self.first = first
         self._first = prepare(first, config)  # frame 0 as the features' current frame
@@ -146,10 +164,18 @@ class ClosureSearch:
         self.keep = keep
         self.config = config
         self.max_residual = max_residual
+        self.max_turn_off = max_turn_off
         self._heap: list = []  # (-score, position, |pan|, image)
+        self._later: list = []  # the same, for frames far from a turn (see max_turn_off)
+        self._tried: set[int] = set()  # positions matched in full
+        self._hint: float | None = None  # the last focal length focal_hint gave
+        self._hint_at = -math.inf  # the pan at which it was asked
         self._best: tuple[float, float] | None = None  # (score, |pan|) of the best thumbnail
         self._bar = np.inf  # thumbnails must beat this to be tried after a failed return
-        self.closure: Closure | None = None  # set once a return has matched
+        self._passed: list[Closure] = []  # the returns that passed so far
+        self._done = False  # no frame offered from now on can be the return
+        self.closure: Closure | None = None
+        self.alternatives: tuple[Closure, ...] = ()
 
     def _thumb_score(self, image: np.ndarray) -> float:
         """Mean absolute difference to frame 0's thumbnail at the phase-correlation shift."""
@@ -165,49 +191,95 @@ class ClosureSearch:
                 score = min(score, float(np.abs(warped[valid] - self._thumb0[valid]).mean()))
         return score
 
+    def _focal(self, pan: float, fresh: bool = False) -> float | None:
+        """The focal length known at a pan of ``pan`` px: ``focal_hint`` asked again when
+        ``fresh`` or once the pan has moved a tenth of a frame since (it reads every long
+        link), the last answer kept when it has none (its links disagree for a while)."""
+        if self.focal_hint is not None and (fresh or pan - self._hint_at > 0.1 * self.width):
+            self._hint_at = pan
+            self._hint = self.focal_hint() or self._hint
+        return self._hint
+
+    def _near_turn(self, pan: float, focal: float | None) -> bool:
+        """Whether a pan of ``pan`` px is within ``max_turn_off`` of a turn at ``focal``."""
+        return focal is None or abs(pan / (2 * math.pi * focal) - 1) <= self.max_turn_off
+
     def offer(self, position: int, image: np.ndarray, pan_px: float) -> None:
-        """Consider a frame whose centre lies ``pan_px`` from frame 0's along the pan."""
+        """Consider a frame whose centre lies ``pan_px`` from frame 0's along the pan (the
+        pairs' shifts summed, each in its own frame's pixels: a chain of similarities
+        drifts in scale, 25 % over a drifting turn)."""
         pan = abs(pan_px)
-        if self.closure is not None or pan < self.min_pan:
+        if self._done or pan < self.min_pan:
+            return
+        focal = self._focal(pan)
+        if (
+            self._passed
+            and focal is not None
+            and pan > 2 * math.pi * focal * (1 + self.max_turn_off)
+        ):
+            self._finish(match_rest=True)  # past the first turn's return, which has passed
             return
         score = self._thumb_score(image)
         if not np.isfinite(score):
             return
         item = (-score, position, pan, image)
-        if len(self._heap) < self.keep:
-            heapq.heappush(self._heap, item)
-        elif item[0] > self._heap[0][0]:
-            heapq.heapreplace(self._heap, item)
+        if not self._near_turn(pan, focal):
+            _push(self._later, item, self.keep)
+            return
+        _push(self._heap, item, self.keep)
         if score < self._bar and (self._best is None or score < self._best[0]):
             self._best = (score, pan)
         if self._best is not None and pan - self._best[1] > self.width:
-            self._settle(self._best)
+            self._settle(self._best, pan)
 
-    def _settle(self, best: tuple[float, float]) -> None:
-        """Match the candidates of the return around ``best`` in full; stop on a pass."""
+    def _settle(self, best: tuple[float, float], pan: float) -> None:
+        """Match the candidates of the return around ``best`` in full (those that the
+        links measured since place off a turn wait: see ``max_turn_off``), and keep a
+        match that passes."""
         near = [it for it in self._heap if abs(it[2] - best[1]) <= self.width]
-        found = self._match(near, self.max_residual())
-        self._best = None
-        if found is not None:
-            self.closure = found
-            self._heap = []  # the frames are no longer needed
-            return
-        self._bar = best[0]
         self._heap = [it for it in self._heap if abs(it[2] - best[1]) > self.width]
         heapq.heapify(self._heap)
+        self._best = None
+        focal = self._focal(pan, fresh=True)
+        now = [it for it in near if self._near_turn(it[2], focal)]
+        for it in near:
+            if not self._near_turn(it[2], focal):
+                _push(self._later, it, self.keep)
+        if not now:
+            return
+        found = self._match(now, self.max_residual())
+        if found is None:
+            self._bar = best[0]
+            return
+        self._passed.append(found)
+        self._later = []  # a return nearer a turn passed
+        if focal is None:
+            self._finish(match_rest=False)  # no turn to go on to: the first return is final
+
+    def _finish(self, match_rest: bool) -> None:
+        """End the search; with ``match_rest``, first match what is kept in full: the
+        frames of a return still open, and those far from a turn if none passed."""
+        if match_rest:
+            for pool, always in ((self._heap, True), (self._later, False)):
+                items = [it for it in pool if it[1] not in self._tried]
+                if items and (always or not self._passed):
+                    found = self._match(items, self.max_residual())
+                    if found is not None:
+                        self._passed.append(found)
+        self._done = True
+        self._heap, self._later = [], []
 
     def _match(self, items: list, max_residual: float) -> Closure | None:
         tried = []
         hint = None if self.focal_hint is None else self.focal_hint()
         for _, position, pan, image in sorted(items, key=lambda it: -it[0]):
+            self._tried.add(position)
             # if E closes the turn, the pan so far is about one turn, 2 pi f; pairs that
             # failed to register (a blank stretch) falsify it: the links' focal length,
             # then a quarter either way
             guess = pan / (2 * math.pi)
             focals = [guess] + [hint] * (hint is not None) + [0.8 * guess, 1.25 * guess]
-            found = match_return(
-                self.first, image, position, focals, self.config, self.max_log_scale, self._first
-            )
+            found = self.verify(position, image, focals, math.inf)
             if found is not None:
                 tried.append((found.residual_sad, position, found))
         tried.sort(key=lambda it: it[0])
@@ -215,13 +287,40 @@ class ClosureSearch:
             return None
         return replace(tried[0][2], candidates=tuple((p, s) for s, p, _ in tried))
 
+    def verify(
+        self,
+        position: int,
+        image: np.ndarray,
+        focals: list[float],
+        max_residual: float | None = None,
+    ) -> Closure | None:
+        """Frame ``position`` (``image`` as read) matched in full against frame 0
+        (:func:`match_return`, the rotation read with the first of ``focals`` that gives
+        one); None unless it passes (its residual at most ``max_residual``, by default
+        ``max_residual()``)."""
+        found = match_return(
+            self.first, image, position, focals, self.config, self.max_log_scale, self._first
+        )
+        limit = self.max_residual() if max_residual is None else max_residual
+        return found if found is not None and found.residual_sad <= limit else None
+
     def resolve(self) -> Closure | None:
         """The closing match, or None when no candidate passed: the pan never closed the
         circle. Call once the frames have all been offered."""
-        if self.closure is None and self._heap:
-            self.closure = self._match(self._heap, self.max_residual())
-            self._heap = []
+        if not self._done:
+            self._finish(match_rest=True)
+        passed = sorted(self._passed, key=lambda c: c.residual_sad)
+        self.closure = passed[0] if passed else None
+        self.alternatives = tuple(passed[1:])
         return self.closure
+
+
+def _push(heap: list, item: tuple, keep: int) -> None:
+    """``item`` (-score, ...) into ``heap``, which keeps the ``keep`` best scores."""
+    if len(heap) < keep:
+        heapq.heappush(heap, item)
+    elif item[0] > heap[0][0]:
+        heapq.heapreplace(heap, item)
 
 
 def match_return(
@@ -259,7 +358,9 @@ def match_return(
     h, w = first.shape[:2]
     spec = match_histogram(image, first)
     ref0 = first_prepared if first_prepared is not None else prepare(first, config)
-    start, _ = feature_seed(prepare(spec, config), ref0, config)
+    # the features fitted with a rotation at the first focal length (a homography's eight
+    # parameters fit a sparse scene's matches in a degenerate way)
+    start, _ = feature_seed(prepare(spec, config), ref0, config, focal=focals[0])
     init = None if start is None else start.theta
     r = register_pair(spec, first, config, init=init)  # frame 0 pixel -> frame E pixel
     if r.ok and _plausible(r.theta, max_log_scale):
