@@ -138,6 +138,31 @@ def test_difference_image_matches_the_plain_definition(texture):
     assert np.median(got[got >= 0]) < 8  # aligned: the turn and gain are compensated
 
 
+def test_a_shift_tolerance_forgives_a_misplaced_line_but_not_a_mover():
+    """With ``tolerance_px`` 1, a one-pixel grid line that the motion compensation puts a
+    pixel off no longer differs (it differed by its whole contrast), while a block that
+    moves 40 px a frame still differs inside, where the neighbours show the ground."""
+    from dmpano.dynamic.detect import difference_image
+
+    h, w = 120, 160
+    ground = np.tile(np.linspace(80, 120, w, dtype=np.float32), (h, 1))
+    frames = []
+    for k, line_x in enumerate((130, 131, 130)):  # the middle frame's line a pixel off
+        img = ground.copy()
+        img[:, line_x] = 240.0
+        x0 = 5 + 40 * k
+        img[50:80, x0 : x0 + 30] = 10.0  # the mover
+        frames.append(np.clip(img, 0, 255).astype(np.uint8))
+    eye = np.eye(3)
+    others = [(frames[0], eye, 1.0), (frames[2], eye, 1.0)]
+    for tol, line_differs in ((0, True), (1, False)):
+        d = difference_image(frames[1], others, tol)
+        line = d[10:40, 129:133].max()
+        assert (line > 100) == line_differs, (tol, line)
+        # the block (x 45-74 here): ground in both neighbours
+        assert d[55:75, 48:72].min() > 60, tol
+
+
 @pytest.fixture(scope="module")
 def sweeps(tmp_path_factory):
     out = {}

@@ -31,6 +31,16 @@ class ObjectsConfig:
         "the threshold is at least this many pixels times the local intensity gradient "
         "(textured ground misregistered or re-coded by a lossy video is not motion)",
     )
+    # 1 on test-sphere's hard sweep 5 (no movers; lines misplaced by the pairs' 1-3 px):
+    # 138 -> 10 frames with false objects, the panorama 25.9 -> 35.1 dB; but on DAVIS at
+    # half size F 0.741 / 0.860 / 0.819 -> 0.729 / 0.899 / 0.627 (bmx-trees, scooter-black,
+    # car-shadow: a slow car's edges are what moves): off by default
+    shift_tolerance_px: int = _f(
+        0,
+        "a pixel differs from a neighbour frame by how far it lies outside that frame's "
+        "values within this many pixels (0: the value under it); a thin line the motion "
+        "compensation misplaces by as much then does not differ",
+    )
     border_frac: float = _f(
         0.05, "the threshold doubles within this fraction of the frame's smaller side of its edges"
     )
@@ -107,6 +117,12 @@ class ObjectsConfig:
     def __post_init__(self) -> None:
         check_param(self.frame_gap >= 1, "frame_gap", "an integer >= 1", self.frame_gap)
         check_param(self.smooth_sigma >= 0, "smooth_sigma", "a number >= 0", self.smooth_sigma)
+        check_param(
+            isinstance(self.shift_tolerance_px, int) and self.shift_tolerance_px >= 0,
+            "shift_tolerance_px",
+            "an integer >= 0",
+            self.shift_tolerance_px,
+        )
         check_param(
             self.threshold_mads > 0, "threshold_mads", "a positive number", self.threshold_mads
         )

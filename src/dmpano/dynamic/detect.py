@@ -91,7 +91,7 @@ def warp_to(
 
 
 def difference_image(
-    cur: np.ndarray, others: list[tuple[np.ndarray, np.ndarray, float]]
+    cur: np.ndarray, others: list[tuple[np.ndarray, np.ndarray, float]], tolerance_px: int = 0
 ) -> np.ndarray:
     """The three-frame difference (step 1 of §4): how much each pixel of ``cur`` differs
     from *both* neighbours after motion compensation and exposure gain.
@@ -108,6 +108,9 @@ def difference_image(
     others : list of (image, h, gain)
         The neighbours: image like ``cur``, ``h`` (3, 3) mapping its pixels to ``cur``'s,
         ``gain`` multiplying its values to ``cur``'s exposure.
+    tolerance_px : int
+        Each pixel is compared with the range of the warped neighbour's values within
+        this many pixels (0: with the one value under it); see :func:`_difference_in`.
 
     Returns
     -------
@@ -121,8 +124,9 @@ def difference_image(
     mine = _fine(cur)
     # the two nearest neighbours over the whole frame (-1 = not covered, so the minimum
     # is -1 unless both cover) ...
-    first = _difference_in(mine, _fine(others[0][0], others[0][2]), others[0][1], whole)
-    d = _difference_in(mine, _fine(others[1][0], others[1][2]), others[1][1], whole)
+    tol = tolerance_px
+    first = _difference_in(mine, _fine(others[0][0], others[0][2]), others[0][1], whole, tol)
+    d = _difference_in(mine, _fine(others[1][0], others[1][2]), others[1][1], whole, tol)
     out = np.minimum(first, d)
     first = np.where(first >= 0, first, d)
     # ... the further ones only where those two left pixels uncovered: the bands at the
@@ -131,7 +135,7 @@ def difference_image(
         rects = _bands(out < 0)
         src = _fine(img, gain) if rects else None
         for y0, y1, x0, x1 in rects:
-            d = _difference_in(mine, src, h, (y0, y1, x0, x1))
+            d = _difference_in(mine, src, h, (y0, y1, x0, x1), tol)
             o, f = out[y0:y1, x0:x1], first[y0:y1, x0:x1]
             seen = d >= 0
             np.copyto(o, np.minimum(f, d), where=seen & (f >= 0) & (o < 0))
@@ -180,27 +184,43 @@ def _bands(pending: np.ndarray, tile: int = 16) -> list[tuple[int, int, int, int
     return rects
 
 
-def _difference_in(mine: np.ndarray, src: np.ndarray, h: np.ndarray, rect: tuple) -> np.ndarray:
+def _difference_in(
+    mine: np.ndarray, src: np.ndarray, h: np.ndarray, rect: tuple, tolerance_px: int = 0
+) -> np.ndarray:
     """``|mine - src warped by h|`` (largest over the channels, grey levels) over ``rect``
     ``(y0, y1, x0, x1)`` of ``mine``, float32, -1 where ``src`` does not cover.
 
     Both are :func:`_fine` images: 16-bit warps are 3x faster than float ones and exact
     to 1/64 grey level (8-bit ones round to whole grey levels: 0.005 less F-measure on
-    the sprite sweep of ``tests/test_dynamic.py``).
+    the sprite sweep of ``tests/test_dynamic.py``). With ``tolerance_px`` r > 0 a pixel
+    differs by how far it lies outside the range of the warped values within r pixels
+    (a grey dilation and erosion): a thin line misplaced by up to r pixels by the motion
+    compensation does not differ at all, where it differed by its whole contrast, while
+    a mover's inside still does.
     """
     hh, ww = mine.shape[:2]
     y0, y1, x0, x1 = rect
     # a margin so the coverage is eroded as over the whole frame
-    py0, py1 = max(y0 - _EDGE, 0), min(y1 + _EDGE, hh)
-    px0, px1 = max(x0 - _EDGE, 0), min(x1 + _EDGE, ww)
+    edge = _EDGE + tolerance_px
+    py0, py1 = max(y0 - edge, 0), min(y1 + edge, hh)
+    px0, px1 = max(x0 - edge, 0), min(x1 + edge, ww)
     move = np.array([[1.0, 0.0, -px0], [0.0, 1.0, -py0], [0.0, 0.0, 1.0]]) @ h
     size = (px1 - px0, py1 - py0)
     warped = cv2.warpPerspective(src, move, size, flags=cv2.INTER_LINEAR)
     ones = np.full(src.shape[:2], 255, np.uint8)
     cover = cv2.warpPerspective(ones, move, size, flags=cv2.INTER_LINEAR) == 255
     # the interpolation blends the border into the last pixels: not covered either
-    valid = cv2.erode(cover.view(np.uint8), np.ones((2 * _EDGE + 1,) * 2, np.uint8)) > 0
-    d = cv2.absdiff(mine[py0:py1, px0:px1], warped)
+    valid = cv2.erode(cover.view(np.uint8), np.ones((2 * edge + 1,) * 2, np.uint8)) > 0
+    here = mine[py0:py1, px0:px1]
+    if tolerance_px > 0:
+        disc = np.ones((2 * tolerance_px + 1,) * 2, np.uint8)
+        # saturating uint16 differences: what lies above the range, or below it
+        d = cv2.max(
+            cv2.subtract(here, cv2.dilate(warped, disc)),
+            cv2.subtract(cv2.erode(warped, disc), here),
+        )
+    else:
+        d = cv2.absdiff(here, warped)
     if d.ndim == 3:  # the largest channel difference (vivid objects on grey ground)
         d = cv2.reduce(d.reshape(-1, d.shape[2]), 1, cv2.REDUCE_MAX).reshape(d.shape[:2])
     d = d.astype(np.float32) * np.float32(1.0 / _FINE)

@@ -392,7 +392,7 @@ def find_objects(
                 others.append((window[s], h, gain))
             if len(others) < 2:
                 return
-            diff = difference_image(cur, others)
+            diff = difference_image(cur, others, config.shift_tolerance_px)
             regions, smooth = find_regions(diff, config, lambda: grad(t))
             if draft:
                 drafts[t] = (regions, smooth)
