@@ -447,6 +447,12 @@ def test_cameras_over_a_grid_on_smooth_gradients(tmp_path, caplog):
         rel_est = est[k].T @ est[0]
         off.append(np.degrees(np.linalg.norm(log_so3(rel_true @ rel_est.T))))
     assert np.median(off) < 0.2 and max(off) < 0.5, (np.median(off), max(off))
+    # the vertical: the optical axes' plane was 7.1° off it (the tilt's random walk), the
+    # grid's meridians give it (measured: 0.01°)
+    up = np.array([0.0, -1.0, 0.0])
+    true_up = np.einsum("kij,kj->ki", est, np.einsum("kij,j->ki", true, up)).mean(axis=0)
+    tilt = np.degrees(np.arccos(true_up @ up / np.linalg.norm(true_up)))
+    assert tilt < 0.5 and "vertical lines" in res.geometry.extra.get("level_source", ""), tilt
 
 
 @pytest.mark.slow

@@ -103,19 +103,35 @@ def test_soapbox_reversed_is_a_zoom_in(soapbox):
     assert np.all(np.abs(r[:-1] / 1.5 - 1) < 0.1) and r[-1] > 1.04, r
 
 
+def test_a_scale_gathered_over_a_walk_is_no_zoom(caplog):
+    """On handheld-runners the camera walks down a path behind two runners: the pairs'
+    scale climbs 1.5x over input frames 195-382 while the camera turns more than a frame
+    width, which no zoom's frames do. That stretch was a zoom segment whose spot the
+    frames refuted, and its frames stayed out of the panorama (half the clip: the path
+    and the trees left of the fence); it is no segment now, and they are in."""
+    import logging
+    from dataclasses import replace
+
+    from dmpano.pipeline import BuildConfig, run_pipeline
+
+    cfg = BuildConfig()
+    cfg = replace(cfg, objects=replace(cfg.objects, enabled=False))
+    with caplog.at_level(logging.WARNING, logger="dmpano.pipeline"):
+        res = run_pipeline(open_frames(shared_path("videos", "handheld-runners.mp4")), cfg)
+    assert res.zoom_spots == [] and res.geometry.zoom is None
+    assert not [r for r in caplog.records if "no zoom spot" in r.getMessage()]
+    index = np.array([m.index for m in res.motions])
+    walk = (index >= 195) & (index <= 382)
+    assert walk.sum() > 50 and res.in_panorama[walk].all()
+
+
 @pytest.mark.parametrize(
-    "where, frames",
-    [
-        (("davis", "JPEGImages", "soapbox"), (53, 98)),
-        (("videos", "handheld-runners.mp4"), (195, 382)),
-    ],
-    ids=["soapbox", "handheld-runners"],
+    "where, frames", [(("davis", "JPEGImages", "soapbox"), (53, 98))], ids=["soapbox"]
 )
 def test_a_scale_the_frames_do_not_show_is_no_zoom_spot(where, frames, caplog):
-    """The pairs' scale climbs 1.5x and more on soapbox and on handheld-runners (the camera
-    walks down a path behind two runners), but the level frames matched against each other
-    do not show it, and the build makes no zoom spot there, saying so in one line naming
-    the frames; the frames stay out of the panorama. soapbox is described as a zoom-out of
+    """The pairs' scale climbs 1.5x on soapbox, but the level frames matched against each
+    other do not show it, and the build makes no zoom spot there, saying so in one line
+    naming the frames; the frames stay out of the panorama. soapbox is described as a zoom-out of
     about 1.5x over frames 30-99 (../shared/data/README.md), and some of it is: ORB on the
     background alone (the cart left out with its DAVIS mask) gives x1.08 from frame 98 to
     90 and x1.06 from 60 to 54. But the camera pans fast while the pairs follow the cart

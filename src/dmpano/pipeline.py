@@ -47,6 +47,7 @@ from dmpano.cameras.perspective import (
     match_pair,
     read_focal,
 )
+from dmpano.cameras.vertical import VerticalReading, read_vertical
 from dmpano.dynamic.config import ObjectsConfig
 from dmpano.errors import InputError, check_param
 from dmpano.geometry import apply_homography, image_centre
@@ -73,6 +74,7 @@ from dmpano.mosaic.config import MosaicConfig
 from dmpano.mosaic.graph import solve_chain
 from dmpano.mosaic.rotations import (
     OPEN_FOCAL_PRIOR,
+    RotationModel,
     build_rotation_model,
     plan_cylinder,
     stack_band_info,
@@ -123,6 +125,14 @@ MAX_RETURNS = 3
 RETURN_STEP_DEG = 5.0
 RETURN_MAX_HALF_DEG = 15.0
 RETURN_UNKNOWN_FOCAL = 0.05
+
+#: what levels the panorama when the scene's lines do not (the manifest's level_source)
+LEVEL_BY_AXES = "the plane the optical axes sweep"
+
+#: the frames whose lines give the vertical (:func:`_upright`): the nearest every
+#: UPRIGHT_STEP_DEG of the pan, read at most UPRIGHT_SIDE px long
+UPRIGHT_STEP_DEG = 15.0
+UPRIGHT_SIDE = 640
 
 #: widest span (degrees) a pan that never closed the circle may be given (a wider one has
 #: more than a turn of frames whose return was not matched: its focal length is capped)
@@ -663,6 +673,13 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
                 if found is not None and found.frame not in tried:
                     pending.append(found)
                     continue
+        model, vertical = _upright(run, motion, chain, model)
+        if vertical is not None:
+            geo.extra["level_source"] = (
+                f"the scene's vertical lines ({vertical.segments} segments in "
+                f"{vertical.frames} frames, {vertical.rms_deg:.2f}° RMS): the turn's axis "
+                f"tilted {vertical.tilt_deg:.1f}° from the optical axes' plane"
+            )
         cylinder, model, focal_source, sigma = _project(
             problem, model, closure, focal_source, step, reading
         )
@@ -932,6 +949,58 @@ def _perspective_focal(run: _Run, motion: MotionStage, chain: Chain) -> FocalRea
         high=reading.high * s,
         sigma=reading.sigma * s,
     )
+
+
+def _upright(
+    run: _Run, motion: MotionStage, chain: Chain, model: RotationModel
+) -> tuple[RotationModel, VerticalReading | None]:
+    """The solved cameras levelled on the scene's vertical lines where enough of them show
+    (:mod:`dmpano.cameras.vertical`; ``MosaicConfig.vertical_lines``): the frames nearest
+    every :data:`UPRIGHT_STEP_DEG` of the pan (neither zoomed nor out of the panorama) are
+    decoded again and their line segments read through the cameras. Returns the model
+    (unchanged without a reading) and the reading or None."""
+    if not run.config.mosaic.vertical_lines:
+        return model, None
+    axes = model.v[:, :, 2]
+    yaw = np.degrees(np.unwrap(np.arctan2(axes[:, 0], axes[:, 2])))
+    usable = (chain.zooms == 1.0) & chain.keep
+    wanted: set[int] = set()
+    for target in np.arange(yaw.min(), yaw.max() + 1e-9, UPRIGHT_STEP_DEG):
+        off = np.where(usable, np.abs(yaw - target), np.inf)
+        if np.isfinite(off.min()):
+            wanted.add(int(np.argmin(off)))
+    if not wanted:
+        return model, None
+    w, h = run.size
+    k = max(1, math.ceil(max(w, h) / UPRIGHT_SIDE))
+    size = (round(w / k), round(h / k))
+    images: dict[int, np.ndarray] = {}
+    last = max(wanted)
+    frames = run.frames_again(motion.motions)
+    try:
+        for pos, frame in enumerate(frames):
+            if pos in wanted:
+                grey = to_grey(getattr(frame, "image", frame))
+                images[pos] = (
+                    grey if k == 1 else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+                )
+            if pos >= last:
+                break
+    finally:
+        frames.close()
+    # the reading's rays in the reduced pixels: the focal length scaled with them
+    reading = read_vertical(images, model.v, model.focal * size[0] / w)
+    if reading is None:
+        return model, None
+    turn = reading.rotation(model.v[0][:, 2])
+    log.info(
+        "the scene's vertical lines (%d segments in %d frames) tilt the turn's axis by "
+        "%.1f° from the optical axes' plane: the panorama is levelled on them",
+        reading.segments,
+        reading.frames,
+        reading.tilt_deg,
+    )
+    return replace(model, v=np.einsum("ij,njk->nik", turn, model.v)), reading
 
 
 def _return_by_geometry(
@@ -1541,6 +1610,7 @@ def _panorama_doc(result: BuildResult, horizon: float, equirect: dict | None, ti
         "focal_source": geo.extra.get("focal_source", ""),
         "focal_sigma_px": geo.extra.get("focal_sigma_px"),  # None when a closed turn gave it
         "focal_range_px": geo.extra.get("focal_range_px"),
+        "level_source": geo.extra.get("level_source", LEVEL_BY_AXES),
         "object_only_px": int(geo.extra.get("object_only_px", 0)),
         "horizon_row": horizon,
         "projection": projection,

@@ -84,6 +84,14 @@ class MosaicConfig:
         "... and at most this many octaves below the working frames (a 1280-px frame's "
         "pairs measured at 160 px bent the panorama by up to 0.66 px, at 320 px 0.47)",
     )
+    # the hard drifting sweeps: the optical axes' plane 1.5-7° off the true vertical; on
+    # test-sphere's grid the lines give it within 0.01° (puydesancy's and examplepano's
+    # landscapes show too few verticals: left as they were)
+    vertical_lines: bool = _f(
+        True,
+        "level the panorama on the scene's vertical lines where enough of them show "
+        "(rectify 'rotations'); else, and without, on the plane the optical axes sweep",
+    )
     assumed_hfov_deg: float = _f(
         55.0, "horizontal field of view assumed for a pan that never closes the circle"
     )
