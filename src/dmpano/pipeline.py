@@ -626,7 +626,9 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
     and the closure. A closing match that the solve's focal length refutes is dropped and
     the next tried, then the turn solved as an open pan; when its cameras turn a full
     circle, the frames they place a turn on are matched (:func:`_return_by_geometry`) and
-    one that passes tried as the closing match. ``objects`` (stage 1b's, or None): their pixels
+    one that passes tried as the closing match. The cameras are then levelled on the
+    scene's vertical lines where enough show (:func:`_upright`). ``objects`` (stage 1b's,
+    or None): their pixels
     are left out when the pairs and links are measured again."""
     config = run.config
     w, h = run.size
@@ -919,23 +921,9 @@ def _perspective_focal(run: _Run, motion: MotionStage, chain: Chain) -> FocalRea
         for k in np.linspace(0, len(links) - 1, min(READING_PAIRS, len(links))).round().astype(int)
     ]
     need = {p for ij in links for p in ij}
-    last = max(need)
     w, h = run.size
-    k = max(1, math.ceil(max(w, h) / MATCH_SIDE))
+    images, k = _greys_again(run, motion, need, MATCH_SIDE)
     size = (round(w / k), round(h / k))
-    images: dict[int, np.ndarray] = {}
-    frames = run.frames_again(motion.motions)
-    try:
-        for pos, frame in enumerate(frames):
-            if pos in need:
-                grey = to_grey(getattr(frame, "image", frame))
-                images[pos] = (
-                    grey if k == 1 else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
-                )
-            if pos >= last:
-                break
-    finally:
-        frames.close()
     features: dict = {}
     matches = [match_pair(images[j], images[i], features, i, j) for i, j in links]
     reading = read_focal([m for m in matches if m is not None], *size)
@@ -949,6 +937,32 @@ def _perspective_focal(run: _Run, motion: MotionStage, chain: Chain) -> FocalRea
         high=reading.high * s,
         sigma=reading.sigma * s,
     )
+
+
+def _greys_again(
+    run: _Run, motion: MotionStage, wanted: set[int], side: int
+) -> tuple[dict[int, np.ndarray], int]:
+    """The frames at positions ``wanted`` decoded again, in grey, shrunk by the least whole
+    factor ``k`` that brings their longer side to at most ``side`` px (INTER_AREA).
+    Returns position -> (H / k, W / k) uint8 image, and ``k``."""
+    w, h = run.size
+    k = max(1, math.ceil(max(w, h) / side))
+    size = (round(w / k), round(h / k))
+    images: dict[int, np.ndarray] = {}
+    last = max(wanted)
+    frames = run.frames_again(motion.motions)
+    try:
+        for pos, frame in enumerate(frames):
+            if pos in wanted:
+                grey = to_grey(getattr(frame, "image", frame))
+                images[pos] = (
+                    grey if k == 1 else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+                )
+            if pos >= last:
+                break
+    finally:
+        frames.close()
+    return images, k
 
 
 def _upright(
@@ -971,25 +985,10 @@ def _upright(
             wanted.add(int(np.argmin(off)))
     if not wanted:
         return model, None
-    w, h = run.size
-    k = max(1, math.ceil(max(w, h) / UPRIGHT_SIDE))
-    size = (round(w / k), round(h / k))
-    images: dict[int, np.ndarray] = {}
-    last = max(wanted)
-    frames = run.frames_again(motion.motions)
-    try:
-        for pos, frame in enumerate(frames):
-            if pos in wanted:
-                grey = to_grey(getattr(frame, "image", frame))
-                images[pos] = (
-                    grey if k == 1 else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
-                )
-            if pos >= last:
-                break
-    finally:
-        frames.close()
+    w = run.size[0]
+    images, k = _greys_again(run, motion, wanted, UPRIGHT_SIDE)
     # the reading's rays in the reduced pixels: the focal length scaled with them
-    reading = read_vertical(images, model.v, model.focal * size[0] / w)
+    reading = read_vertical(images, model.v, model.focal * round(w / k) / w)
     if reading is None:
         return model, None
     turn = reading.rotation(model.v[0][:, 2])
