@@ -130,7 +130,9 @@ def find_zoom_spans(
     than ``smooth`` frames). A zoom that has not come back (by half of ``min_zoom``) takes
     the scale of the longer pan, before or after it, as its base and holds over the other
     (up to the previous or the next zoom, or the video's start or end). A
-    segment must zoom by ``min_zoom`` in all. The scales' bias (the median over the pairs
+    segment must zoom by ``min_zoom`` in all, and its zooming pairs must pan by at most
+    ``max_ramp_pan`` frame widths in all (a scale gathered over a longer pan is the pairs'
+    drift: no zoom's frames turn that far). The scales' bias (the median over the pairs
     that do not zoom) is taken off first.
 
     Parameters
