@@ -16,9 +16,10 @@ tilt and roll, 0.5-4.5°/frame, 360-370°, alternately right and left; sweep i f
 ``HARD_PANORAMAS[i % 3]`` in ``../shared/data/panoramas``, the bundled copy standing in
 for a missing examplepano.jpg), writes each as H.264 at 3.5 Mbit/s (``--video``,
 ``--bitrate``), runs :func:`dmpano.pipeline.run_pipeline` on the video and scores the
-panorama against the true cylinder. One line per sweep, then a summary against the
-issue's targets (every sweep closes 360°, median spread <= 0.5 px and none above 1 px,
-PSNR >= 30 dB, focal within 0.5 %); exits non-zero when one is missed.
+panorama against the true cylinder, and the vertical's error (:func:`level_error_deg`).
+One line per sweep, then a summary against the issue's targets (every sweep closes
+360°, median spread <= 0.5 px and none above 1 px, PSNR >= 30 dB, focal within 0.5 %);
+exits non-zero when one is missed.
 """
 
 from __future__ import annotations
@@ -52,6 +53,22 @@ def hard_panorama(i: int) -> Path:
     if not path.is_file():
         raise SystemExit(f"accuracy: {path} not found (the shared panoramas live beside the repo)")
     return path
+
+
+def level_error_deg(res, truth) -> float:
+    """How far (degrees) the panorama's vertical is from the true one: the truth's up
+    direction seen through every frame's true camera and brought into the panorama's world
+    by its solved one, averaged (nan without the rotation model). The score's one global
+    rotation of the sphere hides this tilt; the panorama shows it as a horizon that rises
+    and falls once a turn."""
+    model = res.geometry.rotations
+    if model is None:
+        return float("nan")
+    index = np.array([m.index for m in res.motions])
+    up = np.array([0.0, -1.0, 0.0])
+    seen = np.einsum("kij,kj->ki", np.asarray(model.v), np.asarray(truth.R)[index] @ up)
+    mean = seen.mean(axis=0)
+    return float(np.degrees(np.arccos(np.clip(mean @ up / np.linalg.norm(mean), -1.0, 1.0))))
 
 
 def hard(argv: list[str]) -> int:
@@ -111,6 +128,7 @@ def hard(argv: list[str]) -> int:
             "focal_err": float(geo.focal / truth.focal[0] - 1.0),
             "spread": float("nan"),
             "psnr": float("nan"),
+            "level": level_error_deg(res, truth),
         }
         if geo.wraps:
             s = score_panorama(res.panorama, cv2.imread(str(d / "cylinder.png")))
@@ -122,7 +140,8 @@ def hard(argv: list[str]) -> int:
             f"hard {i:2d} {row['panorama']:16s} {row['dir']} pan {row['pan']:.1f}° "
             f"return tilt {row['dtilt']:+.1f}° roll {row['droll']:+.1f}°: "
             f"{'closed' if row['wraps'] else 'OPEN'}, focal {100 * row['focal_err']:+.2f} %, "
-            f"spread {row['spread']:.2f} px, PSNR {row['psnr']:.1f} dB "
+            f"spread {row['spread']:.2f} px, PSNR {row['psnr']:.1f} dB, "
+            f"level {row['level']:.2f}° "
             f"(synth {t1 - t0:.0f} s, build {t2 - t1:.1f} s)",
             flush=True,
         )
@@ -136,6 +155,13 @@ def hard(argv: list[str]) -> int:
         "focal within 0.5 %": all(abs(r["focal_err"]) <= 0.005 for r in rows),
     }
     print(f"hard family: {len(closed)}/{len(rows)} closed ({a.video}, seed0 {a.seed0})")
+    levels = np.array([r["level"] for r in rows])
+    if np.isfinite(levels).any():
+        # reported, not held to a target (the issue sets none): the vertical's error
+        print(
+            f"  the vertical's error: median {np.nanmedian(levels):.2f}°, "
+            f"max {np.nanmax(levels):.2f}°"
+        )
     for name, ok in checks.items():
         print(f"  {name}: {'OK' if ok else 'MISSED'}")
     return 0 if all(checks.values()) else 1
