@@ -75,6 +75,7 @@ from dmpano.mosaic.graph import solve_chain
 from dmpano.mosaic.rotations import (
     OPEN_FOCAL_PRIOR,
     RotationModel,
+    axes_yaw_deg,
     build_rotation_model,
     plan_cylinder,
     stack_band_info,
@@ -939,6 +940,24 @@ def _perspective_focal(run: _Run, motion: MotionStage, chain: Chain) -> FocalRea
     )
 
 
+def _frames_at(run: _Run, motion: MotionStage, wanted: set[int]) -> dict[int, np.ndarray]:
+    """The frames at positions ``wanted`` decoded again (or from the cache), as read:
+    position -> (H, W, 3) uint8, in position order; decoding stops at the last."""
+    images: dict[int, np.ndarray] = {}
+    last = max(wanted)
+    frames = run.frames_again(motion.motions)
+    try:
+        for pos, frame in enumerate(frames):
+            if pos in wanted:
+                # a copy: a reader may hand out its buffer again (see _keep_frames)
+                images[pos] = getattr(frame, "image", frame).copy()
+            if pos >= last:
+                break
+    finally:
+        frames.close()
+    return images
+
+
 def _greys_again(
     run: _Run, motion: MotionStage, wanted: set[int], side: int
 ) -> tuple[dict[int, np.ndarray], int]:
@@ -948,21 +967,25 @@ def _greys_again(
     w, h = run.size
     k = max(1, math.ceil(max(w, h) / side))
     size = (round(w / k), round(h / k))
-    images: dict[int, np.ndarray] = {}
-    last = max(wanted)
-    frames = run.frames_again(motion.motions)
-    try:
-        for pos, frame in enumerate(frames):
-            if pos in wanted:
-                grey = to_grey(getattr(frame, "image", frame))
-                images[pos] = (
-                    grey if k == 1 else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
-                )
-            if pos >= last:
-                break
-    finally:
-        frames.close()
+    images = {}
+    for pos, image in _frames_at(run, motion, wanted).items():
+        grey = to_grey(image)
+        images[pos] = grey if k == 1 else cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
     return images, k
+
+
+def _nearest_frames(
+    yaw: np.ndarray, usable: np.ndarray, targets: np.ndarray, within: float = math.inf
+) -> list[int]:
+    """The usable frames nearest each of ``targets`` (degrees of ``yaw``, (N,)), each once,
+    in the targets' order; a target with none within ``within`` degrees gives none."""
+    out: list[int] = []
+    for target in targets:
+        off = np.where(usable, np.abs(yaw - target), np.inf)
+        t = int(np.argmin(off))
+        if off[t] <= within and np.isfinite(off[t]) and t not in out:
+            out.append(t)
+    return out
 
 
 def _upright(
@@ -975,14 +998,10 @@ def _upright(
     (unchanged without a reading) and the reading or None."""
     if not run.config.mosaic.vertical_lines:
         return model, None
-    axes = model.v[:, :, 2]
-    yaw = np.degrees(np.unwrap(np.arctan2(axes[:, 0], axes[:, 2])))
+    yaw = axes_yaw_deg(model.v)
     usable = (chain.zooms == 1.0) & chain.keep
-    wanted: set[int] = set()
-    for target in np.arange(yaw.min(), yaw.max() + 1e-9, UPRIGHT_STEP_DEG):
-        off = np.where(usable, np.abs(yaw - target), np.inf)
-        if np.isfinite(off.min()):
-            wanted.add(int(np.argmin(off)))
+    targets = np.arange(yaw.min(), yaw.max() + 1e-9, UPRIGHT_STEP_DEG)
+    wanted = set(_nearest_frames(yaw, usable, targets))
     if not wanted:
         return model, None
     w = run.size[0]
@@ -1013,8 +1032,7 @@ def _return_by_geometry(
     passes). For a return that appearance missed: on a drifting turn of test-sphere.jpg
     (a grid every 45°), frames a grid cell early looked more like frame 0 in thumbnails
     than the true return did, a third of a frame higher and rolled 6.5°."""
-    axes = model.v[:, :, 2]  # the optical axes in the levelled world
-    yaw = np.degrees(np.unwrap(np.arctan2(axes[:, 0], axes[:, 2])))
+    yaw = axes_yaw_deg(model.v)  # the optical axes in the levelled world
     yaw = np.abs(yaw - yaw[0])
     rel = RETURN_UNKNOWN_FOCAL if reading is None else reading.sigma / reading.focal
     half = float(np.clip(2.0 * rel * 360.0, RETURN_STEP_DEG, RETURN_MAX_HALF_DEG))
@@ -1022,26 +1040,15 @@ def _return_by_geometry(
         return None
     usable = (chain.zooms == 1.0) & chain.keep
     usable[0] = False
-    wanted: list[int] = []
-    for target in np.arange(360.0 - half, 360.0 + half + 1e-9, RETURN_STEP_DEG):
-        off = np.where(usable, np.abs(yaw - target), np.inf)
-        t = int(np.argmin(off))
-        if np.isfinite(off[t]) and off[t] <= RETURN_STEP_DEG and t not in wanted:
-            wanted.append(t)
+    targets = np.arange(360.0 - half, 360.0 + half + 1e-9, RETURN_STEP_DEG)
+    wanted = _nearest_frames(yaw, usable, targets, within=RETURN_STEP_DEG)
     if not wanted:
         return None
-    search, last, best = motion.search, max(wanted), None
-    frames = run.frames_again(motion.motions)
-    try:
-        for pos, frame in enumerate(frames):
-            if pos in wanted:
-                found = search.verify(pos, getattr(frame, "image", frame), [model.focal])
-                if found is not None and (best is None or found.residual_sad < best.residual_sad):
-                    best = found
-            if pos >= last:
-                break
-    finally:
-        frames.close()
+    best = None
+    for pos, image in _frames_at(run, motion, set(wanted)).items():
+        found = motion.search.verify(pos, image, [model.focal])
+        if found is not None and (best is None or found.residual_sad < best.residual_sad):
+            best = found
     if best is not None:
         log.info(
             "frame %d, a turn on by the open pan's cameras (%.0f°), matches frame 0 (of %d "

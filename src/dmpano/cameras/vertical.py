@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from dmpano.mosaic.rotations import upright
+
 #: segments shorter than this fraction of the frame's longer side are not read (short
 #: ones are texture and lettering, whose directions say nothing of the world)
 MIN_SEGMENT_FRAC = 0.08
@@ -73,26 +75,10 @@ class VerticalReading:
     frames: int
     rms_deg: float
 
-    def rotation(self, yaw_of: np.ndarray | None = None) -> np.ndarray:
-        """The rotation (3, 3) of the world that turns ``up`` to ``(0, -1, 0)`` about the
-        horizontal axis perpendicular to both, then about the vertical so that the
-        direction ``yaw_of`` (3,) keeps its yaw (frame 0's optical axis: yaw 0 stays)."""
-        axis = np.cross(self.up, UP)
-        s = float(np.linalg.norm(axis))
-        if s < 1e-15:
-            lev = np.eye(3)
-        else:
-            k = axis / s
-            angle = math.atan2(s, float(self.up @ UP))
-            kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-            lev = np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * kx @ kx
-        if yaw_of is None:
-            return lev
-        before = math.atan2(yaw_of[0], yaw_of[2])
-        z = lev @ yaw_of
-        g = math.atan2(z[0], z[2]) - before
-        c, sn = math.cos(-g), math.sin(-g)
-        return np.array([[c, 0.0, sn], [0.0, 1.0, 0.0], [-sn, 0.0, c]]) @ lev
+    def rotation(self, axis0: np.ndarray) -> np.ndarray:
+        """The rotation (3, 3) of the world that turns ``up`` to ``(0, -1, 0)``, frame 0's
+        optical axis ``axis0`` (3,) at yaw 0 (:func:`dmpano.mosaic.rotations.upright`)."""
+        return upright(self.up, axis0)
 
 
 def segment_normals(

@@ -251,15 +251,29 @@ def level(w: np.ndarray, min_span_deg: float = 90.0) -> np.ndarray:
             n = -n
     else:
         n = up_mean / np.linalg.norm(up_mean)
+    return upright(n, z[0])
+
+
+def upright(up: np.ndarray, axis0: np.ndarray) -> np.ndarray:
+    """Rotation (3, 3) of the world that turns the unit vector ``up`` to ``(0, -1, 0)``
+    (about the horizontal axis perpendicular to both), then about the vertical so that
+    the direction ``axis0`` (3,), frame 0's optical axis, looks at yaw 0."""
     target = np.array([0.0, -1.0, 0.0])
-    axis = np.cross(n, target)
+    axis = np.cross(up, target)
     s = np.linalg.norm(axis)
-    lev = np.eye(3) if s < 1e-15 else exp_so3(axis / s * math.atan2(s, n @ target))
-    z0 = lev @ z[0]
+    lev = np.eye(3) if s < 1e-15 else exp_so3(axis / s * math.atan2(s, up @ target))
+    z0 = lev @ axis0
     g = math.atan2(z0[0], z0[2])
     cg, sg = math.cos(-g), math.sin(-g)
     yaw_fix = np.array([[cg, 0.0, sg], [0.0, 1.0, 0.0], [-sg, 0.0, cg]])
     return yaw_fix @ lev
+
+
+def axes_yaw_deg(v: np.ndarray) -> np.ndarray:
+    """(N,) unwrapped yaw (degrees) of every camera's optical axis; ``v`` (N, 3, 3) camera
+    rays -> world rays."""
+    axes = v[:, :, 2]
+    return np.degrees(np.unwrap(np.arctan2(axes[:, 0], axes[:, 2])))
 
 
 @dataclass
