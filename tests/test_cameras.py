@@ -227,9 +227,9 @@ def test_drifting_hand_held_turn_closes(tmp_path, i):
     assert ((closed > 0) & (cover == 0)).mean() < 0.002
 
 
-def _test_sphere_build(tmp_path, i: int, caplog):
-    """Hard sweep ``i`` (one of ``test-sphere.jpg``'s) as H.264, built without objects, the
-    pipeline's log at INFO in ``caplog``."""
+def _test_sphere_build(tmp_path, i: int, caplog, objects: bool = False):
+    """Hard sweep ``i`` (one of ``test-sphere.jpg``'s) as H.264, built without objects
+    (unless ``objects``), the pipeline's log at INFO in ``caplog``."""
     import logging
     import shutil
 
@@ -247,7 +247,7 @@ def _test_sphere_build(tmp_path, i: int, caplog):
     with caplog.at_level(logging.INFO, logger="dmpano.pipeline"):
         res = run_pipeline(
             open_frames(tmp_path / "s" / "sweep.mp4"),
-            BuildConfig(objects=ObjectsConfig(enabled=False)),
+            BuildConfig(objects=ObjectsConfig(enabled=objects)),
         )
     return res, load_truth(tmp_path / "s")
 
@@ -280,6 +280,31 @@ def test_a_sparse_return_is_seeded_by_a_rotation_where_a_homography_degenerates(
     found = match_return(first, ret, e, [1.03 * F])  # the pan's guess, a little long
     assert found is not None and found.homography is not None
     assert band_error(found.homography, true, W, H) < 1.0
+
+
+@pytest.mark.shared
+def test_a_drifted_return_is_read_from_the_features_rotation_too():
+    """Hard sweep 11 (test-sphere) comes back 11-15° higher than frame 0 and rolled 6°:
+    the pyramid's similarity, started from the features' rotation, settled 20-50 px off
+    on half its returning frames (residual 4-8 grey levels), and the rotation read from
+    it kept the error; read from the features' rotation itself as well, every frame of
+    the return matches (half of them did not before)."""
+    from dmpano.mosaic.closure import match_return
+    from dmpano.synth import HARD_PANORAMAS, hard_family, render_sweep
+
+    assert HARD_PANORAMAS[11 % 3] == "test-sphere.jpg"
+    sweep = render_sweep(shared_path("panoramas", "test-sphere.jpg"), hard_family(12)[11])
+    truth = sweep.truth
+    first = sweep[0].image
+    off = {}
+    for e in range(226, 246, 2):
+        found = match_return(first, sweep[e].image, e, [F])
+        true = relative_homography(truth.K[0], truth.R[0], truth.K[e], truth.R[e])
+        if found is None or found.homography is None:
+            off[e] = np.inf
+        else:
+            off[e] = band_error(found.homography, true, W, H)
+    assert max(off.values()) < 1.0, off
 
 
 def _sweep_17(tmp_path, caplog, monkeypatch=None):
@@ -484,3 +509,26 @@ def test_a_1280_px_turn_is_measured_again_finely_enough(tmp_path):
     score = score_panorama(res.panorama, cv2.imread(str(tmp_path / "s" / "cylinder.png")))
     print(score.summary())
     assert score.spread <= 0.5, score.summary()
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_sparse_scene_misregistered_by_its_pairs_shows_no_movers(tmp_path, caplog):
+    """Hard sweep 17 with the objects stage on: its pairs misplace test-sphere's thin grid
+    lines by 1-3 px, and the lines read as movers in half the frames (123 when this was
+    written); the pairs registered again without them drove the focal length 1.3 % short,
+    and the lines and labels cut out of the median left the panorama at 27 dB. Differenced
+    again through the solved cameras the lines vanish: no object is left, the pairs have
+    their first motion back, and the turn is the one the stage off gives."""
+    import cv2
+
+    from dmpano.mosaic.score import score_panorama
+
+    res, truth = _test_sphere_build(tmp_path, 17, caplog, objects=True)
+    geo = res.geometry
+    assert geo.wraps, caplog.text
+    assert "objects dropped" in caplog.text
+    assert not res.objects.frames and res.objects.reregistered == 0
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.005, geo.focal
+    score = score_panorama(res.panorama, cv2.imread(str(tmp_path / "s" / "cylinder.png")))
+    assert score.psnr_db >= 33.0, score.summary()

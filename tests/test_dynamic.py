@@ -685,3 +685,55 @@ def test_tracks_that_do_not_move_through_the_scene_are_dropped():
     res = ObjectsResult(width=384, height=288, frames=frames)
     every = link_tracks(res, geo, ObjectsConfig(join_max_distance=0.0, still_frac=0.0))
     assert len(every) == 3
+
+
+def _pan_with_a_mover(n: int = 7, step: int = 3, speed: int = 15):
+    """Frames (120, 160, 3) uint8 cut from one textured scene, the camera panning ``step``
+    px a frame to the right, with a 16x16 checkerboard moving ``speed`` px a frame
+    against the scene, and a thin white line at scene column 140 (static). Returns the
+    frames and the exact homography s -> t (a translation)."""
+    rng = np.random.default_rng(5)
+    scene = cv2.GaussianBlur(rng.integers(0, 255, (120, 160 + n * step, 3), np.uint8), (0, 0), 2)
+    scene[:, 140] = 255
+    frames = []
+    for t in range(n):
+        f = scene[:, t * step : t * step + 160].copy()
+        x = 20 + t * (speed - step)
+        f[50:66, x : x + 16] = np.kron([[250, 0], [0, 250]], np.ones((8, 8)))[..., None]
+        frames.append(f)
+
+    def homography(s: int, t: int) -> np.ndarray:
+        return np.array([[1.0, 0, (s - t) * step], [0, 1.0, 0], [0, 0, 1.0]])
+
+    return frames, homography
+
+
+def test_the_solved_cameras_drop_the_objects_they_explain():
+    """An object on the scene's static line (the pairs' misregistration read as a mover)
+    vanishes when the frames are differenced through exact cameras and is dropped; the
+    moving square is kept, in every frame with two neighbours."""
+    from dmpano.dynamic.confirm import confirm_objects
+    from dmpano.dynamic.detect import Region
+    from dmpano.dynamic.stage import FrameObject, ObjectsResult
+
+    frames, homography = _pan_with_a_mover()
+    result = ObjectsResult(width=160, height=120)
+    for t in range(1, 6):
+        box = np.ones((16, 16), bool)
+        mover = Region(x0=20 + 12 * t, y0=50, mask=box)
+        line = Region(x0=140 - 3 * t - 3, y0=10, mask=np.ones((80, 7), bool))
+        result.frames[t] = [
+            FrameObject(t=t, index=t, contour=np.zeros((0, 2)), region=r, sprite_png=b"")
+            for r in (mover, line)
+        ]
+    dropped = confirm_objects(
+        result, enumerate(frames), homography, lambda s, t: 1.0, ObjectsConfig()
+    )
+    assert dropped == 5 and result.unconfirmed == 5
+    assert sorted(result.frames) == [1, 2, 3, 4, 5]
+    for t, objs in result.frames.items():
+        assert [o.region.x0 for o in objs] == [20 + 12 * t]
+    # a camera that does not say (a zoomed frame): the frame keeps its objects
+    kept = ObjectsResult(width=160, height=120, frames={3: list(result.frames[3])})
+    assert confirm_objects(kept, enumerate(frames), lambda s, t: None, lambda s, t: 1.0) == 0
+    assert len(kept.frames[3]) == 1

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from dmpano.geometry import Similarity
 from dmpano.mosaic.accumulate import accumulate, accumulate_gains, solve_gains
 from dmpano.mosaic.cone import ConeGeometry
 from dmpano.mosaic.graph import solve_chain
+
+from conftest import shared_path
 
 W, H = 384, 288
 
@@ -135,6 +138,27 @@ def test_score_panorama_removes_a_global_rotation_and_finds_a_step():
     worse = score_panorama(bad, truth)
     assert worse.spread > 2.0, worse.summary()
     assert worse.psnr_db < good.psnr_db - 3.0, worse.summary()
+
+
+@pytest.mark.shared
+def test_score_panorama_measures_only_the_axes_a_tile_holds():
+    """test-sphere.jpg is a grid of thin lines on smooth gradients: a column tile without a
+    vertical line (or with one at its edge, where the correlation's window hides it) holds
+    no x offset, and its phase correlation read any value (a "spread" of 100-200 px on
+    panoramas within a pixel of the truth). Such an axis is not measured; the others are."""
+    from dmpano.mosaic.score import score_panorama
+    from dmpano.synth.cylinder import render_cylinder
+
+    truth = render_cylinder(shared_path("panoramas", "test-sphere.jpg"), 384.0, 420)
+    rng = np.random.default_rng(2)
+    ours = np.clip(truth + rng.normal(0, 2.0, truth.shape), 0, 255).astype(np.uint8)
+    s = score_panorama(ours, truth)
+    assert np.isnan(s.local_dx).sum() >= 5 and np.isfinite(s.local_dx).sum() >= 5, s.local_dx
+    assert s.spread < 0.2, s.summary()
+    # a 3-row step over a third of the turn still shows
+    tw = truth.shape[1]
+    ours[:, tw // 3 : 2 * tw // 3] = np.roll(ours[:, tw // 3 : 2 * tw // 3], 3, axis=0)
+    assert score_panorama(ours, truth).spread > 2.0
 
 
 def test_focal_length_from_the_long_links():

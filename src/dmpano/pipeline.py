@@ -6,6 +6,9 @@
    2b. zoom segments (§5): zoomed frames read at base scale and kept out of the mosaic;
 3. head-tail closure and the cone (§3.3, eq. 21-29) — or a partial panorama;
    3b. zooming hot spots (§5): representative levels and their rectangles;
+   3c. on a closed turn, the objects differenced again through the solved cameras: those
+   that vanish (the pairs' misregistration) are dropped, their pairs' first motion
+   restored and the cameras solved again;
 4. the mosaic pass: strips (§3.2) and the temporal-median background (§3.4), which
    ignores the moving objects and keeps the levels' frames; the objects' tracks and the
    dynamic mosaic (§4, Fig. 7c);
@@ -126,6 +129,10 @@ MAX_RETURNS = 3
 RETURN_STEP_DEG = 5.0
 RETURN_MAX_HALF_DEG = 15.0
 RETURN_UNKNOWN_FOCAL = 0.05
+#: the objects confirmed by the cameras (stage 3c) at most this many times: the cameras
+#: solved again once false objects' pairs have their first motion back align better and
+#: explain more
+CONFIRM_ROUNDS = 3
 
 #: what levels the panorama when the scene's lines do not (the manifest's level_source)
 LEVEL_BY_AXES = "the plane the optical axes sweep"
@@ -300,6 +307,20 @@ def run_pipeline(
         cameras = _cameras(run, motion, chain, objects)
         # 3b. zooming hot spots (§5): the levels chosen (a moment's work); measured below
         spots = plan_zoom_spots(chain.spans, chain.registered, *run.size, config.multires)
+    for _ in range(CONFIRM_ROUNDS if objects is not None and config.objects.confirm else 0):
+        # 3c. the objects differenced again through the solved cameras: what vanishes was
+        # the pairs' misregistration
+        with run.stage("objects", peak=False):
+            restored = _confirm_objects(run, motion, cameras, objects)
+        if restored is None:
+            break
+        # the pairs registered again without those false objects have their first motion
+        # back, and the cameras are solved again
+        motion = restored
+        with run.stage("closure"):
+            chain = _chain(run, motion)
+            cameras = _cameras(run, motion, chain, objects)
+            spots = plan_zoom_spots(chain.spans, chain.registered, *run.size, config.multires)
     with run.stage("mosaic"):  # 4. strips and the temporal median (§3.2, §3.4)
         mosaic, panorama, zoom_images = _mosaic(run, motion, cameras, spots, objects)
     with run.stage("zoom"):
@@ -712,6 +733,67 @@ def _cameras(run: _Run, motion: MotionStage, chain: Chain, objects=None) -> Came
     geo.excluded = None if keep.all() else ~keep
     geo.zoom = chain.zooms if chain.spans else None
     return Cameras(geo, closure, keep)
+
+
+def _confirm_objects(
+    run: _Run, motion: MotionStage, cameras: Cameras, objects
+) -> MotionStage | None:
+    """Stage 3c: on a closed turn, the objects that the solved cameras explain are dropped
+    (:func:`dmpano.dynamic.confirm.confirm_objects`); on an open pan, or with rectify
+    'cone' (no camera rotations), they all stay. Returns the motion stage with the pairs
+    that were registered again only for dropped objects restored to their first motion,
+    or None when there are none (the cameras stand)."""
+    from dmpano.dynamic.confirm import confirm_objects
+
+    geo = cameras.geometry
+    model = geo.rotations
+    if model is None or not geo.wraps:
+        # an open pan's cameras are held by its pairs and links alone: on DAVIS soapbox
+        # (the camera following a large mover) they dropped parts of it, F 0.457 -> 0.417
+        return None
+    zoom = geo.zoom
+    gains = np.asarray(geo.gains, dtype=np.float64)
+
+    def homography(s: int, t: int) -> np.ndarray | None:
+        if not 0 <= s < len(gains) or (zoom is not None and (zoom[s] != 1.0 or zoom[t] != 1.0)):
+            return None
+        return model.homography(s, t)
+
+    def gain(s: int, t: int) -> float:
+        return float(gains[s] / max(gains[t], 1e-9))
+
+    wanted = {p for t in objects.frames for p in range(t - 2, t + 3)}
+    frames = run.frames_again(motion.motions)
+    try:
+        pairs = ((pos, getattr(f, "image", f)) for pos, f in enumerate(frames) if pos in wanted)
+        dropped = confirm_objects(objects, pairs, homography, gain, run.config.objects)
+    finally:
+        frames.close()
+    if not dropped:
+        return None
+    # pair (q - 1, q) was registered again without frame q - 1's objects and q - 2's; when
+    # most objects were false, every pair is: the re-registrations that the false ones
+    # drove pulled the cameras where the true ones stand too (hard sweep 17: 168 of 195
+    # dropped, the 27 left where the pairs' scale drifted x1.17, the focal -0.95 %)
+    mostly_false = dropped > sum(len(v) for v in objects.frames.values())
+    back = [
+        q
+        for q in objects.original
+        if mostly_false or (q - 1 not in objects.frames and q - 2 not in objects.frames)
+    ]
+    log.info(
+        "%d objects dropped: differenced again through the solved cameras they vanish (the "
+        "pairs' misregistration, not movers); %d pairs registered again for them restored",
+        dropped,
+        len(back),
+    )
+    if not back:
+        return None
+    motions = list(motion.motions)
+    for q in back:
+        motions[q] = objects.original.pop(q)
+    objects.reregistered -= len(back)
+    return replace(motion, motions=motions)
 
 
 def _exposures(motion: MotionStage, chain: Chain, closure, model, ratios: dict) -> np.ndarray:

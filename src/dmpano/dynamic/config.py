@@ -80,6 +80,14 @@ class ObjectsConfig:
     max_iter: int = _f(40, "most dynamic-programming passes of one contour")
     # --- registration ignoring movers, sprites, mosaic ---
     reregister: bool = _f(True, "register again each pair with the detected objects excluded")
+    confirm: bool = _f(
+        True,
+        "once the cameras are solved, drop the objects that vanish when the frames are "
+        "differenced again with them (the pairs' misregistration, not movers)",
+    )
+    confirm_overlap: float = _f(
+        0.25, "an object is confirmed when this share of its area is found moving again"
+    )
     exclude_margin_px: int = _f(
         4, "the objects' masks grow by this much before registration and the median ignore them"
     )

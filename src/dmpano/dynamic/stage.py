@@ -93,6 +93,12 @@ class ObjectsResult:
         Objects per frame position (frames without any are absent).
     reregistered : int
         Pairs whose motion was replaced by the registration that ignores the objects.
+    unconfirmed : int
+        Objects dropped because the solved cameras explain them
+        (:func:`dmpano.dynamic.confirm.confirm_objects`).
+    original : dict of int -> FrameMotion
+        The motion stage's result of each re-registered pair (position t + 1 of pair
+        (t, t + 1), registered again without frame t's objects and frame t - 1's).
     tracks : list of list of FrameObject
         Filled by :func:`dmpano.dynamic.track.link_tracks`.
     """
@@ -102,6 +108,8 @@ class ObjectsResult:
     frames: dict = field(default_factory=dict)
     reregistered: int = 0
     tracks: list = field(default_factory=list)
+    unconfirmed: int = 0
+    original: dict = field(default_factory=dict)
     margin: int = 4
     focal: float = float("nan")  #: the focal length of the motion compensation (px)
 
@@ -300,7 +308,7 @@ def calibrate_focal(images: list, motions: list, focal: float) -> float:
 _SAME_MOTION_PX = 0.25
 
 
-def _shrink_matrix(k: int) -> np.ndarray:
+def shrink_matrix(k: int) -> np.ndarray:
     """Full-size pixels -> pixels of the frame shrunk k times: ``x_s = (x + 0.5) / k - 0.5``."""
     c = 0.5 / k - 0.5
     return np.array([[1.0 / k, 0.0, c], [0.0, 1.0 / k, c], [0.0, 0.0, 1.0]])
@@ -310,7 +318,7 @@ def _shrunk_motion(m: FrameMotion, k: int) -> FrameMotion:
     """A frame motion expressed in the pixels of frames shrunk k times."""
     if k == 1:
         return m
-    s = _shrink_matrix(k)
+    s = shrink_matrix(k)
     to_prev = s @ m.result.to_prev @ np.linalg.inv(s)
     return replace(m, result=replace(m.result, to_prev=to_prev))
 
@@ -468,6 +476,7 @@ def find_objects(
         moved = band_error(again.to_prev, old, result.width, result.height) / shrink
         if moved > _SAME_MOTION_PX:
             drafts.pop(t, None)  # the difference image moves with it: analysed again
+        result.original.setdefault(t + 1, motions[t + 1])
         motions[t + 1] = replace(motions[t + 1], result=again)
         chain.update(t + 1, _shrunk_motion(motions[t + 1], shrink).result)
         result.reregistered += 1

@@ -337,7 +337,10 @@ def match_return(
     The pyramid match (after histogram specification, §3.3) starts from the features'
     estimate (a drifted tilt puts the return far outside its search from no motion), else
     from no motion; a match of implausible scale fails. It is then read as a rotation
-    (:func:`refine_on_rotation`) with the first of ``focals`` that gives one.
+    (:func:`refine_on_rotation`) with the first of ``focals`` that gives one; so is the
+    features' estimate itself, and the reading with the smaller residual is kept (on a
+    return 12° higher and rolled 6° than frame 0, the similarity's match from a right
+    start settled 20-50 px off in half the frames, residual 4-8 grey levels for 1.7).
 
     Parameters
     ----------
@@ -363,22 +366,25 @@ def match_return(
     start, _ = feature_seed(prepare(spec, config), ref0, config, focal=focals[0])
     init = None if start is None else start.theta
     r = register_pair(spec, first, config, init=init)  # frame 0 pixel -> frame E pixel
+    starts = []
     if r.ok and _plausible(r.theta, max_log_scale):
-        found = Closure(position, r.to_prev, r.residual_sad, (), image)
-    elif init is not None and _plausible(init, max_log_scale):
+        starts.append(Closure(position, r.to_prev, r.residual_sad, (), image))
+    if init is not None and _plausible(init, max_log_scale):
         # a keystone too strong for the similarity (a sparse or repetitive scene a third
-        # of a frame apart in tilt): the rotation may still hold
-        found = Closure(position, init.pixel_matrix(w, h), math.inf, (), image)
-    else:
-        return None
-    read = found
-    for f in focals:
-        read = refine_on_rotation(found, first, f, config)
-        if read.homography is not None:
-            break
-    if read.homography is None and not math.isfinite(read.residual_sad):
-        return None
-    return read
+        # of a frame apart in tilt): the rotation from the features may still hold
+        starts.append(Closure(position, init.pixel_matrix(w, h), math.inf, (), image))
+    best = None
+    for found in starts:
+        read = found
+        for f in focals:
+            read = refine_on_rotation(found, first, f, config)
+            if read.homography is not None:
+                break
+        if read.homography is None and not math.isfinite(read.residual_sad):
+            continue
+        if best is None or read.residual_sad < best.residual_sad:
+            best = read
+    return best
 
 
 def _plausible(theta: Similarity, max_log_scale: float) -> bool:
@@ -466,7 +472,9 @@ def refine_on_rotation(
         # frame E brought back onto frame 0 by the rotation; what it does not cover is
         # excluded from the registration (a reference pixel there has no content)
         r = register_pair(back, grey0, config, init=Similarity(), exclude=~cover)
-        if not r.ok or not _plausible(r.theta, 0.01):
+        # the remainder of a rotation read from a match a few pixels off (the features')
+        # still holds a scale of 1-2 % (a drifting return, focal 2 % short: x1.016)
+        if not r.ok or not _plausible(r.theta, 0.03):
             break
         m = hr @ r.to_prev  # frame 0 -> warped E (the remainder) -> frame E
         sad = _overlap_residual(grey0, *_onto_first(grey0, grey_e, m)[:2])

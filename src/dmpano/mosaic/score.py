@@ -30,7 +30,8 @@ class PanoramaScore:
     offset : (float, float)
         Global offset (columns, rows) found after scaling.
     local_dx, local_dy : ndarray (K,)
-        Residual offset of each column tile after the global alignment (px).
+        Residual offset of each column tile after the global alignment (px); NaN along
+        an axis the truth's tile has no texture across (:data:`MIN_AXIS_ENERGY`).
     psnr_db : float
         Over the pixels valid in both images.
     wrap_dx, wrap_dy : float
@@ -53,19 +54,43 @@ class PanoramaScore:
     def spread(self) -> float:
         """Largest spread (max - min) of the local offsets, x or y, px (inf when no tile
         could be compared: the panorama is nothing like the truth)."""
-        if len(self.local_dx) == 0:
+        x, y = _finite(self.local_dx), _finite(self.local_dy)
+        if len(x) == 0 or len(y) == 0:
             return float("inf")
-        return float(max(np.ptp(self.local_dx), np.ptp(self.local_dy)))
+        return float(max(np.ptp(x), np.ptp(y)))
 
     def summary(self) -> str:
-        if len(self.local_dx) == 0:
+        x, y = _finite(self.local_dx), _finite(self.local_dy)
+        if len(x) == 0 or len(y) == 0:
             return f"width scale {self.scale:.4f}, no tile matches the truth"
         return (
             f"width scale {self.scale:.4f}, local offset spread {self.spread:.2f} px "
-            f"(x {np.ptp(self.local_dx):.2f}, y {np.ptp(self.local_dy):.2f}), "
+            f"(x {np.ptp(x):.2f} over {len(x)} tiles, y {np.ptp(y):.2f} over {len(y)}), "
             f"PSNR {self.psnr_db:.1f} dB, wrap ({self.wrap_dx:.2f}, {self.wrap_dy:.2f}) px, "
             f"axis tilt {self.tilt_px:.2f} px"
         )
+
+
+#: mean squared grey gradient (grey levels² / px²) along an axis below which a tile's
+#: offset along it is not measured (the natural panoramas' tiles: 11.7 at least; the
+#: test-sphere grid's: 0.02-0.07 without a vertical line, 1.1-2.3 with a label or a
+#: line's end, read 10-96 px off)
+MIN_AXIS_ENERGY = 5.0
+
+
+def _axis_energy(a: np.ndarray) -> tuple[float, float]:
+    """Mean squared x and y gradients of ``a`` (H, W) float32, weighted by the Hanning
+    window the phase correlation of :func:`_shift` applies (a line at the tile's edge
+    does not hold its offset)."""
+    win = cv2.createHanningWindow(a.shape[::-1], cv2.CV_32F)
+    gy, gx = np.gradient(a)
+    total = float(win.sum())
+    return float((gx * gx * win).sum()) / total, float((gy * gy * win).sum()) / total
+
+
+def _finite(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    return v[np.isfinite(v)]
 
 
 def _grey(img: np.ndarray) -> np.ndarray:
@@ -168,12 +193,13 @@ def score_panorama(
     for _ in range(4):
         al = _aligned(wrapped, truth.shape, dx, dy, coef, hz)
         both, ldx, ldy, yaws = _tiles(al, truth, tile, valid_frac, black_level)
-        if len(ldx) < 3:
+        ldy_arr, has_y = np.array(ldy), np.isfinite(ldy)
+        if len(_finite(ldx)) < 3 or has_y.sum() < 3:
             break
-        ldy_arr = np.array(ldy)
-        step_x = float(np.median(ldx))
-        if align_tilt and len(yaws) >= 6:
-            y = np.array(yaws)
+        step_x = float(np.median(_finite(ldx)))
+        ldy_arr = ldy_arr[has_y]
+        if align_tilt and has_y.sum() >= 6:
+            y = np.array(yaws)[has_y]
             basis = np.column_stack([np.ones_like(y), np.cos(y), np.sin(y)])
             fit = np.linalg.lstsq(basis, ldy_arr, rcond=None)[0]
             step_y, step_t = float(fit[0]), fit[1:]
@@ -233,8 +259,12 @@ def _tiles(al, truth, tile, valid_frac, black_level):
             continue
         r = slice(rows[0], rows[-1] + 1)
         ddx, ddy = _shift(ta[r, sl], tb[r, sl])
-        ldx.append(ddx)
-        ldy.append(ddy)
+        # an axis along which the truth's tile has no texture cannot be measured (a tile
+        # of test-sphere.jpg holding only a horizontal line on smooth gradients: its x
+        # offset was any value, a "spread" of 200 px)
+        ex, ey = _axis_energy(ta[r, sl])
+        ldx.append(ddx if ex >= MIN_AXIS_ENERGY else np.nan)
+        ldy.append(ddy if ey >= MIN_AXIS_ENERGY else np.nan)
         yaws.append(2 * np.pi * (x0 + tile / 2) / tw)
     return both, ldx, ldy, yaws
 
