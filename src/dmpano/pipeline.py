@@ -309,8 +309,8 @@ def run_pipeline(
         spots = plan_zoom_spots(chain.spans, chain.registered, *run.size, config.multires)
     for _ in range(CONFIRM_ROUNDS if objects is not None and config.objects.confirm else 0):
         # 3c. the objects differenced again through the solved cameras: what vanishes was
-        # the pairs' misregistration
-        with run.stage("objects", peak=False):
+        # the pairs' misregistration (timed with the cameras, which it may solve again)
+        with run.stage("closure"):
             restored = _confirm_objects(run, motion, cameras, objects)
         if restored is None:
             break
