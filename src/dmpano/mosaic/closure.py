@@ -339,7 +339,7 @@ def match_return(
     from no motion; a match of implausible scale fails. It is then read as a rotation
     (:func:`refine_on_rotation`) with the first of ``focals`` that gives one; so is the
     features' estimate itself, and the reading with the smaller residual is kept (on a
-    return 12° higher and rolled 6° than frame 0, the similarity's match from a right
+    return 12° higher than frame 0 and rolled 6°, the similarity's match from a right
     start settled 20-50 px off in half the frames, residual 4-8 grey levels for 1.7).
 
     Parameters
@@ -382,7 +382,9 @@ def match_return(
                 break
         if read.homography is None and not math.isfinite(read.residual_sad):
             continue
-        if best is None or read.residual_sad < best.residual_sad:
+        # a rotation read before a similarity alone, then the smaller residual
+        key = (read.homography is None, read.residual_sad)
+        if best is None or key < (best.homography is None, best.residual_sad):
             best = read
     return best
 
