@@ -129,12 +129,17 @@ def _shift(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     gtg = g.T @ g
     if np.linalg.cond(gtg) > 1e8:
         return dx, dy
+    px, py = dx, dy
     for _ in range(5):
         m = np.float32([[1, 0, -dx], [0, 1, -dy]])
         back = cv2.warpAffine(b, m, b.shape[::-1], flags=cv2.INTER_CUBIC)
         e = (back[inner] - a[inner]).ravel().astype(np.float64)
         r = -np.linalg.solve(gtg, g.T @ e)
         dx, dy = dx + float(r[0]), dy + float(r[1])
+        if max(abs(dx - px), abs(dy - py)) > 2.0:
+            # the least squares only remove the peak's sub-pixel bias; running further,
+            # they left the correlation's basin (images a few tens of pixels apart)
+            return px, py
         if np.abs(r).max() < 1e-3:
             break
     return dx, dy
