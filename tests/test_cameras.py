@@ -227,9 +227,10 @@ def test_drifting_hand_held_turn_closes(tmp_path, i):
     assert ((closed > 0) & (cover == 0)).mean() < 0.002
 
 
-def _test_sphere_build(tmp_path, i: int, caplog, objects: bool = False):
+def _test_sphere_build(tmp_path, i: int, caplog, objects: bool = False, seed0: int = 1000):
     """Hard sweep ``i`` (one of ``test-sphere.jpg``'s) as H.264, built without objects
-    (unless ``objects``), the pipeline's log at INFO in ``caplog``."""
+    (unless ``objects``), the pipeline's log at INFO in ``caplog``; ``seed0`` as for
+    :func:`dmpano.synth.hard_family`."""
     import logging
     import shutil
 
@@ -241,7 +242,7 @@ def _test_sphere_build(tmp_path, i: int, caplog, objects: bool = False):
     if shutil.which("ffmpeg") is None:
         pytest.skip("Debian's ffmpeg writes the H.264 sweep (apt-get install ffmpeg)")
     assert HARD_PANORAMAS[i % 3] == "test-sphere.jpg"
-    cfg = hard_family(i + 1)[i]
+    cfg = hard_family(i + 1, seed0=seed0)[i]
     pano = shared_path("panoramas", "test-sphere.jpg")
     write_sweep(pano, tmp_path / "s", cfg, video="h264", bitrate="3.5M")
     with caplog.at_level(logging.INFO, logger="dmpano.pipeline"):
@@ -532,3 +533,21 @@ def test_a_sparse_scene_misregistered_by_its_pairs_shows_no_movers(tmp_path, cap
     assert abs(geo.focal / truth.focal[0] - 1) < 0.005, geo.focal
     score = score_panorama(res.panorama, cv2.imread(str(tmp_path / "s" / "cylinder.png")))
     assert score.psnr_db >= 33.0, score.summary()
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_a_false_loop_the_cameras_cannot_fit_is_refused(tmp_path, caplog):
+    """Hard sweep 11 of seed0 2000 (test-sphere, a family no parameter was chosen on): frame
+    53, 143.5° round, matches frame 0 (the grid repeats). The open solve's focal length
+    (217 px for the true 384) refutes the loop, but the frames' perspective (387 px) is
+    near the closed solve's 372 px, which once kept it: a panorama torn apart, 9 dB, its
+    vertical 20.7° off. Its closed solve fits its constraints to 6-11 px RMS where a true
+    loop fits to a fraction of a pixel; refused, the true return closes the turn."""
+    res, truth = _test_sphere_build(tmp_path, 11, caplog, seed0=2000)
+    geo = res.geometry
+    assert "taken as a false match" in caplog.text
+    assert geo.wraps and geo.closure is not None, caplog.text
+    yaw = abs(truth.yaw_deg[res.motions[geo.closure.frame].index] - truth.yaw_deg[0])
+    assert abs(yaw - 360.0) < 12.0, yaw
+    assert abs(geo.focal / truth.focal[0] - 1) < 0.005, geo.focal

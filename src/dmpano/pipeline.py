@@ -116,6 +116,11 @@ READING_PAIRS = 20
 #: as an open pan give (hard hand-held sweeps: 1.9-4.5 % for the true closures; 12-15 % for
 #: false ones, a repetitive scene matched a grid cell off): beyond it the match is false
 MAX_CLOSURE_FOCAL_OFF = 0.08
+#: a closing match that the open solve refutes and the frames' perspective would keep
+#: stands only if its closed solve fits its constraints within this RMS (whitened px): the
+#: true loops of the hard sweeps fit within 0.03-0.23 px (1.4 px before false movers'
+#: pairs were restored), a false one 143° round on test-sphere 6-11 px
+MAX_KEPT_CLOSURE_RMS_PX = 3.0
 
 #: closing matches tried at most, best first, before the pan is left open (each costs a
 #: solve of the cameras; a grid every 45° passes at most two returns near a turn)
@@ -1157,7 +1162,9 @@ def _refuted(
     (``second_opinion``, read only then: :func:`_perspective_focal`) is that far from it
     too. The open solve reads the similarities, whose keystone lengthens it where
     the texture lies at the frames' sides (a grid on a smooth field: +9 %, synthetic
-    sweeps of ``test-sphere.jpg``); the reading fits rotations to feature matches."""
+    sweeps of ``test-sphere.jpg``); the reading fits rotations to feature matches. A loop
+    that only the reading would keep must also fit its constraints
+    (:data:`MAX_KEPT_CLOSURE_RMS_PX`)."""
     if closure is None:
         return False
     f_open = problem.solve(None, focal).focal
@@ -1169,6 +1176,7 @@ def _refuted(
         reading is not None
         and not math.isinf(reading.high)
         and abs(math.log(model.focal / reading.focal)) <= MAX_CLOSURE_FOCAL_OFF
+        and not model.rms_px > MAX_KEPT_CLOSURE_RMS_PX
     ):
         log.info(
             "the closing match implies a focal length of %.0f px, %.0f %% from the open "
