@@ -760,8 +760,8 @@ def _confirm_objects(
     gains = np.asarray(geo.gains, dtype=np.float64)
 
     def homography(s: int, t: int) -> np.ndarray | None:
-        if not 0 <= s < len(gains) or (zoom is not None and (zoom[s] != 1.0 or zoom[t] != 1.0)):
-            return None
+        if zoom is not None and (zoom[s] != 1.0 or zoom[t] != 1.0):
+            return None  # the rotation model places frames read at base scale
         return model.homography(s, t)
 
     def gain(s: int, t: int) -> float:
@@ -1189,11 +1189,13 @@ def _refuted(
         return False
     log.info(
         "the closing match at frame %d implies a focal length of %.0f px, %.0f %% from the "
-        "%.0f px the pans' perspective gives: taken as a false match",
+        "%.0f px the pans' perspective gives, and its solve fits to %.2f px RMS: taken as "
+        "a false match",
         closure.frame,
         model.focal,
         100 * off,
         f_open,
+        model.rms_px,
     )
     return True
 
